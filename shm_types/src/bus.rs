@@ -1,0 +1,220 @@
+//! The one gateway to iceoryx2: a node plus the namespace every service name lives under.
+
+use crate::topics::{MAX_NODES, Topic};
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+/// iceoryx2 service flavour used everywhere: inter-process, single-threaded ports.
+pub type Ipc = ipc::Service;
+
+/// Environment variable that selects the namespace (lets tests run pipelines side by side).
+pub const NAMESPACE_ENV: &str = "DINOBOT_NAMESPACE";
+/// Namespace when the variable is unset.
+pub const DEFAULT_NAMESPACE: &str = "dinobot";
+
+/// Why talking to shared memory failed.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// The node could not be created.
+    #[error("cannot create iceoryx2 node `{name}`: {reason}")]
+    Node {
+        /// Node name.
+        name: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// A service could not be opened or created.
+    #[error("cannot open service `{service}`: {reason}")]
+    Service {
+        /// Full service name.
+        service: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// A port (publisher, subscriber, notifier, listener) could not be created.
+    #[error("cannot create {port} on `{service}`: {reason}")]
+    Port {
+        /// Port kind.
+        port: &'static str,
+        /// Full service name.
+        service: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+}
+
+/// A process's connection to the pipeline.
+pub struct Bus {
+    node: Node<Ipc>,
+    namespace: String,
+}
+
+impl Bus {
+    /// Creates a node called `name` in the namespace from [`NAMESPACE_ENV`].
+    ///
+    /// iceoryx2's own SIGINT/SIGTERM handling stays on unless `own_signals` is false, in which
+    /// case the caller installs its own (e.g. `ctrlc`) and `Node::wait` no longer reports them.
+    pub fn new(name: &str, own_signals: bool) -> Result<Self, BusError> {
+        let namespace =
+            std::env::var(NAMESPACE_ENV).unwrap_or_else(|_| DEFAULT_NAMESPACE.to_string());
+        Self::with_namespace(name, &namespace, own_signals)
+    }
+
+    /// Creates a node in an explicit namespace.
+    pub fn with_namespace(name: &str, namespace: &str, own_signals: bool) -> Result<Self, BusError> {
+        let node_err = |reason: String| BusError::Node {
+            name: name.to_string(),
+            reason,
+        };
+        let node_name = NodeName::new(name).map_err(|e| node_err(format!("{e:?}")))?;
+        let mode = if own_signals {
+            SignalHandlingMode::HandleTerminationRequests
+        } else {
+            SignalHandlingMode::Disabled
+        };
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .signal_handling_mode(mode)
+            .create::<Ipc>()
+            .map_err(|e| node_err(format!("{e:?}")))?;
+        Ok(Self {
+            node,
+            namespace: namespace.to_string(),
+        })
+    }
+
+    /// The underlying node (for `wait` and clean-up).
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+
+    /// The namespace all services live under.
+    pub fn namespace(&self) -> &str {
+        &self.namespace
+    }
+
+    /// Full service name of topic `T`.
+    pub fn service_name<T: Topic>(&self) -> String {
+        format!("{}/{}", self.namespace, T::NAME)
+    }
+
+    fn service<T: Topic>(
+        &self,
+    ) -> Result<publish_subscribe::PortFactory<Ipc, T::Payload, ()>, BusError> {
+        let full = self.service_name::<T>();
+        let err = |reason: String| BusError::Service {
+            service: full.clone(),
+            reason,
+        };
+        let name = ServiceName::new(&full).map_err(|e| err(format!("{e:?}")))?;
+        // Every QoS setting spelled out: an opener can only get them from the Topic.
+        self.node
+            .service_builder(&name)
+            .publish_subscribe::<T::Payload>()
+            .enable_safe_overflow(true)
+            .history_size(T::HISTORY)
+            .subscriber_max_buffer_size(T::BUFFER)
+            .subscriber_max_borrowed_samples(T::MAX_BORROWED)
+            .max_publishers(T::MAX_PUBLISHERS)
+            .max_subscribers(T::MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| err(format!("{e:?}")))
+    }
+
+    fn event_service(&self, full: &str) -> Result<event::PortFactory<Ipc>, BusError> {
+        let err = |reason: String| BusError::Service {
+            service: full.to_string(),
+            reason,
+        };
+        let name = ServiceName::new(full).map_err(|e| err(format!("{e:?}")))?;
+        self.node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(MAX_NODES)
+            .max_listeners(MAX_NODES)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(|e| err(format!("{e:?}")))
+    }
+
+    /// A publisher on topic `T`.
+    pub fn publisher<T: Topic>(&self) -> Result<Publisher<Ipc, T::Payload, ()>, BusError> {
+        let service = self.service::<T>()?;
+        service
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| self.port_err::<T>("publisher", format!("{e:?}")))
+    }
+
+    /// A subscriber on topic `T`.
+    pub fn subscriber<T: Topic>(&self) -> Result<Subscriber<Ipc, T::Payload, ()>, BusError> {
+        let service = self.service::<T>()?;
+        service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| self.port_err::<T>("subscriber", format!("{e:?}")))
+    }
+
+    /// A notifier that wakes listeners of topic `T` (send it after publishing).
+    pub fn notifier<T: Topic>(&self) -> Result<Notifier<Ipc>, BusError> {
+        let full = self.service_name::<T>();
+        self.event_service(&full)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| self.port_err::<T>("notifier", format!("{e:?}")))
+    }
+
+    /// A listener woken by publishers of topic `T`, for blocking waits.
+    pub fn listener<T: Topic>(&self) -> Result<Listener<Ipc>, BusError> {
+        let full = self.service_name::<T>();
+        self.event_service(&full)?
+            .listener_builder()
+            .create()
+            .map_err(|e| self.port_err::<T>("listener", format!("{e:?}")))
+    }
+
+    fn port_err<T: Topic>(&self, port: &'static str, reason: String) -> BusError {
+        BusError::Port {
+            port,
+            service: self.service_name::<T>(),
+            reason,
+        }
+    }
+}
+
+/// Removes the resources of every dead iceoryx2 node on this host, so that no publisher waits
+/// on a subscriber that was killed. Returns how many dead nodes were cleaned.
+pub fn clean_dead_nodes() -> usize {
+    let mut dead = Vec::new();
+    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    });
+    dead.into_iter()
+        .filter(|view| view.clone().try_remove_stale_resources().is_ok())
+        .count()
+}
+
+/// Pids of the alive iceoryx2 nodes on this host whose name starts with `prefix`.
+pub fn alive_node_pids(prefix: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        if let NodeState::Alive(view) = &state
+            && let Some(details) = view.details().as_ref()
+            && details.name().as_str().starts_with(prefix)
+        {
+            pids.push(details.process_id().value() as u32);
+        }
+        CallbackProgression::Continue
+    });
+    pids
+}
