@@ -60,9 +60,7 @@ impl Bus {
     /// iceoryx2's own SIGINT/SIGTERM handling stays on unless `own_signals` is false, in which
     /// case the caller installs its own (e.g. `ctrlc`) and `Node::wait` no longer reports them.
     pub fn new(name: &str, own_signals: bool) -> Result<Self, BusError> {
-        let namespace =
-            std::env::var(NAMESPACE_ENV).unwrap_or_else(|_| DEFAULT_NAMESPACE.to_string());
-        Self::with_namespace(name, &namespace, own_signals)
+        Self::with_namespace(name, &namespace_from_env(), own_signals)
     }
 
     /// Creates a node in an explicit namespace.
@@ -77,8 +75,12 @@ impl Bus {
         } else {
             SignalHandlingMode::Disabled
         };
+        // iceoryx2 warns on every start that no config file exists; defaults are what we want.
+        set_log_level_from_env_or(LogLevel::Error);
+        let config = iceoryx_config(namespace)?;
         let node = NodeBuilder::new()
             .name(&node_name)
+            .config(&config)
             .signal_handling_mode(mode)
             .create::<Ipc>()
             .map_err(|e| node_err(format!("{e:?}")))?;
@@ -189,11 +191,37 @@ impl Bus {
     }
 }
 
-/// Removes the resources of every dead iceoryx2 node on this host, so that no publisher waits
-/// on a subscriber that was killed. Returns how many dead nodes were cleaned.
-pub fn clean_dead_nodes() -> usize {
+/// The iceoryx2 configuration of a namespace: its files carry the prefix `iox2_<namespace>_`,
+/// so pipelines in different namespaces share no shared-memory file, node list or service,
+/// and a leak check can look for exactly one pipeline's files.
+pub fn iceoryx_config(namespace: &str) -> Result<Config, BusError> {
+    let mut config = Config::global_config().clone();
+    let prefix = shm_prefix(namespace);
+    config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| BusError::Node {
+        name: namespace.to_string(),
+        reason: format!("namespace gives an invalid file prefix `{prefix}`: {e:?}"),
+    })?;
+    Ok(config)
+}
+
+/// File-name prefix of a namespace's iceoryx2 resources (in /dev/shm and the iceoryx2 folder).
+pub fn shm_prefix(namespace: &str) -> String {
+    format!("iox2_{namespace}_")
+}
+
+/// The namespace from [`NAMESPACE_ENV`], or the default.
+pub fn namespace_from_env() -> String {
+    std::env::var(NAMESPACE_ENV).unwrap_or_else(|_| DEFAULT_NAMESPACE.to_string())
+}
+
+/// Removes the resources of every dead iceoryx2 node of `namespace`, so that no publisher
+/// waits on a subscriber that was killed. Returns how many dead nodes were cleaned.
+pub fn clean_dead_nodes(namespace: &str) -> usize {
+    let Ok(config) = iceoryx_config(namespace) else {
+        return 0;
+    };
     let mut dead = Vec::new();
-    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+    let _ = Node::<Ipc>::list(&config, |state| {
         if let NodeState::Dead(view) = state {
             dead.push(view);
         }
@@ -204,10 +232,13 @@ pub fn clean_dead_nodes() -> usize {
         .count()
 }
 
-/// Pids of the alive iceoryx2 nodes on this host whose name starts with `prefix`.
-pub fn alive_node_pids(prefix: &str) -> Vec<u32> {
+/// Pids of the alive iceoryx2 nodes of `namespace` whose name starts with `prefix`.
+pub fn alive_node_pids(namespace: &str, prefix: &str) -> Vec<u32> {
+    let Ok(config) = iceoryx_config(namespace) else {
+        return Vec::new();
+    };
     let mut pids = Vec::new();
-    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+    let _ = Node::<Ipc>::list(&config, |state| {
         if let NodeState::Alive(view) = &state
             && let Some(details) = view.details().as_ref()
             && details.name().as_str().starts_with(prefix)
@@ -217,4 +248,62 @@ pub fn alive_node_pids(prefix: &str) -> Vec<u32> {
         CallbackProgression::Continue
     });
     pids
+}
+
+/// Removes the one file iceoryx2 keeps for a namespace after all its nodes are gone (a 16-byte
+/// node counter that is persistent by design), so a stopped pipeline leaves nothing in
+/// /dev/shm. Does nothing and returns false while any node of the namespace is alive.
+pub fn remove_namespace_files(namespace: &str) -> bool {
+    clean_dead_nodes(namespace);
+    let Ok(config) = iceoryx_config(namespace) else {
+        return false;
+    };
+    let mut any_node = false;
+    let _ = Node::<Ipc>::list(&config, |_| {
+        any_node = true;
+        CallbackProgression::Stop
+    });
+    if any_node {
+        return false;
+    }
+    // SAFETY: no node of this namespace exists (checked just above), so nobody uses the
+    // segment; a node created right now would simply recreate it.
+    unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Ipc>(&config) }.unwrap_or(false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::topics::Heartbeats;
+
+    #[test]
+    fn namespaces_are_isolated_and_files_carry_the_prefix() {
+        let ns = format!("unit{}", std::process::id());
+        let a = Bus::with_namespace("a", &ns, false).unwrap();
+        let publisher = a.publisher::<Heartbeats>().unwrap();
+        let other = Bus::with_namespace("b", &format!("{ns}x"), false).unwrap();
+        let sub_other = other.subscriber::<Heartbeats>().unwrap();
+        let sub_same = a.subscriber::<Heartbeats>().unwrap();
+        publisher.send_copy(crate::Heartbeat::default()).unwrap();
+        assert!(sub_same.receive().unwrap().is_some());
+        assert!(sub_other.receive().unwrap().is_none());
+        let prefix = shm_prefix(&ns);
+        let files: Vec<_> = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+            .collect();
+        assert!(!files.is_empty(), "no /dev/shm file with prefix {prefix}");
+        assert_eq!(alive_node_pids(&ns, "a"), vec![std::process::id()]);
+        assert!(!remove_namespace_files(&ns), "must refuse while a node is alive");
+        drop((publisher, sub_same, sub_other, a, other));
+        assert!(remove_namespace_files(&ns));
+        remove_namespace_files(&format!("{ns}x"));
+        let left: Vec<_> = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+            .collect();
+        assert!(left.is_empty(), "left behind: {left:?}");
+    }
 }

@@ -1,1 +1,240 @@
-//! placeholder
+//! Harness for the end-to-end tests: finds the workspace's binaries, gives each test its own
+//! iceoryx2 namespace and scratch folder, and watches the pipeline from the outside through
+//! the same shared-memory topics the processes use.
+
+use anyhow::{Context, Result, bail};
+use shm_types::topics::{Frames, Heartbeats, RobotStates};
+use shm_types::{Bus, Heartbeat, RobotState};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// The repository root.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests crate sits in the workspace root")
+        .to_path_buf()
+}
+
+/// Path of a workspace binary built next to this test executable (`cargo test --workspace`
+/// builds every package's binaries into the same profile folder).
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let profile_dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("test executable lives in target/<profile>/deps");
+    let path = profile_dir.join(name);
+    assert!(
+        path.exists(),
+        "{} not built: run the tests with `cargo test --workspace`",
+        path.display()
+    );
+    path
+}
+
+/// A private namespace and scratch folder for one test.
+pub struct TestEnv {
+    /// iceoryx2 namespace given to every child via `DINOBOT_NAMESPACE`.
+    pub namespace: String,
+    /// Scratch folder, removed on drop.
+    pub dir: tempfile::TempDir,
+}
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+impl TestEnv {
+    /// A new environment with a unique namespace.
+    pub fn new(label: &str) -> Self {
+        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+        Self {
+            namespace: format!("t{}_{}_{}", std::process::id(), label, n),
+            dir: tempfile::tempdir().expect("temp dir"),
+        }
+    }
+
+    /// Writes the repository's `dinobot.toml` into the scratch folder with `edit` applied, with
+    /// relative paths (scene, images) still pointing into the repository.
+    pub fn config(&self, edit: impl FnOnce(&mut toml::Table)) -> Result<PathBuf> {
+        let root = repo_root();
+        let text = std::fs::read_to_string(root.join("dinobot.toml"))?;
+        let mut table: toml::Table = toml::from_str(&text)?;
+        if let Some(sim) = table.get_mut("sim").and_then(|v| v.as_table_mut())
+            && let Some(scene) = sim.get("scene").and_then(|v| v.as_str())
+        {
+            let abs = root.join(scene).to_string_lossy().into_owned();
+            sim.insert("scene".into(), toml::Value::String(abs));
+        }
+        edit(&mut table);
+        let path = self.dir.path().join("dinobot.toml");
+        std::fs::write(&path, toml::to_string(&table)?)?;
+        Ok(path)
+    }
+
+    /// A command for workspace binary `name`, in this environment's namespace.
+    pub fn command(&self, name: &str) -> Command {
+        let mut cmd = Command::new(bin(name));
+        cmd.env(shm_types::bus::NAMESPACE_ENV, &self.namespace)
+            .stdin(Stdio::null());
+        cmd
+    }
+
+    /// A bus node in this environment's namespace, for watching from the test.
+    pub fn bus(&self, name: &str) -> Result<Bus> {
+        Ok(Bus::with_namespace(name, &self.namespace, false)?)
+    }
+}
+
+/// A child process that is killed (and reaped) when dropped, so a failing test leaves none.
+pub struct Proc {
+    /// The child.
+    pub child: Child,
+}
+
+impl Proc {
+    /// Spawns `cmd`.
+    pub fn spawn(cmd: &mut Command) -> Result<Self> {
+        Ok(Self {
+            child: cmd.spawn().context("spawn child")?,
+        })
+    }
+
+    /// OS pid.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Sends `signal` (e.g. `libc::SIGINT`).
+    pub fn signal(&self, signal: i32) {
+        // SAFETY: plain kill(2) on our own child's pid.
+        unsafe { libc::kill(self.pid() as i32, signal) };
+    }
+
+    /// Waits up to `timeout` for the child to exit; returns its status.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Result<std::process::ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(status) = self.child.try_wait()? {
+                return Ok(status);
+            }
+            if Instant::now() > deadline {
+                bail!("process {} did not exit within {:?}", self.pid(), timeout);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// Whether a process with `pid` exists (zombies count as gone once reaped by their parent).
+pub fn pid_alive(pid: u32) -> bool {
+    // SAFETY: signal 0 only checks for existence.
+    let r = unsafe { libc::kill(pid as i32, 0) };
+    if r != 0 {
+        return false;
+    }
+    // A zombie still answers kill(0): read its state.
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| {
+            s.rsplit(')')
+                .next()
+                .is_some_and(|rest| !rest.trim_start().starts_with('Z'))
+        })
+        .unwrap_or(false)
+}
+
+/// Latest heartbeat per process name, gathered for `window`.
+pub fn heartbeats(bus: &Bus, window: Duration) -> Result<HashMap<String, Heartbeat>> {
+    let sub = bus.subscriber::<Heartbeats>()?;
+    let mut seen = HashMap::new();
+    let end = Instant::now() + window;
+    while Instant::now() < end {
+        while let Some(s) = sub.receive()? {
+            seen.insert(s.process.as_str().to_string(), *s);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(seen)
+}
+
+/// Waits until every process in `names` has sent a heartbeat, or fails after `timeout`.
+pub fn wait_for_heartbeats(
+    bus: &Bus,
+    names: &[&str],
+    timeout: Duration,
+) -> Result<HashMap<String, Heartbeat>> {
+    let sub = bus.subscriber::<Heartbeats>()?;
+    let mut seen: HashMap<String, Heartbeat> = HashMap::new();
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        while let Some(s) = sub.receive()? {
+            seen.insert(s.process.as_str().to_string(), *s);
+        }
+        if names.iter().all(|n| seen.contains_key(*n)) {
+            return Ok(seen);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    bail!(
+        "no heartbeat within {timeout:?} from {:?} (seen: {:?})",
+        names
+            .iter()
+            .filter(|n| !seen.contains_key(**n))
+            .collect::<Vec<_>>(),
+        seen.keys().collect::<Vec<_>>()
+    )
+}
+
+/// Sequence numbers and receive times of the frames seen for `window`.
+pub fn collect_frame_seqs(bus: &Bus, window: Duration) -> Result<Vec<(u64, Instant)>> {
+    let sub = bus.subscriber::<Frames>()?;
+    let mut out = Vec::new();
+    let end = Instant::now() + window;
+    while Instant::now() < end {
+        while let Some(s) = sub.receive()? {
+            out.push((s.trace.seq, Instant::now()));
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Ok(out)
+}
+
+/// The newest robot state seen within `timeout`.
+pub fn latest_robot_state(bus: &Bus, timeout: Duration) -> Result<RobotState> {
+    let sub = bus.subscriber::<RobotStates>()?;
+    let end = Instant::now() + timeout;
+    let mut last = None;
+    while Instant::now() < end {
+        while let Some(s) = sub.receive()? {
+            last = Some(*s);
+        }
+        if last.is_some() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    last.context("no robot state received")
+}
+
+/// Shared-memory files under /dev/shm whose name mentions `needle`.
+pub fn shm_files(needle: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.contains(needle))
+                .collect()
+        })
+        .unwrap_or_default()
+}
