@@ -246,6 +246,9 @@ pub struct AlignmentEstimate {
 pub struct Embedding {
     /// Copied from the frame's trace.
     pub trace: Trace,
+    /// First 8 bytes of the prepared model's sha256 (big-endian): embeddings from different
+    /// models must never be compared.
+    pub model_tag: u64,
     /// Used length of `values`.
     pub dim: u32,
     /// L2-normalised CLS embedding.
@@ -256,6 +259,7 @@ impl Default for Embedding {
     fn default() -> Self {
         Self {
             trace: Trace::default(),
+            model_tag: 0,
             dim: 0,
             values: [0.0; EMBEDDING_MAX_DIM],
         }
