@@ -1,1 +1,9 @@
-//! placeholder
+//! Perception for DINOBot: DINOv2 ViT-S/14 features through ONNX Runtime (model preparation
+//! included), best-buddy correspondences, and robust rigid alignment of RGB-D views. The
+//! library runs without IPC; the `perception_proc` binary wraps it in the pipeline.
+
+pub mod fetch;
+pub mod graph_edit;
+pub mod model;
+pub mod preprocess;
+pub mod wire;
