@@ -136,11 +136,15 @@ pub fn onnxruntime_library(override_path: Option<&Path>) -> Result<PathBuf, Mode
 /// hold only one library and one environment).
 fn runtime(path: &Path) -> Result<&'static Environment, ModelError> {
     static LOADED: OnceLock<Result<Environment, (PathBuf, String)>> = OnceLock::new();
+    if LOADED.get().is_none() && !path.is_file() {
+        // Not cached: a later call with a good path must still succeed.
+        return Err(ModelError::Runtime {
+            path: path.to_path_buf(),
+            reason: "no such file".into(),
+        });
+    }
     let outcome = LOADED.get_or_init(|| {
         let fail = |reason: String| (path.to_path_buf(), reason);
-        if !path.is_file() {
-            return Err(fail("no such file".into()));
-        }
         let builder = ort::init_from(path).map_err(|e| fail(e.to_string()))?;
         builder
             .with_name("dinobot")
