@@ -1,0 +1,575 @@
+//! The `[control]` table of `dinobot.toml` and the `[arm]` table of the simulator scene file,
+//! both read with `deny_unknown_fields` so a typo is an error, not a silent default.
+
+use crate::geometry::pose_from_xyz_rpy_deg;
+use nalgebra::{Isometry3, Vector3};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Why the configuration could not be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// A file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A file is not valid TOML for its tables.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// What toml/serde said, with the offending key.
+        message: String,
+    },
+    /// A value is out of its range.
+    #[error("{path}: {field}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The key, e.g. `arm.max_linear_speed`.
+        field: &'static str,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+}
+
+/// A pose in a TOML file: position in metres, roll/pitch/yaw in degrees (`Rz Ry Rx`).
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PoseSpec {
+    /// Position, metres.
+    pub xyz: [f64; 3],
+    /// Roll, pitch, yaw, degrees.
+    pub rpy_deg: [f64; 3],
+}
+
+impl PoseSpec {
+    /// As an isometry.
+    pub fn isometry(&self) -> Isometry3<f64> {
+        pose_from_xyz_rpy_deg(self.xyz, self.rpy_deg)
+    }
+}
+
+/// The arm of the simulator scene (`[arm]` in the scene file).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ArmParams {
+    /// World-from-ee pose the arm starts at.
+    pub start_pose: PoseSpec,
+    /// End-effector-from-camera extrinsic (identity = camera looking along ee z).
+    pub ee_from_camera: PoseSpec,
+    /// Lower corner of the box the ee origin must stay in, world metres.
+    pub workspace_min: [f64; 3],
+    /// Upper corner of that box.
+    pub workspace_max: [f64; 3],
+    /// Linear speed limit, m/s.
+    pub max_linear_speed: f64,
+    /// Angular speed limit, rad/s.
+    pub max_angular_speed: f64,
+    /// Linear acceleration limit, m/s^2.
+    pub max_linear_accel: f64,
+    /// Angular acceleration limit, rad/s^2.
+    pub max_angular_accel: f64,
+    /// Gripper speed in strokes per second (1 = open to closed in one second).
+    #[serde(default = "default_gripper_speed")]
+    pub gripper_speed: f64,
+}
+
+fn default_gripper_speed() -> f64 {
+    2.0
+}
+
+/// Motion limits of an arm, as the controller needs them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Linear speed limit, m/s.
+    pub linear_speed: f64,
+    /// Angular speed limit, rad/s.
+    pub angular_speed: f64,
+    /// Linear acceleration limit, m/s^2.
+    pub linear_accel: f64,
+    /// Angular acceleration limit, rad/s^2.
+    pub angular_accel: f64,
+    /// Workspace box lower corner.
+    pub workspace_min: Vector3<f64>,
+    /// Workspace box upper corner.
+    pub workspace_max: Vector3<f64>,
+}
+
+impl Limits {
+    /// Whether `p` lies in the workspace box.
+    pub fn contains(&self, p: &Vector3<f64>) -> bool {
+        (0..3).all(|i| p[i] >= self.workspace_min[i] && p[i] <= self.workspace_max[i])
+    }
+}
+
+impl ArmParams {
+    /// The limits part.
+    pub fn limits(&self) -> Limits {
+        Limits {
+            linear_speed: self.max_linear_speed,
+            angular_speed: self.max_angular_speed,
+            linear_accel: self.max_linear_accel,
+            angular_accel: self.max_angular_accel,
+            workspace_min: Vector3::from(self.workspace_min),
+            workspace_max: Vector3::from(self.workspace_max),
+        }
+    }
+
+    /// Checks ranges; `path` names the scene file in the error.
+    pub fn validate(&self, path: &Path) -> Result<(), ConfigError> {
+        let invalid = |field, message: String| ConfigError::Invalid {
+            path: path.to_path_buf(),
+            field,
+            message,
+        };
+        let positive = [
+            ("arm.max_linear_speed", self.max_linear_speed),
+            ("arm.max_angular_speed", self.max_angular_speed),
+            ("arm.max_linear_accel", self.max_linear_accel),
+            ("arm.max_angular_accel", self.max_angular_accel),
+            ("arm.gripper_speed", self.gripper_speed),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(
+                    field,
+                    format!("must be a positive number, got {v}"),
+                ));
+            }
+        }
+        for i in 0..3 {
+            let (lo, hi) = (self.workspace_min[i], self.workspace_max[i]);
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(invalid(
+                    "arm.workspace_min/workspace_max",
+                    format!("axis {i}: need min < max, got {lo} and {hi}"),
+                ));
+            }
+        }
+        let poses = [
+            ("arm.start_pose", &self.start_pose),
+            ("arm.ee_from_camera", &self.ee_from_camera),
+        ];
+        for (field, pose) in poses {
+            if !pose
+                .xyz
+                .iter()
+                .chain(pose.rpy_deg.iter())
+                .all(|v| v.is_finite())
+            {
+                return Err(invalid(field, "xyz and rpy_deg must be finite".into()));
+            }
+        }
+        let start = Vector3::from(self.start_pose.xyz);
+        if !self.limits().contains(&start) {
+            return Err(invalid(
+                "arm.start_pose",
+                format!(
+                    "xyz {:?} lies outside the workspace box {:?}..{:?}",
+                    self.start_pose.xyz, self.workspace_min, self.workspace_max
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Gains and caps of the scripted go-to-pose law (`[control.goto]`).
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct GotoConfig {
+    /// Proportional gain on position error, 1/s.
+    pub gain_linear: f64,
+    /// Proportional gain on rotation error, 1/s.
+    pub gain_angular: f64,
+    /// Speed cap, m/s (the arm's own limit still applies).
+    pub max_linear_speed: f64,
+    /// Angular speed cap, rad/s.
+    pub max_angular_speed: f64,
+    /// Position tolerance for Done, millimetres.
+    pub tolerance_mm: f64,
+    /// Rotation tolerance for Done, degrees.
+    pub tolerance_deg: f64,
+    /// How long the arm must stay within tolerance and slow, milliseconds.
+    pub settle_ms: u64,
+    /// Give up (Failed) after this long, seconds.
+    pub timeout_s: f64,
+}
+
+impl Default for GotoConfig {
+    fn default() -> Self {
+        Self {
+            gain_linear: 3.0,
+            gain_angular: 3.0,
+            max_linear_speed: 0.25,
+            max_angular_speed: 1.0,
+            tolerance_mm: 1.0,
+            tolerance_deg: 0.5,
+            settle_ms: 100,
+            timeout_s: 30.0,
+        }
+    }
+}
+
+/// Visual servoing on alignment estimates (`[control.servo]`).
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoConfig {
+    /// Proportional gain on position error, 1/s.
+    pub gain_linear: f64,
+    /// Proportional gain on rotation error, 1/s.
+    pub gain_angular: f64,
+    /// Speed cap, m/s.
+    pub max_linear_speed: f64,
+    /// Angular speed cap, rad/s.
+    pub max_angular_speed: f64,
+    /// Estimates older than this (since perception published them) hold the arm, ms.
+    pub estimate_timeout_ms: u64,
+    /// Converged when an estimate's step is under this translation, millimetres...
+    pub converge_mm: f64,
+    /// ...and under this rotation, degrees...
+    pub converge_deg: f64,
+    /// ...and its fit residual is under this, millimetres.
+    pub converge_residual_mm: f64,
+    /// Estimates asking for a larger move than this are ignored as outliers, metres.
+    pub max_correction_m: f64,
+    /// Estimates below this confidence are ignored.
+    pub min_confidence: f32,
+    /// Failed when not converged after this long, seconds.
+    pub timeout_s: f64,
+    /// Failed when not converged after this many estimates.
+    pub max_steps: u32,
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        Self {
+            gain_linear: 1.5,
+            gain_angular: 1.5,
+            max_linear_speed: 0.1,
+            max_angular_speed: 0.6,
+            estimate_timeout_ms: 500,
+            converge_mm: 3.0,
+            converge_deg: 2.0,
+            converge_residual_mm: 10.0,
+            max_correction_m: 0.3,
+            min_confidence: 0.0,
+            timeout_s: 30.0,
+            max_steps: 300,
+        }
+    }
+}
+
+/// The `[control]` table.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// Robot backend; only `"sim"` exists.
+    pub backend: String,
+    /// Loop rate, Hz (100..=2000; 500 default, 1000 for a stiffer loop).
+    pub rate_hz: f64,
+    /// Twist commands older than this stop the arm (velocity mode), ms.
+    pub watchdog_ms: u64,
+    /// SCHED_FIFO priority to request (1..=99); 0 = stay on the normal scheduler.
+    pub sched_fifo_priority: i32,
+    /// Lock all memory (mlockall) so the loop never page-faults.
+    pub lock_memory: bool,
+    /// Pin the loop thread to this CPU core.
+    pub cpu: Option<usize>,
+    /// Heartbeat rate, Hz.
+    pub heartbeat_hz: f64,
+    /// Largest replay trajectory, samples (buffers are preallocated to this).
+    pub replay_max_samples: usize,
+    /// Longest a shutdown waits for the arm to come to rest, seconds.
+    pub stop_timeout_s: f64,
+    /// Go-to-pose law.
+    pub goto: GotoConfig,
+    /// Servo law.
+    pub servo: ServoConfig,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            backend: "sim".into(),
+            rate_hz: 500.0,
+            watchdog_ms: 100,
+            sched_fifo_priority: 50,
+            lock_memory: true,
+            cpu: None,
+            heartbeat_hz: 10.0,
+            replay_max_samples: 120_000,
+            stop_timeout_s: 3.0,
+            goto: GotoConfig::default(),
+            servo: ServoConfig::default(),
+        }
+    }
+}
+
+impl ControlConfig {
+    /// Loop period in nanoseconds.
+    pub fn period_ns(&self) -> u64 {
+        (1e9 / self.rate_hz).round() as u64
+    }
+
+    /// Checks ranges; `path` names the config file in the error.
+    pub fn validate(&self, path: &Path) -> Result<(), ConfigError> {
+        let invalid = |field, message: String| ConfigError::Invalid {
+            path: path.to_path_buf(),
+            field,
+            message,
+        };
+        if self.backend != "sim" {
+            return Err(invalid(
+                "control.backend",
+                format!(
+                    "unknown backend `{}`; the one available is \"sim\"",
+                    self.backend
+                ),
+            ));
+        }
+        if !(self.rate_hz.is_finite() && (100.0..=2000.0).contains(&self.rate_hz)) {
+            return Err(invalid(
+                "control.rate_hz",
+                format!("must be 100..=2000, got {}", self.rate_hz),
+            ));
+        }
+        if self.watchdog_ms == 0 || self.servo.estimate_timeout_ms == 0 {
+            return Err(invalid(
+                "control.watchdog_ms / control.servo.estimate_timeout_ms",
+                "must be at least 1 ms".into(),
+            ));
+        }
+        if !(0..=99).contains(&self.sched_fifo_priority) {
+            return Err(invalid(
+                "control.sched_fifo_priority",
+                format!(
+                    "must be 0 (off) or 1..=99, got {}",
+                    self.sched_fifo_priority
+                ),
+            ));
+        }
+        if !(self.heartbeat_hz.is_finite()
+            && self.heartbeat_hz > 0.0
+            && self.heartbeat_hz <= self.rate_hz)
+        {
+            return Err(invalid(
+                "control.heartbeat_hz",
+                "must be > 0 and <= rate_hz".into(),
+            ));
+        }
+        if self.replay_max_samples == 0 || self.replay_max_samples > 10_000_000 {
+            return Err(invalid(
+                "control.replay_max_samples",
+                "must be 1..=10000000".into(),
+            ));
+        }
+        let laws = [
+            ("control.goto.gain_linear", self.goto.gain_linear),
+            ("control.goto.gain_angular", self.goto.gain_angular),
+            ("control.goto.max_linear_speed", self.goto.max_linear_speed),
+            (
+                "control.goto.max_angular_speed",
+                self.goto.max_angular_speed,
+            ),
+            ("control.goto.tolerance_mm", self.goto.tolerance_mm),
+            ("control.goto.tolerance_deg", self.goto.tolerance_deg),
+            ("control.goto.timeout_s", self.goto.timeout_s),
+            ("control.servo.gain_linear", self.servo.gain_linear),
+            ("control.servo.gain_angular", self.servo.gain_angular),
+            (
+                "control.servo.max_linear_speed",
+                self.servo.max_linear_speed,
+            ),
+            (
+                "control.servo.max_angular_speed",
+                self.servo.max_angular_speed,
+            ),
+            ("control.servo.converge_mm", self.servo.converge_mm),
+            ("control.servo.converge_deg", self.servo.converge_deg),
+            (
+                "control.servo.converge_residual_mm",
+                self.servo.converge_residual_mm,
+            ),
+            (
+                "control.servo.max_correction_m",
+                self.servo.max_correction_m,
+            ),
+            ("control.servo.timeout_s", self.servo.timeout_s),
+            ("control.stop_timeout_s", self.stop_timeout_s),
+        ];
+        for (field, v) in laws {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(invalid(
+                    field,
+                    format!("must be a positive number, got {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The parts of `dinobot.toml` this process reads; other tables belong to other processes.
+#[derive(Debug, Deserialize)]
+struct GraphFile {
+    #[serde(default)]
+    control: Option<ControlConfig>,
+    #[serde(default)]
+    sim: Option<SimTable>,
+}
+
+/// `[sim]` is shared with the camera process, so only `scene` is read and the rest ignored.
+#[derive(Debug, Deserialize)]
+struct SimTable {
+    scene: Option<PathBuf>,
+}
+
+/// The scene file as far as this process cares: its `[arm]` table.
+#[derive(Debug, Deserialize)]
+struct SceneFile {
+    arm: Option<ArmParams>,
+}
+
+/// Everything the control process needs from its configuration files.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    /// The `[control]` table (defaults when absent).
+    pub control: ControlConfig,
+    /// The scene's `[arm]` table.
+    pub arm: ArmParams,
+    /// The scene file it came from.
+    pub scene_path: PathBuf,
+}
+
+fn read(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+fn parse<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T, ConfigError> {
+    toml::from_str(text).map_err(|e| ConfigError::Parse {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+/// Parses the `[arm]` table of a scene file's text.
+pub fn parse_arm(path: &Path, text: &str) -> Result<ArmParams, ConfigError> {
+    let scene: SceneFile = parse(path, text)?;
+    let arm = scene.arm.ok_or_else(|| ConfigError::Invalid {
+        path: path.to_path_buf(),
+        field: "arm",
+        message: "the scene has no [arm] table (start_pose, ee_from_camera, workspace_min, \
+                  workspace_max, max_linear_speed, max_angular_speed, max_linear_accel, \
+                  max_angular_accel)"
+            .into(),
+    })?;
+    arm.validate(path)?;
+    Ok(arm)
+}
+
+/// Reads `[control]` from the config and `[arm]` from the scene it names; the scene path is
+/// relative to the config file's folder.
+pub fn load(config_path: &Path) -> Result<Settings, ConfigError> {
+    let graph: GraphFile = parse(config_path, &read(config_path)?)?;
+    let control = graph.control.unwrap_or_default();
+    control.validate(config_path)?;
+    let scene_rel = graph
+        .sim
+        .and_then(|s| s.scene)
+        .ok_or_else(|| ConfigError::Invalid {
+            path: config_path.to_path_buf(),
+            field: "sim.scene",
+            message: "the sim backend needs `[sim] scene = \"scenes/tabletop.toml\"`".into(),
+        })?;
+    let folder = config_path.parent().unwrap_or_else(|| Path::new("."));
+    let scene_path = folder.join(scene_rel);
+    let arm = parse_arm(&scene_path, &read(&scene_path)?)?;
+    Ok(Settings {
+        control,
+        arm,
+        scene_path,
+    })
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    pub const ARM_TOML: &str = r#"
+[arm]
+start_pose = { xyz = [0.0, 0.0, 0.45], rpy_deg = [180.0, 0.0, 0.0] }
+ee_from_camera = { xyz = [0.0, 0.0, 0.0], rpy_deg = [0.0, 0.0, 0.0] }
+workspace_min = [-0.5, -0.5, 0.05]
+workspace_max = [0.5, 0.5, 0.8]
+max_linear_speed = 0.5
+max_angular_speed = 2.0
+max_linear_accel = 2.0
+max_angular_accel = 8.0
+"#;
+
+    #[test]
+    fn loads_config_and_scene_relative_to_config_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("scenes")).unwrap();
+        let scene = format!("[table]\nsize = [1.0, 1.0]\n{ARM_TOML}");
+        std::fs::write(dir.path().join("scenes/tabletop.toml"), scene).unwrap();
+        let cfg = "[sim]\nscene = \"scenes/tabletop.toml\"\nseed = 3\n\n[control]\nrate_hz = 1000\n\n[control.goto]\ngain_linear = 2.0\n\n[camera]\nfps = 30\n";
+        std::fs::write(dir.path().join("dinobot.toml"), cfg).unwrap();
+        let s = load(&dir.path().join("dinobot.toml")).unwrap();
+        assert_eq!(s.control.rate_hz, 1000.0);
+        assert_eq!(s.control.period_ns(), 1_000_000);
+        assert_eq!(s.control.goto.gain_linear, 2.0);
+        assert_eq!(s.arm.max_linear_speed, 0.5);
+        assert_eq!(s.arm.gripper_speed, 2.0);
+    }
+
+    #[test]
+    fn unknown_arm_key_is_an_error_naming_it() {
+        let text = ARM_TOML.replace("max_linear_speed", "max_lin_speed");
+        let err = parse_arm(Path::new("scene.toml"), &text)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("max_lin_speed"), "{err}");
+    }
+
+    #[test]
+    fn bad_ranges_are_errors() {
+        let text = ARM_TOML.replace("max_linear_accel = 2.0", "max_linear_accel = -1.0");
+        let err = parse_arm(Path::new("s.toml"), &text)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("arm.max_linear_accel"), "{err}");
+        let text = ARM_TOML.replace("[0.0, 0.0, 0.45]", "[0.0, 0.0, 1.45]");
+        let err = parse_arm(Path::new("s.toml"), &text)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("outside the workspace"), "{err}");
+        let c = ControlConfig {
+            rate_hz: 5.0,
+            ..ControlConfig::default()
+        };
+        assert!(
+            c.validate(Path::new("d.toml"))
+                .unwrap_err()
+                .to_string()
+                .contains("rate_hz")
+        );
+    }
+
+    #[test]
+    fn missing_scene_key_says_how_to_fix() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("d.toml"), "[control]\n").unwrap();
+        let err = load(&dir.path().join("d.toml")).unwrap_err().to_string();
+        assert!(err.contains("[sim] scene"), "{err}");
+    }
+}

@@ -1,0 +1,614 @@
+//! The controller: turns commands, twist streams and alignment estimates into one limited
+//! end-effector twist per cycle. No IPC and no clock of its own (time comes in as arguments),
+//! so the process loop, tests and in-process benchmarks all drive the same code.
+//!
+//! Nothing here allocates after [`Controller::new`]: jobs hold plain values, the replay
+//! buffer comes preallocated from the loader thread, and log lines leave as `Copy` events.
+
+use crate::config::{ControlConfig, Limits};
+use crate::events::{Event, EventSink};
+use crate::geometry::split;
+use crate::laws::{Dof, PoseLaw, correction_size, servo_target};
+use crate::limits::TwistLimiter;
+use crate::replay::{Loaded, ReplayBuffer, ReplayLoader, sample_at};
+use crate::robot::{Robot, RobotReading};
+use crate::watchdog::{Freshness, Watchdog};
+use nalgebra::{Isometry3, Vector6};
+use shm_types::{
+    AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, JobState, Stage,
+    SupervisorCommand, Trace, TwistCommand,
+};
+
+/// Below these speeds the arm counts as at rest.
+const SETTLED_LINEAR: f64 = 0.002;
+const SETTLED_ANGULAR: f64 = 0.5 * std::f64::consts::PI / 180.0;
+
+/// What to send to the robot this cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Output {
+    /// Limited ee twist.
+    pub twist: Vector6<f64>,
+    /// Gripper command, 0 = open, 1 = closed.
+    pub gripper: f32,
+}
+
+/// The current (or last) job as reported in `RobotState`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct JobStatus {
+    /// Id from the command that started it (0 = none).
+    pub id: u64,
+    /// Progress.
+    pub state: JobState,
+    /// Servo: estimates applied; replay: samples played.
+    pub steps: u32,
+}
+
+#[derive(Debug)]
+struct ServoJob {
+    goal_id: u64,
+    dof: Dof,
+    started_ns: u64,
+    target: Option<Isometry3<f64>>,
+    watchdog: Watchdog,
+    last_seq: u64,
+    converging: bool,
+}
+
+#[derive(Debug)]
+enum Job {
+    Idle,
+    Velocity,
+    GoToPose {
+        target: Isometry3<f64>,
+        started_ns: u64,
+        settled_since: Option<u64>,
+    },
+    Servo(ServoJob),
+    ReplayLoading,
+    Replay {
+        buffer: ReplayBuffer,
+        started_ns: u64,
+        index: usize,
+    },
+    /// A replay played out: Done once the arm is at rest.
+    ReplaySettling,
+}
+
+/// The control state machine.
+#[derive(Debug)]
+pub struct Controller {
+    cfg: ControlConfig,
+    ee_from_camera: Isometry3<f64>,
+    goto_law: PoseLaw,
+    servo_law: PoseLaw,
+    limiter: TwistLimiter,
+    job: Job,
+    status: JobStatus,
+    mode: ControlMode,
+    gripper: f32,
+    twist_in: Vector6<f64>,
+    twist_gripper: f32,
+    twist_watchdog: Watchdog,
+    stopping_since: Option<u64>,
+    finished: bool,
+    was_clamped: bool,
+    ignore_reason: Option<&'static str>,
+    loader: ReplayLoader,
+    events: EventSink,
+}
+
+fn is_settled(r: &RobotReading) -> bool {
+    let (lin, ang) = split(&r.ee_twist);
+    lin.norm() < SETTLED_LINEAR && ang.norm() < SETTLED_ANGULAR
+}
+
+/// When a payload was made, from its trace: the publish stamp, else the capture stamp, else
+/// `now` (a stamp from the future is not believed).
+fn produced_at(trace: &Trace, stages: [Stage; 2], now_ns: u64) -> u64 {
+    stages
+        .iter()
+        .filter_map(|s| trace.at(*s))
+        .find(|&t| t <= now_ns)
+        .unwrap_or(now_ns)
+}
+
+fn ms_to_ns(ms: u64) -> u64 {
+    ms.saturating_mul(1_000_000)
+}
+
+fn estimate_status_reason(s: EstimateStatus) -> &'static str {
+    match s {
+        EstimateStatus::Valid => "valid",
+        EstimateStatus::NoGoal => "perception has no goal set",
+        EstimateStatus::TooFewMatches => "too few correspondences",
+        EstimateStatus::Degenerate => "degenerate geometry",
+        EstimateStatus::InferenceFailed => "the model failed on the frame",
+    }
+}
+
+impl Controller {
+    /// A controller at rest for an arm with `limits` and hand-eye `ee_from_camera`. Spawns the
+    /// replay loader thread with its preallocated buffers.
+    pub fn new(
+        cfg: &ControlConfig,
+        limits: Limits,
+        ee_from_camera: Isometry3<f64>,
+        events: EventSink,
+    ) -> std::io::Result<Self> {
+        let goto_law = PoseLaw::new(
+            (cfg.goto.gain_linear, cfg.goto.gain_angular),
+            (cfg.goto.max_linear_speed, cfg.goto.max_angular_speed),
+            &limits,
+        );
+        let servo_law = PoseLaw::new(
+            (cfg.servo.gain_linear, cfg.servo.gain_angular),
+            (cfg.servo.max_linear_speed, cfg.servo.max_angular_speed),
+            &limits,
+        );
+        Ok(Self {
+            cfg: cfg.clone(),
+            ee_from_camera,
+            goto_law,
+            servo_law,
+            limiter: TwistLimiter::new(limits),
+            job: Job::Idle,
+            status: JobStatus::default(),
+            mode: ControlMode::Idle,
+            gripper: 0.0,
+            twist_in: Vector6::zeros(),
+            twist_gripper: 0.0,
+            twist_watchdog: Watchdog::new(ms_to_ns(cfg.watchdog_ms)),
+            stopping_since: None,
+            finished: false,
+            was_clamped: false,
+            ignore_reason: None,
+            loader: ReplayLoader::spawn(cfg.replay_max_samples)?,
+            events,
+        })
+    }
+
+    /// What the controller is doing (as of the last step).
+    pub fn mode(&self) -> ControlMode {
+        self.mode
+    }
+
+    /// The current or last job.
+    pub fn job(&self) -> JobStatus {
+        self.status
+    }
+
+    /// The gripper command.
+    pub fn gripper_command(&self) -> f32 {
+        self.gripper
+    }
+
+    /// Whether a shutdown has brought the arm to rest and the loop may exit.
+    pub fn finished(&self) -> bool {
+        self.finished
+    }
+
+    /// Whether a shutdown is under way.
+    pub fn stopping(&self) -> bool {
+        self.stopping_since.is_some()
+    }
+
+    /// The event sink (for the process loop's own events).
+    pub fn events(&self) -> &EventSink {
+        &self.events
+    }
+
+    fn set_job(&mut self, job: Job) {
+        if let Job::Replay { buffer, .. } = std::mem::replace(&mut self.job, job) {
+            self.loader.give_back(buffer);
+        }
+    }
+
+    fn start_job(&mut self, job: Job, id: u64, kind: CommandKind) {
+        self.set_job(job);
+        self.status = JobStatus {
+            id,
+            state: JobState::Running,
+            steps: 0,
+        };
+        self.ignore_reason = None;
+        self.events.send(Event::Command { kind, job_id: id });
+    }
+
+    fn finish(&mut self, state: JobState, reason: &'static str) {
+        let mode = match self.job {
+            Job::GoToPose { .. } => ControlMode::GoToPose,
+            Job::Servo(_) => ControlMode::Servo,
+            Job::ReplayLoading | Job::Replay { .. } | Job::ReplaySettling => ControlMode::Replay,
+            Job::Idle | Job::Velocity => self.mode,
+        };
+        self.set_job(Job::Idle);
+        self.status.state = state;
+        let job_id = self.status.id;
+        self.events.send(match state {
+            JobState::Done => Event::JobDone {
+                mode,
+                job_id,
+                steps: self.status.steps,
+            },
+            _ => Event::JobFailed {
+                mode,
+                job_id,
+                reason,
+            },
+        });
+    }
+
+    fn reject(&self, kind: CommandKind, reason: &'static str) {
+        self.events.send(Event::Rejected { kind, reason });
+    }
+
+    /// Starts the scripted motion to `target` (world-from-ee).
+    pub fn go_to(&mut self, target: Isometry3<f64>, job_id: u64, now_ns: u64) -> bool {
+        let finite = target.translation.vector.iter().all(|v| v.is_finite())
+            && target.rotation.coords.iter().all(|v| v.is_finite());
+        if !finite {
+            self.reject(CommandKind::GoToPose, "the pose is not finite");
+            return false;
+        }
+        if !self.limiter.limits().contains(&target.translation.vector) {
+            self.reject(
+                CommandKind::GoToPose,
+                "the pose is outside the workspace box",
+            );
+            return false;
+        }
+        let job = Job::GoToPose {
+            target,
+            started_ns: now_ns,
+            settled_since: None,
+        };
+        self.start_job(job, job_id, CommandKind::GoToPose);
+        true
+    }
+
+    /// Begins decelerating to rest; [`Self::finished`] turns true once there.
+    pub fn request_shutdown(&mut self, by: &'static str, now_ns: u64) {
+        if self.stopping_since.is_none() {
+            self.stopping_since = Some(now_ns);
+            if self.status.state == JobState::Running {
+                self.finish(JobState::Failed, "shutdown");
+            }
+            self.set_job(Job::Idle);
+            self.events.send(Event::ShutdownRequested { by });
+        }
+    }
+
+    /// Acts on a supervisor command meant for this process.
+    pub fn handle_command(&mut self, cmd: &SupervisorCommand, now_ns: u64, robot: &mut dyn Robot) {
+        if self.stopping() {
+            return;
+        }
+        match cmd.kind {
+            CommandKind::Halt => {
+                self.set_job(Job::Idle);
+                self.status = JobStatus::default();
+                self.events.send(Event::Command {
+                    kind: cmd.kind,
+                    job_id: 0,
+                });
+            }
+            CommandKind::GoToPose => {
+                if !cmd.pose.is_finite() {
+                    return self.reject(cmd.kind, "the pose is not finite");
+                }
+                self.go_to(cmd.pose.to_isometry(), cmd.arg, now_ns);
+            }
+            CommandKind::VelocityMode => {
+                self.twist_watchdog.arm(now_ns);
+                self.twist_in = Vector6::zeros();
+                self.start_job(Job::Velocity, cmd.arg, cmd.kind);
+            }
+            CommandKind::StartServo => {
+                let Some(dof) = Dof::from_mode(cmd.mode) else {
+                    return self.reject(cmd.kind, "mode must be 4 (x, y, z, yaw) or 6 (full pose)");
+                };
+                let mut watchdog = Watchdog::new(ms_to_ns(self.cfg.servo.estimate_timeout_ms));
+                watchdog.arm(now_ns);
+                let job = ServoJob {
+                    goal_id: cmd.arg,
+                    dof,
+                    started_ns: now_ns,
+                    target: None,
+                    watchdog,
+                    last_seq: 0,
+                    converging: false,
+                };
+                self.start_job(Job::Servo(job), cmd.arg, cmd.kind);
+            }
+            CommandKind::StartReplay => {
+                if cmd.path.is_empty() {
+                    return self.reject(cmd.kind, "no trajectory path given");
+                }
+                self.start_job(Job::ReplayLoading, cmd.arg, cmd.kind);
+                if let Err(f) = self.loader.request(cmd.arg, cmd.path) {
+                    self.finish(JobState::Failed, f.reason());
+                }
+            }
+            CommandKind::ResetArm => {
+                if !cmd.pose.is_finite() {
+                    return self.reject(cmd.kind, "the pose is not finite");
+                }
+                match robot.teleport(&cmd.pose.to_isometry()) {
+                    Ok(()) => {
+                        self.set_job(Job::Idle);
+                        self.status = JobStatus::default();
+                        self.limiter.set_current(Vector6::zeros());
+                        self.events.send(Event::Command {
+                            kind: cmd.kind,
+                            job_id: 0,
+                        });
+                    }
+                    Err(crate::robot::RobotError::Rejected(why)) => self.reject(cmd.kind, why),
+                    Err(_) => self.reject(cmd.kind, "this robot backend cannot teleport"),
+                }
+            }
+            CommandKind::Shutdown => self.request_shutdown("command", now_ns),
+            // Meant for other processes when broadcast.
+            CommandKind::None
+            | CommandKind::SetGoal
+            | CommandKind::ClearGoal
+            | CommandKind::SetObjectPose => {}
+        }
+    }
+
+    /// Takes in an external twist command (used in velocity mode).
+    pub fn handle_twist(&mut self, cmd: &TwistCommand, now_ns: u64) {
+        let finite = cmd.twist.iter().all(|v| v.is_finite()) && cmd.gripper.is_finite();
+        if !finite {
+            // Not fed to the watchdog: a garbage stream goes stale and stops the arm.
+            return;
+        }
+        self.twist_in = Vector6::from_column_slice(&cmd.twist);
+        self.twist_gripper = cmd.gripper.clamp(0.0, 1.0);
+        let stamp = produced_at(&cmd.trace, [Stage::Published, Stage::Captured], now_ns);
+        self.twist_watchdog.feed(stamp);
+    }
+
+    fn ignore_estimate(&mut self, reason: &'static str) {
+        if self.ignore_reason != Some(reason) {
+            self.ignore_reason = Some(reason);
+            self.events.send(Event::EstimateIgnored { reason });
+        }
+    }
+
+    /// Takes in an alignment estimate (used while servoing).
+    pub fn handle_estimate(&mut self, est: &AlignmentEstimate, now_ns: u64) {
+        let servo = &self.cfg.servo;
+        let Job::Servo(job) = &mut self.job else {
+            return;
+        };
+        if est.trace.seq != 0 && est.trace.seq == job.last_seq {
+            return;
+        }
+        let captured = est.trace.at(Stage::Captured).unwrap_or(now_ns);
+        let (step_m, step_rad) = correction_size(&est.camera_delta.to_isometry());
+        let reason = if est.goal_id != job.goal_id {
+            Some("they are for another goal")
+        } else if est.status != EstimateStatus::Valid {
+            Some(estimate_status_reason(est.status))
+        } else if !est.camera_delta.is_finite() || !est.world_from_camera.is_finite() {
+            Some("non-finite pose")
+        } else if captured < job.started_ns {
+            Some("captured before the servo started")
+        } else if est.confidence.is_nan() || est.confidence < servo.min_confidence {
+            Some("confidence below control.servo.min_confidence")
+        } else if step_m > servo.max_correction_m {
+            Some("correction larger than control.servo.max_correction_m")
+        } else {
+            None
+        };
+        if let Some(reason) = reason {
+            return self.ignore_estimate(reason);
+        }
+        job.last_seq = est.trace.seq;
+        job.target = Some(servo_target(
+            &est.world_from_camera.to_isometry(),
+            &est.camera_delta.to_isometry(),
+            &self.ee_from_camera,
+            job.dof,
+        ));
+        job.converging = step_m * 1e3 < servo.converge_mm
+            && step_rad.to_degrees() < servo.converge_deg
+            && (est.residual_m as f64) * 1e3 < servo.converge_residual_mm;
+        job.watchdog.feed(produced_at(
+            &est.trace,
+            [Stage::ResultPublished, Stage::Processed],
+            now_ns,
+        ));
+        self.status.steps += 1;
+        self.ignore_reason = None;
+    }
+
+    fn poll_loader(&mut self, now_ns: u64) {
+        let Some(loaded) = self.loader.poll() else {
+            return;
+        };
+        let loading = matches!(self.job, Job::ReplayLoading);
+        match loaded {
+            Loaded::Ready { job_id, buffer } if loading && job_id == self.status.id => {
+                self.events.send(Event::ReplayLoaded {
+                    job_id,
+                    samples: buffer.samples().len(),
+                    duration_s: buffer.duration(),
+                });
+                self.set_job(Job::Replay {
+                    buffer,
+                    started_ns: now_ns,
+                    index: 0,
+                });
+            }
+            // Superseded by a later command.
+            Loaded::Ready { buffer, .. } => self.loader.give_back(buffer),
+            Loaded::Failed { job_id, failure } if loading && job_id == self.status.id => {
+                self.finish(JobState::Failed, failure.reason());
+            }
+            Loaded::Failed { .. } => {}
+        }
+    }
+
+    fn watch(&self, freshness: Freshness, input: &'static str, timeout_ns: u64) {
+        match freshness {
+            Freshness::Tripped => self.events.send(Event::WatchdogTripped {
+                input,
+                timeout_ms: timeout_ns / 1_000_000,
+            }),
+            Freshness::Recovered => self.events.send(Event::WatchdogCleared { input }),
+            Freshness::Fresh | Freshness::Stale => {}
+        }
+    }
+
+    /// One control cycle: the twist to command given the robot's `reading` at `now_ns`, to
+    /// hold for `dt` seconds.
+    pub fn step(&mut self, reading: &RobotReading, now_ns: u64, dt: f64) -> Output {
+        self.poll_loader(now_ns);
+        if reading.workspace_clamped && !self.was_clamped {
+            self.events.send(Event::WorkspaceClamped);
+        }
+        self.was_clamped = reading.workspace_clamped;
+        // Braking is planned from the measured twist, so a slower robot is not outrun.
+        if reading.ee_twist.iter().all(|v| v.is_finite()) {
+            self.limiter.set_current(reading.ee_twist);
+        }
+        let desired = self.desired(reading, now_ns);
+        if let Some(since) = self.stopping_since {
+            let waited = now_ns.saturating_sub(since) as f64 * 1e-9;
+            self.finished = is_settled(reading) || waited > self.cfg.stop_timeout_s;
+        }
+        Output {
+            twist: self.limiter.apply(&desired, dt),
+            gripper: self.gripper,
+        }
+    }
+
+    fn desired(&mut self, reading: &RobotReading, now_ns: u64) -> Vector6<f64> {
+        let zero = Vector6::zeros();
+        let current = reading.world_from_ee;
+        match &mut self.job {
+            Job::Idle => {
+                self.mode = ControlMode::Idle;
+                zero
+            }
+            Job::Velocity => {
+                let f = self.twist_watchdog.check(now_ns);
+                self.watch(f, "twist commands", self.twist_watchdog.timeout_ns());
+                if f.usable() {
+                    self.mode = ControlMode::Velocity;
+                    self.gripper = self.twist_gripper;
+                    self.twist_in
+                } else {
+                    self.mode = ControlMode::WatchdogStop;
+                    zero
+                }
+            }
+            Job::GoToPose {
+                target,
+                started_ns,
+                settled_since,
+            } => {
+                self.mode = ControlMode::GoToPose;
+                let target = *target;
+                let (lin, ang) = crate::geometry::pose_error(&current, &target);
+                let within = lin.norm() * 1e3 < self.cfg.goto.tolerance_mm
+                    && ang.norm().to_degrees() < self.cfg.goto.tolerance_deg;
+                let settled = within && is_settled(reading);
+                *settled_since = match (*settled_since, settled) {
+                    (_, false) => None,
+                    (None, true) => Some(now_ns),
+                    (s, true) => s,
+                };
+                let held =
+                    settled_since.is_some_and(|s| now_ns - s >= ms_to_ns(self.cfg.goto.settle_ms));
+                let elapsed = now_ns.saturating_sub(*started_ns) as f64 * 1e-9;
+                if held {
+                    self.finish(JobState::Done, "");
+                    return zero;
+                }
+                if elapsed > self.cfg.goto.timeout_s {
+                    self.finish(
+                        JobState::Failed,
+                        "did not reach the pose within control.goto.timeout_s",
+                    );
+                    return zero;
+                }
+                self.goto_law.twist(&current, &target)
+            }
+            Job::Servo(job) => {
+                let f = job.watchdog.check(now_ns);
+                let timeout_ns = job.watchdog.timeout_ns();
+                let elapsed = now_ns.saturating_sub(job.started_ns) as f64 * 1e-9;
+                let converged = job.converging && is_settled(reading);
+                let target = job.target;
+                self.watch(f, "alignment estimates", timeout_ns);
+                if converged {
+                    self.finish(JobState::Done, "");
+                    return zero;
+                }
+                if elapsed > self.cfg.servo.timeout_s {
+                    self.finish(
+                        JobState::Failed,
+                        "not converged within control.servo.timeout_s",
+                    );
+                    return zero;
+                }
+                if self.status.steps >= self.cfg.servo.max_steps {
+                    self.finish(
+                        JobState::Failed,
+                        "not converged within control.servo.max_steps",
+                    );
+                    return zero;
+                }
+                match (f.usable(), target) {
+                    (true, Some(target)) => {
+                        self.mode = ControlMode::Servo;
+                        self.servo_law.twist(&current, &target)
+                    }
+                    (true, None) => {
+                        self.mode = ControlMode::Servo;
+                        zero
+                    }
+                    (false, _) => {
+                        self.mode = ControlMode::WatchdogStop;
+                        zero
+                    }
+                }
+            }
+            Job::ReplayLoading => {
+                self.mode = ControlMode::Replay;
+                zero
+            }
+            Job::Replay {
+                buffer,
+                started_ns,
+                index,
+            } => {
+                self.mode = ControlMode::Replay;
+                let t = now_ns.saturating_sub(*started_ns) as f64 * 1e-9;
+                match sample_at(buffer.samples(), *index, t) {
+                    Some(i) => {
+                        *index = i;
+                        let s = buffer.samples()[i];
+                        self.gripper = s.gripper;
+                        self.status.steps = i as u32 + 1;
+                        Vector6::from_column_slice(&s.twist)
+                    }
+                    None => {
+                        self.set_job(Job::ReplaySettling);
+                        zero
+                    }
+                }
+            }
+            Job::ReplaySettling => {
+                self.mode = ControlMode::Replay;
+                if is_settled(reading) {
+                    self.finish(JobState::Done, "");
+                }
+                zero
+            }
+        }
+    }
+}
