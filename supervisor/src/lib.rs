@@ -1,1 +1,15 @@
-//! placeholder
+//! The DINOBot-rs supervisor: reads the process graph from `dinobot.toml`, starts the
+//! processes in dependency order, watches their heartbeats and exits, restarts them per
+//! policy, and stops the pipeline safely (arm to zero velocity first). `status`, `restart`
+//! and `stop` reach a running supervisor through [`endpoint`].
+
+pub mod config;
+pub mod endpoint;
+pub mod graph;
+pub mod launch;
+pub mod policy;
+pub mod status;
+pub mod supervise;
+
+pub use config::{Config, ConfigError, ProcessSpec, RestartPolicy};
+pub use supervise::Supervisor;

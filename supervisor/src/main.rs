@@ -1,0 +1,130 @@
+//! `supervisor`: run, inspect and stop the DINOBot-rs pipeline declared in `dinobot.toml`.
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use supervisor::endpoint::{self, EndpointError, Request, Response};
+use supervisor::{Config, Supervisor, status};
+
+#[derive(Parser)]
+#[command(
+    version,
+    about = "Launches, watches and stops the DINOBot-rs processes"
+)]
+struct Cli {
+    /// The process graph and settings file.
+    #[arg(long, global = true, default_value = "dinobot.toml")]
+    config: PathBuf,
+    /// Bus namespace; wins over DINOBOT_NAMESPACE and `[pipeline] namespace`.
+    #[arg(long, global = true)]
+    namespace: Option<String>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Start the pipeline and supervise it until Ctrl-C or `supervisor stop`.
+    Run,
+    /// Show each process: pid, state, uptime, restarts, heartbeat age, rate.
+    Status {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+        /// Without a running supervisor: how long to listen to heartbeats, ms.
+        #[arg(long, default_value_t = 500)]
+        listen_ms: u64,
+    },
+    /// Restart one process while the others keep running.
+    Restart {
+        /// Process name, as in `[[process]] name`.
+        name: String,
+    },
+    /// Halt the arm, then stop every process and the supervisor.
+    Stop,
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Run => run(&cli.config, cli.namespace),
+        Command::Status { json, listen_ms } => {
+            let ns = namespace_for_client(&cli.config, cli.namespace)?;
+            show_status(&ns, json, Duration::from_millis(listen_ms))
+        }
+        Command::Restart { name } => {
+            let ns = namespace_for_client(&cli.config, cli.namespace)?;
+            expect_done(endpoint::ask(&ns, &Request::Restart { name })?)
+        }
+        Command::Stop => {
+            let ns = namespace_for_client(&cli.config, cli.namespace)?;
+            expect_done(endpoint::ask(&ns, &Request::Stop)?)
+        }
+    }
+}
+
+/// Flag, then environment, then config file, then the default.
+fn namespace(flag: Option<String>, config: Option<&Config>) -> String {
+    flag.or_else(|| std::env::var(shm_types::bus::NAMESPACE_ENV).ok())
+        .or_else(|| config.map(|c| c.pipeline.namespace.clone()))
+        .unwrap_or_else(|| shm_types::bus::DEFAULT_NAMESPACE.to_string())
+}
+
+/// Clients read the config only to learn the namespace, and do without one if it is absent.
+fn namespace_for_client(path: &Path, flag: Option<String>) -> anyhow::Result<String> {
+    if flag.is_some() || !path.exists() {
+        return Ok(namespace(flag, None));
+    }
+    Ok(namespace(flag, Some(&Config::load(path)?)))
+}
+
+fn run(path: &Path, flag: Option<String>) -> anyhow::Result<()> {
+    let config = Config::load(path)?;
+    let ns = namespace(flag, Some(&config));
+    let interrupted = Arc::new(AtomicBool::new(false));
+    let flag = interrupted.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("installing the Ctrl-C / SIGTERM handler")?;
+    let outcome = Supervisor::new(config, ns, interrupted)?.run()?;
+    if outcome.failed {
+        bail!("pipeline stopped: {}", outcome.reason);
+    }
+    tracing::info!(reason = %outcome.reason, "supervisor exiting");
+    Ok(())
+}
+
+fn show_status(ns: &str, json: bool, listen: Duration) -> anyhow::Result<()> {
+    let report = match endpoint::ask(ns, &Request::Status) {
+        Ok(Response::Status(r)) => r,
+        Ok(other) => bail!("unexpected answer to status: {other:?}"),
+        Err(EndpointError::NotRunning { .. }) => status::from_heartbeats(ns, listen)?,
+        Err(e) => return Err(e.into()),
+    };
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", report.to_table());
+    }
+    Ok(())
+}
+
+fn expect_done(response: Response) -> anyhow::Result<()> {
+    match response {
+        Response::Done { message } => {
+            println!("{message}");
+            Ok(())
+        }
+        Response::Error { message } => bail!("{message}"),
+        Response::Status(_) => bail!("unexpected status answer"),
+    }
+}
