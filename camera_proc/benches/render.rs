@@ -1,0 +1,85 @@
+//! Render time of the default scene at 640x480: median and p90 over many frames, for the
+//! plain renderer, with sensor noise, and with 2x2 supersampling.
+//!
+//! `cargo bench -p camera_proc`; set `RENDER_PREVIEW=/tmp/x` to also save the first frame as
+//! `/tmp/x.rgb.png` + `.depth.png` + `.json`.
+
+use camera_proc::noise::{NoiseModel, SensorNoise};
+use camera_proc::{RenderOptions, RgbdImage, Scene, render_with, save_rgbd};
+use nalgebra::{Isometry3, Vector3};
+use std::path::Path;
+use std::time::Instant;
+
+const FRAMES: usize = 120;
+
+fn main() -> anyhow::Result<()> {
+    let scene_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml");
+    let scene = Scene::load(&scene_path)?;
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    let mut rgb = vec![0u8; w * h * 3];
+    let mut depth = vec![0u16; w * h];
+    let start = scene.start_camera_pose();
+    // A slow circle, so texture caches and branches see a moving camera.
+    let pose = |i: usize| {
+        let a = i as f64 * 0.05;
+        Isometry3::new(
+            Vector3::new(0.02 * a.cos(), 0.02 * a.sin(), 0.0),
+            Vector3::z() * 0.1 * a.sin(),
+        ) * start
+    };
+    if let Ok(prefix) = std::env::var("RENDER_PREVIEW") {
+        render_with(
+            &scene,
+            &start,
+            &RenderOptions::default(),
+            &mut rgb,
+            &mut depth,
+        )?;
+        let p = Path::new(&prefix);
+        let image = RgbdImage {
+            width: w as u32,
+            height: h as u32,
+            intrinsics: scene.camera.intrinsics,
+            depth_scale: 0.001,
+            rgb: rgb.clone(),
+            depth: depth.clone(),
+            world_from_camera: Some(start),
+            world_from_ee: Some(scene.start_pose),
+            seq: 0,
+        };
+        save_rgbd(
+            p.parent().unwrap_or(Path::new(".")),
+            &p.file_name().unwrap().to_string_lossy(),
+            &image,
+        )?;
+    }
+    println!(
+        "render {w}x{h}, {} objects, {FRAMES} frames each (ms)",
+        scene.objects.len()
+    );
+    for (label, ss, noisy) in [
+        ("plain", 1, false),
+        ("noise", 1, true),
+        ("2x2 supersample", 2, false),
+    ] {
+        let options = RenderOptions { supersample: ss };
+        let mut noise = noisy.then(|| SensorNoise::new(NoiseModel::D435, 1));
+        let mut times = Vec::with_capacity(FRAMES);
+        for i in 0..FRAMES {
+            let t0 = Instant::now();
+            render_with(&scene, &pose(i), &options, &mut rgb, &mut depth)?;
+            if let Some(n) = &mut noise {
+                n.apply(i as u64, w, h, 0.001, &mut rgb, &mut depth);
+            }
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+        times.sort_by(f64::total_cmp);
+        println!(
+            "  {label:<16} median {:6.2}  p90 {:6.2}  max {:6.2}",
+            times[FRAMES / 2],
+            times[FRAMES * 9 / 10],
+            times[FRAMES - 1]
+        );
+    }
+    Ok(())
+}

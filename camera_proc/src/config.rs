@@ -1,0 +1,222 @@
+//! The camera process's part of `dinobot.toml`: the `[camera]` table and `[sim] scene`.
+//!
+//! ```toml
+//! [camera]
+//! source = "sim"        # "sim" renders the scene; "dir" plays a recorded folder
+//! rate_hz = 30.0
+//! dir = "recordings/x"  # source = "dir": the folder (relative to this file)
+//! loop = true           # source = "dir": start again at the end
+//! noise = false         # sim: D435-like depth/RGB noise and holes
+//! seed = 0              # sim: noise seed
+//! supersample = 1       # sim: colour rays per pixel along each axis (1..=4)
+//!
+//! [sim]
+//! scene = "scenes/tabletop.toml"
+//! ```
+
+use crate::dir_source::DirSource;
+use crate::noise::NoiseModel;
+use crate::render::RenderOptions;
+use crate::scene::Scene;
+use crate::sim_source::SimSource;
+use crate::source::{FrameSource, SourceError};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Why the configuration is unusable.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config `{path}`: {source}")]
+    Read {
+        /// Config file.
+        path: PathBuf,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// Malformed TOML, unknown key, wrong type.
+    #[error("config `{path}`: {message}")]
+    Parse {
+        /// Config file.
+        path: PathBuf,
+        /// toml's message (names the key).
+        message: String,
+    },
+    /// A value is out of range or a needed key is missing.
+    #[error("config `{path}`: `{field}` {problem}")]
+    Invalid {
+        /// Config file.
+        path: PathBuf,
+        /// Dotted key.
+        field: &'static str,
+        /// What is wrong.
+        problem: String,
+    },
+    /// The source could not be built.
+    #[error(transparent)]
+    Source(#[from] SourceError),
+}
+
+/// Which backend produces frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceKind {
+    /// The tabletop simulator.
+    #[default]
+    Sim,
+    /// A recorded folder.
+    Dir,
+}
+
+/// The `[camera]` table.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Backend.
+    #[serde(default)]
+    pub source: SourceKind,
+    /// Frames per second.
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+    /// Folder for `source = "dir"` (relative to the config file once loaded).
+    pub dir: Option<PathBuf>,
+    /// Loop the recorded folder.
+    #[serde(default = "yes", rename = "loop")]
+    pub looping: bool,
+    /// Sensor noise in the simulator.
+    #[serde(default)]
+    pub noise: bool,
+    /// Noise seed.
+    #[serde(default)]
+    pub seed: u64,
+    /// Colour supersampling factor.
+    #[serde(default = "one")]
+    pub supersample: u32,
+}
+
+fn default_rate() -> f64 {
+    30.0
+}
+fn yes() -> bool {
+    true
+}
+fn one() -> u32 {
+    1
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            source: SourceKind::Sim,
+            rate_hz: default_rate(),
+            dir: None,
+            looping: true,
+            noise: false,
+            seed: 0,
+            supersample: 1,
+        }
+    }
+}
+
+/// What the camera process needs from the config file, with paths resolved.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// The config file.
+    pub path: PathBuf,
+    /// `[camera]`.
+    pub camera: CameraConfig,
+    /// `[sim] scene`, resolved against the config's folder.
+    pub scene: Option<PathBuf>,
+}
+
+impl Config {
+    /// Reads `[camera]` (strictly) and `[sim] scene` from the config file; other tables
+    /// belong to other processes and are ignored.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// Parses config text as if it were the file at `path`.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let parse = |message: String| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message,
+        };
+        let invalid = |field, problem: String| ConfigError::Invalid {
+            path: path.to_path_buf(),
+            field,
+            problem,
+        };
+        let mut root: toml::Table = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        let mut camera: CameraConfig = match root.remove("camera") {
+            Some(v) => v
+                .try_into()
+                .map_err(|e: toml::de::Error| parse(format!("[camera]: {}", e.message())))?,
+            None => CameraConfig::default(),
+        };
+        if !(camera.rate_hz.is_finite() && camera.rate_hz > 0.0 && camera.rate_hz <= 1000.0) {
+            return Err(invalid(
+                "camera.rate_hz",
+                format!("must be in (0, 1000] Hz, got {}", camera.rate_hz),
+            ));
+        }
+        if !(1..=4).contains(&camera.supersample) {
+            return Err(invalid(
+                "camera.supersample",
+                format!("must be 1..=4, got {}", camera.supersample),
+            ));
+        }
+        camera.dir = camera.dir.map(|d| base.join(d));
+        let scene = match root.get("sim").and_then(|s| s.get("scene")) {
+            Some(toml::Value::String(s)) => Some(base.join(s)),
+            Some(other) => {
+                return Err(invalid(
+                    "sim.scene",
+                    format!("must be a path string, got {other}"),
+                ));
+            }
+            None => None,
+        };
+        match (camera.source, &camera.dir, &scene) {
+            (SourceKind::Dir, None, _) => Err(invalid(
+                "camera.dir",
+                "is required when camera.source = \"dir\"".into(),
+            )),
+            (SourceKind::Sim, _, None) => Err(invalid(
+                "sim.scene",
+                "is required when camera.source = \"sim\" (e.g. scene = \"scenes/tabletop.toml\")"
+                    .into(),
+            )),
+            _ => Ok(Self {
+                path: path.to_path_buf(),
+                camera,
+                scene,
+            }),
+        }
+    }
+
+    /// Builds the configured frame source.
+    pub fn build_source(&self) -> Result<Box<dyn FrameSource>, ConfigError> {
+        let c = &self.camera;
+        Ok(match c.source {
+            SourceKind::Sim => {
+                let scene_path = self.scene.as_deref().expect("checked in from_toml");
+                let scene = Scene::load(scene_path).map_err(SourceError::from)?;
+                let noise = c.noise.then_some((NoiseModel::D435, c.seed));
+                let options = RenderOptions {
+                    supersample: c.supersample,
+                };
+                Box::new(SimSource::new(scene, options, noise)?)
+            }
+            SourceKind::Dir => {
+                let dir = c.dir.as_deref().expect("checked in from_toml");
+                Box::new(DirSource::open(dir, c.looping)?)
+            }
+        })
+    }
+}
