@@ -54,7 +54,50 @@ impl PoseSpec {
     }
 }
 
-/// The arm of the simulator scene (`[arm]` in the scene file).
+/// The arm's box: the ee origin stays within `min..max` (world metres).
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct WorkspaceSpec {
+    /// Lower corner.
+    pub min: [f64; 3],
+    /// Upper corner.
+    pub max: [f64; 3],
+}
+
+/// Speed and acceleration limits in the scene's units (metres, degrees, seconds).
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LimitSpec {
+    /// Linear speed, m/s.
+    pub linear_mps: f64,
+    /// Angular speed, deg/s.
+    pub angular_dps: f64,
+    /// Linear acceleration, m/s^2.
+    #[serde(default = "default_linear_accel")]
+    pub linear_accel_mps2: f64,
+    /// Angular acceleration, deg/s^2.
+    #[serde(default = "default_angular_accel")]
+    pub angular_accel_dps2: f64,
+}
+
+fn default_linear_accel() -> f64 {
+    1.0
+}
+
+fn default_angular_accel() -> f64 {
+    360.0
+}
+
+/// The arm of the simulator scene (`[arm]` in the scene file):
+///
+/// ```toml
+/// [arm]
+/// start_pose = { xyz = [0.0, 0.0, 0.43], rpy_deg = [180.0, 0.0, 0.0] }
+/// ee_from_camera = { xyz = [0.0, 0.06, 0.0], rpy_deg = [0.0, 0.0, 0.0] }
+/// workspace = { min = [-0.45, -0.35, 0.12], max = [0.45, 0.35, 0.60] }
+/// limits = { linear_mps = 0.25, angular_dps = 60.0, linear_accel_mps2 = 1.0, angular_accel_dps2 = 360.0 }
+/// gripper_speed = 2.0   # strokes per second (optional)
+/// ```
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ArmParams {
@@ -62,18 +105,10 @@ pub struct ArmParams {
     pub start_pose: PoseSpec,
     /// End-effector-from-camera extrinsic (identity = camera looking along ee z).
     pub ee_from_camera: PoseSpec,
-    /// Lower corner of the box the ee origin must stay in, world metres.
-    pub workspace_min: [f64; 3],
-    /// Upper corner of that box.
-    pub workspace_max: [f64; 3],
-    /// Linear speed limit, m/s.
-    pub max_linear_speed: f64,
-    /// Angular speed limit, rad/s.
-    pub max_angular_speed: f64,
-    /// Linear acceleration limit, m/s^2.
-    pub max_linear_accel: f64,
-    /// Angular acceleration limit, rad/s^2.
-    pub max_angular_accel: f64,
+    /// The box the ee origin must stay in.
+    pub workspace: WorkspaceSpec,
+    /// Speed and acceleration limits.
+    pub limits: LimitSpec,
     /// Gripper speed in strokes per second (1 = open to closed in one second).
     #[serde(default = "default_gripper_speed")]
     pub gripper_speed: f64,
@@ -83,7 +118,7 @@ fn default_gripper_speed() -> f64 {
     2.0
 }
 
-/// Motion limits of an arm, as the controller needs them.
+/// Motion limits of an arm, as the controller needs them (SI units, radians).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Limits {
     /// Linear speed limit, m/s.
@@ -108,15 +143,15 @@ impl Limits {
 }
 
 impl ArmParams {
-    /// The limits part.
+    /// The limits in SI units.
     pub fn limits(&self) -> Limits {
         Limits {
-            linear_speed: self.max_linear_speed,
-            angular_speed: self.max_angular_speed,
-            linear_accel: self.max_linear_accel,
-            angular_accel: self.max_angular_accel,
-            workspace_min: Vector3::from(self.workspace_min),
-            workspace_max: Vector3::from(self.workspace_max),
+            linear_speed: self.limits.linear_mps,
+            angular_speed: self.limits.angular_dps.to_radians(),
+            linear_accel: self.limits.linear_accel_mps2,
+            angular_accel: self.limits.angular_accel_dps2.to_radians(),
+            workspace_min: Vector3::from(self.workspace.min),
+            workspace_max: Vector3::from(self.workspace.max),
         }
     }
 
@@ -128,10 +163,16 @@ impl ArmParams {
             message,
         };
         let positive = [
-            ("arm.max_linear_speed", self.max_linear_speed),
-            ("arm.max_angular_speed", self.max_angular_speed),
-            ("arm.max_linear_accel", self.max_linear_accel),
-            ("arm.max_angular_accel", self.max_angular_accel),
+            ("arm.limits.linear_mps", self.limits.linear_mps),
+            ("arm.limits.angular_dps", self.limits.angular_dps),
+            (
+                "arm.limits.linear_accel_mps2",
+                self.limits.linear_accel_mps2,
+            ),
+            (
+                "arm.limits.angular_accel_dps2",
+                self.limits.angular_accel_dps2,
+            ),
             ("arm.gripper_speed", self.gripper_speed),
         ];
         for (field, v) in positive {
@@ -143,10 +184,10 @@ impl ArmParams {
             }
         }
         for i in 0..3 {
-            let (lo, hi) = (self.workspace_min[i], self.workspace_max[i]);
+            let (lo, hi) = (self.workspace.min[i], self.workspace.max[i]);
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
                 return Err(invalid(
-                    "arm.workspace_min/workspace_max",
+                    "arm.workspace",
                     format!("axis {i}: need min < max, got {lo} and {hi}"),
                 ));
             }
@@ -171,7 +212,7 @@ impl ArmParams {
                 "arm.start_pose",
                 format!(
                     "xyz {:?} lies outside the workspace box {:?}..{:?}",
-                    self.start_pose.xyz, self.workspace_min, self.workspace_max
+                    self.start_pose.xyz, self.workspace.min, self.workspace.max
                 ),
             ));
         }
@@ -467,9 +508,7 @@ pub fn parse_arm(path: &Path, text: &str) -> Result<ArmParams, ConfigError> {
     let arm = scene.arm.ok_or_else(|| ConfigError::Invalid {
         path: path.to_path_buf(),
         field: "arm",
-        message: "the scene has no [arm] table (start_pose, ee_from_camera, workspace_min, \
-                  workspace_max, max_linear_speed, max_angular_speed, max_linear_accel, \
-                  max_angular_accel)"
+        message: "the scene has no [arm] table (start_pose, ee_from_camera, workspace, limits)"
             .into(),
     })?;
     arm.validate(path)?;
@@ -508,12 +547,8 @@ pub(crate) mod tests {
 [arm]
 start_pose = { xyz = [0.0, 0.0, 0.45], rpy_deg = [180.0, 0.0, 0.0] }
 ee_from_camera = { xyz = [0.0, 0.0, 0.0], rpy_deg = [0.0, 0.0, 0.0] }
-workspace_min = [-0.5, -0.5, 0.05]
-workspace_max = [0.5, 0.5, 0.8]
-max_linear_speed = 0.5
-max_angular_speed = 2.0
-max_linear_accel = 2.0
-max_angular_accel = 8.0
+workspace = { min = [-0.5, -0.5, 0.05], max = [0.5, 0.5, 0.8] }
+limits = { linear_mps = 0.5, angular_dps = 120.0, linear_accel_mps2 = 2.0 }
 "#;
 
     #[test]
@@ -528,26 +563,28 @@ max_angular_accel = 8.0
         assert_eq!(s.control.rate_hz, 1000.0);
         assert_eq!(s.control.period_ns(), 1_000_000);
         assert_eq!(s.control.goto.gain_linear, 2.0);
-        assert_eq!(s.arm.max_linear_speed, 0.5);
+        assert_eq!(s.arm.limits().linear_speed, 0.5);
+        assert!((s.arm.limits().angular_speed - 120f64.to_radians()).abs() < 1e-12);
+        assert!((s.arm.limits().angular_accel - 360f64.to_radians()).abs() < 1e-12);
         assert_eq!(s.arm.gripper_speed, 2.0);
     }
 
     #[test]
     fn unknown_arm_key_is_an_error_naming_it() {
-        let text = ARM_TOML.replace("max_linear_speed", "max_lin_speed");
+        let text = ARM_TOML.replace("linear_mps", "lin_mps");
         let err = parse_arm(Path::new("scene.toml"), &text)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("max_lin_speed"), "{err}");
+        assert!(err.contains("lin_mps"), "{err}");
     }
 
     #[test]
     fn bad_ranges_are_errors() {
-        let text = ARM_TOML.replace("max_linear_accel = 2.0", "max_linear_accel = -1.0");
+        let text = ARM_TOML.replace("linear_accel_mps2 = 2.0", "linear_accel_mps2 = -1.0");
         let err = parse_arm(Path::new("s.toml"), &text)
             .unwrap_err()
             .to_string();
-        assert!(err.contains("arm.max_linear_accel"), "{err}");
+        assert!(err.contains("arm.limits.linear_accel_mps2"), "{err}");
         let text = ARM_TOML.replace("[0.0, 0.0, 0.45]", "[0.0, 0.0, 1.45]");
         let err = parse_arm(Path::new("s.toml"), &text)
             .unwrap_err()
@@ -563,6 +600,14 @@ max_angular_accel = 8.0
                 .to_string()
                 .contains("rate_hz")
         );
+    }
+
+    #[test]
+    fn the_repository_scene_parses() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let arm = parse_arm(&path, &text).unwrap();
+        assert!(arm.limits().contains(&Vector3::from(arm.start_pose.xyz)));
     }
 
     #[test]

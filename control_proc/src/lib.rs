@@ -7,12 +7,14 @@
 //! [`laws`], [`watchdog`], [`timing`] and [`trajectory::Trajectory`]. [`process`] wires them to
 //! shared memory.
 
+pub mod bench;
 pub mod config;
 pub mod controller;
 pub mod events;
 pub mod geometry;
 pub mod laws;
 pub mod limits;
+pub mod process;
 pub mod realtime;
 pub mod replay;
 pub mod robot;

@@ -33,7 +33,25 @@ pub fn request_fifo(priority: i32) -> Result<i32, String> {
 }
 
 /// Locks current and future pages so the loop never waits on a page fault.
+///
+/// Refused up front when a finite RLIMIT_MEMLOCK applies (not root): with MCL_FUTURE every
+/// later mapping counts against it, and hitting it would make allocations and new
+/// shared-memory segments fail mid-run.
 pub fn lock_memory() -> Result<(), String> {
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: `lim` is a valid, writable rlimit.
+    let got = unsafe { libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut lim) } == 0;
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    if got && !root && lim.rlim_cur != libc::RLIM_INFINITY {
+        return Err(format!(
+            "RLIMIT_MEMLOCK is {} KiB; `ulimit -l unlimited` or run as root",
+            lim.rlim_cur / 1024
+        ));
+    }
     // SAFETY: plain syscall with constant flags.
     let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
     if rc == 0 { Ok(()) } else { Err(os_error()) }

@@ -154,9 +154,9 @@ impl Robot for SimArm {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use crate::config::PoseSpec;
+    use crate::config::{LimitSpec, PoseSpec, WorkspaceSpec};
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
     pub(crate) fn params() -> ArmParams {
@@ -169,12 +169,16 @@ mod tests {
                 xyz: [0.0; 3],
                 rpy_deg: [0.0; 3],
             },
-            workspace_min: [-0.5, -0.5, 0.05],
-            workspace_max: [0.5, 0.5, 0.8],
-            max_linear_speed: 0.5,
-            max_angular_speed: 2.0,
-            max_linear_accel: 2.0,
-            max_angular_accel: 8.0,
+            workspace: WorkspaceSpec {
+                min: [-0.5, -0.5, 0.05],
+                max: [0.5, 0.5, 0.8],
+            },
+            limits: LimitSpec {
+                linear_mps: 0.5,
+                angular_dps: 2f64.to_degrees(),
+                linear_accel_mps2: 2.0,
+                angular_accel_dps2: 8f64.to_degrees(),
+            },
             gripper_speed: 2.0,
         }
     }

@@ -159,6 +159,15 @@ impl LoopStats {
         }
     }
 
+    /// Period error at `quantile` (0..=1), ns.
+    pub fn quantile(&self, quantile: f64) -> u64 {
+        if self.histogram.is_empty() {
+            0
+        } else {
+            self.histogram.value_at_quantile(quantile)
+        }
+    }
+
     /// Forgets everything recorded.
     pub fn reset(&mut self) {
         self.cycles = 0;

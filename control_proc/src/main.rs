@@ -1,0 +1,185 @@
+//! `control_proc`: the real-time control process, and its loop-jitter benchmark.
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+use control_proc::controller::Controller;
+use control_proc::events::EventSink;
+use control_proc::process::{ControlLoop, Ports};
+use control_proc::robot::Robot;
+use control_proc::sim::SimArm;
+use control_proc::{bench, config, geometry, realtime, timing};
+use shm_types::{Bus, monotonic_ns};
+use std::path::PathBuf;
+
+#[derive(Parser, Debug)]
+#[command(
+    version,
+    about = "DINOBot-rs control process: fixed-rate velocity loop, watchdog, sim arm"
+)]
+#[command(args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    /// The pipeline config (dinobot.toml); reads [control] and the scene's [arm].
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Process name: heartbeats carry it and commands are addressed to it.
+    #[arg(long, default_value = "control")]
+    name: String,
+    /// Move to this world-from-ee pose at start: x,y,z (m),roll,pitch,yaw (deg).
+    #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", allow_hyphen_values = true)]
+    goal_pose: Option<String>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Measure loop period jitter and missed deadlines.
+    Bench {
+        /// The pipeline config; built-in defaults and scenes/tabletop.toml's arm otherwise.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// How long to run.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// Loop rate, overriding [control] rate_hz.
+        #[arg(long)]
+        rate_hz: Option<f64>,
+        /// Also write the figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+fn parse_goal(text: &str) -> anyhow::Result<nalgebra::Isometry3<f64>> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .with_context(|| format!("--goal-pose `{text}`: every value must be a number"))?;
+    let [x, y, z, roll, pitch, yaw] = values[..] else {
+        bail!(
+            "--goal-pose `{text}`: need 6 values x,y,z,roll,pitch,yaw (metres, degrees), got {}",
+            values.len()
+        );
+    };
+    if !values.iter().all(|v| v.is_finite()) {
+        bail!("--goal-pose `{text}`: values must be finite");
+    }
+    Ok(geometry::pose_from_xyz_rpy_deg(
+        [x, y, z],
+        [roll, pitch, yaw],
+    ))
+}
+
+fn run_process(config_path: PathBuf, name: &str, goal: Option<&str>) -> anyhow::Result<()> {
+    let settings = config::load(&config_path)?;
+    let goal = goal.map(parse_goal).transpose()?;
+    let cfg = &settings.control;
+    tracing::info!(
+        "{name}: {} Hz, watchdog {} ms, arm from {}",
+        cfg.rate_hz,
+        cfg.watchdog_ms,
+        settings.scene_path.display()
+    );
+    let mut arm = SimArm::new(&settings.arm);
+    arm.start().context("starting the sim arm")?;
+    if let Some(g) = &goal
+        && !arm.limits().contains(&g.translation.vector)
+    {
+        bail!(
+            "--goal-pose lies outside the workspace box of {}",
+            settings.scene_path.display()
+        );
+    }
+    let events = EventSink::to_log();
+    let controller = Controller::new(cfg, arm.limits(), arm.ee_from_camera(), events)
+        .context("starting the replay loader thread")?;
+    let bus = Bus::new(name, true)?;
+    let ports = Ports::open(&bus)?;
+    // Helper threads exist now and keep the normal policy; only this thread goes real-time.
+    let rt = realtime::apply(cfg.sched_fifo_priority, cfg.lock_memory, cfg.cpu);
+    if rt.any_refused() {
+        tracing::warn!("loop thread: {rt}");
+    } else {
+        tracing::info!("loop thread: {rt}");
+    }
+    let mut control = ControlLoop::new(
+        name,
+        ports,
+        arm,
+        controller,
+        cfg.period_ns(),
+        cfg.heartbeat_hz,
+        rt.tag(),
+    );
+    if let Some(g) = goal {
+        control.controller().go_to(g, 0, monotonic_ns());
+    }
+    control.restart_schedule();
+    control.run(None);
+    let t = control.stats().snapshot();
+    tracing::info!("{name} stopped: {}", timing::describe(&t));
+    Ok(())
+}
+
+fn bench_settings(
+    config_path: Option<PathBuf>,
+    rate_hz: Option<f64>,
+) -> anyhow::Result<config::Settings> {
+    let mut settings = match config_path {
+        Some(p) => config::load(&p)?,
+        None => {
+            let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml");
+            let text = std::fs::read_to_string(&scene)
+                .with_context(|| format!("no --config given and {} unreadable", scene.display()))?;
+            config::Settings {
+                control: config::ControlConfig::default(),
+                arm: config::parse_arm(&scene, &text)?,
+                scene_path: scene,
+            }
+        }
+    };
+    if let Some(r) = rate_hz {
+        settings.control.rate_hz = r;
+        settings
+            .control
+            .validate(std::path::Path::new("--rate-hz"))?;
+    }
+    Ok(settings)
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        None => {
+            let config = cli
+                .config
+                .context("--config PATH is required (the dinobot.toml graph file)")?;
+            run_process(config, &cli.name, cli.goal_pose.as_deref())
+        }
+        Some(Command::Bench {
+            config,
+            seconds,
+            rate_hz,
+            json,
+        }) => {
+            if !(seconds.is_finite() && seconds > 0.0) {
+                bail!("--seconds must be positive");
+            }
+            let settings = bench_settings(config, rate_hz)?;
+            let report = bench::run(&settings, seconds)?;
+            println!("{report}");
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,342 @@
+//! The control process's loop: each cycle drains its inputs without blocking, steps the
+//! controller, commands the robot, publishes the robot state, and about ten times a second a
+//! heartbeat. Nothing in a cycle allocates; the no-allocation test drives [`ControlLoop`].
+
+use crate::controller::Controller;
+use crate::events::Event;
+use crate::robot::{Robot, RobotReading};
+use crate::timing::{CycleStart, LoopStats, Metronome};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2_bb_posix::signal::SignalHandler;
+use nalgebra::Vector6;
+use shm_types::topics::{Alignments, Commands, Heartbeats, RobotStates, TwistCommands};
+use shm_types::{
+    AlignmentEstimate, Bus, BusError, FixedStr, Heartbeat, Pose, ProcessState, RobotState, Stage,
+    SupervisorCommand, Trace, TwistCommand, bus::Ipc, monotonic_ns,
+};
+use std::fmt::Write as _;
+
+/// The ports of the control process.
+pub struct Ports {
+    state: Publisher<Ipc, RobotState, ()>,
+    heartbeat: Publisher<Ipc, Heartbeat, ()>,
+    commands: Subscriber<Ipc, SupervisorCommand, ()>,
+    twists: Subscriber<Ipc, TwistCommand, ()>,
+    alignments: Subscriber<Ipc, AlignmentEstimate, ()>,
+}
+
+impl Ports {
+    /// Opens every service the loop uses.
+    pub fn open(bus: &Bus) -> Result<Self, BusError> {
+        Ok(Self {
+            state: bus.publisher::<RobotStates>()?,
+            heartbeat: bus.publisher::<Heartbeats>()?,
+            commands: bus.subscriber::<Commands>()?,
+            twists: bus.subscriber::<TwistCommands>()?,
+            alignments: bus.subscriber::<Alignments>()?,
+        })
+    }
+}
+
+/// Formats into a stack buffer, so a heartbeat's detail line needs no heap.
+struct StackText {
+    buf: [u8; 96],
+    len: usize,
+}
+
+impl std::fmt::Write for StackText {
+    fn write_str(&mut self, s: &str) -> std::fmt::Result {
+        let room = self.buf.len() - self.len;
+        let n = s.len().min(room);
+        self.buf[self.len..self.len + n].copy_from_slice(&s.as_bytes()[..n]);
+        self.len += n;
+        Ok(())
+    }
+}
+
+impl StackText {
+    fn new() -> Self {
+        Self {
+            buf: [0; 96],
+            len: 0,
+        }
+    }
+
+    fn fixed(&self) -> FixedStr<96> {
+        // Cut at a char boundary: FixedStr::new does, given a valid prefix.
+        let mut end = self.len;
+        while std::str::from_utf8(&self.buf[..end]).is_err() {
+            end -= 1;
+        }
+        FixedStr::new(std::str::from_utf8(&self.buf[..end]).unwrap_or(""))
+    }
+}
+
+/// The fixed-rate control loop of one process.
+pub struct ControlLoop<R: Robot> {
+    name: FixedStr<32>,
+    pid: u32,
+    ports: Ports,
+    robot: R,
+    controller: Controller,
+    metronome: Metronome,
+    stats: LoopStats,
+    seq: u64,
+    heartbeat_seq: u64,
+    heartbeat_period_ns: u64,
+    next_heartbeat_ns: u64,
+    cycles_at_heartbeat: u64,
+    last_heartbeat_ns: u64,
+    last_cycle_ns: Option<u64>,
+    rt_tag: &'static str,
+    robot_fault: bool,
+    ipc_fault: bool,
+    last_reading: Option<RobotReading>,
+}
+
+impl<R: Robot> ControlLoop<R> {
+    /// A loop called `name` at `rate_hz`, heartbeats at `heartbeat_hz`; `rt_tag` says in the
+    /// heartbeat detail what real-time treatment the thread got.
+    pub fn new(
+        name: &str,
+        ports: Ports,
+        robot: R,
+        controller: Controller,
+        period_ns: u64,
+        heartbeat_hz: f64,
+        rt_tag: &'static str,
+    ) -> Self {
+        // The signal handler installs itself on first use; do that here, not in a cycle.
+        let _ = SignalHandler::termination_requested();
+        let now = monotonic_ns();
+        Self {
+            name: FixedStr::new(name),
+            pid: std::process::id(),
+            ports,
+            robot,
+            controller,
+            metronome: Metronome::starting_at(period_ns, now + period_ns),
+            stats: LoopStats::new(period_ns),
+            seq: 0,
+            heartbeat_seq: 0,
+            heartbeat_period_ns: (1e9 / heartbeat_hz) as u64,
+            next_heartbeat_ns: now,
+            cycles_at_heartbeat: 0,
+            last_heartbeat_ns: now,
+            last_cycle_ns: None,
+            rt_tag,
+            robot_fault: false,
+            ipc_fault: false,
+            last_reading: None,
+        }
+    }
+
+    /// Timing so far.
+    pub fn stats(&self) -> &LoopStats {
+        &self.stats
+    }
+
+    /// The controller.
+    pub fn controller(&mut self) -> &mut Controller {
+        &mut self.controller
+    }
+
+    /// The robot.
+    pub fn robot(&self) -> &R {
+        &self.robot
+    }
+
+    /// Restarts the schedule from now (after set-up work that took a while).
+    pub fn restart_schedule(&mut self) {
+        let period = self.metronome.period_ns();
+        self.metronome = Metronome::starting_at(period, monotonic_ns() + period);
+        self.last_cycle_ns = None;
+    }
+
+    /// Sleeps to the next cycle's deadline.
+    pub fn wait(&mut self) -> CycleStart {
+        self.metronome.wait()
+    }
+
+    /// Runs cycles until a shutdown has brought the arm to rest (or `max_cycles` ran), then
+    /// publishes a final Stopping heartbeat and stops the robot.
+    pub fn run(&mut self, max_cycles: Option<u64>) {
+        let mut n = 0u64;
+        while !self.controller.finished() && max_cycles.is_none_or(|m| n < m) {
+            let start = self.wait();
+            self.cycle(start);
+            n += 1;
+        }
+        let now = monotonic_ns();
+        self.publish_heartbeat(now, ProcessState::Stopping);
+        self.robot.stop();
+    }
+
+    fn fault(&mut self, what: &'static str) {
+        if !self.ipc_fault {
+            self.ipc_fault = true;
+            self.controller.events().send(Event::Ipc { what });
+        }
+    }
+
+    fn drain_inputs(&mut self, now: u64) {
+        // Commands first: a Halt must act on this cycle's twist.
+        loop {
+            match self.ports.commands.receive() {
+                Ok(Some(sample)) => {
+                    let cmd = *sample.payload();
+                    drop(sample);
+                    if cmd.is_for(self.name.as_str()) {
+                        self.controller.handle_command(&cmd, now, &mut self.robot);
+                    }
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    self.fault("receiving commands failed");
+                    break;
+                }
+            }
+        }
+        loop {
+            match self.ports.twists.receive() {
+                Ok(Some(sample)) => self.controller.handle_twist(sample.payload(), now),
+                Ok(None) => break,
+                Err(_) => {
+                    self.fault("receiving twist commands failed");
+                    break;
+                }
+            }
+        }
+        loop {
+            match self.ports.alignments.receive() {
+                Ok(Some(sample)) => self.controller.handle_estimate(sample.payload(), now),
+                Ok(None) => break,
+                Err(_) => {
+                    self.fault("receiving alignment estimates failed");
+                    break;
+                }
+            }
+        }
+    }
+
+    /// One cycle that started at `start`.
+    pub fn cycle(&mut self, start: CycleStart) {
+        self.stats.record(&start);
+        let now = start.actual_ns;
+        let period_s = self.metronome.period_ns() as f64 * 1e-9;
+        // Integrate the time that really passed, within reason: a stall must not fling the arm.
+        let dt = self.last_cycle_ns.map_or(period_s, |l| {
+            (now.saturating_sub(l) as f64 * 1e-9).min(10.0 * period_s)
+        });
+        self.last_cycle_ns = Some(now);
+
+        if SignalHandler::termination_requested() {
+            self.controller.request_shutdown("signal", now);
+        }
+        let mut trace = Trace::new(self.seq + 1);
+        let reading = match self.robot.read() {
+            Ok(r) => {
+                self.robot_fault = false;
+                r
+            }
+            Err(e) => {
+                if !self.robot_fault {
+                    self.robot_fault = true;
+                    self.controller.events().send(Event::RobotFault(e));
+                }
+                // Unsure of the state: command zero and publish nothing new.
+                let _ =
+                    self.robot
+                        .command(&Vector6::zeros(), self.controller.gripper_command(), dt);
+                return;
+            }
+        };
+        trace.stamp(Stage::Captured);
+        self.drain_inputs(now);
+        let out = self.controller.step(&reading, now, dt);
+        if let Err(e) = self.robot.command(&out.twist, out.gripper, dt) {
+            if !self.robot_fault {
+                self.robot_fault = true;
+                self.controller.events().send(Event::RobotFault(e));
+            }
+            let _ = self.robot.command(&Vector6::zeros(), out.gripper, dt);
+        }
+        self.last_reading = Some(reading);
+        self.publish_state(trace, &reading);
+        if now >= self.next_heartbeat_ns {
+            let state = if self.controller.stopping() {
+                ProcessState::Stopping
+            } else if self.robot_fault || self.ipc_fault {
+                ProcessState::Degraded
+            } else {
+                ProcessState::Running
+            };
+            self.publish_heartbeat(now, state);
+            self.next_heartbeat_ns = now + self.heartbeat_period_ns;
+        }
+    }
+
+    fn publish_state(&mut self, mut trace: Trace, reading: &RobotReading) {
+        let job = self.controller.job();
+        self.seq += 1;
+        let Ok(sample) = self.ports.state.loan_uninit() else {
+            return self.fault("loaning a robot state sample failed");
+        };
+        trace.stamp(Stage::Published);
+        let state = RobotState {
+            trace,
+            world_from_ee: Pose::from(&reading.world_from_ee),
+            ee_from_camera: Pose::from(&self.robot.ee_from_camera()),
+            ee_twist: shm_types::convert::twist_array(&reading.ee_twist),
+            gripper: reading.gripper,
+            gripper_command: self.controller.gripper_command(),
+            mode: self.controller.mode(),
+            job_id: job.id,
+            job_state: job.state,
+            job_steps: job.steps,
+        };
+        if sample.write_payload(state).send().is_err() {
+            self.fault("sending the robot state failed");
+        }
+    }
+
+    fn publish_heartbeat(&mut self, now: u64, state: ProcessState) {
+        let elapsed = now.saturating_sub(self.last_heartbeat_ns).max(1) as f64 * 1e-9;
+        let rate = (self.stats.cycles() - self.cycles_at_heartbeat) as f64 / elapsed;
+        self.cycles_at_heartbeat = self.stats.cycles();
+        self.last_heartbeat_ns = now;
+        let timing = self.stats.snapshot();
+        let job = self.controller.job();
+        let mut detail = StackText::new();
+        let _ = write!(
+            detail,
+            "{:?} job {} {:?} steps {} | {} | p99 {} us, {} missed",
+            self.controller.mode(),
+            job.id,
+            job.state,
+            job.steps,
+            self.rt_tag,
+            timing.jitter_p99_ns / 1000,
+            timing.missed_deadlines
+        );
+        self.heartbeat_seq += 1;
+        let Ok(sample) = self.ports.heartbeat.loan_uninit() else {
+            return self.fault("loaning a heartbeat sample failed");
+        };
+        let mut trace = Trace::new(self.heartbeat_seq);
+        trace.stamp(Stage::Published);
+        let hb = Heartbeat {
+            trace,
+            process: self.name,
+            pid: self.pid,
+            state,
+            rate_hz: rate as f32,
+            timing,
+            detail: detail.fixed(),
+        };
+        if sample.write_payload(hb).send().is_err() {
+            self.fault("sending a heartbeat failed");
+        }
+    }
+}
