@@ -2,8 +2,13 @@
 //! included), best-buddy correspondences, and robust rigid alignment of RGB-D views. The
 //! library runs without IPC; the `perception_proc` binary wraps it in the pipeline.
 
+pub mod align;
 pub mod fetch;
+pub mod geometry;
 pub mod graph_edit;
+pub mod matching;
 pub mod model;
+pub mod pipeline;
 pub mod preprocess;
+pub mod rigid;
 pub mod wire;

@@ -1,0 +1,374 @@
+//! One alignment step: foreground patches of both views, best-buddy pairs, 3D lifting, RANSAC
+//! rigid fit.
+//!
+//! Convention: with object points `P_b` in the bottleneck camera frame and `P_l` in the live
+//! camera frame, the fit is `P_l = T * P_b`. `T` (`camera_delta`) is the pose of the
+//! bottleneck camera in the live camera frame: moving the live camera by `T` (expressed in its
+//! own frame, `world_from_live * T`) makes it see the scene as the bottleneck camera did.
+
+use crate::geometry::{self, Plane, RgbdView, ViewError};
+use crate::matching::{self, PatchPair};
+use crate::model::Features;
+use crate::rigid::{self, Dof, FitError, RansacParams};
+use nalgebra::{Isometry3, Point3, Unit, Vector3};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use shm_types::EstimateStatus;
+
+/// Which patches may be matched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ForegroundMode {
+    /// Above the support plane (from depth).
+    Depth,
+    /// Saliency above the threshold.
+    Saliency,
+    /// Both.
+    #[default]
+    Both,
+}
+
+/// Alignment settings (the matching/fit part of `[perception]`).
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlignConfig {
+    /// Which patches count as the object.
+    pub foreground: ForegroundMode,
+    /// Min-max normalised saliency a patch needs (modes `saliency`, `both`).
+    pub saliency_threshold: f32,
+    /// Height above the support plane a patch needs to be foreground, metres.
+    pub min_height_m: f64,
+    /// Pairs kept by the diversity selection (K).
+    pub pairs: usize,
+    /// RANSAC inlier distance in patch footprints (one patch's side on the object).
+    pub ransac_threshold_patches: f64,
+    /// RANSAC inlier distance in metres; overrides the footprint-relative value when set.
+    pub ransac_threshold_m: Option<f64>,
+    /// RANSAC hypotheses.
+    pub ransac_iterations: usize,
+    /// Inliers a valid fit needs (at least 3).
+    pub min_inliers: usize,
+    /// 4 (x, y, z, yaw about the world vertical) or 6 DOF.
+    pub dof: Dof,
+    /// Half-size of the depth median window, pixels.
+    pub depth_window: usize,
+    /// Seed of RANSAC and k-means (results are reproducible).
+    pub seed: u64,
+}
+
+impl Default for AlignConfig {
+    fn default() -> Self {
+        Self {
+            foreground: ForegroundMode::Both,
+            saliency_threshold: 0.05,
+            min_height_m: 0.01,
+            pairs: 32,
+            ransac_threshold_patches: 0.75,
+            ransac_threshold_m: None,
+            ransac_iterations: 300,
+            min_inliers: 4,
+            dof: Dof::Four,
+            depth_window: 2,
+            seed: 7,
+        }
+    }
+}
+
+/// Why a view or an alignment failed; no transform is produced.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum AlignError {
+    /// The image is malformed.
+    #[error(transparent)]
+    View(#[from] ViewError),
+    /// No patch has a depth reading.
+    #[error("{0} image has no valid depth under any patch")]
+    NoDepth(&'static str),
+    /// No patch qualifies as foreground.
+    #[error("{0} image has no foreground patch (nothing above the table / salient)")]
+    NoForeground(&'static str),
+    /// Too few correspondences.
+    #[error("{found} best-buddy pairs between the views, {need} needed")]
+    TooFewMatches {
+        /// Pairs found.
+        found: usize,
+        /// Pairs needed.
+        need: usize,
+    },
+    /// The rigid fit failed.
+    #[error("rigid fit: {0}")]
+    Fit(#[from] FitError),
+}
+
+impl AlignError {
+    /// The shared-memory status this error reports.
+    pub fn status(&self) -> EstimateStatus {
+        match self {
+            AlignError::TooFewMatches { .. }
+            | AlignError::Fit(FitError::TooFewPairs { .. } | FitError::NoConsensus { .. }) => {
+                EstimateStatus::TooFewMatches
+            }
+            _ => EstimateStatus::Degenerate,
+        }
+    }
+}
+
+/// A view ready for matching: features plus per-patch 3D points and foreground.
+#[derive(Debug, Clone)]
+pub struct PreparedView {
+    /// Model output.
+    pub features: Features,
+    /// Camera-frame point at each patch centre (None: no reliable depth).
+    pub points: Vec<Option<Point3<f64>>>,
+    /// Patches allowed in matching.
+    pub mask: Vec<bool>,
+    /// Support plane found in depth, if any.
+    pub plane: Option<Plane>,
+    /// World vertical in this camera's frame (the 4-DOF rotation axis).
+    pub vertical: Unit<Vector3<f64>>,
+    /// Side of one patch on the foreground, metres.
+    pub patch_footprint_m: f64,
+}
+
+/// Samples per patch side for the depth foreground test.
+const SAMPLES: usize = 4;
+
+/// Lifts patches to 3D and decides the foreground. `world_from_camera` (when known) gives
+/// the vertical for 4-DOF fits; otherwise the optical axis is used (a top-down camera).
+pub fn prepare_view(
+    features: Features,
+    rgbd: &RgbdView<'_>,
+    world_from_camera: Option<&Isometry3<f64>>,
+    cfg: &AlignConfig,
+    which: &'static str,
+) -> Result<PreparedView, AlignError> {
+    rgbd.validate()?;
+    let map = features.map;
+    let grid = features.grid;
+    let n = features.patches();
+    let centres: Vec<(f64, f64)> = (0..n)
+        .map(|i| map.patch_centre(i / grid, i % grid))
+        .collect();
+    let points: Vec<Option<Point3<f64>>> = centres
+        .iter()
+        .map(|&(u, v)| rgbd.point_near(u, v, cfg.depth_window))
+        .collect();
+    if points.iter().all(Option::is_none) {
+        return Err(AlignError::NoDepth(which));
+    }
+    // Depth samples spread over each patch: the plane fit's input and the height test's.
+    let step = map.patch_pixels() / SAMPLES as f64;
+    let samples: Vec<Vec<Point3<f64>>> = centres
+        .iter()
+        .map(|&(u, v)| {
+            let mut s = Vec::with_capacity(SAMPLES * SAMPLES);
+            for j in 0..SAMPLES {
+                for i in 0..SAMPLES {
+                    let du = (i as f64 + 0.5 - SAMPLES as f64 / 2.0) * step;
+                    let dv = (j as f64 + 0.5 - SAMPLES as f64 / 2.0) * step;
+                    s.extend(rgbd.point_near(u + du, v + dv, 0));
+                }
+            }
+            s
+        })
+        .collect();
+    let all: Vec<Point3<f64>> = samples.iter().flatten().copied().collect();
+    let median_z = median(all.iter().map(|p| p.z).collect()).unwrap_or(0.5);
+    let mut rng = StdRng::seed_from_u64(cfg.seed);
+    let plane_tol = (0.01 * median_z).max(0.004);
+    let plane = geometry::dominant_plane(&all, plane_tol, 150, 0.3, &mut rng);
+    let above = |s: &Vec<Point3<f64>>| match &plane {
+        Some(pl) => {
+            let up = s.iter().filter(|p| pl.height(p) > cfg.min_height_m).count();
+            !s.is_empty() && up * 2 >= s.len()
+        }
+        // No dominant plane: the object fills the view, every patch with depth counts.
+        None => !s.is_empty(),
+    };
+    let mask: Vec<bool> = (0..n)
+        .map(|i| {
+            let depth_ok = above(&samples[i]);
+            let salient = features.saliency[i] > cfg.saliency_threshold;
+            let fg = match cfg.foreground {
+                ForegroundMode::Depth => depth_ok,
+                ForegroundMode::Saliency => salient,
+                ForegroundMode::Both => depth_ok && salient,
+            };
+            fg && points[i].is_some()
+        })
+        .collect();
+    if !mask.iter().any(|&m| m) {
+        return Err(AlignError::NoForeground(which));
+    }
+    let fg_z = median(
+        points
+            .iter()
+            .zip(&mask)
+            .filter(|(_, m)| **m)
+            .filter_map(|(p, _)| p.map(|p| p.z))
+            .collect(),
+    )
+    .unwrap_or(median_z);
+    let vertical = world_from_camera
+        .map(|t| t.rotation.inverse() * Vector3::z_axis())
+        .unwrap_or_else(Vector3::z_axis);
+    Ok(PreparedView {
+        patch_footprint_m: map.patch_pixels() * fg_z / rgbd.intrinsics.fx,
+        features,
+        points,
+        mask,
+        plane,
+        vertical,
+    })
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mid = v.len() / 2;
+    v.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(v[mid])
+}
+
+/// A matched pair that entered the fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitPair {
+    /// The patch pair.
+    pub pair: PatchPair,
+    /// Bottleneck point.
+    pub bottleneck: Point3<f64>,
+    /// Live point.
+    pub live: Point3<f64>,
+    /// Whether RANSAC kept it.
+    pub inlier: bool,
+}
+
+/// One alignment result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Alignment {
+    /// Pose of the bottleneck camera in the live camera frame (see the module doc).
+    pub camera_delta: Isometry3<f64>,
+    /// Mean 3D distance of the inlier pairs after the fit, metres.
+    pub residual_m: f64,
+    /// Inlier count.
+    pub inliers: usize,
+    /// Best-buddy pairs before the diversity selection.
+    pub candidates: usize,
+    /// The pairs that entered the fit.
+    pub pairs: Vec<FitPair>,
+    /// RANSAC threshold used, metres.
+    pub threshold_m: f64,
+}
+
+impl Alignment {
+    /// Fraction of fitted pairs that are inliers, as a confidence in [0, 1].
+    pub fn confidence(&self) -> f32 {
+        if self.pairs.is_empty() {
+            0.0
+        } else {
+            self.inliers as f32 / self.pairs.len() as f32
+        }
+    }
+}
+
+/// Aligns the live view to the bottleneck view: [`correspond`] then [`fit`].
+pub fn align(
+    bottleneck: &PreparedView,
+    live: &PreparedView,
+    cfg: &AlignConfig,
+) -> Result<Alignment, AlignError> {
+    let matches = correspond(bottleneck, live, cfg)?;
+    fit(bottleneck, live, &matches, cfg)
+}
+
+/// Correspondences between two views: the best buddies and the diverse subset kept.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Matches {
+    /// Best-buddy pairs before the selection.
+    pub candidates: usize,
+    /// The selected pairs (both patches have a 3D point).
+    pub chosen: Vec<PatchPair>,
+}
+
+/// Best buddies over the foreground patches, then the diversity selection down to K.
+pub fn correspond(
+    bottleneck: &PreparedView,
+    live: &PreparedView,
+    cfg: &AlignConfig,
+) -> Result<Matches, AlignError> {
+    let need = cfg.min_inliers.max(3);
+    let mut rng = StdRng::seed_from_u64(cfg.seed);
+    let candidates = matching::best_buddies(
+        &bottleneck.features,
+        &bottleneck.mask,
+        &live.features,
+        &live.mask,
+    );
+    if candidates.len() < need {
+        return Err(AlignError::TooFewMatches {
+            found: candidates.len(),
+            need,
+        });
+    }
+    let chosen = matching::diverse(
+        &candidates,
+        &bottleneck.features,
+        &live.features,
+        cfg.pairs,
+        &mut rng,
+    );
+    // The masks only admit patches with a point; the filter keeps that promise explicit.
+    let chosen = chosen
+        .into_iter()
+        .filter(|p| bottleneck.points[p.a].is_some() && live.points[p.b].is_some())
+        .collect();
+    Ok(Matches {
+        candidates: candidates.len(),
+        chosen,
+    })
+}
+
+/// Lifts the chosen pairs to 3D and fits `P_live = T * P_bottleneck` robustly.
+pub fn fit(
+    bottleneck: &PreparedView,
+    live: &PreparedView,
+    matches: &Matches,
+    cfg: &AlignConfig,
+) -> Result<Alignment, AlignError> {
+    let need = cfg.min_inliers.max(3);
+    let mut rng = StdRng::seed_from_u64(cfg.seed ^ 0x9e37_79b9);
+    let (src, dst): (Vec<Point3<f64>>, Vec<Point3<f64>>) = matches
+        .chosen
+        .iter()
+        .filter_map(|p| Some((bottleneck.points[p.a]?, live.points[p.b]?)))
+        .unzip();
+    let threshold_m = cfg
+        .ransac_threshold_m
+        .unwrap_or(cfg.ransac_threshold_patches * live.patch_footprint_m);
+    let params = RansacParams {
+        threshold_m,
+        iterations: cfg.ransac_iterations,
+        min_inliers: need,
+    };
+    let fit = rigid::ransac(&src, &dst, cfg.dof, &live.vertical, &params, &mut rng)?;
+    let pairs = matches
+        .chosen
+        .iter()
+        .zip(src.iter().zip(&dst))
+        .zip(&fit.inliers)
+        .map(|((pair, (s, d)), &inlier)| FitPair {
+            pair: *pair,
+            bottleneck: *s,
+            live: *d,
+            inlier,
+        })
+        .collect();
+    Ok(Alignment {
+        camera_delta: fit.transform,
+        residual_m: fit.residual_m,
+        inliers: fit.inlier_count(),
+        candidates: matches.candidates,
+        pairs,
+        threshold_m,
+    })
+}

@@ -1,0 +1,225 @@
+//! Patch correspondences: mutual nearest neighbours ("best buddies") on cosine similarity,
+//! then a diversity selection so the pairs spread over the object.
+
+use crate::model::Features;
+use ndarray::{Array2, ArrayView2};
+use rand::Rng;
+
+/// One patch correspondence.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PatchPair {
+    /// Patch index in the first (bottleneck) image.
+    pub a: usize,
+    /// Patch index in the second (live) image.
+    pub b: usize,
+    /// Cosine similarity of their descriptors.
+    pub similarity: f32,
+    /// Mean saliency of the two patches.
+    pub saliency: f32,
+}
+
+/// Rows of `f`'s descriptor matrix selected by `idx`, as a matrix.
+fn rows(f: &Features, idx: &[usize]) -> Array2<f32> {
+    let mut m = Array2::zeros((idx.len(), f.dim));
+    for (r, &i) in idx.iter().enumerate() {
+        m.row_mut(r)
+            .assign(&ndarray::ArrayView1::from(f.descriptor(i)));
+    }
+    m
+}
+
+/// Mutual nearest neighbours between the patches of `a` allowed by `mask_a` and those of `b`
+/// allowed by `mask_b`. Descriptors are unit length, so the similarity matrix is one GEMM.
+pub fn best_buddies(
+    a: &Features,
+    mask_a: &[bool],
+    b: &Features,
+    mask_b: &[bool],
+) -> Vec<PatchPair> {
+    let ia: Vec<usize> = (0..a.patches()).filter(|&i| mask_a[i]).collect();
+    let ib: Vec<usize> = (0..b.patches()).filter(|&i| mask_b[i]).collect();
+    if ia.is_empty() || ib.is_empty() || a.dim != b.dim {
+        return Vec::new();
+    }
+    let sim = rows(a, &ia).dot(&rows(b, &ib).t());
+    mutual_best(sim.view())
+        .into_iter()
+        .map(|(r, c, s)| PatchPair {
+            a: ia[r],
+            b: ib[c],
+            similarity: s,
+            saliency: 0.5 * (a.saliency[ia[r]] + b.saliency[ib[c]]),
+        })
+        .collect()
+}
+
+/// (row, col, value) of every entry that is the maximum of both its row and its column.
+fn mutual_best(sim: ArrayView2<f32>) -> Vec<(usize, usize, f32)> {
+    let argmax = |it: &mut dyn Iterator<Item = f32>| {
+        it.enumerate().fold((0, f32::NEG_INFINITY), |best, (i, v)| {
+            if v > best.1 { (i, v) } else { best }
+        })
+    };
+    let col_best: Vec<usize> = (0..sim.ncols())
+        .map(|c| argmax(&mut sim.column(c).iter().copied()).0)
+        .collect();
+    (0..sim.nrows())
+        .filter_map(|r| {
+            let (c, v) = argmax(&mut sim.row(r).iter().copied());
+            (col_best[c] == r).then_some((r, c, v))
+        })
+        .collect()
+}
+
+/// Keeps at most `k` pairs spread over the descriptor space: k-means (k-means++ seeding, a few
+/// Lloyd rounds) on the concatenated descriptor pairs, keeping each cluster's most salient
+/// pair. With `k` or fewer pairs, all are kept.
+pub fn diverse(
+    pairs: &[PatchPair],
+    a: &Features,
+    b: &Features,
+    k: usize,
+    rng: &mut impl Rng,
+) -> Vec<PatchPair> {
+    if pairs.len() <= k || k == 0 {
+        return pairs.to_vec();
+    }
+    let dim = a.dim + b.dim;
+    let mut x = Array2::<f32>::zeros((pairs.len(), dim));
+    for (r, p) in pairs.iter().enumerate() {
+        let mut row = x.row_mut(r);
+        row.slice_mut(ndarray::s![..a.dim])
+            .assign(&ndarray::ArrayView1::from(a.descriptor(p.a)));
+        row.slice_mut(ndarray::s![a.dim..])
+            .assign(&ndarray::ArrayView1::from(b.descriptor(p.b)));
+    }
+    let labels = kmeans(&x, k, 8, rng);
+    let mut best: Vec<Option<usize>> = vec![None; k];
+    for (i, &l) in labels.iter().enumerate() {
+        if best[l].is_none_or(|j| pairs[i].saliency > pairs[j].saliency) {
+            best[l] = Some(i);
+        }
+    }
+    best.into_iter().flatten().map(|i| pairs[i]).collect()
+}
+
+fn sq_dist(a: ndarray::ArrayView1<f32>, b: ndarray::ArrayView1<f32>) -> f32 {
+    a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+/// Cluster labels of the rows of `x`.
+fn kmeans(x: &Array2<f32>, k: usize, rounds: usize, rng: &mut impl Rng) -> Vec<usize> {
+    let n = x.nrows();
+    let mut centres = Array2::<f32>::zeros((k, x.ncols()));
+    centres.row_mut(0).assign(&x.row(rng.random_range(0..n)));
+    let mut d2: Vec<f32> = (0..n).map(|i| sq_dist(x.row(i), centres.row(0))).collect();
+    for c in 1..k {
+        let total: f32 = d2.iter().sum();
+        let mut pick = rng.random::<f32>() * total;
+        let mut chosen = n - 1;
+        for (i, d) in d2.iter().enumerate() {
+            pick -= d;
+            if pick <= 0.0 {
+                chosen = i;
+                break;
+            }
+        }
+        centres.row_mut(c).assign(&x.row(chosen));
+        for (i, d) in d2.iter_mut().enumerate() {
+            *d = d.min(sq_dist(x.row(i), centres.row(c)));
+        }
+    }
+    let mut labels = vec![0usize; n];
+    for _ in 0..rounds {
+        for (i, l) in labels.iter_mut().enumerate() {
+            *l = (0..k)
+                .map(|c| (c, sq_dist(x.row(i), centres.row(c))))
+                .fold(
+                    (0, f32::INFINITY),
+                    |b, (c, d)| if d < b.1 { (c, d) } else { b },
+                )
+                .0;
+        }
+        let mut sums = Array2::<f32>::zeros(centres.dim());
+        let mut counts = vec![0usize; k];
+        for (i, &l) in labels.iter().enumerate() {
+            let mut row = sums.row_mut(l);
+            row += &x.row(i);
+            counts[l] += 1;
+        }
+        for c in 0..k {
+            if counts[c] > 0 {
+                let mean = &sums.row(c) / counts[c] as f32;
+                centres.row_mut(c).assign(&mean);
+            }
+        }
+    }
+    labels
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::preprocess::CropMap;
+    use rand::SeedableRng;
+
+    /// Features whose descriptors are one-hot codes (patch i has code perm[i]).
+    fn features(codes: &[usize], dim: usize) -> Features {
+        let mut descriptors = vec![0f32; codes.len() * dim];
+        for (i, &c) in codes.iter().enumerate() {
+            descriptors[i * dim + c] = 1.0;
+        }
+        Features {
+            grid: 2,
+            dim,
+            cls: vec![1.0; dim],
+            descriptors,
+            saliency: vec![0.5; codes.len()],
+            map: CropMap::centred(28, 28, 28),
+        }
+    }
+
+    #[test]
+    fn best_buddies_are_mutual_and_respect_masks() {
+        let a = features(&[0, 1, 2, 3], 4);
+        let b = features(&[2, 3, 0, 1], 4);
+        let all = [true; 4];
+        let mut got = best_buddies(&a, &all, &b, &all);
+        got.sort_by_key(|p| p.a);
+        let idx: Vec<_> = got.iter().map(|p| (p.a, p.b)).collect();
+        assert_eq!(idx, [(0, 2), (1, 3), (2, 0), (3, 1)]);
+        // Mask out b's patch 0: a's patch 2 has no buddy any more.
+        let got = best_buddies(&a, &all, &b, &[false, true, true, true]);
+        assert!(got.iter().all(|p| p.a != 2));
+        assert!(best_buddies(&a, &[false; 4], &b, &all).is_empty());
+    }
+
+    #[test]
+    fn mutual_best_drops_one_sided_matches() {
+        // Rows 0 and 1 both prefer column 0; only the stronger is mutual.
+        let sim = ndarray::arr2(&[[0.9f32, 0.1], [0.8, 0.7]]);
+        assert_eq!(mutual_best(sim.view()), [(0, 0, 0.9)]);
+    }
+
+    #[test]
+    fn diverse_keeps_one_pair_per_cluster() {
+        let codes = [0, 0, 1, 1];
+        let a = features(&codes, 4);
+        let b = features(&codes, 4);
+        let mut pairs: Vec<PatchPair> = (0..4)
+            .map(|i| PatchPair {
+                a: i,
+                b: i,
+                similarity: 1.0,
+                saliency: i as f32,
+            })
+            .collect();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let mut kept = diverse(&pairs, &a, &b, 2, &mut rng);
+        kept.sort_by_key(|p| p.a);
+        // The two clusters {0,1} and {2,3}: the more salient of each survives.
+        assert_eq!(kept.iter().map(|p| p.a).collect::<Vec<_>>(), [1, 3]);
+        pairs.truncate(2);
+        assert_eq!(diverse(&pairs, &a, &b, 5, &mut rng).len(), 2);
+    }
+}

@@ -1,0 +1,332 @@
+//! The whole perception step without IPC: a model session, bottleneck views (with their
+//! features cached on disk), and `step` = one live frame -> CLS embedding + alignment.
+
+use crate::align::{self, AlignConfig, AlignError, Alignment, PreparedView};
+use crate::fetch;
+use crate::geometry::RgbdView;
+use crate::model::{Dino, DinoOptions, FeatureTiming, Features, ModelError};
+use crate::preprocess::CropMap;
+use camera_proc::RgbdImage;
+use nalgebra::Isometry3;
+use shm_types::EstimateStatus;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// File stem of the bottleneck observation inside a demo folder (camera_proc's format:
+/// `bottleneck.rgb.png`, `bottleneck.depth.png`, `bottleneck.json`).
+pub const BOTTLENECK_STEM: &str = "bottleneck";
+
+/// Why a perception step failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PerceptionError {
+    /// The model failed.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// The alignment failed.
+    #[error(transparent)]
+    Align(#[from] AlignError),
+    /// The bottleneck folder is unusable.
+    #[error("bottleneck in `{dir}`: {reason}")]
+    Bottleneck {
+        /// Demo folder.
+        dir: PathBuf,
+        /// Why.
+        reason: String,
+    },
+}
+
+impl PerceptionError {
+    /// The shared-memory status for this failure.
+    pub fn status(&self) -> EstimateStatus {
+        match self {
+            PerceptionError::Align(e) => e.status(),
+            PerceptionError::Model(_) => EstimateStatus::InferenceFailed,
+            PerceptionError::Bottleneck { .. } => EstimateStatus::NoGoal,
+        }
+    }
+}
+
+/// Borrows an owned RGB-D image as a view.
+pub fn view_of(image: &RgbdImage) -> RgbdView<'_> {
+    RgbdView {
+        width: image.width as usize,
+        height: image.height as usize,
+        rgb: &image.rgb,
+        depth: &image.depth,
+        depth_scale: image.depth_scale,
+        intrinsics: image.intrinsics,
+    }
+}
+
+/// Per-stage timings of one step, milliseconds.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StepTiming {
+    /// Resize + normalisation.
+    pub preprocess_ms: f64,
+    /// Model run.
+    pub inference_ms: f64,
+    /// Lifting, foreground, best buddies, diversity.
+    pub matching_ms: f64,
+    /// RANSAC rigid fit.
+    pub fit_ms: f64,
+    /// Whole step.
+    pub total_ms: f64,
+}
+
+/// Output of one live frame.
+#[derive(Debug)]
+pub struct StepOutput {
+    /// L2-normalised CLS embedding (None if the model failed).
+    pub cls: Option<Vec<f32>>,
+    /// The alignment, or why there is none.
+    pub alignment: Result<Alignment, PerceptionError>,
+    /// Timings.
+    pub timing: StepTiming,
+}
+
+/// A bottleneck ready to align to.
+#[derive(Debug, Clone)]
+pub struct Bottleneck {
+    /// Prepared view (features, points, foreground).
+    pub view: PreparedView,
+    /// The image it came from.
+    pub image: RgbdImage,
+}
+
+/// Model session plus alignment settings.
+pub struct Perception {
+    dino: Dino,
+    /// Alignment settings.
+    pub config: AlignConfig,
+}
+
+impl Perception {
+    /// Opens the model (first use fetches and prepares it).
+    pub fn new(options: DinoOptions, config: AlignConfig) -> Result<Self, PerceptionError> {
+        Ok(Self {
+            dino: Dino::new(options)?,
+            config,
+        })
+    }
+
+    /// The model session.
+    pub fn dino(&mut self) -> &mut Dino {
+        &mut self.dino
+    }
+
+    /// First 8 bytes of the prepared model's sha256, big-endian (the embeddings' model tag).
+    pub fn model_tag(&self) -> u64 {
+        u64::from_str_radix(&self.dino.model().sha256[..16], 16).unwrap_or(0)
+    }
+
+    /// Features of an image, with timings.
+    pub fn features(
+        &mut self,
+        view: &RgbdView<'_>,
+    ) -> Result<(Features, FeatureTiming), PerceptionError> {
+        Ok(self.dino.features(view.rgb, view.width, view.height)?)
+    }
+
+    /// Loads the bottleneck of demo folder `dir`, reusing its cached features when they were
+    /// computed by this model at this input size.
+    pub fn load_bottleneck(&mut self, dir: &Path) -> Result<Bottleneck, PerceptionError> {
+        let image = camera_proc::load_rgbd(dir, BOTTLENECK_STEM).map_err(|e| {
+            PerceptionError::Bottleneck {
+                dir: dir.to_path_buf(),
+                reason: e.to_string(),
+            }
+        })?;
+        let cache = self.cache_path(dir);
+        let map = CropMap::centred(
+            image.width as usize,
+            image.height as usize,
+            self.dino.options().input_size,
+        );
+        let features = match read_features(&cache, map) {
+            Some(f) => f,
+            None => {
+                let (f, _) = self.features(&view_of(&image))?;
+                if let Err(e) = fetch::write_atomic(&cache, &encode_features(&f)) {
+                    // A read-only demo folder only costs a forward pass next time.
+                    tracing::warn!("cannot cache bottleneck features: {e}");
+                }
+                f
+            }
+        };
+        self.bottleneck_with(image, features)
+    }
+
+    /// A bottleneck from an image in memory (no cache).
+    pub fn bottleneck_from_image(
+        &mut self,
+        image: RgbdImage,
+    ) -> Result<Bottleneck, PerceptionError> {
+        let (features, _) = self.features(&view_of(&image))?;
+        self.bottleneck_with(image, features)
+    }
+
+    fn bottleneck_with(
+        &self,
+        image: RgbdImage,
+        features: Features,
+    ) -> Result<Bottleneck, PerceptionError> {
+        let view = align::prepare_view(
+            features,
+            &view_of(&image),
+            image.world_from_camera.as_ref(),
+            &self.config,
+            "bottleneck",
+        )?;
+        Ok(Bottleneck { view, image })
+    }
+
+    /// Where the features of `dir`'s bottleneck are cached for this model and input size.
+    pub fn cache_path(&self, dir: &Path) -> PathBuf {
+        let sha = &self.dino.model().sha256;
+        let size = self.dino.options().input_size;
+        dir.join(format!("features-{}-{size}.bin", &sha[..16.min(sha.len())]))
+    }
+
+    /// One live frame: a forward pass, then (with a bottleneck) the alignment.
+    pub fn step(
+        &mut self,
+        bottleneck: Option<&Bottleneck>,
+        live: &RgbdView<'_>,
+        world_from_camera: Option<&Isometry3<f64>>,
+    ) -> StepOutput {
+        let t0 = Instant::now();
+        let mut timing = StepTiming::default();
+        let (features, ft) = match self.features(live) {
+            Ok(v) => v,
+            Err(e) => {
+                timing.total_ms = ms(t0);
+                return StepOutput {
+                    cls: None,
+                    alignment: Err(e),
+                    timing,
+                };
+            }
+        };
+        timing.preprocess_ms = ft.preprocess_ms;
+        timing.inference_ms = ft.inference_ms;
+        let cls = Some(features.cls.clone());
+        let alignment = match bottleneck {
+            None => Err(PerceptionError::Bottleneck {
+                dir: PathBuf::new(),
+                reason: "no goal set".into(),
+            }),
+            Some(b) => self.align_features(b, features, live, world_from_camera, &mut timing),
+        };
+        timing.total_ms = ms(t0);
+        StepOutput {
+            cls,
+            alignment,
+            timing,
+        }
+    }
+
+    fn align_features(
+        &self,
+        bottleneck: &Bottleneck,
+        features: Features,
+        live: &RgbdView<'_>,
+        world_from_camera: Option<&Isometry3<f64>>,
+        timing: &mut StepTiming,
+    ) -> Result<Alignment, PerceptionError> {
+        let t = Instant::now();
+        let view = align::prepare_view(features, live, world_from_camera, &self.config, "live")?;
+        let matches = align::correspond(&bottleneck.view, &view, &self.config);
+        timing.matching_ms = ms(t);
+        let t = Instant::now();
+        let result = align::fit(&bottleneck.view, &view, &matches?, &self.config);
+        timing.fit_ms = ms(t);
+        Ok(result?)
+    }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+const MAGIC: &[u8; 8] = b"DBFEAT1\0";
+
+fn encode_features(f: &Features) -> Vec<u8> {
+    let mut out =
+        Vec::with_capacity(16 + 4 * (f.cls.len() + f.descriptors.len() + f.saliency.len()));
+    out.extend_from_slice(MAGIC);
+    for v in [f.grid as u32, f.dim as u32, f.map.size as u32] {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    for v in f.cls.iter().chain(&f.descriptors).chain(&f.saliency) {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out
+}
+
+/// Cached features if the file exists, is intact and matches `map`; anything else is a miss.
+fn read_features(path: &Path, map: CropMap) -> Option<Features> {
+    let bytes = std::fs::read(path).ok()?;
+    decode_features(&bytes, map)
+}
+
+fn decode_features(bytes: &[u8], map: CropMap) -> Option<Features> {
+    let body = bytes.strip_prefix(MAGIC.as_slice())?;
+    let word = |i: usize| -> Option<u32> {
+        Some(u32::from_le_bytes(
+            body.get(i * 4..i * 4 + 4)?.try_into().ok()?,
+        ))
+    };
+    let (grid, dim, size) = (word(0)? as usize, word(1)? as usize, word(2)? as usize);
+    if size != map.size || grid != map.grid() || dim == 0 {
+        return None;
+    }
+    let floats: Vec<f32> = body[12..]
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+        .collect();
+    let n = grid * grid;
+    if floats.len() != dim + n * dim + n || body[12..].len() % 4 != 0 {
+        return None;
+    }
+    Some(Features {
+        grid,
+        dim,
+        cls: floats[..dim].to_vec(),
+        descriptors: floats[dim..dim + n * dim].to_vec(),
+        saliency: floats[dim + n * dim..].to_vec(),
+        map,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn feature_cache_round_trips_and_rejects_mismatch() {
+        let map = CropMap::centred(28, 28, 28);
+        let f = Features {
+            grid: 2,
+            dim: 3,
+            cls: vec![1.0, 2.0, 3.0],
+            descriptors: (0..12).map(|i| i as f32).collect(),
+            saliency: vec![0.1, 0.2, 0.3, 0.4],
+            map,
+        };
+        let bytes = encode_features(&f);
+        let g = decode_features(&bytes, map).unwrap();
+        assert_eq!(
+            (g.cls, g.descriptors, g.saliency),
+            (f.cls.clone(), f.descriptors.clone(), f.saliency.clone())
+        );
+        assert!(
+            decode_features(&bytes[..bytes.len() - 4], map).is_none(),
+            "truncated file is a miss"
+        );
+        assert!(
+            decode_features(&bytes, CropMap::centred(56, 56, 56)).is_none(),
+            "other size is a miss"
+        );
+        assert!(decode_features(b"garbage", map).is_none());
+    }
+}
