@@ -386,12 +386,23 @@ impl Controller {
             return;
         }
         let captured = est.trace.at(Stage::Captured).unwrap_or(now_ns);
-        let (step_m, step_rad) = correction_size(&est.camera_delta.to_isometry());
+        let finite = est.camera_delta.is_finite() && est.world_from_camera.is_finite();
+        let world_from_camera = est.world_from_camera.to_isometry();
+        let target = servo_target(
+            &world_from_camera,
+            &est.camera_delta.to_isometry(),
+            &self.ee_from_camera,
+            job.dof,
+        );
+        // The step is the move this servo will actually make (in 4-DOF, roll and pitch
+        // errors it cannot correct do not count against convergence).
+        let captured_ee = world_from_camera * self.ee_from_camera.inverse();
+        let (step_m, step_rad) = correction_size(&(captured_ee.inverse() * target));
         let reason = if est.goal_id != job.goal_id {
             Some("they are for another goal")
         } else if est.status != EstimateStatus::Valid {
             Some(estimate_status_reason(est.status))
-        } else if !est.camera_delta.is_finite() || !est.world_from_camera.is_finite() {
+        } else if !finite {
             Some("non-finite pose")
         } else if captured < job.started_ns {
             Some("captured before the servo started")
@@ -406,12 +417,7 @@ impl Controller {
             return self.ignore_estimate(reason);
         }
         job.last_seq = est.trace.seq;
-        job.target = Some(servo_target(
-            &est.world_from_camera.to_isometry(),
-            &est.camera_delta.to_isometry(),
-            &self.ee_from_camera,
-            job.dof,
-        ));
+        job.target = Some(target);
         job.converging = step_m * 1e3 < servo.converge_mm
             && step_rad.to_degrees() < servo.converge_deg
             && (est.residual_m as f64) * 1e3 < servo.converge_residual_mm;

@@ -1,0 +1,440 @@
+//! The controller driven against the simulated arm in simulated time: the promises of each
+//! control mode, the watchdog and shutdown.
+
+use control_proc::config::{self, ArmParams, ControlConfig};
+use control_proc::events::{Event, EventSink};
+use control_proc::geometry::{pose_from_xyz_rpy_deg, split};
+use control_proc::{Controller, Robot, SimArm, Trajectory, TrajectorySample};
+use nalgebra::{Isometry3, Vector6};
+use shm_types::{
+    AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, FixedStr, JobState, Pose, Stage,
+    SupervisorCommand, Trace, TwistCommand,
+};
+use std::path::Path;
+use std::sync::mpsc::Receiver;
+
+const ARM: &str = r#"
+[arm]
+start_pose = { xyz = [0.0, 0.0, 0.43], rpy_deg = [180.0, 0.0, 0.0] }
+ee_from_camera = { xyz = [0.0, 0.06, 0.0], rpy_deg = [0.0, 0.0, 0.0] }
+workspace = { min = [-0.45, -0.35, 0.12], max = [0.45, 0.35, 0.60] }
+limits = { linear_mps = 0.25, angular_dps = 60.0, linear_accel_mps2 = 1.0, angular_accel_dps2 = 360.0 }
+"#;
+
+const DT: f64 = 0.002;
+const DT_NS: u64 = 2_000_000;
+
+fn arm_params() -> ArmParams {
+    config::parse_arm(Path::new("test-scene.toml"), ARM).unwrap()
+}
+
+struct Rig {
+    arm: SimArm,
+    ctl: Controller,
+    events: Receiver<Event>,
+    now: u64,
+    seq: u64,
+}
+
+impl Rig {
+    fn new() -> Self {
+        Self::with_config(ControlConfig::default())
+    }
+
+    fn with_config(cfg: ControlConfig) -> Self {
+        let params = arm_params();
+        let arm = SimArm::new(&params);
+        let (sink, events) = EventSink::channel();
+        let ctl = Controller::new(&cfg, arm.limits(), arm.ee_from_camera(), sink).unwrap();
+        Self {
+            arm,
+            ctl,
+            events,
+            now: 1_000_000_000,
+            seq: 0,
+        }
+    }
+
+    fn step(&mut self) -> Vector6<f64> {
+        let reading = self.arm.read().unwrap();
+        let out = self.ctl.step(&reading, self.now, DT);
+        self.arm.command(&out.twist, out.gripper, DT).unwrap();
+        self.now += DT_NS;
+        out.twist
+    }
+
+    fn run_until(&mut self, seconds: f64, mut stop: impl FnMut(&Rig) -> bool) -> bool {
+        for _ in 0..(seconds / DT) as usize {
+            self.step();
+            if stop(self) {
+                return true;
+            }
+        }
+        false
+    }
+
+    fn command(&mut self, kind: CommandKind, arg: u64, mode: u32, pose: Pose) {
+        let mut cmd = SupervisorCommand::new("control", kind);
+        cmd.arg = arg;
+        cmd.mode = mode;
+        cmd.pose = pose;
+        self.ctl.handle_command(&cmd, self.now, &mut self.arm);
+    }
+
+    fn twist(&mut self, twist: [f64; 6]) {
+        self.seq += 1;
+        let mut trace = Trace::new(self.seq);
+        trace.stamps_ns[Stage::Published as usize] = self.now;
+        let cmd = TwistCommand {
+            trace,
+            twist,
+            gripper: 0.0,
+        };
+        self.ctl.handle_twist(&cmd, self.now);
+    }
+
+    fn camera(&self) -> Isometry3<f64> {
+        self.arm.pose() * self.arm.ee_from_camera()
+    }
+
+    /// What a perfect perception says when the bottleneck camera is at `bottleneck`.
+    fn estimate(&mut self, goal: u64, bottleneck: &Isometry3<f64>) -> AlignmentEstimate {
+        self.seq += 1;
+        let mut trace = Trace::new(self.seq);
+        trace.stamps_ns[Stage::Captured as usize] = self.now;
+        trace.stamps_ns[Stage::ResultPublished as usize] = self.now;
+        let cam = self.camera();
+        AlignmentEstimate {
+            trace,
+            goal_id: goal,
+            status: EstimateStatus::Valid,
+            camera_delta: Pose::from(cam.inverse() * bottleneck),
+            world_from_camera: Pose::from(cam),
+            residual_m: 0.002,
+            inliers: 100,
+            pairs: 120,
+            stage: 0,
+            confidence: 0.9,
+        }
+    }
+
+    fn events(&self) -> Vec<Event> {
+        self.events.try_iter().collect()
+    }
+}
+
+fn speed(t: &Vector6<f64>) -> (f64, f64) {
+    let (l, a) = split(t);
+    (l.norm(), a.norm())
+}
+
+#[test]
+fn go_to_pose_converges_within_tolerance_and_reports_done() {
+    let mut rig = Rig::new();
+    let target = pose_from_xyz_rpy_deg([0.12, -0.08, 0.30], [180.0, 0.0, 25.0]);
+    rig.command(CommandKind::GoToPose, 7, 0, Pose::from(target));
+    assert_eq!(rig.ctl.job().state, JobState::Running);
+    let done = rig.run_until(10.0, |r| r.ctl.job().state != JobState::Running);
+    assert!(done, "did not finish");
+    assert_eq!(rig.ctl.job().state, JobState::Done);
+    assert_eq!(rig.ctl.job().id, 7);
+    let p = rig.arm.pose();
+    assert!((p.translation.vector - target.translation.vector).norm() < 1e-3);
+    assert!(p.rotation.angle_to(&target.rotation).to_degrees() < 0.5);
+    let (l, a) = speed(&rig.arm.twist());
+    assert!(l < 0.002 && a < 0.01, "not settled: {l} {a}");
+    rig.step();
+    assert_eq!(rig.ctl.mode(), ControlMode::Idle);
+}
+
+#[test]
+fn go_to_pose_outside_the_workspace_is_rejected() {
+    let mut rig = Rig::new();
+    let target = pose_from_xyz_rpy_deg([0.0, 0.0, 0.05], [180.0, 0.0, 0.0]);
+    rig.command(CommandKind::GoToPose, 1, 0, Pose::from(target));
+    assert_eq!(rig.ctl.job().state, JobState::None);
+    assert!(
+        rig.events()
+            .iter()
+            .any(|e| matches!(e, Event::Rejected { .. }))
+    );
+}
+
+#[test]
+fn watchdog_stops_a_stale_twist_stream_within_the_accel_limit() {
+    let mut rig = Rig::new();
+    rig.command(CommandKind::VelocityMode, 0, 0, Pose::IDENTITY);
+    for _ in 0..500 {
+        rig.twist([0.1, 0.0, 0.0, 0.0, 0.0, 0.3]);
+        rig.step();
+    }
+    assert_eq!(rig.ctl.mode(), ControlMode::Velocity);
+    let (l, a) = speed(&rig.arm.twist());
+    assert!((l - 0.1).abs() < 1e-9 && (a - 0.3).abs() < 1e-9);
+    // The stream stops: still following for the 100 ms timeout, then WatchdogStop.
+    let stale_from = rig.now;
+    let mut prev = rig.arm.twist();
+    let mut tripped_at = None;
+    for _ in 0..1000 {
+        rig.step();
+        let t = rig.arm.twist();
+        let (dl, da) = speed(&(t - prev));
+        assert!(dl <= 1.0 * DT + 1e-12 && da <= 360f64.to_radians() * DT + 1e-12);
+        prev = t;
+        if tripped_at.is_none() && rig.ctl.mode() == ControlMode::WatchdogStop {
+            tripped_at = Some(rig.now);
+        }
+    }
+    let tripped = tripped_at.expect("watchdog never tripped") - stale_from;
+    assert!(
+        (100_000_000..=104_000_000).contains(&tripped),
+        "tripped after {tripped} ns"
+    );
+    assert_eq!(rig.arm.twist(), Vector6::zeros());
+    assert!(
+        rig.events()
+            .iter()
+            .any(|e| matches!(e, Event::WatchdogTripped { .. }))
+    );
+    // Fresh commands resume motion.
+    rig.twist([0.05, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    rig.step();
+    assert_eq!(rig.ctl.mode(), ControlMode::Velocity);
+}
+
+#[test]
+fn velocity_mode_ignores_non_finite_twists() {
+    let mut rig = Rig::new();
+    rig.command(CommandKind::VelocityMode, 0, 0, Pose::IDENTITY);
+    for _ in 0..100 {
+        rig.twist([f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        rig.step();
+    }
+    assert_eq!(rig.ctl.mode(), ControlMode::WatchdogStop);
+    assert_eq!(rig.arm.twist(), Vector6::zeros());
+}
+
+fn bottleneck() -> Isometry3<f64> {
+    // A camera 6 cm lower, shifted, turned 15 deg about world z, still looking down.
+    pose_from_xyz_rpy_deg([0.05, 0.02, 0.37], [180.0, 0.0, -15.0])
+}
+
+#[test]
+fn six_dof_servo_converges_on_a_perfect_estimator() {
+    let mut rig = Rig::new();
+    let goal = bottleneck() * pose_from_xyz_rpy_deg([0.0; 3], [4.0, -3.0, 0.0]);
+    rig.command(CommandKind::StartServo, 42, 6, Pose::IDENTITY);
+    let mut done = false;
+    for i in 0..(15.0 / DT) as usize {
+        // Estimates at 10 Hz, like perception on a CPU.
+        if i % 50 == 0 {
+            let est = rig.estimate(42, &goal);
+            rig.ctl.handle_estimate(&est, rig.now);
+        }
+        rig.step();
+        if rig.ctl.job().state != JobState::Running {
+            done = true;
+            break;
+        }
+    }
+    assert!(done);
+    assert_eq!(rig.ctl.job().state, JobState::Done);
+    assert!(rig.ctl.job().steps >= 2);
+    let cam = rig.camera();
+    assert!((cam.translation.vector - goal.translation.vector).norm() < 0.003);
+    assert!(cam.rotation.angle_to(&goal.rotation).to_degrees() < 2.0);
+}
+
+#[test]
+fn four_dof_servo_corrects_position_and_yaw_only() {
+    let mut rig = Rig::new();
+    let goal = bottleneck() * pose_from_xyz_rpy_deg([0.0; 3], [6.0, 0.0, 0.0]);
+    let start_rot = rig.arm.pose().rotation;
+    rig.command(CommandKind::StartServo, 3, 4, Pose::IDENTITY);
+    for i in 0..(15.0 / DT) as usize {
+        if i % 50 == 0 {
+            let est = rig.estimate(3, &goal);
+            rig.ctl.handle_estimate(&est, rig.now);
+        }
+        rig.step();
+        if rig.ctl.job().state != JobState::Running {
+            break;
+        }
+    }
+    assert_eq!(rig.ctl.job().state, JobState::Done);
+    let cam = rig.camera();
+    assert!((cam.translation.vector - goal.translation.vector).norm() < 0.003);
+    // Tool still straight down: the 6 deg tilt was not followed.
+    let z = rig.arm.pose().rotation * nalgebra::Vector3::z();
+    assert!((z.z + 1.0).abs() < 1e-6, "{z}");
+    let yaw = (start_rot.inverse() * rig.arm.pose().rotation)
+        .angle()
+        .to_degrees();
+    assert!((yaw - 15.0).abs() < 2.0, "yaw {yaw}");
+}
+
+#[test]
+fn servo_holds_on_stale_estimates_and_ignores_other_goals() {
+    let mut rig = Rig::new();
+    rig.command(CommandKind::StartServo, 5, 6, Pose::IDENTITY);
+    let goal = bottleneck();
+    let est = rig.estimate(5, &goal);
+    rig.ctl.handle_estimate(&est, rig.now);
+    rig.run_until(0.2, |_| false);
+    assert_eq!(rig.ctl.mode(), ControlMode::Servo);
+    assert!(speed(&rig.arm.twist()).0 > 0.01);
+    // No more estimates: after 500 ms the arm is held, and brought to zero.
+    rig.run_until(1.0, |_| false);
+    assert_eq!(rig.ctl.mode(), ControlMode::WatchdogStop);
+    assert_eq!(rig.arm.twist(), Vector6::zeros());
+    assert_eq!(rig.ctl.job().state, JobState::Running);
+    // An estimate for another goal does not revive it.
+    let other = rig.estimate(6, &goal);
+    rig.ctl.handle_estimate(&other, rig.now);
+    rig.step();
+    assert_eq!(rig.ctl.mode(), ControlMode::WatchdogStop);
+    assert!(
+        rig.events()
+            .iter()
+            .any(|e| matches!(e, Event::EstimateIgnored { .. }))
+    );
+    let est = rig.estimate(5, &goal);
+    rig.ctl.handle_estimate(&est, rig.now);
+    rig.step();
+    assert_eq!(rig.ctl.mode(), ControlMode::Servo);
+}
+
+#[test]
+fn servo_fails_at_rest_when_it_cannot_converge() {
+    let cfg = ControlConfig {
+        servo: config::ServoConfig {
+            timeout_s: 1.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut rig = Rig::with_config(cfg);
+    rig.command(CommandKind::StartServo, 9, 6, Pose::IDENTITY);
+    // An estimator that always asks for 5 cm more, so the target runs away.
+    let mut finished = false;
+    for i in 0..(3.0 / DT) as usize {
+        if i % 50 == 0 {
+            let goal = rig.camera() * Isometry3::translation(0.05, 0.0, 0.0);
+            let est = rig.estimate(9, &goal);
+            rig.ctl.handle_estimate(&est, rig.now);
+        }
+        rig.step();
+        finished |= rig.ctl.job().state != JobState::Running;
+    }
+    assert!(finished);
+    assert_eq!(rig.ctl.job().state, JobState::Failed);
+    assert_eq!(rig.arm.twist(), Vector6::zeros());
+}
+
+#[test]
+fn replay_plays_the_recorded_twists_at_their_rate() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("demo.traj");
+    // 1 s at 100 Hz: 0.05 m/s along ee x, gripper closing half way through.
+    let traj = Trajectory {
+        samples: (0..100)
+            .map(|i| TrajectorySample {
+                t: i as f64 * 0.01,
+                twist: [0.05, 0.0, 0.0, 0.0, 0.0, 0.0],
+                gripper: if i >= 50 { 1.0 } else { 0.0 },
+            })
+            .collect(),
+    };
+    traj.save(&path).unwrap();
+    let mut rig = Rig::new();
+    let start = rig.arm.pose();
+    let mut cmd = SupervisorCommand::new("", CommandKind::StartReplay);
+    cmd.arg = 11;
+    cmd.path = FixedStr::new(path.to_str().unwrap());
+    rig.ctl.handle_command(&cmd, rig.now, &mut rig.arm);
+    // Loading happens on the helper thread (real time); the arm holds meanwhile.
+    let t0 = std::time::Instant::now();
+    loop {
+        rig.step();
+        if speed(&rig.arm.twist()).0 > 0.0 || t0.elapsed().as_secs() > 5 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    assert_eq!(rig.ctl.mode(), ControlMode::Replay);
+    let moved_from = rig.arm.pose();
+    assert!((moved_from.translation.vector - start.translation.vector).norm() < 1e-4);
+    let done = rig.run_until(3.0, |r| r.ctl.job().state != JobState::Running);
+    assert!(done);
+    assert_eq!(rig.ctl.job().state, JobState::Done);
+    assert_eq!(rig.ctl.job().steps, 100);
+    // 1 s at 0.05 m/s; the ramps at 1 m/s^2 cost and give back about the same.
+    let moved = (rig.arm.pose().translation.vector - start.translation.vector).norm();
+    assert!((moved - 0.05).abs() < 0.002, "moved {moved}");
+    assert!(rig.arm.gripper() > 0.99);
+}
+
+#[test]
+fn replay_of_a_corrupt_file_fails_without_moving() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.traj");
+    std::fs::write(&path, b"DBTRAJ01\xff\xff\xff").unwrap();
+    let mut rig = Rig::new();
+    let mut cmd = SupervisorCommand::new("control", CommandKind::StartReplay);
+    cmd.arg = 2;
+    cmd.path = FixedStr::new(path.to_str().unwrap());
+    rig.ctl.handle_command(&cmd, rig.now, &mut rig.arm);
+    let t0 = std::time::Instant::now();
+    while rig.ctl.job().state == JobState::Running && t0.elapsed().as_secs() < 5 {
+        rig.step();
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    assert_eq!(rig.ctl.job().state, JobState::Failed);
+    assert_eq!(rig.arm.twist(), Vector6::zeros());
+}
+
+#[test]
+fn halt_drops_the_job_and_shutdown_stops_before_finishing() {
+    let mut rig = Rig::new();
+    let target = pose_from_xyz_rpy_deg([0.3, 0.0, 0.3], [180.0, 0.0, 0.0]);
+    rig.command(CommandKind::GoToPose, 1, 0, Pose::from(target));
+    rig.run_until(0.5, |_| false);
+    assert!(speed(&rig.arm.twist()).0 > 0.1);
+    rig.command(CommandKind::Halt, 0, 0, Pose::IDENTITY);
+    assert_eq!(rig.ctl.job().state, JobState::None);
+    rig.run_until(0.5, |_| false);
+    assert_eq!(rig.arm.twist(), Vector6::zeros());
+
+    rig.command(CommandKind::VelocityMode, 0, 0, Pose::IDENTITY);
+    for _ in 0..200 {
+        rig.twist([0.2, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        rig.step();
+    }
+    rig.command(CommandKind::Shutdown, 0, 0, Pose::IDENTITY);
+    let mut steps = 0;
+    while !rig.ctl.finished() {
+        rig.twist([0.2, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        rig.step();
+        steps += 1;
+        assert!(steps < 1000, "never came to rest");
+    }
+    // 0.2 m/s at 1 m/s^2: about 0.2 s of braking, and at rest when it finishes.
+    assert!((90..=110).contains(&steps), "{steps} steps");
+    assert!(speed(&rig.arm.twist()).0 < 0.002);
+}
+
+#[test]
+fn reset_arm_teleports_and_zeroes_velocity() {
+    let mut rig = Rig::new();
+    let pose = pose_from_xyz_rpy_deg([0.1, 0.1, 0.3], [180.0, 0.0, 10.0]);
+    rig.command(CommandKind::ResetArm, 0, 0, Pose::from(pose));
+    assert!(rig.arm.pose().translation.vector == pose.translation.vector);
+    let bad = pose_from_xyz_rpy_deg([2.0, 0.0, 0.3], [180.0, 0.0, 0.0]);
+    rig.command(CommandKind::ResetArm, 0, 0, Pose::from(bad));
+    assert!(rig.arm.pose().translation.vector == pose.translation.vector);
+    assert!(
+        rig.events()
+            .iter()
+            .any(|e| matches!(e, Event::Rejected { .. }))
+    );
+}
