@@ -101,8 +101,8 @@ pub fn socket_path(namespace: &str) -> PathBuf {
 /// The serving side; removes its socket file when dropped.
 pub struct Endpoint {
     path: PathBuf,
-    /// One message per reply written back to a client.
-    written: mpsc::Receiver<()>,
+    /// The serving thread; it ends after answering a stop request.
+    thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl Endpoint {
@@ -126,23 +126,25 @@ impl Endpoint {
             std::fs::remove_file(&path).map_err(io)?;
         }
         let listener = UnixListener::bind(&path).map_err(io)?;
-        let (written_tx, written) = mpsc::channel();
-        std::thread::Builder::new()
+        let thread = std::thread::Builder::new()
             .name("control-endpoint".into())
-            .spawn(move || accept_loop(listener, tx, written_tx))
+            .spawn(move || accept_loop(listener, tx))
             .map_err(io)?;
-        Ok(Self { path, written })
+        Ok(Self {
+            path,
+            thread: Some(thread),
+        })
     }
 
     /// Removes the socket, then sends the last reply (to `supervisor stop`) and waits until
     /// it is written, so that the client returns only when the supervisor is done.
-    pub fn close(self, last: Option<(mpsc::Sender<Response>, Response)>) {
+    pub fn close(mut self, last: Option<(mpsc::Sender<Response>, Response)>) {
         let _ = std::fs::remove_file(&self.path);
-        while self.written.try_recv().is_ok() {}
         if let Some((back, response)) = last
             && back.send(response).is_ok()
         {
-            let _ = self.written.recv_timeout(Duration::from_secs(2));
+            // Only a stop request ends the thread; otherwise it is blocked in accept.
+            let _ = self.thread.take().map(|t| t.join());
         }
     }
 }
@@ -153,29 +155,41 @@ impl Drop for Endpoint {
     }
 }
 
-fn accept_loop(listener: UnixListener, tx: mpsc::Sender<Incoming>, written: mpsc::Sender<()>) {
+fn accept_loop(listener: UnixListener, tx: mpsc::Sender<Incoming>) {
     for stream in listener.incoming() {
         let Ok(stream) = stream else { continue };
         // Errors are per client; the loop ends with the process.
-        if let Err(e) = answer(stream, &tx) {
+        let (request, written) = answer(stream, &tx);
+        if let Err(e) = written {
             tracing::warn!("control request failed: {e}");
         }
-        let _ = written.send(());
+        if request == Some(Request::Stop) {
+            return;
+        }
     }
 }
 
 /// Longest a client waits for the supervisor: a stop runs the full shutdown first.
 const REPLY_TIMEOUT: Duration = Duration::from_secs(60);
 
-fn answer(stream: UnixStream, tx: &mpsc::Sender<Incoming>) -> std::io::Result<()> {
-    stream.set_read_timeout(Some(Duration::from_secs(2)))?;
+/// Answers one client; returns its request, if it parsed, and whether the reply went out.
+fn answer(
+    stream: UnixStream,
+    tx: &mpsc::Sender<Incoming>,
+) -> (Option<Request>, std::io::Result<()>) {
     let mut line = String::new();
-    BufReader::new(&stream).read_line(&mut line)?;
-    let response = match serde_json::from_str::<Request>(&line) {
+    let read = stream
+        .set_read_timeout(Some(Duration::from_secs(2)))
+        .and_then(|()| BufReader::new(&stream).read_line(&mut line));
+    if let Err(e) = read {
+        return (None, Err(e));
+    }
+    let request = serde_json::from_str::<Request>(&line);
+    let response = match &request {
         Ok(req) => {
             let (back_tx, back_rx) = mpsc::channel();
-            if tx.send((req, back_tx)).is_err() {
-                return Ok(());
+            if tx.send((req.clone(), back_tx)).is_err() {
+                return (None, Ok(()));
             }
             back_rx
                 .recv_timeout(REPLY_TIMEOUT)
@@ -187,9 +201,10 @@ fn answer(stream: UnixStream, tx: &mpsc::Sender<Incoming>) -> std::io::Result<()
             message: format!("cannot parse request {:?}: {e}", line.trim()),
         },
     };
-    let mut out = serde_json::to_string(&response).map_err(std::io::Error::other)?;
-    out.push('\n');
-    (&stream).write_all(out.as_bytes())
+    let written = serde_json::to_string(&response)
+        .map_err(std::io::Error::other)
+        .and_then(|out| (&stream).write_all(format!("{out}\n").as_bytes()));
+    (request.ok(), written)
 }
 
 /// Sends `request` to the supervisor of `namespace` and waits for its answer.

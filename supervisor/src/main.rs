@@ -110,20 +110,26 @@ fn show_status(ns: &str, json: bool, listen: Duration) -> anyhow::Result<()> {
         Err(EndpointError::NotRunning { .. }) => status::from_heartbeats(ns, listen)?,
         Err(e) => return Err(e.into()),
     };
-    if json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+    let text = if json {
+        serde_json::to_string_pretty(&report)? + "\n"
     } else {
-        print!("{}", report.to_table());
+        report.to_table()
+    };
+    print_out(&text)
+}
+
+/// Writes to stdout; a closed pipe (`status | head`) is not an error worth a panic.
+fn print_out(text: &str) -> anyhow::Result<()> {
+    use std::io::Write;
+    match std::io::stdout().write_all(text.as_bytes()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => Ok(other?),
     }
-    Ok(())
 }
 
 fn expect_done(response: Response) -> anyhow::Result<()> {
     match response {
-        Response::Done { message } => {
-            println!("{message}");
-            Ok(())
-        }
+        Response::Done { message } => print_out(&format!("{message}\n")),
         Response::Error { message } => bail!("{message}"),
         Response::Status(_) => bail!("unexpected status answer"),
     }
