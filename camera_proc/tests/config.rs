@@ -1,0 +1,43 @@
+//! The `[camera]` and `[sim]` tables of `dinobot.toml`.
+
+use camera_proc::config::{Config, SourceKind};
+use std::path::Path;
+
+#[test]
+fn repo_config_builds_the_sim_source() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../dinobot.toml");
+    let config = Config::load(&path).expect("repository dinobot.toml");
+    assert_eq!(config.camera.source, SourceKind::Sim);
+    assert_eq!(config.camera.rate_hz, 30.0);
+    assert!(
+        config
+            .scene
+            .as_ref()
+            .unwrap()
+            .ends_with("scenes/tabletop.toml")
+    );
+    let source = config
+        .build_source()
+        .expect("sim source from the default scene");
+    assert_eq!(source.name(), "sim");
+}
+
+#[test]
+fn bad_camera_tables_name_the_key() {
+    let p = Path::new("/tmp/x/dinobot.toml");
+    let err = |t: &str| Config::from_toml(t, p).unwrap_err().to_string();
+    let msg = err("[camera]\nrate = 30\n[sim]\nscene = \"s.toml\"\n");
+    assert!(msg.contains("rate"), "{msg}");
+    let msg = err("[camera]\nrate_hz = -1.0\n[sim]\nscene = \"s.toml\"\n");
+    assert!(msg.contains("camera.rate_hz"), "{msg}");
+    let msg = err("[camera]\nsource = \"dir\"\n");
+    assert!(msg.contains("camera.dir"), "{msg}");
+    let msg = err("[camera]\nsource = \"realsense\"\n");
+    assert!(msg.contains("realsense"), "{msg}");
+    let ok = Config::from_toml(
+        "[camera]\nsource = \"dir\"\ndir = \"rec\"\n[control]\nx = 1\n",
+        p,
+    )
+    .unwrap();
+    assert_eq!(ok.camera.dir.unwrap(), Path::new("/tmp/x/rec"));
+}

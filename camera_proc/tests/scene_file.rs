@@ -1,0 +1,96 @@
+//! Scene files: good ones load, bad ones fail with a message naming the field.
+
+mod common;
+
+use camera_proc::Scene;
+use camera_proc::scene::SceneError;
+use common::{APPLE, apple_scene_text, fake_path, scene_from};
+
+fn error_of(text: &str) -> String {
+    match Scene::from_toml(text, &fake_path()) {
+        Ok(_) => panic!("scene should have been rejected:\n{text}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn default_scene_loads_with_textured_table_and_objects() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml");
+    let scene = Scene::load(&path).expect("default scene");
+    assert!(scene.objects.iter().any(|o| o.class == "apple"));
+    assert!(
+        scene.table.surface.texture.is_some(),
+        "table must be textured"
+    );
+    assert_eq!((scene.camera.width, scene.camera.height), (640, 480));
+    let cam = scene.start_camera_pose();
+    assert!(
+        (0.40..=0.45).contains(&cam.translation.z),
+        "camera height {}",
+        cam.translation.z
+    );
+    assert!(
+        scene.arm.contains_key("workspace"),
+        "[arm] is kept raw for control_proc"
+    );
+}
+
+#[test]
+fn missing_image_names_the_field_and_file() {
+    let text = apple_scene_text(0.0, 0.0, 0.0).replace(APPLE, "no_such_apple.png");
+    let msg = error_of(&text);
+    assert!(
+        msg.contains("object[0].image") && msg.contains("no_such_apple.png"),
+        "{msg}"
+    );
+    let text = apple_scene_text(0.0, 0.0, 0.0).replace("an_apple_01", "not_a_clipart");
+    let msg = error_of(&text);
+    assert!(
+        msg.contains("object[0].image") && msg.contains("not_a_clipart"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn negative_sizes_name_the_field() {
+    let msg = error_of(&apple_scene_text(0.0, 0.0, 0.0).replace("width = 0.12", "width = -0.12"));
+    assert!(msg.contains("object[0].width"), "{msg}");
+    let msg = error_of(&apple_scene_text(0.0, 0.0, 0.0).replace("height = 0.03", "height = -0.03"));
+    assert!(msg.contains("object[0].height"), "{msg}");
+    let msg = error_of(&apple_scene_text(0.0, 0.0, 0.0).replace("[1.2, 0.8]", "[1.2, -0.8]"));
+    assert!(msg.contains("table.size[1]"), "{msg}");
+}
+
+#[test]
+fn unknown_and_missing_keys_name_the_key() {
+    let msg = error_of(
+        &apple_scene_text(0.0, 0.0, 0.0).replace("height = 0.03", "height = 0.03\ncolor = 1"),
+    );
+    assert!(msg.contains("color"), "{msg}");
+    let msg = error_of(&format!(
+        "{}\n[lighting]\nsun = 1\n",
+        apple_scene_text(0.0, 0.0, 0.0)
+    ));
+    assert!(msg.contains("lighting"), "{msg}");
+    let msg =
+        error_of(&apple_scene_text(0.0, 0.0, 0.0).replace(&format!("image = \"{APPLE}\""), ""));
+    assert!(msg.contains("image"), "{msg}");
+    let msg = error_of(
+        &apple_scene_text(0.0, 0.0, 0.0).replace("rpy_deg = [180.0, 0.0, 0.0]", "rpy = 1"),
+    );
+    assert!(msg.contains("arm.start_pose"), "{msg}");
+}
+
+#[test]
+fn set_object_pose_moves_ground_truth_and_rejects_bad_index() {
+    let mut scene = scene_from(&apple_scene_text(0.0, 0.0, 0.0));
+    scene.set_object_pose(0, 0.1, -0.05, 0.5).unwrap();
+    let pose = scene.object_world_poses()[0];
+    assert!((pose.translation.vector - nalgebra::Vector3::new(0.1, -0.05, 0.03)).norm() < 1e-12);
+    assert!((pose.rotation.euler_angles().2 - 0.5).abs() < 1e-12);
+    assert!(matches!(
+        scene.set_object_pose(3, 0.0, 0.0, 0.0),
+        Err(SceneError::NoObject { index: 3, count: 1 })
+    ));
+    assert!(scene.set_object_pose(0, f64::NAN, 0.0, 0.0).is_err());
+}
