@@ -128,6 +128,10 @@ pub struct ProcessSpec {
     /// Whether giving up on this process stops the whole pipeline (e.g. control).
     #[serde(default)]
     pub critical: bool,
+    /// Overrides `pipeline.stop_grace_ms` for this process (e.g. control, which brings
+    /// the arm to rest before it exits).
+    #[serde(default)]
+    pub stop_grace_ms: Option<u64>,
 }
 
 impl ProcessSpec {
@@ -139,6 +143,11 @@ impl ProcessSpec {
     /// Time allowed to the first heartbeat.
     pub fn startup_timeout(&self) -> Duration {
         Duration::from_millis(self.startup_timeout_ms)
+    }
+
+    /// Time allowed at each stop step (Shutdown command, SIGTERM).
+    pub fn stop_grace(&self, pipeline: &PipelineTable) -> Duration {
+        Duration::from_millis(self.stop_grace_ms.unwrap_or(pipeline.stop_grace_ms))
     }
 
     /// Arguments with `{config}` and `{name}` filled in.
@@ -224,6 +233,18 @@ impl Config {
             .enumerate()
             .find(|(_, p)| p.name == name)
     }
+}
+
+/// The namespace to use: the `--namespace` flag, then `DINOBOT_NAMESPACE`, then the
+/// config's `[pipeline] namespace`, then the default.
+pub fn resolve_namespace(
+    flag: Option<String>,
+    env: Option<String>,
+    config: Option<&Config>,
+) -> String {
+    flag.or(env)
+        .or_else(|| config.map(|c| c.pipeline.namespace.clone()))
+        .unwrap_or_else(default_namespace)
 }
 
 fn validate(own: &OwnTables) -> Result<(), String> {
@@ -455,6 +476,29 @@ mod tests {
     fn syntax_error_reports_file() {
         let e = err("[[process]\nname=");
         assert!(e.contains("/cfg/dinobot.toml"), "{e}");
+    }
+
+    #[test]
+    fn namespace_flag_beats_env_beats_file() {
+        let c = parse(GOOD).unwrap();
+        let s = |v: &str| Some(v.to_string());
+        assert_eq!(resolve_namespace(s("f"), s("e"), Some(&c)), "f");
+        assert_eq!(resolve_namespace(None, s("e"), Some(&c)), "e");
+        assert_eq!(resolve_namespace(None, None, Some(&c)), "t");
+        assert_eq!(resolve_namespace(None, None, None), "dinobot");
+    }
+
+    #[test]
+    fn per_process_stop_grace_overrides_pipeline() {
+        let c = parse(&GOOD.replace("critical = true", "stop_grace_ms = 4000")).unwrap();
+        assert_eq!(
+            c.processes[0].stop_grace(&c.pipeline),
+            Duration::from_millis(4000)
+        );
+        assert_eq!(
+            c.processes[1].stop_grace(&c.pipeline),
+            Duration::from_millis(2000)
+        );
     }
 
     #[test]

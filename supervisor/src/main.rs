@@ -55,6 +55,8 @@ fn main() -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
+    // iceoryx2 warns on every start that it uses its default config; that is intended here.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
     match cli.command {
         Command::Run => run(&cli.config, cli.namespace),
@@ -73,11 +75,9 @@ fn main() -> anyhow::Result<()> {
     }
 }
 
-/// Flag, then environment, then config file, then the default.
 fn namespace(flag: Option<String>, config: Option<&Config>) -> String {
-    flag.or_else(|| std::env::var(shm_types::bus::NAMESPACE_ENV).ok())
-        .or_else(|| config.map(|c| c.pipeline.namespace.clone()))
-        .unwrap_or_else(|| shm_types::bus::DEFAULT_NAMESPACE.to_string())
+    let env = std::env::var(shm_types::bus::NAMESPACE_ENV).ok();
+    supervisor::config::resolve_namespace(flag, env, config)
 }
 
 /// Clients read the config only to learn the namespace, and do without one if it is absent.

@@ -401,10 +401,10 @@ impl Supervisor {
                 ),
             };
         };
-        tracing::info!(process = name, "restart requested");
+        tracing::info!(process = %name, "restart requested");
         if self.slots[i].run().is_some() {
             let status = self.stop_child(i);
-            tracing::info!(process = name, ?status, "stopped for restart");
+            tracing::info!(process = %name, ?status, "stopped for restart");
             let cleaned = clean_dead_nodes(&self.namespace);
             if cleaned > 0 {
                 tracing::info!(cleaned, "removed resources of dead iceoryx2 nodes");
@@ -511,11 +511,11 @@ impl Supervisor {
             while let Ok(Some(sample)) = self.robot.receive() {
                 let state = sample.payload();
                 let fresh = state.trace.at(Stage::Captured).is_none_or(|t| t >= sent_ns);
-                if fresh && state.mode == ControlMode::Idle {
+                if fresh && at_rest(state) {
                     tracing::info!(
                         process = %target,
                         ms = start.elapsed().as_millis() as u64,
-                        "arm halted (Idle)"
+                        "arm halted (Idle, at rest)"
                     );
                     return;
                 }
@@ -527,7 +527,7 @@ impl Supervisor {
 
     /// Shutdown command, then SIGTERM, then SIGKILL, each after the grace period.
     fn stop_child(&mut self, i: usize) -> Option<ExitStatus> {
-        let grace = Duration::from_millis(self.config.pipeline.stop_grace_ms);
+        let grace = self.slots[i].spec.stop_grace(&self.config.pipeline);
         let name = self.slots[i].spec.name.clone();
         self.send(&name, CommandKind::Shutdown);
         if let Some(s) = self.wait_exit(i, grace) {
@@ -579,6 +579,14 @@ impl Supervisor {
             std::thread::sleep(Duration::from_millis(10));
         }
     }
+}
+
+/// Idle and not moving: mode alone could still be decelerating.
+fn at_rest(state: &RobotState) -> bool {
+    let t = state.ee_twist;
+    let linear = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
+    let angular = (t[3] * t[3] + t[4] * t[4] + t[5] * t[5]).sqrt();
+    state.mode == ControlMode::Idle && linear < 1e-3 && angular < 1e-2
 }
 
 impl Drop for Supervisor {
