@@ -89,6 +89,8 @@ pub enum Loaded {
     },
 }
 
+// Boxing the path would allocate on the loop thread; channel slots are preallocated anyway.
+#[allow(clippy::large_enum_variant)]
 enum Request {
     Load { job_id: u64, path: FixedStr<256> },
     Return(ReplayBuffer),

@@ -1,0 +1,390 @@
+//! The loop body does not touch the heap. A counting global allocator counts only on the
+//! test's loop thread while a cycle runs:
+//!
+//! - the controller and the sim arm, through every mode and a replay hand-over: zero;
+//! - the full loop with shared memory: the only heap traffic is iceoryx2 0.10's own
+//!   bookkeeping for each loaned sample (one 48-byte `Rc` allocated in `loan_uninit` and freed
+//!   by `send`, see `ChunkMutSharedState::new`), so allocations must equal the samples
+//!   published, all of that one size, all freed within the cycle.
+
+use control_proc::config::{self, ControlConfig};
+use control_proc::events::EventSink;
+use control_proc::process::{ControlLoop, Ports};
+use control_proc::{Controller, Robot, SimArm, Trajectory, TrajectorySample};
+use shm_types::topics::{Alignments, Commands, Heartbeats, RobotStates, TwistCommands};
+use shm_types::{
+    AlignmentEstimate, Bus, CommandKind, ControlMode, EstimateStatus, FixedStr, JobState, Pose,
+    Stage, SupervisorCommand, Trace, TwistCommand,
+};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::path::Path;
+
+struct Counting;
+
+/// What one thread allocated while counting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Counts {
+    allocs: u64,
+    frees: u64,
+    min_size: usize,
+    max_size: usize,
+}
+
+const ZERO: Counts = Counts {
+    allocs: 0,
+    frees: 0,
+    min_size: usize::MAX,
+    max_size: 0,
+};
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static COUNTS: Cell<Counts> = const { Cell::new(ZERO) };
+}
+
+fn on_alloc(size: usize) {
+    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+        let _ = COUNTS.try_with(|c| {
+            let mut n = c.get();
+            n.allocs += 1;
+            n.min_size = n.min_size.min(size);
+            n.max_size = n.max_size.max(size);
+            c.set(n);
+        });
+    }
+}
+
+fn on_free() {
+    if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+        let _ = COUNTS.try_with(|c| {
+            let mut n = c.get();
+            n.frees += 1;
+            c.set(n);
+        });
+    }
+}
+
+/// Runs `f` with counting on (this thread only), adding to this thread's counts.
+fn counted<T>(f: impl FnOnce() -> T) -> T {
+    COUNTING.with(|c| c.set(true));
+    let out = f();
+    COUNTING.with(|c| c.set(false));
+    out
+}
+
+fn counts() -> Counts {
+    COUNTS.with(|c| c.get())
+}
+
+// SAFETY: forwards every call to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        on_alloc(layout.size());
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        on_alloc(layout.size());
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        on_alloc(new_size);
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        on_free();
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+const ARM: &str = r#"
+[arm]
+start_pose = { xyz = [0.0, 0.0, 0.43], rpy_deg = [180.0, 0.0, 0.0] }
+ee_from_camera = { xyz = [0.0, 0.06, 0.0], rpy_deg = [0.0, 0.0, 0.0] }
+workspace = { min = [-0.45, -0.35, 0.12], max = [0.45, 0.35, 0.60] }
+limits = { linear_mps = 0.25, angular_dps = 60.0 }
+"#;
+
+fn command(kind: CommandKind, arg: u64, mode: u32, pose: Pose, path: &str) -> SupervisorCommand {
+    let mut c = SupervisorCommand::new("control", kind);
+    c.arg = arg;
+    c.mode = mode;
+    c.pose = pose;
+    c.path = FixedStr::new(path);
+    c
+}
+
+#[test]
+fn ipc_cycles_allocate_only_iceoryx2_loan_bookkeeping() {
+    let dir = tempfile::tempdir().unwrap();
+    let traj_path = dir.path().join("demo.traj");
+    Trajectory {
+        samples: (0..200)
+            .map(|i| TrajectorySample {
+                t: i as f64 * 0.002,
+                twist: [0.02, 0.0, 0.0, 0.0, 0.0, 0.1],
+                gripper: 1.0,
+            })
+            .collect(),
+    }
+    .save(&traj_path)
+    .unwrap();
+    let traj = traj_path.to_str().unwrap().to_string();
+
+    let namespace = format!("noalloc{}", std::process::id());
+    let bus = Bus::with_namespace("control", &namespace, true).unwrap();
+    let tester = Bus::with_namespace("tester", &namespace, true).unwrap();
+    let commands = tester.publisher::<Commands>().unwrap();
+    let twists = tester.publisher::<TwistCommands>().unwrap();
+    let alignments = tester.publisher::<Alignments>().unwrap();
+    let states = tester.subscriber::<RobotStates>().unwrap();
+    let heartbeats = tester.subscriber::<Heartbeats>().unwrap();
+
+    let params = config::parse_arm(Path::new("scene.toml"), ARM).unwrap();
+    let arm = SimArm::new(&params);
+    let cfg = ControlConfig {
+        rate_hz: 1000.0,
+        replay_max_samples: 1000,
+        ..ControlConfig::default()
+    };
+    let ctl = Controller::new(
+        &cfg,
+        arm.limits(),
+        arm.ee_from_camera(),
+        EventSink::channel().0,
+    )
+    .unwrap();
+    let ports = Ports::open(&bus).unwrap();
+    let mut control = ControlLoop::new("control", ports, arm, ctl, cfg.period_ns(), 10.0, "test");
+    // Subscribers connect inside their first receive.
+    let _ = states.receive();
+    let _ = heartbeats.receive();
+
+    let target = control_proc::geometry::pose_from_xyz_rpy_deg([0.05, 0.0, 0.4], [180.0, 0.0, 5.0]);
+    // (cycle, command) script, one mode after another.
+    let script = [
+        (
+            10,
+            command(CommandKind::VelocityMode, 0, 0, Pose::IDENTITY, ""),
+        ),
+        (
+            400,
+            command(CommandKind::GoToPose, 1, 0, Pose::from(target), ""),
+        ),
+        (
+            900,
+            command(CommandKind::StartServo, 2, 4, Pose::IDENTITY, ""),
+        ),
+        (
+            1400,
+            command(CommandKind::StartReplay, 3, 0, Pose::IDENTITY, &traj),
+        ),
+        (2200, command(CommandKind::Halt, 0, 0, Pose::IDENTITY, "")),
+    ];
+    let (mut seen_states, mut seen_heartbeats) = (0u64, 0u64);
+    let mut modes = Vec::with_capacity(4096);
+    control.restart_schedule();
+    for i in 0..2500u64 {
+        let tick = control.wait();
+        if let Some((_, c)) = script.iter().find(|(at, _)| *at == i) {
+            commands.send_copy(*c).unwrap();
+        }
+        if (10..400).contains(&i) {
+            let mut trace = Trace::new(i);
+            trace.stamp(Stage::Published);
+            twists
+                .send_copy(TwistCommand {
+                    trace,
+                    twist: [0.01, 0.0, 0.0, 0.0, 0.0, 0.05],
+                    gripper: 0.5,
+                })
+                .unwrap();
+        }
+        if (900..1400).contains(&i) && i % 20 == 0 {
+            let mut trace = Trace::new(i);
+            trace.stamp(Stage::Captured);
+            trace.stamp(Stage::ResultPublished);
+            let cam = control.robot().pose() * control.robot().ee_from_camera();
+            alignments
+                .send_copy(AlignmentEstimate {
+                    trace,
+                    goal_id: 2,
+                    status: EstimateStatus::Valid,
+                    camera_delta: Pose::from(nalgebra::Isometry3::translation(0.01, 0.0, 0.0)),
+                    world_from_camera: Pose::from(cam),
+                    residual_m: 0.001,
+                    confidence: 1.0,
+                    ..Default::default()
+                })
+                .unwrap();
+        }
+
+        counted(|| control.cycle(tick));
+
+        while let Ok(Some(s)) = states.receive() {
+            seen_states += 1;
+            modes.push((s.mode, s.job_state));
+        }
+        while let Ok(Some(_)) = heartbeats.receive() {
+            seen_heartbeats += 1;
+        }
+        // Let the loader thread have the CPU during the replay hand-over.
+        if i == 1400 {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    }
+    // Every allocation is iceoryx2's per-loan bookkeeping: one per published sample, one
+    // size, freed again; nothing of ours.
+    let c = counts();
+    assert_eq!(
+        c.allocs,
+        seen_states + seen_heartbeats,
+        "{c:?}: more than iceoryx2's loans"
+    );
+    assert_eq!(c.frees, c.allocs, "{c:?}");
+    assert_eq!((c.min_size, c.max_size), (48, 48), "{c:?}");
+    // And the cycles did what they should.
+    assert!(seen_states >= 2400, "{seen_states} states");
+    assert!(seen_heartbeats >= 15, "{seen_heartbeats} heartbeats");
+    for mode in [
+        ControlMode::Velocity,
+        ControlMode::GoToPose,
+        ControlMode::Servo,
+        ControlMode::Replay,
+    ] {
+        assert!(modes.iter().any(|(m, _)| *m == mode), "never in {mode:?}");
+    }
+    assert!(
+        modes
+            .iter()
+            .any(|(m, s)| *m == ControlMode::Idle && *s == JobState::Done)
+    );
+}
+
+#[test]
+fn controller_and_sim_arm_cycles_do_not_allocate() {
+    let dir = tempfile::tempdir().unwrap();
+    let traj_path = dir.path().join("demo.traj");
+    Trajectory {
+        samples: (0..100)
+            .map(|i| TrajectorySample {
+                t: i as f64 * 0.002,
+                twist: [0.02, 0.0, 0.0, 0.0, 0.0, 0.1],
+                gripper: 1.0,
+            })
+            .collect(),
+    }
+    .save(&traj_path)
+    .unwrap();
+    let traj = traj_path.to_str().unwrap().to_string();
+    let params = config::parse_arm(Path::new("scene.toml"), ARM).unwrap();
+    let mut arm = SimArm::new(&params);
+    let cfg = ControlConfig {
+        replay_max_samples: 1000,
+        ..ControlConfig::default()
+    };
+    let (sink, events) = EventSink::channel();
+    let mut ctl = Controller::new(&cfg, arm.limits(), arm.ee_from_camera(), sink).unwrap();
+    let target = control_proc::geometry::pose_from_xyz_rpy_deg([0.05, 0.0, 0.4], [180.0, 0.0, 5.0]);
+    let script = [
+        (
+            10,
+            command(CommandKind::VelocityMode, 0, 0, Pose::IDENTITY, ""),
+        ),
+        (
+            400,
+            command(CommandKind::GoToPose, 1, 0, Pose::from(target), ""),
+        ),
+        (
+            3000,
+            command(CommandKind::StartServo, 2, 6, Pose::IDENTITY, ""),
+        ),
+        (
+            3500,
+            command(CommandKind::StartReplay, 3, 0, Pose::IDENTITY, &traj),
+        ),
+        (
+            4500,
+            command(CommandKind::ResetArm, 0, 0, Pose::from(target), ""),
+        ),
+        (
+            4600,
+            command(
+                CommandKind::GoToPose,
+                4,
+                0,
+                Pose::from(target * nalgebra::Isometry3::translation(0.5, 0.0, 0.0)),
+                "",
+            ),
+        ),
+        (
+            4700,
+            command(CommandKind::Shutdown, 0, 0, Pose::IDENTITY, ""),
+        ),
+    ];
+    let mut now = 1_000_000_000u64;
+    let mut modes = Vec::with_capacity(8192);
+    for i in 0..6000u64 {
+        let cmd = script.iter().find(|(at, _)| *at == i).map(|(_, c)| *c);
+        let mut trace = Trace::new(i + 1);
+        trace.stamps_ns[Stage::Published as usize] = now;
+        trace.stamps_ns[Stage::Captured as usize] = now;
+        trace.stamps_ns[Stage::ResultPublished as usize] = now;
+        let twist = TwistCommand {
+            trace,
+            twist: [0.01, 0.0, 0.0, 0.0, 0.0, 0.05],
+            gripper: 0.5,
+        };
+        let cam = arm.pose() * arm.ee_from_camera();
+        let est = AlignmentEstimate {
+            trace,
+            goal_id: 2,
+            status: if i % 40 == 0 {
+                EstimateStatus::TooFewMatches
+            } else {
+                EstimateStatus::Valid
+            },
+            camera_delta: Pose::from(nalgebra::Isometry3::translation(0.01, 0.0, 0.0)),
+            world_from_camera: Pose::from(cam),
+            residual_m: 0.001,
+            confidence: 1.0,
+            ..Default::default()
+        };
+        counted(|| {
+            if let Some(c) = cmd {
+                ctl.handle_command(&c, now, &mut arm);
+            }
+            if (10..300).contains(&i) {
+                ctl.handle_twist(&twist, now);
+            }
+            if (3000..3500).contains(&i) && i % 20 == 0 {
+                ctl.handle_estimate(&est, now);
+            }
+            let reading = arm.read().unwrap();
+            let out = ctl.step(&reading, now, 0.002);
+            arm.command(&out.twist, out.gripper, 0.002).unwrap();
+        });
+        modes.push((ctl.mode(), ctl.job().state));
+        now += 2_000_000;
+        if i == 3500 {
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    }
+    let c = counts();
+    assert_eq!((c.allocs, c.frees), (0, 0), "{c:?}");
+    for mode in [
+        ControlMode::Velocity,
+        ControlMode::WatchdogStop,
+        ControlMode::GoToPose,
+        ControlMode::Servo,
+        ControlMode::Replay,
+    ] {
+        assert!(modes.iter().any(|(m, _)| *m == mode), "never in {mode:?}");
+    }
+    assert!(ctl.finished());
+    let events: Vec<_> = events.try_iter().collect();
+    assert!(events.len() >= 10, "{events:?}");
+}
