@@ -243,11 +243,14 @@ mod tests {
         let period = 1_000_000;
         let mut m = Metronome::new(period);
         let first = m.wait();
+        let mut skipped = first.skipped;
         for _ in 0..20 {
-            m.wait();
+            let c = m.wait();
+            assert!(c.actual_ns >= c.ideal_ns, "woke before the deadline");
+            skipped += c.skipped;
         }
         let last = m.wait();
-        assert_eq!(last.ideal_ns - first.ideal_ns, 21 * period);
-        assert!(last.actual_ns >= last.ideal_ns);
+        // On the grid whatever the load: only skipped ticks (a loaded machine) add periods.
+        assert_eq!(last.ideal_ns - first.ideal_ns, (21 + skipped) * period);
     }
 }
