@@ -15,7 +15,9 @@ pub struct ProcessStatus {
     pub name: String,
     /// OS pid of the current run.
     pub pid: Option<u32>,
-    /// Supervisor's state: waiting, starting, up, hung, backoff, exited, gave-up, stopped.
+    /// Supervisor's state: waiting (for dependencies), starting (no heartbeat yet), up,
+    /// backoff (restart pending), exited (policy leaves it down), gave-up, stopped; "seen"
+    /// when read from heartbeats without a supervisor.
     pub state: String,
     /// The state the process itself last reported (starting, running, degraded, stopping).
     pub reported: Option<String>,

@@ -307,6 +307,18 @@ impl Supervisor {
             .all(|d| self.slots.iter().any(|s| s.spec.name == *d && s.is_up()))
     }
 
+    /// Which dependencies of `slot` are not up yet, for status.
+    fn waiting_for(&self, slot: &Slot) -> String {
+        let down: Vec<&str> = slot
+            .spec
+            .depends_on
+            .iter()
+            .filter(|d| !self.slots.iter().any(|s| s.spec.name == **d && s.is_up()))
+            .map(String::as_str)
+            .collect();
+        format!("waiting for {} to be up", down.join(", "))
+    }
+
     fn start(&mut self, i: usize) {
         let slot = &self.slots[i];
         match launch::spawn(&slot.spec, &self.config, &self.namespace) {
@@ -424,7 +436,7 @@ impl Supervisor {
             .iter()
             .map(|s| {
                 let (state, detail) = match &s.phase {
-                    Phase::Waiting => ("waiting", "waiting for dependencies".to_string()),
+                    Phase::Waiting => ("waiting", self.waiting_for(s)),
                     Phase::Running(r) if r.up_since.is_none() => ("starting", String::new()),
                     Phase::Running(_) => ("up", String::new()),
                     Phase::Backoff { until, reason } => (

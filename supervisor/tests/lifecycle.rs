@@ -278,6 +278,7 @@ fn dependents_wait_for_the_first_heartbeat_and_silence_means_hung() {
         "waiting",
         "b started before a was up"
     );
+    assert_eq!(proc_row(&s, "b")["detail"], "waiting for a to be up");
 
     let mut beater = Beater::start(&p.ns, "a", pid);
     let s = p.wait_for("a up and b started", Duration::from_secs(5), |s| {
