@@ -11,8 +11,8 @@ pub enum Ending {
     Clean,
     /// Non-zero exit or a signal; the text says which.
     Failed(String),
-    /// No heartbeat within the timeout; it was killed.
-    Hung,
+    /// No heartbeat within the timeout; it was killed. The text says which timeout.
+    Hung(String),
     /// Asked to restart by an operator (`supervisor restart NAME`).
     Requested,
 }
@@ -20,7 +20,7 @@ pub enum Ending {
 impl Ending {
     /// Whether this counts as a failure for the `on-failure` policy.
     pub fn is_failure(&self) -> bool {
-        matches!(self, Ending::Failed(_) | Ending::Hung)
+        matches!(self, Ending::Failed(_) | Ending::Hung(_))
     }
 }
 
@@ -189,7 +189,7 @@ mod tests {
         let mut t = tracker("restart = \"on-failure\"");
         assert_eq!(t.decide(&Ending::Clean, Instant::now()), Decision::Leave);
         assert!(matches!(
-            t.decide(&Ending::Hung, Instant::now()),
+            t.decide(&Ending::Hung("silent".into()), Instant::now()),
             Decision::Restart { .. }
         ));
     }
@@ -203,7 +203,10 @@ mod tests {
         ));
         let mut n = tracker("restart = \"never\"");
         assert_eq!(n.decide(&failed(), Instant::now()), Decision::Leave);
-        assert_eq!(n.decide(&Ending::Hung, Instant::now()), Decision::Leave);
+        assert_eq!(
+            n.decide(&Ending::Hung("silent".into()), Instant::now()),
+            Decision::Leave
+        );
     }
 
     #[test]

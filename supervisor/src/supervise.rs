@@ -287,7 +287,7 @@ impl Supervisor {
         };
         launch::signal_group(&run.child, libc::SIGKILL);
         let _ = run.child.wait();
-        self.ended(i, Ending::Hung);
+        self.ended(i, Ending::Hung(why));
     }
 
     /// Moves waiting and backed-off processes along.
@@ -342,7 +342,11 @@ impl Supervisor {
     fn ended(&mut self, i: usize, ending: Ending) {
         let slot = &self.slots[i];
         let pid = slot.run().map(|r| r.child.id());
-        tracing::warn!(process = %slot.spec.name, pid, ending = ?ending, "process ended");
+        if ending == Ending::Clean {
+            tracing::info!(process = %slot.spec.name, pid, "process exited cleanly");
+        } else {
+            tracing::warn!(process = %slot.spec.name, pid, ending = ?ending, "process ended");
+        }
         self.slots[i].phase = Phase::Waiting;
         let cleaned = clean_dead_nodes(&self.namespace);
         if cleaned > 0 {
@@ -356,10 +360,17 @@ impl Supervisor {
         let reason = match &ending {
             Ending::Clean => "exited cleanly".to_string(),
             Ending::Failed(why) => why.clone(),
-            Ending::Hung => "hung".to_string(),
+            Ending::Hung(why) => format!("hung: {why}"),
             Ending::Requested => "restart requested".to_string(),
         };
         slot.phase = match slot.tracker.decide(&ending, Instant::now()) {
+            Decision::Restart { .. } if ending == Ending::Requested => {
+                tracing::info!(process = %slot.spec.name, "restarting on request");
+                Phase::Backoff {
+                    until: Instant::now(),
+                    reason,
+                }
+            }
             Decision::Restart { delay, attempt } => {
                 tracing::info!(
                     process = %slot.spec.name, %reason, delay_ms = delay.as_millis() as u64,
