@@ -238,3 +238,106 @@ pub fn shm_files(needle: &str) -> Vec<String> {
         })
         .unwrap_or_default()
 }
+
+/// A `supervisor run` over the real processes, in a private namespace; killed on drop.
+pub struct Supervised {
+    /// The environment (namespace, scratch folder).
+    pub env: TestEnv,
+    /// The config file it runs.
+    pub config: PathBuf,
+    /// The supervisor process.
+    pub proc: Proc,
+}
+
+impl Supervised {
+    /// Starts the repository's pipeline with `processes` only (by name), after `edit`.
+    pub fn start(
+        label: &str,
+        processes: &[&str],
+        edit: impl FnOnce(&mut toml::Table),
+    ) -> Result<Self> {
+        let env = TestEnv::new(label);
+        let keep: Vec<String> = processes.iter().map(|s| s.to_string()).collect();
+        let config = env.config(|t| {
+            if let Some(toml::Value::Array(procs)) = t.get_mut("process") {
+                procs.retain(|p| {
+                    p.get("name")
+                        .and_then(|n| n.as_str())
+                        .is_some_and(|n| keep.iter().any(|k| k == n))
+                });
+            }
+            edit(t)
+        })?;
+        let log = std::fs::File::create(env.dir.path().join("supervisor.log"))?;
+        let proc = Proc::spawn(
+            env.command("supervisor")
+                .args(["run", "--config"])
+                .arg(&config)
+                .stdout(log.try_clone()?)
+                .stderr(log),
+        )?;
+        Ok(Self { env, config, proc })
+    }
+
+    /// The supervisor's log so far (for failure messages).
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(self.env.dir.path().join("supervisor.log")).unwrap_or_default()
+    }
+
+    /// Runs a supervisor CLI subcommand against this pipeline.
+    pub fn cli(&self, args: &[&str]) -> Result<std::process::Output> {
+        Ok(self
+            .env
+            .command("supervisor")
+            .args(args)
+            .arg("--config")
+            .arg(&self.config)
+            .output()?)
+    }
+
+    /// `supervisor status --json`, when the running supervisor answers.
+    pub fn status(&self) -> Option<serde_json::Value> {
+        let out = self.cli(&["status", "--json"]).ok()?;
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).ok()?;
+        (v["source"] == "supervisor").then_some(v)
+    }
+
+    /// Polls the status until `ok` holds for it.
+    pub fn wait_status(
+        &self,
+        what: &str,
+        timeout: Duration,
+        ok: impl Fn(&serde_json::Value) -> bool,
+    ) -> Result<serde_json::Value> {
+        let end = Instant::now() + timeout;
+        let mut last = None;
+        while Instant::now() < end {
+            if let Some(s) = self.status() {
+                if ok(&s) {
+                    return Ok(s);
+                }
+                last = Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        bail!(
+            "timed out waiting for {what}; last status: {last:#?}\nsupervisor log:\n{}",
+            self.log()
+        )
+    }
+
+    /// Waits until every named process is up (first heartbeat seen by the supervisor).
+    pub fn wait_up(&self, names: &[&str], timeout: Duration) -> Result<serde_json::Value> {
+        self.wait_status(&format!("{names:?} up"), timeout, |s| {
+            names.iter().all(|n| process_row(s, n)["state"] == "up")
+        })
+    }
+}
+
+/// The status row of process `name`.
+pub fn process_row<'a>(status: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    status["processes"]
+        .as_array()
+        .and_then(|a| a.iter().find(|p| p["name"] == name))
+        .unwrap_or(&serde_json::Value::Null)
+}
