@@ -6,7 +6,7 @@
 //! bottleneck camera in the live camera frame: moving the live camera by `T` (expressed in its
 //! own frame, `world_from_live * T`) makes it see the scene as the bottleneck camera did.
 
-use crate::geometry::{self, Plane, RgbdView, ViewError};
+use crate::geometry::{self, DepthMap, Plane, RgbdView, ViewError};
 use crate::matching::{self, PatchPair};
 use crate::model::Features;
 use crate::rigid::{self, Dof, FitError, RansacParams};
@@ -54,6 +54,9 @@ pub struct AlignConfig {
     pub depth_window: usize,
     /// Seed of RANSAC and k-means (results are reproducible).
     pub seed: u64,
+    /// Refine each live match below the patch grid (parabola through the similarity of the
+    /// bottleneck descriptor to the live patch and its 4 neighbours).
+    pub subpatch: bool,
 }
 
 impl Default for AlignConfig {
@@ -63,13 +66,14 @@ impl Default for AlignConfig {
             saliency_threshold: 0.05,
             min_height_m: 0.01,
             pairs: 32,
-            ransac_threshold_patches: 0.75,
+            ransac_threshold_patches: 1.0,
             ransac_threshold_m: None,
             ransac_iterations: 300,
-            min_inliers: 4,
+            min_inliers: 3,
             dof: Dof::Four,
             depth_window: 2,
             seed: 7,
+            subpatch: true,
         }
     }
 }
@@ -127,6 +131,8 @@ pub struct PreparedView {
     pub vertical: Unit<Vector3<f64>>,
     /// Side of one patch on the foreground, metres.
     pub patch_footprint_m: f64,
+    /// The depth image, to lift refined (sub-patch) pixel positions.
+    pub depth: DepthMap,
 }
 
 /// Samples per patch side for the depth foreground test.
@@ -218,6 +224,7 @@ pub fn prepare_view(
         mask,
         plane,
         vertical,
+        depth: rgbd.depth_map(),
     })
 }
 
@@ -340,7 +347,14 @@ pub fn fit(
     let (src, dst): (Vec<Point3<f64>>, Vec<Point3<f64>>) = matches
         .chosen
         .iter()
-        .filter_map(|p| Some((bottleneck.points[p.a]?, live.points[p.b]?)))
+        .filter_map(|p| {
+            let live_point = if cfg.subpatch {
+                refined_point(bottleneck, live, p, cfg.depth_window).or(live.points[p.b])
+            } else {
+                live.points[p.b]
+            };
+            Some((bottleneck.points[p.a]?, live_point?))
+        })
         .unzip();
     let threshold_m = cfg
         .ransac_threshold_m
@@ -371,4 +385,60 @@ pub fn fit(
         pairs,
         threshold_m,
     })
+}
+
+/// Sub-patch offset of a peak from similarities at -1, 0, +1: the vertex of the parabola
+/// through them, `(l - r) / (2 (l - 2c + r))`, positive towards the larger right neighbour,
+/// within half a patch.
+fn parabola_peak(left: Option<f32>, centre: f32, right: Option<f32>) -> f64 {
+    match (left, right) {
+        (Some(l), Some(r)) => {
+            let curvature = l - 2.0 * centre + r;
+            if curvature < -1e-6 {
+                (0.5 * (l - r) / curvature).clamp(-0.5, 0.5) as f64
+            } else {
+                0.0
+            }
+        }
+        _ => 0.0,
+    }
+}
+
+/// The live point where the bottleneck patch's descriptor peaks, below the patch grid.
+fn refined_point(
+    bottleneck: &PreparedView,
+    live: &PreparedView,
+    pair: &PatchPair,
+    window: usize,
+) -> Option<Point3<f64>> {
+    let f = &live.features;
+    let g = f.grid as i64;
+    let d = bottleneck.features.descriptor(pair.a);
+    let sim = |r: i64, c: i64| -> Option<f32> {
+        (r >= 0 && c >= 0 && r < g && c < g).then(|| {
+            let e = f.descriptor((r * g + c) as usize);
+            d.iter().zip(e).map(|(x, y)| x * y).sum()
+        })
+    };
+    let (r, c) = ((pair.b / f.grid) as i64, (pair.b % f.grid) as i64);
+    let centre = sim(r, c)?;
+    let dr = parabola_peak(sim(r - 1, c), centre, sim(r + 1, c));
+    let dc = parabola_peak(sim(r, c - 1), centre, sim(r, c + 1));
+    let (u, v) = f.map.patch_point(r as f64 + dr, c as f64 + dc);
+    live.depth.point_near(u, v, window)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parabola_peak_points_to_the_larger_neighbour() {
+        assert!((parabola_peak(Some(0.0), 1.0, Some(0.5)) - 1.0 / 6.0).abs() < 1e-6);
+        assert!(parabola_peak(Some(0.5), 1.0, Some(0.0)) < 0.0);
+        assert_eq!(parabola_peak(Some(0.2), 1.0, Some(0.2)), 0.0);
+        assert_eq!(parabola_peak(None, 1.0, Some(0.9)), 0.0);
+        // A flat or inverted neighbourhood is no peak: no shift.
+        assert_eq!(parabola_peak(Some(1.0), 1.0, Some(1.0)), 0.0);
+    }
 }

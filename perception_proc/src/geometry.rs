@@ -72,35 +72,18 @@ impl<'a> RgbdView<'a> {
         Ok(())
     }
 
-    /// Depth in metres at integer pixel, None for holes.
-    fn depth_m(&self, x: usize, y: usize) -> Option<f64> {
-        let d = self.depth[y * self.width + x];
-        (d != 0).then(|| f64::from(d) * self.depth_scale)
-    }
-
     /// Median depth (metres) of the valid pixels in the `(2r+1)^2` window around `(u, v)`;
     /// None when fewer than a third of them are valid (a hole or an edge, not a surface).
     pub fn depth_near(&self, u: f64, v: f64, r: usize) -> Option<f64> {
-        if !(u.is_finite() && v.is_finite()) {
-            return None;
-        }
-        let (cu, cv) = (u.round() as i64, v.round() as i64);
-        let mut vals: Vec<f64> = Vec::with_capacity((2 * r + 1).pow(2));
-        let r = r as i64;
-        for y in (cv - r)..=(cv + r) {
-            for x in (cu - r)..=(cu + r) {
-                if x >= 0 && y >= 0 && (x as usize) < self.width && (y as usize) < self.height {
-                    vals.extend(self.depth_m(x as usize, y as usize));
-                }
-            }
-        }
-        let window = ((2 * r + 1) * (2 * r + 1)) as usize;
-        if vals.is_empty() || vals.len() * 3 < window {
-            return None;
-        }
-        let mid = vals.len() / 2;
-        vals.select_nth_unstable_by(mid, f64::total_cmp);
-        Some(vals[mid])
+        depth_near(
+            self.depth,
+            self.width,
+            self.height,
+            self.depth_scale,
+            u,
+            v,
+            r,
+        )
     }
 
     /// Camera-frame point at pixel `(u, v)` using [`Self::depth_near`].
@@ -108,6 +91,82 @@ impl<'a> RgbdView<'a> {
         let z = self.depth_near(u, v, r)?;
         Some(self.intrinsics.unproject(u, v, z))
     }
+
+    /// An owned copy of the depth channel, for lifting pixels later.
+    pub fn depth_map(&self) -> DepthMap {
+        DepthMap {
+            width: self.width,
+            height: self.height,
+            depth: self.depth.to_vec(),
+            depth_scale: self.depth_scale,
+            intrinsics: self.intrinsics,
+        }
+    }
+}
+
+/// An owned depth image with its camera model.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthMap {
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// Depth in `depth_scale` units, 0 = no reading.
+    pub depth: Vec<u16>,
+    /// Metres per unit.
+    pub depth_scale: f64,
+    /// Intrinsics.
+    pub intrinsics: Intrinsics,
+}
+
+impl DepthMap {
+    /// Camera-frame point at pixel `(u, v)` (window median, see [`RgbdView::depth_near`]).
+    pub fn point_near(&self, u: f64, v: f64, r: usize) -> Option<Point3<f64>> {
+        let z = depth_near(
+            &self.depth,
+            self.width,
+            self.height,
+            self.depth_scale,
+            u,
+            v,
+            r,
+        )?;
+        Some(self.intrinsics.unproject(u, v, z))
+    }
+}
+
+fn depth_near(
+    depth: &[u16],
+    width: usize,
+    height: usize,
+    scale: f64,
+    u: f64,
+    v: f64,
+    r: usize,
+) -> Option<f64> {
+    if !(u.is_finite() && v.is_finite()) || depth.len() < width * height {
+        return None;
+    }
+    let (cu, cv) = (u.round() as i64, v.round() as i64);
+    let mut vals: Vec<f64> = Vec::with_capacity((2 * r + 1).pow(2));
+    let r = r as i64;
+    for y in (cv - r)..=(cv + r) {
+        for x in (cu - r)..=(cu + r) {
+            if x >= 0 && y >= 0 && (x as usize) < width && (y as usize) < height {
+                let d = depth[y as usize * width + x as usize];
+                if d != 0 {
+                    vals.push(f64::from(d) * scale);
+                }
+            }
+        }
+    }
+    let window = ((2 * r + 1) * (2 * r + 1)) as usize;
+    if vals.is_empty() || vals.len() * 3 < window {
+        return None;
+    }
+    let mid = vals.len() / 2;
+    vals.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(vals[mid])
 }
 
 /// A plane `n . p + d = 0` with `n` pointing towards the camera (heights above it positive).

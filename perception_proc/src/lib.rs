@@ -3,6 +3,8 @@
 //! library runs without IPC; the `perception_proc` binary wraps it in the pipeline.
 
 pub mod align;
+pub mod bench;
+pub mod config;
 pub mod fetch;
 pub mod geometry;
 pub mod graph_edit;
@@ -11,4 +13,7 @@ pub mod model;
 pub mod pipeline;
 pub mod preprocess;
 pub mod rigid;
+pub mod scenario;
+pub mod visualize;
 pub mod wire;
+pub mod worker;

@@ -80,6 +80,15 @@ impl CropMap {
         )
     }
 
+    /// Frame pixel (u, v) at fractional patch coordinates (patch centres at integers).
+    pub fn patch_point(&self, row: f64, col: f64) -> (f64, f64) {
+        let centre = |i: f64| i * PATCH as f64 + PATCH as f64 / 2.0;
+        (
+            self.x0 + centre(col) * self.scale - 0.5,
+            self.y0 + centre(row) * self.scale - 0.5,
+        )
+    }
+
     /// Side of one patch in frame pixels.
     pub fn patch_pixels(&self) -> f64 {
         PATCH as f64 * self.scale

@@ -1,0 +1,393 @@
+//! Benchmarks that print figures: per-stage timing of the perception step, and single-shot
+//! alignment accuracy on rendered scenes with known motions.
+
+use crate::align::{self, AlignConfig};
+use crate::config::PerceptionConfig;
+use crate::pipeline::{Perception, PerceptionError, view_of};
+use crate::scenario::{self, Motion, ScenarioError};
+use rand::{Rng, SeedableRng};
+use serde_json::{Value, json};
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+/// Why a benchmark could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// Perception failed to start or to prepare the bottleneck.
+    #[error(transparent)]
+    Perception(#[from] PerceptionError),
+    /// The rendered scene could not be built.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+}
+
+/// Median and 90th percentile.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Spread {
+    /// Median.
+    pub median: f64,
+    /// 90th percentile.
+    pub p90: f64,
+}
+
+impl Spread {
+    /// Of a sample (NaN for an empty one).
+    pub fn of(values: &[f64]) -> Self {
+        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return Self {
+                median: f64::NAN,
+                p90: f64::NAN,
+            };
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        Self {
+            median: at(0.5),
+            p90: at(0.9),
+        }
+    }
+}
+
+/// Stages timed per frame.
+pub const STAGES: [&str; 5] = ["preprocess", "inference", "matching", "fit", "total"];
+
+/// Timing at one input size, ms.
+#[derive(Debug, Clone, Default)]
+pub struct SizeTiming {
+    /// Per stage (see [`STAGES`]).
+    pub stages: BTreeMap<&'static str, Spread>,
+    /// Frames measured.
+    pub frames: usize,
+}
+
+/// Result of [`bench_perception`].
+#[derive(Debug, Clone, Default)]
+pub struct PerceptionReport {
+    /// Per input size.
+    pub sizes: BTreeMap<usize, SizeTiming>,
+    /// Intra-op threads used.
+    pub threads: usize,
+    /// Median cost of copying the full last-block attention out at 448 (`[1, 6, 1025, 1025]`
+    /// f32), the copy the in-graph slicing avoids, ms.
+    pub attention_copy_448_ms: f64,
+}
+
+impl PerceptionReport {
+    /// A printable table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "perception step per frame, ms (median / p90), {} ORT threads\n",
+            self.threads
+        );
+        let _ = writeln!(
+            s,
+            "{:>6} {:>14} {:>14} {:>14} {:>14} {:>14}",
+            "size", STAGES[0], STAGES[1], STAGES[2], STAGES[3], STAGES[4]
+        );
+        for (size, t) in &self.sizes {
+            let _ = write!(s, "{size:>6}");
+            for st in STAGES {
+                let v = t.stages.get(st).copied().unwrap_or_default();
+                let _ = write!(s, " {:>6.1} / {:>5.1}", v.median, v.p90);
+            }
+            s.push('\n');
+        }
+        let _ = writeln!(
+            s,
+            "copying the whole 448 attention tensor would cost {:.2} ms per frame (avoided in-graph)",
+            self.attention_copy_448_ms
+        );
+        s
+    }
+
+    /// `{"sizes": {"224": {"total_ms_median": ..., ...}}, ...}`.
+    pub fn json(&self) -> Value {
+        let mut sizes = serde_json::Map::new();
+        for (size, t) in &self.sizes {
+            let mut m = serde_json::Map::new();
+            for st in STAGES {
+                let v = t.stages.get(st).copied().unwrap_or_default();
+                m.insert(format!("{st}_ms_median"), json!(v.median));
+                m.insert(format!("{st}_ms_p90"), json!(v.p90));
+            }
+            m.insert("frames".into(), json!(t.frames));
+            sizes.insert(size.to_string(), Value::Object(m));
+        }
+        json!({"sizes": sizes, "threads": self.threads, "attention_copy_448_ms": self.attention_copy_448_ms})
+    }
+}
+
+/// Times `n_frames` perception steps (after 2 warm-up frames) at each input size, on a
+/// rendered apple moved by 3 cm and 10 degrees from its bottleneck pose.
+pub fn bench_perception(
+    config: &PerceptionConfig,
+    sizes: &[usize],
+    n_frames: usize,
+) -> Result<PerceptionReport, BenchError> {
+    let trial = scenario::trial(
+        scenario::OBJECTS[0].1,
+        scenario::OBJECTS[0].1,
+        scenario::OBJECTS[0].3,
+        (0.0, 0.0, 0.0),
+        Motion {
+            dx: 0.03,
+            dy: 0.02,
+            yaw_deg: 10.0,
+        },
+    )?;
+    let mut report = PerceptionReport {
+        threads: config.threads,
+        ..Default::default()
+    };
+    for &size in sizes {
+        let mut opts = config.dino();
+        opts.input_size = size;
+        let mut p = Perception::new(opts, config.align())?;
+        let b = p.bottleneck_from_image(trial.bottleneck.clone())?;
+        let live = view_of(&trial.live);
+        let mut samples: Vec<[f64; 5]> = Vec::new();
+        for i in 0..n_frames + 2 {
+            let out = p.step(Some(&b), &live, trial.live.world_from_camera.as_ref());
+            let t = out.timing;
+            if i >= 2 {
+                samples.push([
+                    t.preprocess_ms,
+                    t.inference_ms,
+                    t.matching_ms,
+                    t.fit_ms,
+                    t.total_ms,
+                ]);
+            }
+        }
+        let mut timing = SizeTiming {
+            frames: samples.len(),
+            ..Default::default()
+        };
+        for (k, st) in STAGES.iter().enumerate() {
+            let v: Vec<f64> = samples.iter().map(|s| s[k]).collect();
+            timing.stages.insert(st, Spread::of(&v));
+        }
+        report.sizes.insert(size, timing);
+    }
+    report.attention_copy_448_ms = attention_copy_ms();
+    Ok(report)
+}
+
+fn attention_copy_ms() -> f64 {
+    let src = vec![1.0f32; 6 * 1025 * 1025];
+    let times: Vec<f64> = (0..7)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            let copy = std::hint::black_box(&src).to_vec();
+            std::hint::black_box(&copy);
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    Spread::of(&times).median
+}
+
+/// Errors of one case (same object or another of the class).
+#[derive(Debug, Clone, Default)]
+pub struct CaseErrors {
+    /// Object-centre translation errors, mm (successful trials).
+    pub trans_mm: Vec<f64>,
+    /// Rotation errors, degrees.
+    pub rot_deg: Vec<f64>,
+    /// Trials without a transform (typed error).
+    pub failures: usize,
+}
+
+impl CaseErrors {
+    fn json(&self) -> Value {
+        let t = Spread::of(&self.trans_mm);
+        let r = Spread::of(&self.rot_deg);
+        let under_1cm = self.trans_mm.iter().filter(|&&e| e < 10.0).count();
+        json!({
+            "trans_err_mm_median": t.median, "trans_err_mm_p90": t.p90,
+            "rot_err_deg_median": r.median, "rot_err_deg_p90": r.p90,
+            "estimates": self.trans_mm.len(), "failures": self.failures,
+            "under_1cm": under_1cm,
+        })
+    }
+
+    fn merge(&mut self, o: &CaseErrors) {
+        self.trans_mm.extend(&o.trans_mm);
+        self.rot_deg.extend(&o.rot_deg);
+        self.failures += o.failures;
+    }
+}
+
+/// One (input size, K) configuration.
+#[derive(Debug, Clone, Default)]
+pub struct AlignmentRow {
+    /// Input size.
+    pub size: usize,
+    /// K.
+    pub pairs: usize,
+    /// Per class: (same object, same class).
+    pub classes: BTreeMap<String, (CaseErrors, CaseErrors)>,
+}
+
+impl AlignmentRow {
+    fn totals(&self) -> (CaseErrors, CaseErrors) {
+        let (mut a, mut b) = (CaseErrors::default(), CaseErrors::default());
+        for (s, c) in self.classes.values() {
+            a.merge(s);
+            b.merge(c);
+        }
+        (a, b)
+    }
+}
+
+/// Result of [`bench_alignment`].
+#[derive(Debug, Clone, Default)]
+pub struct AlignmentReport {
+    /// Rows in run order; the first is the headline.
+    pub rows: Vec<AlignmentRow>,
+    /// Trials per object and case.
+    pub trials: usize,
+}
+
+impl AlignmentReport {
+    /// A printable table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "single-shot alignment, {} trials per object and case (motion: x, y within ±10 cm, yaw within ±45°)\n\
+             errors at the object centre: median / p90 translation mm, median / p90 rotation deg, failures\n",
+            self.trials
+        );
+        for row in &self.rows {
+            let (same, class) = row.totals();
+            for (name, c) in [("same object", &same), ("same class", &class)] {
+                let t = Spread::of(&c.trans_mm);
+                let r = Spread::of(&c.rot_deg);
+                let _ = writeln!(
+                    s,
+                    "size {:>3} K {:>3} {:<11}: {:>6.1} / {:>6.1} mm  {:>5.1} / {:>5.1} deg  fail {}/{}",
+                    row.size,
+                    row.pairs,
+                    name,
+                    t.median,
+                    t.p90,
+                    r.median,
+                    r.p90,
+                    c.failures,
+                    c.failures + c.trans_mm.len()
+                );
+            }
+            for (class, (sa, cl)) in &row.classes {
+                let _ = writeln!(
+                    s,
+                    "    {class:<6} same {:>6.1} mm {:>5.1} deg (fail {}) | class {:>6.1} mm {:>5.1} deg (fail {})",
+                    Spread::of(&sa.trans_mm).median,
+                    Spread::of(&sa.rot_deg).median,
+                    sa.failures,
+                    Spread::of(&cl.trans_mm).median,
+                    Spread::of(&cl.rot_deg).median,
+                    cl.failures
+                );
+            }
+        }
+        s
+    }
+
+    /// `{"same_object": {...}, "same_class": {...}, "configs": [...]}`; the headline is the
+    /// first row.
+    pub fn json(&self) -> Value {
+        let rows: Vec<Value> = self
+            .rows
+            .iter()
+            .map(|row| {
+                let (same, class) = row.totals();
+                let classes: serde_json::Map<String, Value> = row
+                    .classes
+                    .iter()
+                    .map(|(k, (a, b))| (k.clone(), json!({"same_object": a.json(), "same_class": b.json()})))
+                    .collect();
+                json!({"size": row.size, "pairs": row.pairs, "same_object": same.json(), "same_class": class.json(), "classes": classes})
+            })
+            .collect();
+        let head = self
+            .rows
+            .first()
+            .map(AlignmentRow::totals)
+            .unwrap_or_default();
+        json!({"same_object": head.0.json(), "same_class": head.1.json(), "trials": self.trials, "configs": rows})
+    }
+}
+
+/// Single-shot accuracy: for each object class, `trials` random motions (x, y within
+/// ±10 cm, yaw within ±45°, seeded), for the same object and for another of its class, at
+/// every input size and K. Live features are computed once per trial and reused for each K.
+pub fn bench_alignment(
+    config: &PerceptionConfig,
+    sizes: &[usize],
+    pairs: &[usize],
+    trials: usize,
+) -> Result<AlignmentReport, BenchError> {
+    let mut report = AlignmentReport {
+        trials,
+        ..Default::default()
+    };
+    for &size in sizes {
+        let mut opts = config.dino();
+        opts.input_size = size;
+        let mut p = Perception::new(opts, config.align())?;
+        let mut rows: Vec<AlignmentRow> = pairs
+            .iter()
+            .map(|&k| AlignmentRow {
+                size,
+                pairs: k,
+                ..Default::default()
+            })
+            .collect();
+        for (class, first, other, width) in scenario::OBJECTS {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(42);
+            for _ in 0..trials {
+                let motion = Motion {
+                    dx: rng.random_range(-0.10..0.10),
+                    dy: rng.random_range(-0.10..0.10),
+                    yaw_deg: rng.random_range(-45.0..45.0),
+                };
+                for (same, live_image) in [(true, first), (false, other)] {
+                    let trial =
+                        scenario::trial(first, live_image, *width, (0.0, 0.0, 0.0), motion)?;
+                    let bottleneck = p.bottleneck_from_image(trial.bottleneck.clone())?;
+                    let live_view = view_of(&trial.live);
+                    let (features, _) = p.features(&live_view)?;
+                    for row in rows.iter_mut() {
+                        let cfg = AlignConfig {
+                            pairs: row.pairs,
+                            ..config.align()
+                        };
+                        let entry = row.classes.entry(class.to_string()).or_default();
+                        let case = if same { &mut entry.0 } else { &mut entry.1 };
+                        let result = align::prepare_view(
+                            features.clone(),
+                            &live_view,
+                            trial.live.world_from_camera.as_ref(),
+                            &cfg,
+                            "live",
+                        )
+                        .and_then(|live| align::align(&bottleneck.view, &live, &cfg));
+                        match result {
+                            Ok(a) => {
+                                let (t, r) = scenario::errors(
+                                    &a.camera_delta,
+                                    &trial.truth,
+                                    &trial.object_in_bottleneck,
+                                );
+                                case.trans_mm.push(t * 1e3);
+                                case.rot_deg.push(r);
+                            }
+                            Err(_) => case.failures += 1,
+                        }
+                    }
+                }
+            }
+        }
+        report.rows.extend(rows);
+    }
+    Ok(report)
+}

@@ -1,0 +1,289 @@
+//! The `[perception]` table of `dinobot.toml`.
+//!
+//! ```toml
+//! [perception]
+//! input_size = 224              # model input side: 224, 336, 448 (multiple of 14)
+//! threads = 2                   # ONNX Runtime intra-op threads
+//! provider = "cpu"              # "cpu" | "cuda" | "tensorrt" (GPU build of ONNX Runtime)
+//! block = 9                     # descriptor block (key facet), 0..11
+//! # ort_library = "/path/libonnxruntime.so.1.32.0"   # else $ORT_DYLIB_PATH, else fetched
+//! foreground = "both"           # "depth" (above the table) | "saliency" | "both"
+//! saliency_threshold = 0.05
+//! min_height_m = 0.01           # above the support plane to count as object
+//! pairs = 32                    # K, after the diversity selection
+//! ransac_threshold_patches = 1.0  # inlier distance in patch footprints
+//! # ransac_threshold_m = 0.02   # or in metres (overrides)
+//! ransac_iterations = 300
+//! min_inliers = 3
+//! dof = 4                       # 4 (x, y, z, yaw) or 6
+//! subpatch = true               # refine matches below the patch grid
+//! depth_window = 2              # depth median window half-size, pixels
+//! seed = 7
+//! frame_timeout_ms = 100        # longest blocking wait between frames
+//! artificial_delay_ms = 0       # fault tests: extra latency per frame
+//! ```
+
+use crate::align::{AlignConfig, ForegroundMode};
+use crate::model::{DinoOptions, Provider};
+use crate::rigid::Dof;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// Why the configuration is unusable.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// Unreadable file.
+    #[error("cannot read config `{path}`: {source}")]
+    Read {
+        /// File.
+        path: PathBuf,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// Malformed TOML or an unknown key.
+    #[error("config `{path}`: [perception]: {message}")]
+    Parse {
+        /// File.
+        path: PathBuf,
+        /// toml's message (names the key).
+        message: String,
+    },
+    /// A value out of range.
+    #[error("config `{path}`: `perception.{field}` {problem}")]
+    Invalid {
+        /// File.
+        path: PathBuf,
+        /// Key.
+        field: &'static str,
+        /// What is allowed.
+        problem: String,
+    },
+}
+
+/// The `[perception]` table, every key optional.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PerceptionConfig {
+    /// Model input side.
+    pub input_size: usize,
+    /// Intra-op threads.
+    pub threads: usize,
+    /// Execution provider.
+    pub provider: Provider,
+    /// Descriptor block.
+    pub block: usize,
+    /// ONNX Runtime library override (relative to the config file).
+    pub ort_library: Option<PathBuf>,
+    /// Foreground rule.
+    pub foreground: ForegroundMode,
+    /// Saliency threshold.
+    pub saliency_threshold: f32,
+    /// Height above the table, metres.
+    pub min_height_m: f64,
+    /// K.
+    pub pairs: usize,
+    /// RANSAC threshold in patch footprints.
+    pub ransac_threshold_patches: f64,
+    /// RANSAC threshold in metres (overrides).
+    pub ransac_threshold_m: Option<f64>,
+    /// RANSAC hypotheses.
+    pub ransac_iterations: usize,
+    /// Inliers needed.
+    pub min_inliers: usize,
+    /// 4 or 6.
+    pub dof: u32,
+    /// Sub-patch refinement.
+    pub subpatch: bool,
+    /// Depth window half-size.
+    pub depth_window: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Longest blocking wait between frames, ms.
+    pub frame_timeout_ms: u64,
+    /// Extra latency per frame (fault tests), ms.
+    pub artificial_delay_ms: u64,
+}
+
+impl Default for PerceptionConfig {
+    fn default() -> Self {
+        let d = DinoOptions::default();
+        let a = AlignConfig::default();
+        Self {
+            input_size: d.input_size,
+            threads: d.threads,
+            provider: d.provider,
+            block: d.block,
+            ort_library: None,
+            foreground: a.foreground,
+            saliency_threshold: a.saliency_threshold,
+            min_height_m: a.min_height_m,
+            pairs: a.pairs,
+            ransac_threshold_patches: a.ransac_threshold_patches,
+            ransac_threshold_m: a.ransac_threshold_m,
+            ransac_iterations: a.ransac_iterations,
+            min_inliers: a.min_inliers,
+            dof: 4,
+            subpatch: a.subpatch,
+            depth_window: a.depth_window,
+            seed: a.seed,
+            frame_timeout_ms: 100,
+            artificial_delay_ms: 0,
+        }
+    }
+}
+
+impl PerceptionConfig {
+    /// Reads `[perception]` from the config file (absent table = defaults).
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// Parses config text as if it were the file at `path`.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let parse = |message: String| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message,
+        };
+        let mut root: toml::Table = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
+        let mut cfg: PerceptionConfig = match root.remove("perception") {
+            Some(v) => v
+                .try_into()
+                .map_err(|e: toml::de::Error| parse(e.message().to_string()))?,
+            None => PerceptionConfig::default(),
+        };
+        let base = path.parent().unwrap_or(Path::new("."));
+        cfg.ort_library = cfg.ort_library.map(|p| base.join(p));
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    fn validate(&self, path: &Path) -> Result<(), ConfigError> {
+        let bad = |field, problem: String| {
+            Err(ConfigError::Invalid {
+                path: path.to_path_buf(),
+                field,
+                problem,
+            })
+        };
+        if self.input_size == 0 || self.input_size % 14 != 0 || self.input_size > 1008 {
+            return bad(
+                "input_size",
+                format!(
+                    "must be a multiple of 14 up to 1008 (224, 336, 448), got {}",
+                    self.input_size
+                ),
+            );
+        }
+        if !(1..=64).contains(&self.threads) {
+            return bad("threads", format!("must be 1..=64, got {}", self.threads));
+        }
+        if self.block >= crate::graph_edit::BLOCKS {
+            return bad("block", format!("must be 0..=11, got {}", self.block));
+        }
+        if !(0.0..=1.0).contains(&self.saliency_threshold) {
+            return bad(
+                "saliency_threshold",
+                format!("must be in [0, 1], got {}", self.saliency_threshold),
+            );
+        }
+        if self.pairs < 3 {
+            return bad("pairs", format!("must be at least 3, got {}", self.pairs));
+        }
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !positive(self.ransac_threshold_patches)
+            || self.ransac_threshold_m.is_some_and(|v| !positive(v))
+        {
+            return bad(
+                "ransac_threshold_patches",
+                "and ransac_threshold_m must be positive".into(),
+            );
+        }
+        if self.ransac_iterations == 0 {
+            return bad("ransac_iterations", "must be at least 1".into());
+        }
+        if self.dof != 4 && self.dof != 6 {
+            return bad("dof", format!("must be 4 or 6, got {}", self.dof));
+        }
+        if !self.min_height_m.is_finite() || self.min_height_m < 0.0 {
+            return bad(
+                "min_height_m",
+                format!("must be >= 0, got {}", self.min_height_m),
+            );
+        }
+        Ok(())
+    }
+
+    /// Model options.
+    pub fn dino(&self) -> DinoOptions {
+        DinoOptions {
+            input_size: self.input_size,
+            threads: self.threads,
+            provider: self.provider,
+            block: self.block,
+            ort_library: self.ort_library.clone(),
+        }
+    }
+
+    /// Alignment options.
+    pub fn align(&self) -> AlignConfig {
+        AlignConfig {
+            foreground: self.foreground,
+            saliency_threshold: self.saliency_threshold,
+            min_height_m: self.min_height_m,
+            pairs: self.pairs,
+            ransac_threshold_patches: self.ransac_threshold_patches,
+            ransac_threshold_m: self.ransac_threshold_m,
+            ransac_iterations: self.ransac_iterations,
+            min_inliers: self.min_inliers,
+            dof: if self.dof == 6 { Dof::Six } else { Dof::Four },
+            depth_window: self.depth_window,
+            seed: self.seed,
+            subpatch: self.subpatch,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_and_overrides() {
+        let p = Path::new("/etc/dinobot/dinobot.toml");
+        let cfg = PerceptionConfig::from_toml("[camera]\nx = 1\n", p).unwrap();
+        assert_eq!(cfg.input_size, 224);
+        let cfg = PerceptionConfig::from_toml(
+            "[perception]\ninput_size = 448\ndof = 6\nort_library = \"lib/ort.so\"\nforeground = \"depth\"\n",
+            p,
+        )
+        .unwrap();
+        assert_eq!(cfg.align().dof, Dof::Six);
+        assert_eq!(cfg.dino().input_size, 448);
+        assert_eq!(cfg.align().foreground, ForegroundMode::Depth);
+        assert_eq!(
+            cfg.ort_library.unwrap(),
+            Path::new("/etc/dinobot/lib/ort.so")
+        );
+    }
+
+    #[test]
+    fn bad_values_name_the_key() {
+        let p = Path::new("d.toml");
+        for (text, key) in [
+            ("input_size = 225", "input_size"),
+            ("dof = 5", "dof"),
+            ("pairs = 1", "pairs"),
+            ("threads = 0", "threads"),
+            ("typo_key = 1", "typo_key"),
+            ("provider = \"tpu\"", "tpu"),
+        ] {
+            let err =
+                PerceptionConfig::from_toml(&format!("[perception]\n{text}\n"), p).unwrap_err();
+            assert!(err.to_string().contains(key), "{err}");
+        }
+    }
+}

@@ -1,0 +1,149 @@
+//! The perception worker thread: owns the model and the current goal, takes one job at a time.
+//!
+//! The process's main thread stays on the bus (commands, newest frame, heartbeats at 10 Hz)
+//! while a forward pass runs here, so a slow frame (448 input, a loaded CPU) never silences
+//! the heartbeat. Nothing here persists across a restart except the atomically written
+//! feature cache, so a restart at any moment cannot corrupt state.
+
+use crate::align::Alignment;
+use crate::pipeline::{Bottleneck, Perception, StepTiming, view_of};
+use camera_proc::RgbdImage;
+use nalgebra::Isometry3;
+use shm_types::{EstimateStatus, Trace};
+use std::path::PathBuf;
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// A live frame copied out of shared memory.
+#[derive(Debug, Clone)]
+pub struct LiveFrame {
+    /// The frame's trace (already stamped `Received`).
+    pub trace: Trace,
+    /// Pixels and camera model.
+    pub image: RgbdImage,
+    /// World-from-camera at capture.
+    pub world_from_camera: Isometry3<f64>,
+}
+
+/// Work for the worker.
+#[derive(Debug)]
+pub enum Job {
+    /// Process one frame.
+    Frame(Box<LiveFrame>),
+    /// Align to the demo in `dir` from now on.
+    SetGoal {
+        /// Goal id.
+        id: u64,
+        /// Demo folder.
+        dir: PathBuf,
+    },
+    /// Stop aligning.
+    ClearGoal,
+}
+
+/// The outcome of one frame.
+#[derive(Debug)]
+pub struct FrameResult {
+    /// The frame's trace, stamped `Processed`.
+    pub trace: Trace,
+    /// Goal aligned to (0 = none).
+    pub goal_id: u64,
+    /// World-from-camera of the live frame.
+    pub world_from_camera: Isometry3<f64>,
+    /// CLS embedding.
+    pub cls: Option<Vec<f32>>,
+    /// The alignment, or the status and reason why none.
+    pub alignment: Result<Alignment, (EstimateStatus, String)>,
+    /// Stage timings.
+    pub timing: StepTiming,
+}
+
+/// What the worker reports.
+#[derive(Debug)]
+pub enum Event {
+    /// A frame was processed.
+    Frame(Box<FrameResult>),
+    /// A goal was (or could not be) loaded.
+    Goal {
+        /// Goal id.
+        id: u64,
+        /// Error text, if it failed.
+        error: Option<String>,
+    },
+}
+
+/// Starts the worker with a ready model. `delay` is added to every frame (fault tests).
+pub fn spawn(
+    mut perception: Perception,
+    delay: Duration,
+) -> (Sender<Job>, Receiver<Event>, JoinHandle<()>) {
+    let (job_tx, job_rx) = mpsc::channel::<Job>();
+    let (event_tx, event_rx) = mpsc::channel::<Event>();
+    let handle = std::thread::Builder::new()
+        .name("perception-worker".into())
+        .spawn(move || {
+            let mut goal: Option<(u64, Bottleneck)> = None;
+            // Ends when the main thread drops its sender, or stops listening.
+            while let Ok(job) = job_rx.recv() {
+                let event = match job {
+                    Job::SetGoal { id, dir } => match perception.load_bottleneck(&dir) {
+                        Ok(b) => {
+                            goal = Some((id, b));
+                            Event::Goal { id, error: None }
+                        }
+                        Err(e) => {
+                            // A bad goal clears the old one: aligning to a stale goal is worse.
+                            goal = None;
+                            Event::Goal {
+                                id,
+                                error: Some(e.to_string()),
+                            }
+                        }
+                    },
+                    Job::ClearGoal => {
+                        goal = None;
+                        continue;
+                    }
+                    Job::Frame(frame) => {
+                        if !delay.is_zero() {
+                            std::thread::sleep(delay);
+                        }
+                        Event::Frame(Box::new(process(&mut perception, goal.as_ref(), *frame)))
+                    }
+                };
+                if event_tx.send(event).is_err() {
+                    break;
+                }
+            }
+        })
+        .expect("spawning a thread only fails when the OS is out of resources");
+    (job_tx, event_rx, handle)
+}
+
+fn process(
+    perception: &mut Perception,
+    goal: Option<&(u64, Bottleneck)>,
+    frame: LiveFrame,
+) -> FrameResult {
+    let out = perception.step(
+        goal.map(|(_, b)| b),
+        &view_of(&frame.image),
+        Some(&frame.world_from_camera),
+    );
+    let mut trace = frame.trace;
+    trace.stamp(shm_types::Stage::Processed);
+    let alignment = match (goal, out.alignment) {
+        (None, _) => Err((EstimateStatus::NoGoal, "no goal set".to_string())),
+        (Some(_), Ok(a)) => Ok(a),
+        (Some(_), Err(e)) => Err((e.status(), e.to_string())),
+    };
+    FrameResult {
+        trace,
+        goal_id: goal.map_or(0, |(id, _)| *id),
+        world_from_camera: frame.world_from_camera,
+        cls: out.cls,
+        alignment,
+        timing: out.timing,
+    }
+}
