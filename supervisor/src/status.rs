@@ -124,6 +124,10 @@ pub fn from_heartbeats(namespace: &str, listen: Duration) -> anyhow::Result<Stat
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+    // Our node was the only one if nobody beat: then leave no namespace file behind.
+    drop(sub);
+    drop(bus);
+    shm_types::bus::remove_namespace_files(namespace);
     let processes = last
         .into_iter()
         .map(|(name, (hb, at))| ProcessStatus {

@@ -123,11 +123,18 @@ impl Pipeline {
 }
 
 impl Drop for Pipeline {
+    /// Ctrl-C first so the test leaves nothing behind, SIGKILL if that does not work.
     fn drop(&mut self) {
         if let Ok(None) = self.child.try_wait() {
+            self.signal(libc::SIGINT);
+            let end = Instant::now() + Duration::from_secs(5);
+            while matches!(self.child.try_wait(), Ok(None)) && Instant::now() < end {
+                std::thread::sleep(Duration::from_millis(20));
+            }
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
+        shm_types::bus::remove_namespace_files(&self.ns);
     }
 }
 
@@ -352,7 +359,7 @@ fn crash_loop_of_a_critical_process_stops_the_pipeline() {
 #[test]
 fn status_without_a_supervisor_reads_heartbeats() {
     let ns = format!("sup{}_bare", std::process::id());
-    let _beater = Beater::start(&ns, "camera", std::process::id());
+    let beater = Beater::start(&ns, "camera", std::process::id());
     let out = Command::new(SUPERVISOR)
         .args(["status", "--json", "--namespace", &ns, "--listen-ms", "600"])
         .output()
@@ -367,6 +374,21 @@ fn status_without_a_supervisor_reads_heartbeats() {
     let cam = proc_row(&v, "camera");
     assert_eq!(cam["pid"].as_u64(), Some(std::process::id() as u64));
     assert_eq!(cam["reported"], "running");
+    drop(beater);
+
+    // With nobody beating, a status query leaves no shared memory behind.
+    let out = Command::new(SUPERVISOR)
+        .args(["status", "--namespace", &ns, "--listen-ms", "50"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let prefix = shm_types::bus::shm_prefix(&ns);
+    let left: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
 }
 
 #[test]
