@@ -19,12 +19,12 @@ const SHARED_TABLES: &[&str] = &["pipeline", "process", "sim"];
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The file could not be read.
-    #[error("cannot read config `{path}`: {source}")]
+    #[error("cannot read config `{path}`: {error}")]
     Read {
         /// The file.
         path: PathBuf,
         /// The OS error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// TOML syntax error, or a field with the wrong type or an unknown key.
     #[error("invalid config `{path}`: {message}")]
@@ -184,9 +184,9 @@ struct OwnTables {
 impl Config {
     /// Reads and validates `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Read {
             path: path.to_path_buf(),
-            source,
+            error,
         })?;
         // Children resolve relative paths against the config's folder, so give them an
         // absolute path: the supervisor does not change its working directory for them.

@@ -76,12 +76,12 @@ pub enum EndpointError {
         path: PathBuf,
     },
     /// Socket I/O failed.
-    #[error("control socket {path}: {source}")]
+    #[error("control socket {path}: {error}")]
     Io {
         /// Socket path.
         path: PathBuf,
         /// OS error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The other side spoke something else.
     #[error("control socket {path}: bad message: {message}")]
@@ -110,9 +110,9 @@ impl Endpoint {
     /// `tx` and writing back whatever answer the supervisor sends.
     pub fn serve(namespace: &str, tx: mpsc::Sender<Incoming>) -> Result<Self, EndpointError> {
         let path = socket_path(namespace);
-        let io = |source| EndpointError::Io {
+        let io = |error| EndpointError::Io {
             path: path.clone(),
-            source,
+            error,
         };
         if path.exists() {
             if UnixStream::connect(&path).is_ok() {
@@ -213,9 +213,9 @@ pub fn ask(namespace: &str, request: &Request) -> Result<Response, EndpointError
 }
 
 fn ask_at(path: &Path, namespace: &str, request: &Request) -> Result<Response, EndpointError> {
-    let io = |source| EndpointError::Io {
+    let io = |error| EndpointError::Io {
         path: path.to_path_buf(),
-        source,
+        error,
     };
     let stream = UnixStream::connect(path).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound | std::io::ErrorKind::ConnectionRefused => {

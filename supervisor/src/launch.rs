@@ -30,14 +30,14 @@ pub enum LaunchError {
         looked: String,
     },
     /// The OS refused to start it.
-    #[error("process `{process}`: cannot start `{path}`: {source}")]
+    #[error("process `{process}`: cannot start `{path}`: {error}")]
     Spawn {
         /// The process.
         process: String,
         /// The resolved executable.
         path: PathBuf,
         /// The OS error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
 }
 
@@ -101,10 +101,10 @@ pub fn spawn(spec: &ProcessSpec, config: &Config, namespace: &str) -> Result<Chi
             Ok(())
         });
     }
-    cmd.spawn().map_err(|source| LaunchError::Spawn {
+    cmd.spawn().map_err(|error| LaunchError::Spawn {
         process: spec.name.clone(),
         path,
-        source,
+        error,
     })
 }
 
