@@ -7,6 +7,7 @@ pub mod config;
 pub mod endpoint;
 pub mod graph;
 pub mod launch;
+pub mod memory;
 pub mod policy;
 pub mod status;
 pub mod supervise;

@@ -99,7 +99,7 @@ pub enum MemoryError {
     Invalid(String),
 }
 
-fn io(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> MemoryError + '_ {
+fn io<'a>(what: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> MemoryError + 'a {
     move |source| MemoryError::Io {
         what,
         path: path.to_path_buf(),
@@ -465,7 +465,10 @@ mod tests {
         assert_eq!(got.trajectory().unwrap(), trajectory());
         assert_eq!(store.for_task("grasp").unwrap().0.len(), 1);
         store.remove(&a.meta.id).unwrap();
-        assert!(matches!(store.get(&a.meta.id), Err(MemoryError::NotFound(_))));
+        assert!(matches!(
+            store.get(&a.meta.id),
+            Err(MemoryError::NotFound(_))
+        ));
         assert_eq!(store.list().unwrap().0.len(), 1);
     }
 
@@ -480,7 +483,10 @@ mod tests {
         fs::copy(good.trajectory_path(), half.join(TRAJECTORY)).unwrap();
         let (demos, skipped) = store.list().unwrap();
         assert_eq!(demos.len(), 1, "the half demo must not load");
-        assert!(skipped.is_empty(), "a write in progress is not a damaged demo");
+        assert!(
+            skipped.is_empty(),
+            "a write in progress is not a damaged demo"
+        );
         DemoStore::open(tmp.path()).unwrap();
         assert!(!half.exists(), "re-opening removes abandoned writes");
     }
@@ -505,7 +511,12 @@ mod tests {
         assert_eq!(skipped.len(), 2);
         let reasons: Vec<_> = skipped.iter().map(|s| s.reason.clone()).collect();
         assert!(reasons.iter().any(|r| r.contains("corrupt")), "{reasons:?}");
-        assert!(reasons.iter().any(|r| r.contains("version 99") || r.contains("Some(99)")), "{reasons:?}");
+        assert!(
+            reasons
+                .iter()
+                .any(|r| r.contains("version 99") || r.contains("Some(99)")),
+            "{reasons:?}"
+        );
         // Skipping never deletes: the damaged files are still there for a person to inspect.
         assert!(corrupt.trajectory_path().exists() && old.dir.join(META).exists());
     }
