@@ -1,0 +1,282 @@
+//! Alignment on rendered scenes at known poses (camera_proc's renderer, real ONNX Runtime).
+//!
+//! Tolerances, at the default 224 input: one patch covers about 2.2 cm of the table from
+//! 0.43 m (30 frame pixels at fx = 615); best-buddy matches are patch-level, refined below the
+//! grid by a parabola fit. Yaw has a dead zone of about 10 degrees at 224 (ALGORITHM.md), so a
+//! single shot cannot promise better. Asserted on medians over six motions (translation up to
+//! 8 cm, yaw up to 35 degrees), so one unlucky motion does not decide but a systematic error
+//! (e.g. "nothing moved", which would be off by about 6 cm) does:
+//! - same apple: under 1 cm (the project's single-shot target) and 12 degrees;
+//! - same mug: within 0.75 patch (16 mm) and 12 degrees (it is a rounder, less textured
+//!   card than the apple; measured 15 mm, 6 degrees);
+//! - another apple of the class: within 1.5 patches (33 mm) and 25 degrees.
+
+use nalgebra::{Isometry3, Vector3};
+use perception_proc::align::{self, AlignConfig, AlignError};
+use perception_proc::model::DinoOptions;
+use perception_proc::pipeline::{Perception, PerceptionError, view_of};
+use perception_proc::rigid::Dof;
+use perception_proc::scenario::{self, Motion};
+use std::sync::{Mutex, OnceLock};
+
+fn perception() -> std::sync::MutexGuard<'static, Perception> {
+    static P: OnceLock<Mutex<Perception>> = OnceLock::new();
+    P.get_or_init(|| {
+        Mutex::new(Perception::new(DinoOptions::default(), AlignConfig::default()).expect("model"))
+    })
+    .lock()
+    .unwrap_or_else(|e| e.into_inner())
+}
+
+const MOTIONS: [(f64, f64, f64); 6] = [
+    (0.04, -0.03, 0.0),
+    (0.0, 0.0, 15.0),
+    (-0.06, 0.05, -25.0),
+    (0.08, 0.02, 35.0),
+    (0.02, 0.07, -10.0),
+    (-0.05, -0.05, 5.0),
+];
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Median (translation mm, rotation deg) over [`MOTIONS`] for object class `index`.
+fn errors(index: usize, same: bool) -> (f64, f64, usize) {
+    let (_, first, other, width) = scenario::OBJECTS[index];
+    let live_image = if same { first } else { other };
+    let mut p = perception();
+    let (mut t, mut r, mut failures) = (Vec::new(), Vec::new(), 0);
+    for (dx, dy, yaw_deg) in MOTIONS {
+        let trial = scenario::trial(
+            first,
+            live_image,
+            width,
+            (0.0, 0.0, 0.0),
+            Motion { dx, dy, yaw_deg },
+        )
+        .unwrap();
+        let b = p.bottleneck_from_image(trial.bottleneck.clone()).unwrap();
+        let out = p.step(
+            Some(&b),
+            &view_of(&trial.live),
+            trial.live.world_from_camera.as_ref(),
+        );
+        match out.alignment {
+            Ok(a) => {
+                let (te, re) =
+                    scenario::errors(&a.camera_delta, &trial.truth, &trial.object_in_bottleneck);
+                t.push(te * 1e3);
+                r.push(re);
+            }
+            Err(_) => failures += 1,
+        }
+    }
+    assert!(
+        t.len() >= 4,
+        "too many failures: {failures} of {}",
+        MOTIONS.len()
+    );
+    (median(t), median(r), failures)
+}
+
+#[test]
+fn same_apple_is_recovered_within_a_centimetre() {
+    let (t, r, f) = errors(0, true);
+    eprintln!("same apple: median {t:.1} mm, {r:.1} deg, {f} failures");
+    assert!(t < 10.0 && r < 12.0, "median {t:.1} mm, {r:.1} deg");
+}
+
+#[test]
+fn another_apple_moves_the_right_way() {
+    let (t, r, f) = errors(0, false);
+    eprintln!("other apple: median {t:.1} mm, {r:.1} deg, {f} failures");
+    assert!(t < 33.0 && r < 25.0, "median {t:.1} mm, {r:.1} deg");
+}
+
+#[test]
+fn same_mug_is_recovered() {
+    let (t, r, f) = errors(1, true);
+    eprintln!("same mug: median {t:.1} mm, {r:.1} deg, {f} failures");
+    assert!(t < 16.0 && r < 12.0, "median {t:.1} mm, {r:.1} deg");
+}
+
+/// The convention, checked by moving the camera instead of the object: with the live camera
+/// at `C_b * D`, the bottleneck camera sits at `D⁻¹` in the live frame.
+#[test]
+fn camera_motion_gives_its_inverse_as_camera_delta() {
+    let (_, image, _, width) = scenario::OBJECTS[0];
+    let scene = scenario::tabletop(image, width, 0.0, 0.0, 0.0, 1).unwrap();
+    let c_b = scene.start_camera_pose();
+    let mut p = perception();
+    for (dof, d) in [
+        (
+            Dof::Four,
+            scenario::camera_motion(0.03, -0.02, 0.0, 0.0, 0.0, 12.0),
+        ),
+        (
+            Dof::Six,
+            scenario::camera_motion(0.02, 0.03, -0.03, 4.0, -3.0, 8.0),
+        ),
+    ] {
+        let bottleneck = scenario::render(&scene, &c_b).unwrap();
+        let live = scenario::render(&scene, &(c_b * d)).unwrap();
+        p.config.dof = dof;
+        let b = p.bottleneck_from_image(bottleneck).unwrap();
+        let out = p.step(Some(&b), &view_of(&live), live.world_from_camera.as_ref());
+        p.config.dof = Dof::Four;
+        let a = out.alignment.expect("an estimate");
+        let object = c_b.inverse() * nalgebra::Point3::origin();
+        let (t, r) = scenario::errors(&a.camera_delta, &d.inverse(), &object);
+        eprintln!(
+            "{dof:?}: {t:.4} m, {r:.2} deg off; estimate {}",
+            a.camera_delta
+        );
+        assert!(t < 0.011 && r < 8.0, "{dof:?}: {t:.4} m, {r:.2} deg off");
+        // The sign is what the test is about: the estimate must undo D, not repeat it.
+        let wrong = scenario::errors(&a.camera_delta, &d, &object).0;
+        assert!(wrong > t, "camera_delta looks like D rather than D⁻¹");
+    }
+}
+
+fn view_err(p: &mut Perception, live: &camera_proc::RgbdImage) -> PerceptionError {
+    let (_, image, _, width) = scenario::OBJECTS[0];
+    let t = scenario::trial(
+        image,
+        image,
+        width,
+        (0.0, 0.0, 0.0),
+        Motion {
+            dx: 0.0,
+            dy: 0.0,
+            yaw_deg: 0.0,
+        },
+    )
+    .unwrap();
+    let b = p.bottleneck_from_image(t.bottleneck).unwrap();
+    p.step(Some(&b), &view_of(live), live.world_from_camera.as_ref())
+        .alignment
+        .expect_err("no transform may come out of degenerate input")
+}
+
+#[test]
+fn degenerate_inputs_give_typed_errors_and_no_transform() {
+    let (_, image, _, width) = scenario::OBJECTS[0];
+    let scene = scenario::tabletop(image, width, 0.0, 0.0, 0.0, 1).unwrap();
+    let base = scenario::render(&scene, &scene.start_camera_pose()).unwrap();
+    let mut p = perception();
+
+    // Blank image over a flat table: nothing rises above the plane.
+    let mut blank = base.clone();
+    blank.rgb.fill(128);
+    blank.depth.fill(400);
+    let e = view_err(&mut p, &blank);
+    assert!(
+        matches!(e, PerceptionError::Align(AlignError::NoForeground("live"))),
+        "{e}"
+    );
+
+    // No depth at all.
+    let mut no_depth = base.clone();
+    no_depth.depth.fill(0);
+    let e = view_err(&mut p, &no_depth);
+    assert!(
+        matches!(e, PerceptionError::Align(AlignError::NoDepth("live"))),
+        "{e}"
+    );
+
+    // Only a sliver of the object left in view (one patch of overlap).
+    let far = scenario::tabletop(image, width, 0.0, 0.178, 0.0, 1).unwrap();
+    let sliver = scenario::render(&far, &far.start_camera_pose()).unwrap();
+    let e = view_err(&mut p, &sliver);
+    assert!(
+        matches!(
+            e,
+            PerceptionError::Align(
+                AlignError::TooFewMatches { .. } | AlignError::Fit(_) | AlignError::NoForeground(_)
+            )
+        ),
+        "{e}"
+    );
+    assert_ne!(e.status(), shm_types::EstimateStatus::Valid);
+}
+
+#[test]
+fn all_zero_depth_bottleneck_is_an_error() {
+    let (_, image, _, width) = scenario::OBJECTS[0];
+    let scene = scenario::tabletop(image, width, 0.0, 0.0, 0.0, 1).unwrap();
+    let mut img = scenario::render(&scene, &scene.start_camera_pose()).unwrap();
+    img.depth.fill(0);
+    let err = perception().bottleneck_from_image(img).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            PerceptionError::Align(AlignError::NoDepth("bottleneck"))
+        ),
+        "{err}"
+    );
+}
+
+#[test]
+fn bottleneck_features_are_cached_next_to_the_demo() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, image, _, width) = scenario::OBJECTS[0];
+    let scene = scenario::tabletop(image, width, 0.0, 0.0, 0.0, 1).unwrap();
+    let img = scenario::render(&scene, &scene.start_camera_pose()).unwrap();
+    camera_proc::save_rgbd(dir.path(), "bottleneck", &img).unwrap();
+    let mut p = perception();
+    let first = p.load_bottleneck(dir.path()).unwrap();
+    let cache = p.cache_path(dir.path());
+    assert!(cache.is_file(), "cache written at {}", cache.display());
+    let name = cache.file_name().unwrap().to_string_lossy().to_string();
+    assert!(name.contains("-224.bin"), "keyed by input size: {name}");
+    let second = p.load_bottleneck(dir.path()).unwrap();
+    assert_eq!(
+        first.view.features.descriptors,
+        second.view.features.descriptors
+    );
+    // A corrupt cache is recomputed, not trusted.
+    std::fs::write(&cache, b"junk").unwrap();
+    let third = p.load_bottleneck(dir.path()).unwrap();
+    assert_eq!(first.view.mask, third.view.mask);
+    let missing = p.load_bottleneck(&dir.path().join("nope")).unwrap_err();
+    assert!(missing.to_string().contains("nope"), "{missing}");
+}
+
+#[test]
+fn estimate_is_finite_and_planar_in_4dof() {
+    let (_, image, _, width) = scenario::OBJECTS[0];
+    let t = scenario::trial(
+        image,
+        image,
+        width,
+        (0.0, 0.0, 0.0),
+        Motion {
+            dx: 0.03,
+            dy: 0.01,
+            yaw_deg: 10.0,
+        },
+    )
+    .unwrap();
+    let mut p = perception();
+    let b = p.bottleneck_from_image(t.bottleneck).unwrap();
+    let live = align::prepare_view(
+        p.features(&view_of(&t.live)).unwrap().0,
+        &view_of(&t.live),
+        t.live.world_from_camera.as_ref(),
+        &p.config,
+        "live",
+    )
+    .unwrap();
+    let a = align::align(&b.view, &live, &p.config).unwrap();
+    // 4-DOF: the rotation axis is the world vertical seen from the camera (its optical axis).
+    let axis = a
+        .camera_delta
+        .rotation
+        .axis()
+        .map_or(Vector3::z(), |ax| ax.into_inner());
+    assert!(axis.x.abs() < 1e-9 && axis.y.abs() < 1e-9, "{axis}");
+    assert!(a.residual_m.is_finite() && a.inliers >= 3 && a.inliers <= a.pairs.len());
+    let _: Isometry3<f64> = a.camera_delta;
+}
