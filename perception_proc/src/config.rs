@@ -169,7 +169,7 @@ impl PerceptionConfig {
                 problem,
             })
         };
-        if self.input_size == 0 || self.input_size % 14 != 0 || self.input_size > 1008 {
+        if self.input_size == 0 || !self.input_size.is_multiple_of(14) || self.input_size > 1008 {
             return bad(
                 "input_size",
                 format!(

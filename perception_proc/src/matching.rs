@@ -147,9 +147,9 @@ fn kmeans(x: &Array2<f32>, k: usize, rounds: usize, rng: &mut impl Rng) -> Vec<u
             row += &x.row(i);
             counts[l] += 1;
         }
-        for c in 0..k {
-            if counts[c] > 0 {
-                let mean = &sums.row(c) / counts[c] as f32;
+        for (c, &count) in counts.iter().enumerate() {
+            if count > 0 {
+                let mean = &sums.row(c) / count as f32;
                 centres.row_mut(c).assign(&mean);
             }
         }

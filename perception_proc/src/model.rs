@@ -247,7 +247,7 @@ pub struct Dino {
 impl Dino {
     /// Prepares the model (first use fetches it) and opens a session.
     pub fn new(options: DinoOptions) -> Result<Self, ModelError> {
-        if options.input_size == 0 || options.input_size % preprocess::PATCH != 0 {
+        if options.input_size == 0 || !options.input_size.is_multiple_of(preprocess::PATCH) {
             return Err(PreprocessError::InputSize(options.input_size).into());
         }
         let model = prepare_model(options.block)?;

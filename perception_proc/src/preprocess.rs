@@ -133,7 +133,7 @@ pub fn resize_square(
     height: usize,
     size: usize,
 ) -> Result<(Vec<f32>, CropMap), PreprocessError> {
-    if size == 0 || size % PATCH != 0 {
+    if size == 0 || !size.is_multiple_of(PATCH) {
         return Err(PreprocessError::InputSize(size));
     }
     if width == 0 || height == 0 {

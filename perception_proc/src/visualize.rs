@@ -131,7 +131,7 @@ fn patch_at(view: &PreparedView, x: f64, y: f64) -> Option<usize> {
     let c = ((x - m.x0) / m.patch_pixels()).floor();
     let r = ((y - m.y0) / m.patch_pixels()).floor();
     let g = view.features.grid as f64;
-    (c >= 0.0 && r >= 0.0 && c < g && r < g).then(|| (r * g + c) as usize)
+    (c >= 0.0 && r >= 0.0 && c < g && r < g).then_some((r * g + c) as usize)
 }
 
 fn outline_foreground(canvas: &mut RgbImage, view: &PreparedView, x0: u32, y0: u32) {
