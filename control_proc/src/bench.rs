@@ -85,7 +85,7 @@ pub fn run(settings: &Settings, seconds: f64) -> anyhow::Result<BenchReport> {
         let arm = SimArm::new(&settings.arm);
         let limits = crate::robot::Robot::limits(&arm);
         let ee_from_camera = settings.arm.ee_from_camera.isometry();
-        let controller = Controller::new(cfg, limits, ee_from_camera, EventSink::to_log())?;
+        let controller = Controller::new(cfg, limits, ee_from_camera, EventSink::to_log().0)?;
         let rt = realtime::apply(cfg.sched_fifo_priority, cfg.lock_memory, cfg.cpu);
         tracing::info!("bench loop thread: {rt}");
         let mut control = ControlLoop::new(

@@ -270,8 +270,9 @@ impl Controller {
     pub fn request_shutdown(&mut self, by: &'static str, now_ns: u64) {
         if self.stopping_since.is_none() {
             self.stopping_since = Some(now_ns);
-            if self.status.state == JobState::Running {
-                self.finish(JobState::Failed, "shutdown");
+            let is_task = !matches!(self.job, Job::Idle | Job::Velocity);
+            if is_task && self.status.state == JobState::Running {
+                self.finish(JobState::Failed, "interrupted by shutdown");
             }
             self.set_job(Job::Idle);
             self.events.send(Event::ShutdownRequested { by });

@@ -173,10 +173,11 @@ impl EventSink {
         (sink, rx)
     }
 
-    /// A sink whose events go to `tracing` from a background thread.
-    pub fn to_log() -> Self {
+    /// A sink whose events go to `tracing` from a background thread. The thread ends once
+    /// every clone of the sink is dropped; join it to flush the last lines before exiting.
+    pub fn to_log() -> (Self, std::thread::JoinHandle<()>) {
         let (sink, rx) = Self::channel();
-        std::thread::Builder::new()
+        let handle = std::thread::Builder::new()
             .name("control-log".into())
             .spawn(move || {
                 for ev in rx {
@@ -188,7 +189,7 @@ impl EventSink {
                 }
             })
             .expect("spawning the log thread");
-        sink
+        (sink, handle)
     }
 
     /// Sends `ev` if there is room.

@@ -91,7 +91,7 @@ fn run_process(config_path: PathBuf, name: &str, goal: Option<&str>) -> anyhow::
             settings.scene_path.display()
         );
     }
-    let events = EventSink::to_log();
+    let (events, log_thread) = EventSink::to_log();
     let controller = Controller::new(cfg, arm.limits(), arm.ee_from_camera(), events)
         .context("starting the replay loader thread")?;
     let bus = Bus::new(name, true)?;
@@ -118,6 +118,9 @@ fn run_process(config_path: PathBuf, name: &str, goal: Option<&str>) -> anyhow::
     control.restart_schedule();
     control.run(None);
     let t = control.stats().snapshot();
+    // Dropping the loop drops the last event sink: the log thread drains and ends.
+    drop(control);
+    let _ = log_thread.join();
     tracing::info!("{name} stopped: {}", timing::describe(&t));
     Ok(())
 }

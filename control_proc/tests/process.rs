@@ -1,0 +1,155 @@
+//! The control_proc binary as a process: it publishes robot states and heartbeats, follows
+//! twist commands, stops the arm when they go stale, and on SIGTERM brings the arm to rest
+//! before exiting cleanly.
+
+use shm_types::topics::{Commands, Heartbeats, RobotStates, TwistCommands};
+use shm_types::{
+    Bus, CommandKind, ControlMode, ProcessState, RobotState, Stage, SupervisorCommand, Trace,
+    TwistCommand,
+};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+struct Killer(Child);
+
+impl Drop for Killer {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn speed(s: &RobotState) -> f64 {
+    s.ee_twist[..3].iter().map(|v| v * v).sum::<f64>().sqrt()
+}
+
+#[test]
+fn follows_twists_stops_on_stale_input_and_exits_at_rest_on_sigterm() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenes/tabletop.toml");
+    let config = dir.path().join("dinobot.toml");
+    std::fs::write(
+        &config,
+        format!("[sim]\nscene = \"{scene}\"\n\n[control]\nrate_hz = 500\nwatchdog_ms = 100\nsched_fifo_priority = 0\nlock_memory = false\n"),
+    )
+    .unwrap();
+    let namespace = format!("ctlproc{}", std::process::id());
+    let child = Command::new(env!("CARGO_BIN_EXE_control_proc"))
+        .args(["--config", config.to_str().unwrap(), "--name", "control"])
+        .env("DINOBOT_NAMESPACE", &namespace)
+        .spawn()
+        .unwrap();
+    let mut child = Killer(child);
+
+    let bus = Bus::with_namespace("tester", &namespace, true).unwrap();
+    let states = bus.subscriber::<RobotStates>().unwrap();
+    let heartbeats = bus.subscriber::<Heartbeats>().unwrap();
+    let commands = bus.publisher::<Commands>().unwrap();
+    let twists = bus.publisher::<TwistCommands>().unwrap();
+
+    let newest = |timeout: Duration| -> Option<RobotState> {
+        let t0 = Instant::now();
+        let mut last = None;
+        while t0.elapsed() < timeout {
+            while let Ok(Some(s)) = states.receive() {
+                last = Some(*s.payload());
+            }
+            if last.is_some() {
+                return last;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        last
+    };
+    let first = newest(Duration::from_secs(20)).expect("no robot state within 20 s");
+    assert!(first.trace.seq > 0 && first.trace.at(Stage::Published).is_some());
+    assert_eq!(first.mode, ControlMode::Idle);
+    // ee_from_camera from the scene travels in the state.
+    assert!((first.ee_from_camera.translation[1] - 0.06).abs() < 1e-12);
+
+    commands
+        .send_copy(SupervisorCommand::new("control", CommandKind::VelocityMode))
+        .unwrap();
+    let t0 = Instant::now();
+    let mut seq = 0;
+    let mut moving = None;
+    while t0.elapsed() < Duration::from_secs(3) {
+        seq += 1;
+        let mut trace = Trace::new(seq);
+        trace.stamp(Stage::Published);
+        twists
+            .send_copy(TwistCommand {
+                trace,
+                twist: [0.05, 0.0, 0.0, 0.0, 0.0, 0.0],
+                gripper: 0.0,
+            })
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+        if let Some(s) = newest(Duration::from_millis(1))
+            && s.mode == ControlMode::Velocity
+            && (speed(&s) - 0.05).abs() < 1e-6
+        {
+            moving = Some(s);
+            if t0.elapsed() > Duration::from_millis(500) {
+                break;
+            }
+        }
+    }
+    let moving = moving.expect("never reached the commanded speed");
+    assert!(moving.world_from_ee.translation[0] > first.world_from_ee.translation[0]);
+
+    // Stop sending: the watchdog stops the arm.
+    std::thread::sleep(Duration::from_millis(400));
+    let held = newest(Duration::from_secs(1)).unwrap();
+    assert_eq!(held.mode, ControlMode::WatchdogStop);
+    assert_eq!(speed(&held), 0.0);
+
+    let mut hb = None;
+    while let Ok(Some(h)) = heartbeats.receive() {
+        hb = Some(*h.payload());
+    }
+    let hb = hb.expect("no heartbeat");
+    assert_eq!(hb.process.as_str(), "control");
+    assert_eq!(hb.pid, child.0.id());
+    assert!(hb.timing.cycles > 100 && hb.timing.period_ns == 2_000_000);
+    assert!(
+        hb.rate_hz > 300.0 && hb.rate_hz < 700.0,
+        "rate {}",
+        hb.rate_hz
+    );
+
+    // Moving again, then SIGTERM: it exits 0, the last state at rest.
+    for i in 0..50 {
+        let mut trace = Trace::new(seq + i);
+        trace.stamp(Stage::Published);
+        twists
+            .send_copy(TwistCommand {
+                trace,
+                twist: [0.0, 0.05, 0.0, 0.0, 0.0, 0.0],
+                gripper: 0.0,
+            })
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // SAFETY: plain kill(2) on our own child's pid.
+    unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) };
+    let status = child.0.wait().unwrap();
+    assert!(status.success(), "{status}");
+    let mut last = None;
+    while let Ok(Some(s)) = states.receive() {
+        last = Some(*s.payload());
+    }
+    let last = last.expect("no state after SIGTERM");
+    assert!(
+        speed(&last) < 0.002,
+        "exited while moving at {}",
+        speed(&last)
+    );
+    let mut stopping = false;
+    while let Ok(Some(h)) = heartbeats.receive() {
+        stopping |= h.state == ProcessState::Stopping;
+    }
+    assert!(stopping, "no Stopping heartbeat");
+    drop((states, heartbeats, commands, twists, bus));
+    shm_types::bus::remove_namespace_files(&namespace);
+}
