@@ -264,6 +264,10 @@ impl<R: Robot> ControlLoop<R> {
         }
         self.last_reading = Some(reading);
         self.publish_state(trace, &reading);
+        self.heartbeat_if_due(now);
+    }
+
+    fn heartbeat_if_due(&mut self, now: u64) {
         if now >= self.next_heartbeat_ns {
             let state = if self.controller.stopping() {
                 ProcessState::Stopping

@@ -388,3 +388,28 @@ fn controller_and_sim_arm_cycles_do_not_allocate() {
     let events: Vec<_> = events.try_iter().collect();
     assert!(events.len() >= 10, "{events:?}");
 }
+
+#[test]
+fn loop_stats_record_and_snapshot_do_not_allocate() {
+    let mut stats = control_proc::timing::LoopStats::new(2_000_000);
+    let mut metronome = control_proc::timing::Metronome::starting_at(2_000_000, 0);
+    counted(|| {
+        for i in 0..100_000u64 {
+            // Errors from 0 to far beyond the histogram's top, which must saturate.
+            let start = metronome.started(i * 2_000_000 + (i * 7919) % 50_000_000);
+            stats.record(&start);
+            if i % 1000 == 0 {
+                let _ = std::hint::black_box(stats.snapshot());
+            }
+        }
+        stats.record(&control_proc::timing::CycleStart {
+            ideal_ns: 0,
+            actual_ns: u64::MAX / 2,
+            skipped: 0,
+        });
+    });
+    let c = counts();
+    assert_eq!((c.allocs, c.frees), (0, 0), "{c:?}");
+    assert_eq!(stats.cycles(), 100_001);
+    assert!(stats.snapshot().missed_deadlines > 0);
+}
