@@ -75,10 +75,18 @@ pub fn pin_to_cpu(cpu: usize) -> Result<usize, String> {
     }
 }
 
+/// Asks for 1 ns timer slack on the calling thread, so absolute-deadline sleeps are not
+/// rounded up by the default 50 us (normal threads; real-time ones get none anyway).
+pub fn minimal_timer_slack() -> bool {
+    // SAFETY: PR_SET_TIMERSLACK takes one unsigned long argument.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) == 0 }
+}
+
 /// Applies what is asked for: FIFO when `priority > 0`, mlockall when `lock`, a pin when
 /// `cpu` is set. Call it from the loop thread, after helper threads are spawned (they would
 /// inherit the policy otherwise).
 pub fn apply(priority: i32, lock: bool, cpu: Option<usize>) -> RealtimeReport {
+    minimal_timer_slack();
     RealtimeReport {
         cpu: cpu.map(pin_to_cpu),
         mlock: lock.then(lock_memory),
