@@ -10,7 +10,28 @@ use nalgebra::{Isometry3, Vector3};
 use std::path::Path;
 use std::time::Instant;
 
-const FRAMES: usize = 120;
+/// CPU time of this thread, ms: on a shared 2-core machine wall time also counts the time
+/// other processes held the core, so both are printed.
+fn thread_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+}
+
+fn summary(times: &mut [f64]) -> String {
+    times.sort_by(f64::total_cmp);
+    let n = times.len();
+    format!(
+        "median {:6.2}  p90 {:6.2}  max {:6.2}",
+        times[n / 2],
+        times[n * 9 / 10],
+        times[n - 1]
+    )
+}
 
 fn main() -> anyhow::Result<()> {
     let scene_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml");
@@ -53,8 +74,13 @@ fn main() -> anyhow::Result<()> {
             &image,
         )?;
     }
+    // RENDER_FRAMES=3 keeps runs under valgrind short.
+    let frames: usize = std::env::var("RENDER_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(120);
     println!(
-        "render {w}x{h}, {} objects, {FRAMES} frames each (ms)",
+        "render {w}x{h}, {} objects, {frames} frames each (ms)",
         scene.objects.len()
     );
     for (label, ss, noisy) in [
@@ -64,22 +90,20 @@ fn main() -> anyhow::Result<()> {
     ] {
         let options = RenderOptions { supersample: ss };
         let mut noise = noisy.then(|| SensorNoise::new(NoiseModel::D435, 1));
-        let mut times = Vec::with_capacity(FRAMES);
-        for i in 0..FRAMES {
+        let mut times = Vec::with_capacity(frames);
+        let mut cpu = Vec::with_capacity(frames);
+        for i in 0..frames {
             let t0 = Instant::now();
+            let c0 = thread_cpu_ms();
             render_with(&scene, &pose(i), &options, &mut rgb, &mut depth)?;
             if let Some(n) = &mut noise {
                 n.apply(i as u64, w, h, 0.001, &mut rgb, &mut depth);
             }
+            cpu.push(thread_cpu_ms() - c0);
             times.push(t0.elapsed().as_secs_f64() * 1e3);
         }
-        times.sort_by(f64::total_cmp);
-        println!(
-            "  {label:<16} median {:6.2}  p90 {:6.2}  max {:6.2}",
-            times[FRAMES / 2],
-            times[FRAMES * 9 / 10],
-            times[FRAMES - 1]
-        );
+        println!("  {label:<16} wall {}", summary(&mut times));
+        println!("  {:<16} cpu  {}", "", summary(&mut cpu));
     }
     Ok(())
 }

@@ -18,14 +18,14 @@ pub enum CacheError {
     #[error("no cache folder: set DINOBOT_CACHE (or XDG_CACHE_HOME or HOME)")]
     NoCacheDir,
     /// A file-system step failed.
-    #[error("clip-art cache: {what} `{path}`: {source}")]
+    #[error("clip-art cache: {what} `{path}`: {reason}")]
     Io {
         /// The step.
         what: &'static str,
         /// The path involved.
         path: PathBuf,
         /// The OS error.
-        source: std::io::Error,
+        reason: std::io::Error,
     },
     /// `apt-get download` or `dpkg -x` failed.
     #[error(
@@ -147,5 +147,5 @@ fn run(cmd: &mut Command) -> Result<(), CacheError> {
 
 fn io(what: &'static str, path: &Path) -> impl FnOnce(std::io::Error) -> CacheError {
     let path = path.to_path_buf();
-    move |source| CacheError::Io { what, path, source }
+    move |reason| CacheError::Io { what, path, reason }
 }

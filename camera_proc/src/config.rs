@@ -27,12 +27,12 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The file could not be read.
-    #[error("cannot read config `{path}`: {source}")]
+    #[error("cannot read config `{path}`: {reason}")]
     Read {
         /// Config file.
         path: PathBuf,
         /// OS error.
-        source: std::io::Error,
+        reason: std::io::Error,
     },
     /// Malformed TOML, unknown key, wrong type.
     #[error("config `{path}`: {message}")]
@@ -133,9 +133,9 @@ impl Config {
     /// Reads `[camera]` (strictly) and `[sim] scene` from the config file; other tables
     /// belong to other processes and are ignored.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = std::fs::read_to_string(path).map_err(|reason| ConfigError::Read {
             path: path.to_path_buf(),
-            source,
+            reason,
         })?;
         Self::from_toml(&text, path)
     }

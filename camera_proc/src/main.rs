@@ -37,10 +37,15 @@ fn main() -> Result<()> {
         .init();
     let args = Args::parse();
     let config = Config::load(&args.config)?;
+    let bus = Bus::new(&args.name, true)?;
+    // iceoryx2 installs its SIGINT/SIGTERM handler on the first wait: do one now, so a stop
+    // request during the slow part of start-up (scene textures) still ends us cleanly.
+    if bus.node().wait(Duration::ZERO).is_err() {
+        return Ok(());
+    }
     let mut source = config.build_source()?;
     source.start()?;
 
-    let bus = Bus::new(&args.name, true)?;
     let ports = Ports {
         frames: bus.publisher::<Frames>()?,
         frames_ready: bus.notifier::<Frames>()?,

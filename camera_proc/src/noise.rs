@@ -88,12 +88,13 @@ impl SensorNoise {
             let z = *d as f32 * scale;
             let g = gaussian(&mut rng);
             let noisy = (z + g * m.depth_sigma_per_m2 * z * z) / scale;
-            *d = noisy.round().clamp(1.0, u16::MAX as f32) as u16;
+            // +0.5 and truncate: `round` is a libm call on baseline x86-64.
+            *d = (noisy + 0.5).clamp(1.0, u16::MAX as f32) as u16;
         }
         if m.rgb_sigma > 0.0 {
             for c in rgb.iter_mut() {
                 let g = gaussian(&mut rng);
-                *c = (*c as f32 + g * m.rgb_sigma).round().clamp(0.0, 255.0) as u8;
+                *c = (*c as f32 + g * m.rgb_sigma + 0.5).clamp(0.0, 255.0) as u8;
             }
         }
     }

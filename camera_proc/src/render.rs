@@ -9,7 +9,8 @@
 use crate::scene::{Scene, SceneObject};
 use crate::texture::Texture;
 use glam::{Mat3, Vec3, Vec4Swizzles};
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Point3};
+use shm_types::Intrinsics;
 
 /// Colour seen where a ray hits nothing (beyond the table edge, or above the horizon).
 pub const BACKGROUND_RGB: [f32; 3] = [0.16, 0.16, 0.18];
@@ -89,12 +90,13 @@ pub fn render_with(
         return Err(RenderError::BadPose(*world_from_camera));
     }
     let rays = RayFrame::new(scene, world_from_camera);
-    let surfaces = Surfaces::new(scene, rays.origin.z);
+    let surfaces = Surfaces::new(scene, world_from_camera);
     let [near, far] = cam.depth_range;
     let depth_mm = |t: f32| -> u16 {
         let t = t as f64;
         if t >= near && t <= far {
-            (t * 1000.0).round().min(u16::MAX as f64) as u16
+            // +0.5 and truncate (t > 0): `round` is a libm call on baseline x86-64.
+            (t * 1000.0 + 0.5).min(u16::MAX as f64) as u16
         } else {
             0
         }
@@ -121,13 +123,17 @@ pub fn render_with(
         {
             let uf = u as f32;
             let (colour, t) = if ss == 1 {
-                surfaces.shade(rays.origin, rays.dir(uf, vf))
+                surfaces.shade(rays.origin, rays.dir(uf, vf), uf, vf)
             } else {
                 let mut acc = Vec3::ZERO;
                 for &(du, dv) in &sub {
-                    acc += surfaces.shade(rays.origin, rays.dir(uf + du, vf + dv)).0;
+                    let (su, sv) = (uf + du, vf + dv);
+                    acc += surfaces.shade(rays.origin, rays.dir(su, sv), su, sv).0;
                 }
-                (acc * inv, surfaces.shade(rays.origin, rays.dir(uf, vf)).1)
+                (
+                    acc * inv,
+                    surfaces.shade(rays.origin, rays.dir(uf, vf), uf, vf).1,
+                )
             };
             let c = (colour * 255.0 + Vec3::splat(0.5)).clamp(Vec3::ZERO, Vec3::splat(255.0));
             px.copy_from_slice(&[c.x as u8, c.y as u8, c.z as u8]);
@@ -201,10 +207,12 @@ struct Face<'a> {
     tx: Vec3,
     ty: Vec3,
     size: (f32, f32),
+    /// Pixel box (u0, v0, u1, v1) the face can cover: rays outside it skip the face.
+    screen: [f32; 4],
 }
 
 impl<'a> Face<'a> {
-    fn new(o: &'a SceneObject) -> Self {
+    fn new(o: &'a SceneObject, world_from_camera: &Isometry3<f64>, k: &Intrinsics) -> Self {
         let (s, c) = o.yaw.sin_cos();
         let (tw, th) = (o.texture.width() as f64, o.texture.height() as f64);
         // Local x = c*(X-x) + s*(Y-y), local y = -s*(X-x) + c*(Y-y); columns along +x,
@@ -219,8 +227,45 @@ impl<'a> Face<'a> {
             tx: Vec3::new(ax as f32, bx as f32, cx as f32),
             ty: Vec3::new(ay as f32, by as f32, cy as f32),
             size: (tw as f32, th as f32),
+            screen: screen_box(o, world_from_camera, k),
         }
     }
+}
+
+/// Pixel bounding box of an object's image rectangle (one texel of margin, and two pixels
+/// for bilinear taps and sub-samples); the whole plane when a corner is behind the camera.
+fn screen_box(o: &SceneObject, world_from_camera: &Isometry3<f64>, k: &Intrinsics) -> [f32; 4] {
+    let everywhere = [
+        f32::NEG_INFINITY,
+        f32::NEG_INFINITY,
+        f32::INFINITY,
+        f32::INFINITY,
+    ];
+    let (mx, my) = (
+        1.0 / o.texture.width() as f64,
+        1.0 / o.texture.height() as f64,
+    );
+    let (tw, th) = (o.texture.width() as f64, o.texture.height() as f64);
+    let mut b = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for (fx, fy) in [
+        (-mx, -my),
+        (1.0 + mx, -my),
+        (-mx, 1.0 + my),
+        (1.0 + mx, 1.0 + my),
+    ] {
+        let [x, y] = o.texel_to_world(fx * tw, fy * th);
+        let p = world_from_camera.inverse_transform_point(&Point3::new(x, y, o.height));
+        let Some((u, v)) = k.project(&p).filter(|_| p.z > 1e-3) else {
+            return everywhere;
+        };
+        b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
+    }
+    [b[0] - 2.0, b[1] - 2.0, b[2] + 2.0, b[3] + 2.0].map(|v| v as f32)
 }
 
 /// The table top prepared for ray casting.
@@ -240,11 +285,13 @@ struct Surfaces<'a> {
 }
 
 impl<'a> Surfaces<'a> {
-    fn new(scene: &'a Scene, camera_z: f32) -> Self {
+    fn new(scene: &'a Scene, world_from_camera: &Isometry3<f64>) -> Self {
+        let camera_z = world_from_camera.translation.z as f32;
+        let k = &scene.camera.intrinsics;
         let mut faces: Vec<Face> = scene
             .objects
             .iter()
-            .map(Face::new)
+            .map(|o| Face::new(o, world_from_camera, k))
             // A face at or above the camera is seen edge-on or from below (cards have no
             // underside): skip it.
             .filter(|f| f.z < camera_z)
@@ -273,9 +320,9 @@ impl<'a> Surfaces<'a> {
         Self { faces, table }
     }
 
-    /// Colour and depth (ray parameter) along one ray.
+    /// Colour and depth (ray parameter) along the ray through pixel position `(u, v)`.
     #[inline]
-    fn shade(&self, o: Vec3, d: Vec3) -> (Vec3, Option<f32>) {
+    fn shade(&self, o: Vec3, d: Vec3, u: f32, v: f32) -> (Vec3, Option<f32>) {
         if d.z > -1e-6 {
             return (Vec3::from(BACKGROUND_RGB), None);
         }
@@ -284,6 +331,9 @@ impl<'a> Surfaces<'a> {
         let mut transmit = 1.0f32;
         let mut depth = None;
         for f in &self.faces {
+            if u < f.screen[0] || v < f.screen[1] || u > f.screen[2] || v > f.screen[3] {
+                continue;
+            }
             let t = (f.z - o.z) * inv_dz;
             let x = o.x + t * d.x;
             let y = o.y + t * d.y;

@@ -13,12 +13,12 @@ use std::sync::Arc;
 #[derive(Debug, thiserror::Error)]
 pub enum SceneError {
     /// The file could not be read.
-    #[error("cannot read scene file `{path}`: {source}")]
+    #[error("cannot read scene file `{path}`: {reason}")]
     Read {
         /// The scene file.
         path: PathBuf,
         /// The OS error.
-        source: std::io::Error,
+        reason: std::io::Error,
     },
     /// The TOML is malformed, has an unknown key or lacks a required one.
     #[error("scene file `{path}`: {message}")]
@@ -347,9 +347,9 @@ pub const DEFAULT_START_POSE: RpyPose = RpyPose {
 impl Scene {
     /// Loads and validates a scene file; relative image paths are relative to its folder.
     pub fn load(path: &Path) -> Result<Self, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Read {
+        let text = std::fs::read_to_string(path).map_err(|reason| SceneError::Read {
             path: path.to_path_buf(),
-            source,
+            reason,
         })?;
         Self::from_toml(&text, path)
     }
@@ -618,7 +618,7 @@ impl Loader<'_> {
             return Ok(None);
         };
         let pose: RpyPose = value.clone().try_into().map_err(|e: toml::de::Error| {
-            self.invalid(format!("arm.{key}"), format!("{}", e.message()))
+            self.invalid(format!("arm.{key}"), e.message().to_string())
         })?;
         self.finite(&format!("arm.{key}"), &pose.xyz)?;
         self.finite(&format!("arm.{key}"), &pose.rpy_deg)?;

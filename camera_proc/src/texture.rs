@@ -4,8 +4,10 @@
 use glam::Vec4;
 use std::path::Path;
 
-/// A premultiplied-alpha RGBA8 image. Premultiplied so that bilinear filtering across a
-/// footprint edge never bleeds the colour of transparent texels into the object.
+/// A premultiplied-alpha RGBA image. Premultiplied so that bilinear filtering across a
+/// footprint edge never bleeds the colour of transparent texels into the object. Stored as
+/// RGBA8: a 1.2 m table at 0.8 mm per texel is 6 MB this way, and four times that as f32
+/// made rendering slower through cache misses than the conversions it saved.
 #[derive(Debug, Clone)]
 pub struct Texture {
     width: usize,
@@ -61,7 +63,7 @@ impl Texture {
         })
     }
 
-    /// A texture from premultiplied texels, row-major.
+    /// A texture from premultiplied RGBA8 texels, row-major.
     ///
     /// # Panics
     /// If `texels.len() != width * height` (a programming error, not input).
@@ -98,7 +100,7 @@ impl Texture {
             if ix < 0 || iy < 0 || ix as usize >= self.width || iy as usize >= self.height {
                 Vec4::ZERO
             } else {
-                texel(&self.texels[iy as usize * self.width + ix as usize])
+                texel(self.texels[iy as usize * self.width + ix as usize])
             }
         };
         blend(
@@ -116,8 +118,8 @@ impl Texture {
     pub fn sample_wrapped(&self, x: f32, y: f32) -> Vec4 {
         let (w, h) = (self.width as f32, self.height as f32);
         // Wrap in floating point first: cheaper than two integer remainders per sample.
-        let x = x - (x / w).floor() * w;
-        let y = y - (y / h).floor() * h;
+        let x = x - floor(x / w) * w;
+        let y = y - floor(y / h) * h;
         let (x0, y0, tx, ty) = split(x, y);
         let wrap = |i: i32, n: usize| -> usize {
             if i < 0 {
@@ -136,10 +138,10 @@ impl Texture {
         let row_b = yb * self.width;
         let t = &self.texels;
         blend(
-            texel(&t[row_a + xa]),
-            texel(&t[row_a + xb]),
-            texel(&t[row_b + xa]),
-            texel(&t[row_b + xb]),
+            texel(t[row_a + xa]),
+            texel(t[row_a + xb]),
+            texel(t[row_b + xa]),
+            texel(t[row_b + xb]),
             tx,
             ty,
         )
@@ -150,14 +152,38 @@ impl Texture {
 fn split(x: f32, y: f32) -> (i32, i32, f32, f32) {
     let fx = x - 0.5;
     let fy = y - 0.5;
-    let x0 = fx.floor();
-    let y0 = fy.floor();
+    let x0 = floor(fx);
+    let y0 = floor(fy);
     (x0 as i32, y0 as i32, fx - x0, fy - y0)
 }
 
+/// `f32::floor` without the libm call it becomes on baseline x86-64 (no SSE4.1 `roundps`),
+/// which was a tenth of the render time. Valid for |v| < 2^31, far beyond any texel index.
 #[inline]
-fn texel(t: &[u8; 4]) -> Vec4 {
-    Vec4::new(t[0] as f32, t[1] as f32, t[2] as f32, t[3] as f32) * (1.0 / 255.0)
+fn floor(v: f32) -> f32 {
+    let t = v as i32 as f32;
+    if t > v { t - 1.0 } else { t }
+}
+
+/// RGBA8 to `[0, 1]` floats: on x86-64 one load, two unpacks and a conversion (SSE2 is
+/// part of the baseline), instead of four scalar conversions.
+#[inline]
+fn texel(t: [u8; 4]) -> Vec4 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE2 is always available on x86-64; the intrinsics only touch registers.
+        unsafe {
+            let zero = _mm_setzero_si128();
+            let v = _mm_cvtsi32_si128(i32::from_le_bytes(t));
+            let v = _mm_unpacklo_epi16(_mm_unpacklo_epi8(v, zero), zero);
+            Vec4::from(_mm_mul_ps(_mm_cvtepi32_ps(v), _mm_set1_ps(1.0 / 255.0)))
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        Vec4::new(t[0] as f32, t[1] as f32, t[2] as f32, t[3] as f32) * (1.0 / 255.0)
+    }
 }
 
 #[inline]
@@ -176,31 +202,32 @@ fn premultiply([r, g, b, a]: [u8; 4]) -> [u8; 4] {
 /// offset (a different placement per benchmark trial) never shows a seam.
 pub fn wood(width: usize, height: usize, base_rgb: [f32; 3], seed: u64) -> Texture {
     let seed = (seed ^ (seed >> 32)) as u32;
-    // Lattice periods divide the texture size so every noise layer tiles.
-    // Cells are longer along x than y: grain and fibres run along x.
-    let warp = PeriodicNoise::new(width, height, (384.0, 96.0), seed);
-    let knots = PeriodicNoise::new(width, height, (40.0, 40.0), seed.wrapping_add(1));
-    let fibre = PeriodicNoise::new(width, height, (27.0, 4.0), seed.wrapping_add(2));
-    let blotch = PeriodicNoise::new(width, height, (200.0, 200.0), seed.wrapping_add(3));
-    let pores = PeriodicNoise::new(width, height, (6.0, 1.5), seed.wrapping_add(4));
-    let rings = (height as f32 / 28.0).round().max(1.0);
+    // Cells are longer along x than y: grain and fibres run along x. Lattice periods divide
+    // the texture size so every layer tiles.
+    let layer = |cell: (f32, f32), octaves: u32, salt: u32| {
+        Fbm::new(width, height, cell, octaves, seed.wrapping_add(salt))
+    };
+    let warp = layer((384.0, 96.0), 2, 0);
+    let knots = layer((40.0, 40.0), 2, 1);
+    let fibre = layer((27.0, 4.0), 2, 2);
+    let blotch = layer((200.0, 200.0), 2, 3);
+    let pores = layer((6.0, 1.5), 1, 4);
+    let rings = (height as f32 / 28.0 + 0.5).floor().max(1.0);
     let base = glam::Vec3::from(base_rgb);
     let dark = base * 0.55;
     let mut texels = Vec::with_capacity(width * height);
     for y in 0..height {
+        let row = y as f32 / height as f32;
         for x in 0..width {
-            let (fx, fy) = (x as f32, y as f32);
-            // Grain runs along x: rings are bands in y, bent by low-frequency warp and knots.
-            let bend = 3.0 * warp.fbm(fx, fy, 2) + 1.5 * knots.fbm(fx, fy, 2);
-            let phase = (fy / height as f32 + bend * 0.02) * rings;
+            // Rings are bands in y, bent by low-frequency warp and knots.
+            let bend = 3.0 * warp.at(x, y) + 1.5 * knots.at(x, y);
+            let phase = (row + bend * 0.02) * rings;
             let band = 0.5 + 0.5 * (std::f32::consts::TAU * phase).sin();
             let ring = band * band * band;
-            // Fibres: fine noise stretched along the grain.
-            let streak = fibre.fbm(fx, fy, 2);
-            let shade = 0.85 + 0.3 * blotch.fbm(fx, fy, 2);
             // Pores: short dark dashes along the grain, the detail a close camera sees.
-            let pore = ((pores.fbm(fx, fy, 1) - 0.62) * 4.0).max(0.0);
-            let t = (0.5 * ring + 0.5 * streak + 0.6 * pore).clamp(0.0, 1.0);
+            let pore = ((pores.at(x, y) - 0.62) * 4.0).max(0.0);
+            let t = (0.5 * ring + 0.5 * fibre.at(x, y) + 0.6 * pore).clamp(0.0, 1.0);
+            let shade = 0.85 + 0.3 * blotch.at(x, y);
             let c = (base.lerp(dark, t) * shade).clamp(glam::Vec3::ZERO, glam::Vec3::ONE);
             let q = |v: f32| (v * 255.0 + 0.5) as u8;
             texels.push([q(c.x), q(c.y), q(c.z), 255]);
@@ -209,50 +236,67 @@ pub fn wood(width: usize, height: usize, base_rgb: [f32; 3], seed: u64) -> Textu
     Texture::from_texels(width, height, texels)
 }
 
-/// Value noise on a lattice that wraps at the texture size.
-struct PeriodicNoise {
-    cell: (f32, f32),
-    periods: (u32, u32),
-    seed: u32,
+/// Octaves of periodic value noise in `[0, 1]`, sampled at integer texel positions. Each
+/// octave precomputes its lattice values and, per column and per row, the lattice cell and
+/// smoothed fraction, so a texel costs a few loads and lerps.
+struct Fbm {
+    octaves: Vec<Octave>,
 }
 
-impl PeriodicNoise {
-    fn new(width: usize, height: usize, cell: (f32, f32), seed: u32) -> Self {
-        let px = ((width as f32 / cell.0).round() as u32).max(1);
-        let py = ((height as f32 / cell.1).round() as u32).max(1);
-        // Stretch the cell so an integer number of cells spans the texture exactly.
-        Self {
-            cell: (width as f32 / px as f32, height as f32 / py as f32),
-            periods: (px, py),
-            seed,
-        }
+struct Octave {
+    weight: f32,
+    periods: (usize, usize),
+    lattice: Vec<f32>,
+    /// Per column: lattice cell, the next cell (wrapped), smoothed fraction. Rows alike.
+    cols: Vec<(usize, usize, f32)>,
+    rows: Vec<(usize, usize, f32)>,
+}
+
+impl Fbm {
+    fn new(width: usize, height: usize, cell: (f32, f32), octaves: u32, seed: u32) -> Self {
+        let px = ((width as f32 / cell.0 + 0.5) as usize).max(1);
+        let py = ((height as f32 / cell.1 + 0.5) as usize).max(1);
+        let norm: f32 = (0..octaves).map(|o| 0.5f32.powi(o as i32 + 1)).sum();
+        let octaves = (0..octaves)
+            .map(|o| {
+                let (px, py) = (px << o, py << o);
+                let axis = |n: usize, p: usize| -> Vec<(usize, usize, f32)> {
+                    (0..n)
+                        .map(|i| {
+                            let v = i as f32 * p as f32 / n as f32;
+                            let c = v as usize;
+                            (c % p, (c + 1) % p, smooth(v - c as f32))
+                        })
+                        .collect()
+                };
+                Octave {
+                    weight: 0.5f32.powi(o as i32 + 1) / norm,
+                    periods: (px, py),
+                    lattice: (0..px * py)
+                        .map(|k| lattice((k % px) as u32, (k / px) as u32, seed ^ (o << 24)))
+                        .collect(),
+                    cols: axis(width, px),
+                    rows: axis(height, py),
+                }
+            })
+            .collect();
+        Self { octaves }
     }
 
-    /// Octaves of value noise in `[0, 1]`; each octave doubles the lattice, still periodic.
-    fn fbm(&self, x: f32, y: f32, octaves: u32) -> f32 {
-        let mut sum = 0.0;
-        let mut amp = 0.5;
-        let mut norm = 0.0;
-        for o in 0..octaves {
-            let scale = (1u32 << o) as f32;
-            sum += amp * self.value(x * scale / self.cell.0, y * scale / self.cell.1, 1 << o);
-            norm += amp;
-            amp *= 0.5;
-        }
-        sum / norm
-    }
-
-    fn value(&self, x: f32, y: f32, mult: u32) -> f32 {
-        let (px, py) = (self.periods.0 * mult, self.periods.1 * mult);
-        let x0 = x.floor();
-        let y0 = y.floor();
-        let (tx, ty) = (smooth(x - x0), smooth(y - y0));
-        let ix = (x0 as i64).rem_euclid(px as i64) as u32;
-        let iy = (y0 as i64).rem_euclid(py as i64) as u32;
-        let h = |i: u32, j: u32| lattice(i % px, j % py, self.seed);
-        let top = h(ix, iy) + (h(ix + 1, iy) - h(ix, iy)) * tx;
-        let bottom = h(ix, iy + 1) + (h(ix + 1, iy + 1) - h(ix, iy + 1)) * tx;
-        top + (bottom - top) * ty
+    #[inline]
+    fn at(&self, x: usize, y: usize) -> f32 {
+        self.octaves
+            .iter()
+            .map(|o| {
+                let (cx, cx1, tx) = o.cols[x];
+                let (cy, cy1, ty) = o.rows[y];
+                let px = o.periods.0;
+                let l = |i: usize, j: usize| o.lattice[j * px + i];
+                let top = l(cx, cy) + (l(cx1, cy) - l(cx, cy)) * tx;
+                let bottom = l(cx, cy1) + (l(cx1, cy1) - l(cx, cy1)) * tx;
+                o.weight * (top + (bottom - top) * ty)
+            })
+            .sum()
     }
 }
 
@@ -302,6 +346,9 @@ mod tests {
     #[test]
     fn bilinear_is_continuous_and_premultiplied() {
         let t = Texture::from_texels(2, 1, vec![[255, 0, 0, 255], [0, 0, 0, 0]]);
+        assert!(
+            texel([255, 128, 0, 51]).abs_diff_eq(Vec4::new(1.0, 128.0 / 255.0, 0.0, 0.2), 1e-6)
+        );
         let mid = t.sample_clamped(1.0, 0.5);
         assert!((mid.x - 0.5).abs() < 1e-6 && (mid.w - 0.5).abs() < 1e-6);
         assert_eq!(t.sample_clamped(-3.0, 0.5), Vec4::ZERO);
