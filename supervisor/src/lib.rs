@@ -3,6 +3,7 @@
 //! policy, and stops the pipeline safely (arm to zero velocity first). `status`, `restart`
 //! and `stop` reach a running supervisor through [`endpoint`].
 
+pub mod bench;
 pub mod config;
 pub mod endpoint;
 pub mod graph;

@@ -46,6 +46,11 @@ enum Command {
     },
     /// Halt the arm, then stop every process and the supervisor.
     Stop,
+    /// Benchmarks: frame transport, control loop jitter (figures, not pass/fail).
+    Bench {
+        #[command(subcommand)]
+        which: supervisor::bench::BenchCommand,
+    },
 }
 
 fn main() -> ExitCode {
@@ -84,6 +89,7 @@ fn run_cli() -> anyhow::Result<()> {
             let ns = namespace_for_client(&cli.config, cli.namespace)?;
             expect_done(endpoint::ask(&ns, &Request::Stop)?)
         }
+        Command::Bench { which } => Ok(supervisor::bench::run(which, &cli.config)?),
     }
 }
 

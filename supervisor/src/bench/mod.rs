@@ -1,0 +1,332 @@
+//! `supervisor bench ...`: measurements that print figures (medians, tails, ratios) and can
+//! write them as JSON. They pass or fail nothing; targets are printed next to the figures.
+//!
+//! - [`transport`]: iceoryx2 zero-copy vs a Unix socket with bincode, two real processes.
+//! - [`jitter`]: control loop period error with perception idle vs flat out.
+
+pub mod frames;
+pub mod jitter;
+pub mod stats;
+pub mod transport;
+
+use crate::config::ConfigError;
+use crate::launch::LaunchError;
+use clap::Subcommand;
+use shm_types::BusError;
+use std::fmt::Debug;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+use transport::{PeerMode, PeerReport};
+
+/// The benchmarks.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Frame transport: iceoryx2 zero-copy vs Unix socket + bincode, 640x480 RGB-D, paced
+    /// and flat out: latency median / p99, throughput, and their ratio.
+    Transport {
+        /// Measured frames per run (four runs: each transport, paced and flat out).
+        #[arg(long, default_value_t = 300)]
+        frames: u64,
+        /// Pace of the paced runs, Hz (the camera's rate).
+        #[arg(long, default_value_t = 30.0)]
+        rate_hz: f64,
+        /// Also write the figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Control loop period error and missed deadlines, perception idle vs perception flat
+    /// out, with control_proc and camera_proc (30 Hz) running in a private namespace.
+    Jitter {
+        /// Length of each phase, seconds.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// Also write the figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// The receiving end of `bench transport` (started by it; not for people).
+    #[command(hide = true)]
+    TransportPeer {
+        /// Transport to receive on.
+        #[arg(long, value_enum)]
+        mode: PeerMode,
+        /// Bus namespace (shm).
+        #[arg(long)]
+        bus: Option<String>,
+        /// Socket path (socket).
+        #[arg(long)]
+        socket: Option<PathBuf>,
+        /// Measured frames to expect.
+        #[arg(long)]
+        frames: u64,
+    },
+}
+
+/// Why a benchmark could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// Shared memory could not be opened.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// An iceoryx2 port operation failed.
+    #[error("{what}: {reason}")]
+    Ipc {
+        /// What was being done.
+        what: String,
+        /// iceoryx2's reason.
+        reason: String,
+    },
+    /// An OS call failed.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was being done.
+        what: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A helper or pipeline process failed or misbehaved.
+    #[error("{0}")]
+    Peer(String),
+    /// A bad argument or unusable data.
+    #[error("{0}")]
+    Invalid(String),
+    /// The pipeline config could not be used.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A pipeline process could not be started.
+    #[error(transparent)]
+    Launch(#[from] LaunchError),
+}
+
+pub(crate) fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError {
+    let what = what.into();
+    move |source| BenchError::Io { what, source }
+}
+
+pub(crate) fn ipc_err<E: Debug>(what: &'static str) -> impl FnOnce(E) -> BenchError {
+    move |e| BenchError::Ipc {
+        what: what.to_string(),
+        reason: format!("{e:?}"),
+    }
+}
+
+/// Runs one benchmark command; `config` is the global `--config` (the jitter bench's graph).
+pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
+    match command {
+        BenchCommand::Transport {
+            frames,
+            rate_hz,
+            json,
+        } => {
+            let report = transport::run(frames, rate_hz)?;
+            print_out(&transport_table(&report))?;
+            write_json(json.as_deref(), &report)
+        }
+        BenchCommand::Jitter { seconds, json } => {
+            let report = jitter::run(config, seconds)?;
+            print_out(&jitter::table(&report))?;
+            write_json(json.as_deref(), &report)
+        }
+        BenchCommand::TransportPeer {
+            mode,
+            bus,
+            socket,
+            frames,
+        } => transport::peer(mode, bus.as_deref(), socket.as_deref(), frames),
+    }
+}
+
+fn print_out(text: &str) -> Result<(), BenchError> {
+    use std::io::Write;
+    match std::io::stdout().write_all(text.as_bytes()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        other => other.map_err(io_err("writing to stdout")),
+    }
+}
+
+fn write_json(path: Option<&Path>, report: &impl serde::Serialize) -> Result<(), BenchError> {
+    let Some(path) = path else { return Ok(()) };
+    let text = serde_json::to_string_pretty(report)
+        .map_err(|e| BenchError::Invalid(format!("serialising the report: {e}")))?;
+    std::fs::write(path, text + "\n").map_err(io_err(format!("writing {}", path.display())))?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
+
+/// The 1-minute load average (0 when /proc is unreadable): figures on a busy machine say so.
+pub fn load_average() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(0.0)
+}
+
+/// A helper copy of this binary; killed if dropped while still running.
+pub(crate) struct PeerChild {
+    child: Child,
+    stdout: BufReader<ChildStdout>,
+}
+
+impl PeerChild {
+    /// Starts `supervisor bench transport-peer` for `mode`.
+    fn transport(
+        mode: PeerMode,
+        bus: &str,
+        socket: Option<&Path>,
+        frames: u64,
+    ) -> Result<Self, BenchError> {
+        let exe = std::env::current_exe().map_err(io_err("finding the supervisor binary"))?;
+        let mut cmd = Command::new(&exe);
+        cmd.args(["bench", "transport-peer", "--frames", &frames.to_string()]);
+        match mode {
+            PeerMode::Shm => cmd.args(["--mode", "shm", "--bus", bus]),
+            PeerMode::Socket => cmd
+                .args(["--mode", "socket", "--socket"])
+                .arg(socket.unwrap_or(Path::new(""))),
+        };
+        let mut child = cmd
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .map_err(io_err(format!("starting {}", exe.display())))?;
+        let stdout = BufReader::new(child.stdout.take().expect("stdout is piped"));
+        Ok(Self { child, stdout })
+    }
+
+    fn line(&mut self) -> Result<String, BenchError> {
+        let mut line = String::new();
+        let n = self
+            .stdout
+            .read_line(&mut line)
+            .map_err(io_err("reading from the receiving peer"))?;
+        if n == 0 {
+            let status = self.child.wait().map_err(io_err("waiting for the peer"))?;
+            return Err(BenchError::Peer(format!(
+                "the receiving peer exited ({status}) before answering; its error is above"
+            )));
+        }
+        Ok(line.trim_end().to_string())
+    }
+
+    /// Waits for the peer to print `want`.
+    fn expect_line(&mut self, want: &str) -> Result<(), BenchError> {
+        match self.line()? {
+            got if got == want => Ok(()),
+            got => Err(BenchError::Peer(format!(
+                "the receiving peer said `{got}`, expected `{want}`"
+            ))),
+        }
+    }
+
+    /// An error if the peer has exited.
+    fn check_alive(&mut self) -> Result<(), BenchError> {
+        match self.child.try_wait() {
+            Ok(Some(status)) => Err(BenchError::Peer(format!(
+                "the receiving peer exited early ({status})"
+            ))),
+            _ => Ok(()),
+        }
+    }
+
+    /// Reads the peer's report and waits for it to exit.
+    fn finish(mut self) -> Result<PeerReport, BenchError> {
+        let line = self.line()?;
+        let report = serde_json::from_str(&line)
+            .map_err(|e| BenchError::Peer(format!("unreadable peer report `{line}`: {e}")))?;
+        let status = self.child.wait().map_err(io_err("waiting for the peer"))?;
+        if !status.success() {
+            return Err(BenchError::Peer(format!(
+                "the receiving peer failed ({status})"
+            )));
+        }
+        Ok(report)
+    }
+}
+
+impl Drop for PeerChild {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+fn transport_table(r: &transport::TransportReport) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "frame transport: {}x{} RGB-D ({:.2} MB of pixels), {} measured frames per run, \
+         two processes; load average {:.2} at start",
+        r.width,
+        r.height,
+        r.frame_bytes as f64 / 1e6,
+        r.frames,
+        r.load_average
+    );
+    let _ = writeln!(
+        out,
+        "{:<9} {:<22} {:>14} {:>16} {:>8}",
+        "PACE", "FIGURE", "ZERO-COPY", "SOCKET+BINCODE", "RATIO"
+    );
+    for case in [&r.paced, &r.flat_out] {
+        let (z, s) = (&case.zero_copy, &case.socket);
+        let rows: [(&str, f64, f64, &str); 7] = [
+            (
+                "latency median",
+                z.latency.median_us,
+                s.latency.median_us,
+                "us",
+            ),
+            ("latency p99", z.latency.p99_us, s.latency.p99_us, "us"),
+            ("latency max", z.latency.max_us, s.latency.max_us, "us"),
+            (
+                "read-all median",
+                z.read_latency.median_us,
+                s.read_latency.median_us,
+                "us",
+            ),
+            (
+                "read-all p99",
+                z.read_latency.p99_us,
+                s.read_latency.p99_us,
+                "us",
+            ),
+            ("throughput", z.throughput_fps, s.throughput_fps, "fps"),
+            ("dropped frames", z.dropped as f64, s.dropped as f64, ""),
+        ];
+        for (i, (name, zv, sv, unit)) in rows.iter().enumerate() {
+            let pace = if i == 0 { case.pace.as_str() } else { "" };
+            let ratio = match i {
+                0 => format!("{:.1}x", case.latency_ratio_median),
+                1 => format!("{:.1}x", case.latency_ratio_p99),
+                _ => String::new(),
+            };
+            let _ = writeln!(
+                out,
+                "{pace:<9} {:<22} {:>14} {:>16} {ratio:>8}",
+                format!("{name} {unit}").trim_end(),
+                format!("{zv:.1}"),
+                format!("{sv:.1}"),
+            );
+        }
+    }
+    let _ = writeln!(
+        out,
+        "ratio = socket / zero-copy. latency: publish stamp to frame usable by the receiver; \
+         read-all: to every pixel checksummed."
+    );
+    let met = if r.latency_ratio_median >= 10.0 {
+        "met"
+    } else {
+        "MISSED"
+    };
+    let _ = writeln!(
+        out,
+        "target: zero-copy median latency >= 10x lower than the socket ({}): {met} ({:.1}x)",
+        r.paced.pace, r.latency_ratio_median
+    );
+    out
+}
