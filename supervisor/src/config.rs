@@ -13,7 +13,7 @@ use std::time::Duration;
 pub const MAX_NAME_LEN: usize = 32;
 
 /// Top-level tables every process may read besides its own.
-const SHARED_TABLES: &[&str] = &["pipeline", "process", "sim"];
+const SHARED_TABLES: &[&str] = &["pipeline", "process", "memory", "sim"];
 
 /// Why a config file was rejected.
 #[derive(Debug, thiserror::Error)]
@@ -167,16 +167,48 @@ pub struct Config {
     pub path: PathBuf,
     /// `[pipeline]`.
     pub pipeline: PipelineTable,
+    /// `[memory]`.
+    pub memory: MemoryTable,
     /// `[[process]]`, in file order.
     pub processes: Vec<ProcessSpec>,
     /// Indices into `processes` in dependency order (dependencies first).
     pub start_order: Vec<usize>,
 }
 
+/// `[memory]`: the demonstration memory buffer.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MemoryTable {
+    /// Folder of demos, relative to the config file's folder.
+    #[serde(default = "default_memory_dir")]
+    pub dir: PathBuf,
+}
+
+fn default_memory_dir() -> PathBuf {
+    PathBuf::from("demos")
+}
+
+impl Default for MemoryTable {
+    fn default() -> Self {
+        Self {
+            dir: default_memory_dir(),
+        }
+    }
+}
+
+/// The demo store folder of the config at `path` (`[memory] dir`, default `demos` next to it).
+pub fn memory_dir(path: &Path) -> Result<PathBuf, ConfigError> {
+    let config = Config::load(path)?;
+    let base = config.path.parent().unwrap_or(Path::new("."));
+    Ok(base.join(&config.memory.dir))
+}
+
 #[derive(Deserialize)]
 struct OwnTables {
     #[serde(default)]
     pipeline: PipelineTable,
+    #[serde(default)]
+    memory: MemoryTable,
     #[serde(default)]
     process: Vec<ProcessSpec>,
 }
@@ -203,7 +235,7 @@ impl Config {
         let table: toml::Table = toml::from_str(text).map_err(|e| parse_err(e.to_string()))?;
         let own: toml::Table = table
             .iter()
-            .filter(|(k, _)| matches!(k.as_str(), "pipeline" | "process"))
+            .filter(|(k, _)| matches!(k.as_str(), "pipeline" | "process" | "memory"))
             .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
         let own: OwnTables = own
@@ -221,6 +253,7 @@ impl Config {
         Ok(Self {
             path: path.to_path_buf(),
             pipeline: own.pipeline,
+            memory: own.memory,
             processes: own.process,
             start_order,
         })

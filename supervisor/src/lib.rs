@@ -4,14 +4,19 @@
 //! and `stop` reach a running supervisor through [`endpoint`].
 
 pub mod bench;
+pub mod client;
 pub mod config;
 pub mod endpoint;
 pub mod graph;
 pub mod launch;
 pub mod memory;
 pub mod policy;
+pub mod retrieval;
+pub mod showcase;
 pub mod status;
 pub mod supervise;
+pub mod task;
+pub mod teacher;
 
 pub use config::{Config, ConfigError, ProcessSpec, RestartPolicy};
 pub use supervise::Supervisor;

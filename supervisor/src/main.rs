@@ -51,6 +51,90 @@ enum Command {
         #[command(subcommand)]
         which: supervisor::bench::BenchCommand,
     },
+    /// Demonstrations. Without a subcommand: the simulated DINOBot demo (the main job).
+    Demo {
+        #[command(subcommand)]
+        action: Option<DemoAction>,
+        #[command(flatten)]
+        showcase: ShowcaseArgs,
+    },
+    /// Run retrieve-align-replay for TASK (or stages `a,b,c` in turn) on what the camera sees.
+    Task {
+        /// Task name, or comma-separated stage names.
+        task: String,
+        #[command(flatten)]
+        run: TaskArgs,
+    },
+}
+
+#[derive(clap::Args)]
+struct ShowcaseArgs {
+    /// Task the teacher demonstrates and the robot repeats.
+    #[arg(long, default_value = "grasp")]
+    task: String,
+    /// Seed of the object's random move (default: from the clock).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Demo store folder (default: a fresh temporary folder, printed and kept).
+    #[arg(long)]
+    store: Option<PathBuf>,
+    /// Largest object shift, cm (uniform in a square).
+    #[arg(long, default_value_t = 10.0)]
+    max_shift_cm: f64,
+    /// Largest object rotation, degrees.
+    #[arg(long, default_value_t = 45.0)]
+    max_yaw_deg: f64,
+    /// Alignment degrees of freedom: 4 (x, y, z, yaw) or 6.
+    #[arg(long, default_value_t = 4)]
+    dof: u32,
+}
+
+#[derive(clap::Args)]
+struct TaskArgs {
+    /// Demo store folder (default: `[memory] dir` of the config).
+    #[arg(long)]
+    store: Option<PathBuf>,
+    /// Alignment degrees of freedom: 4 (x, y, z, yaw) or 6.
+    #[arg(long, default_value_t = 4)]
+    dof: u32,
+}
+
+#[derive(Subcommand)]
+enum DemoAction {
+    /// Record one demonstration on the running pipeline (simulator: the scripted teacher).
+    Record {
+        /// Task name, e.g. grasp.
+        #[arg(long)]
+        task: String,
+        /// Scene object the teacher demonstrates on (index into the scene's objects).
+        #[arg(long, default_value_t = 0)]
+        object: usize,
+        /// Demo store folder (default: `[memory] dir` of the config).
+        #[arg(long)]
+        store: Option<PathBuf>,
+    },
+    /// List the stored demonstrations (and the ones skipped as unusable).
+    List {
+        /// Demo store folder (default: `[memory] dir` of the config).
+        #[arg(long)]
+        store: Option<PathBuf>,
+    },
+    /// Show one demonstration's metadata.
+    Show {
+        /// Demo id.
+        id: String,
+        /// Demo store folder (default: `[memory] dir` of the config).
+        #[arg(long)]
+        store: Option<PathBuf>,
+    },
+    /// Delete one demonstration.
+    Rm {
+        /// Demo id.
+        id: String,
+        /// Demo store folder (default: `[memory] dir` of the config).
+        #[arg(long)]
+        store: Option<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -90,6 +174,154 @@ fn run_cli() -> anyhow::Result<()> {
             expect_done(endpoint::ask(&ns, &Request::Stop)?)
         }
         Command::Bench { which } => Ok(supervisor::bench::run(which, &cli.config)?),
+        Command::Demo { action, showcase } => match action {
+            None => run_showcase(&cli.config, cli.namespace, showcase),
+            Some(action) => demos::run(&cli.config, cli.namespace, action),
+        },
+        Command::Task { task, run } => demos::run_task(&cli.config, cli.namespace, &task, run),
+    }
+}
+
+fn run_showcase(path: &Path, flag: Option<String>, args: ShowcaseArgs) -> anyhow::Result<()> {
+    let config = Config::load(path).with_context(|| {
+        format!(
+            "the demo needs the pipeline config (run it from the repository root or pass --config)"
+        )
+    })?;
+    // Its own namespace, so the demo never collides with a pipeline already running.
+    let ns = format!(
+        "{}_demo{}",
+        namespace(flag, Some(&config)),
+        std::process::id()
+    );
+    let opts = supervisor::showcase::ShowcaseOptions {
+        task: args.task,
+        seed: args.seed,
+        store: args.store,
+        max_shift_m: args.max_shift_cm / 100.0,
+        max_yaw_deg: args.max_yaw_deg,
+        dof: args.dof,
+    };
+    if !supervisor::showcase::run(config, ns, &opts)? {
+        bail!("the task did not succeed (see the result lines above)");
+    }
+    Ok(())
+}
+
+mod demos {
+    //! The `demo record|list|show|rm` and `task` commands against a running pipeline.
+    use super::*;
+    use supervisor::client::PipelineClient;
+    use supervisor::memory::DemoStore;
+    use supervisor::task::{self, AlignOptions, SimObject, Timeouts};
+
+    fn store(config: &Path, flag: Option<PathBuf>) -> anyhow::Result<DemoStore> {
+        let dir = match flag {
+            Some(d) => d,
+            None => supervisor::config::memory_dir(config)?,
+        };
+        Ok(DemoStore::open(&dir)?)
+    }
+
+    pub fn run(config: &Path, ns: Option<String>, action: DemoAction) -> anyhow::Result<()> {
+        match action {
+            DemoAction::Record {
+                task,
+                object,
+                store: dir,
+            } => {
+                let store = store(config, dir)?;
+                let ns = namespace_for_client(config, ns)?;
+                let scene = camera_proc::Scene::load(&supervisor::showcase::scene_path(config)?)?;
+                let obj = scene
+                    .objects
+                    .get(object)
+                    .with_context(|| format!("the scene has no object {object}"))?;
+                let mut client = PipelineClient::connect(&ns, "demo-recorder")?;
+                let pose = obj.world_pose();
+                client.set_object_pose(
+                    object,
+                    pose.translation.x,
+                    pose.translation.y,
+                    pose.rotation.euler_angles().2,
+                )?;
+                let sim = SimObject {
+                    pose,
+                    height: obj.height,
+                    class: obj.class.clone(),
+                };
+                let rec = task::record_sim_demo(
+                    &mut client,
+                    &store,
+                    &task,
+                    &sim,
+                    &Default::default(),
+                    &Timeouts::default(),
+                )?;
+                print_out(&format!(
+                    "recorded {} in {}\n",
+                    rec.demo.meta.id,
+                    rec.demo.dir.display()
+                ))
+            }
+            DemoAction::List { store: dir } => {
+                let store = store(config, dir)?;
+                let (demos, skipped) = store.list()?;
+                let mut text = format!("{} demos in {}\n", demos.len(), store.root().display());
+                for d in &demos {
+                    text += &format!(
+                        "{:<28} task {:<10} class {:<10} {:>6} samples {:>5.1} s\n",
+                        d.meta.id,
+                        d.meta.task,
+                        d.meta.object_class.as_deref().unwrap_or("-"),
+                        d.meta.samples,
+                        d.meta.duration_s
+                    );
+                }
+                for s in &skipped {
+                    text += &format!("skipped {}: {}\n", s.dir.display(), s.reason);
+                }
+                print_out(&text)
+            }
+            DemoAction::Show { id, store: dir } => {
+                let demo = store(config, dir)?.get(&id)?;
+                print_out(&(serde_json::to_string_pretty(&demo.meta)? + "\n"))
+            }
+            DemoAction::Rm { id, store: dir } => {
+                store(config, dir)?.remove(&id)?;
+                print_out(&format!("removed {id}\n"))
+            }
+        }
+    }
+
+    pub fn run_task(
+        config: &Path,
+        ns: Option<String>,
+        tasks: &str,
+        args: TaskArgs,
+    ) -> anyhow::Result<()> {
+        let store = store(config, args.store)?;
+        let ns = namespace_for_client(config, ns)?;
+        let mut client = PipelineClient::connect(&ns, "task")?;
+        let align = AlignOptions { dof: args.dof };
+        for stage in tasks.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            let report = task::run_stage(
+                &mut client,
+                &store,
+                stage,
+                &align,
+                &Timeouts::default(),
+                &mut |m| println!("{m}"),
+            )?;
+            if !report.completed() {
+                bail!(
+                    "stage `{stage}` did not complete (alignment {:?}, replay {:?})",
+                    report.align_state,
+                    report.replay_state
+                );
+            }
+        }
+        Ok(())
     }
 }
 

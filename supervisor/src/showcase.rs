@@ -1,0 +1,221 @@
+//! `supervisor demo`, the README's main job: on the simulator, start the pipeline, record one
+//! demonstration with the scripted teacher, move the object to a random pose, run the task
+//! (retrieve, align, replay) and judge it against the simulator's ground truth.
+
+use crate::client::PipelineClient;
+use crate::memory::DemoStore;
+use crate::task::{self, AlignOptions, SimObject, Timeouts};
+use crate::teacher::{self, TeacherParams};
+use crate::{Config, Supervisor};
+use anyhow::{Context, Result, bail};
+use camera_proc::Scene;
+use nalgebra::{Isometry3, Vector3};
+use rand::{Rng, SeedableRng};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Settings of the main demo.
+#[derive(Debug, Clone)]
+pub struct ShowcaseOptions {
+    /// Task to teach and repeat.
+    pub task: String,
+    /// Random seed for the object's new pose (None: from the clock).
+    pub seed: Option<u64>,
+    /// Demo store folder (None: a fresh folder, kept and printed).
+    pub store: Option<PathBuf>,
+    /// Largest object shift, metres (uniform in a square of twice this side).
+    pub max_shift_m: f64,
+    /// Largest object rotation, degrees (uniform in +-).
+    pub max_yaw_deg: f64,
+    /// Alignment degrees of freedom.
+    pub dof: u32,
+}
+
+/// Tolerances of a successful grasp (the paper's protocol: 1 cm and 5 degrees).
+pub const GRASP_TOLERANCE: (f64, f64) = (0.01, 5.0);
+
+/// The scene file named by `[sim] scene` in the config, resolved against its folder.
+pub fn scene_path(config_path: &Path) -> Result<PathBuf> {
+    let text = std::fs::read_to_string(config_path)
+        .with_context(|| format!("reading {}", config_path.display()))?;
+    let table: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", config_path.display()))?;
+    let scene = table
+        .get("sim")
+        .and_then(|s| s.get("scene"))
+        .and_then(|s| s.as_str())
+        .with_context(|| format!("{}: `[sim] scene` is not set", config_path.display()))?;
+    let dir = config_path.parent().unwrap_or(Path::new("."));
+    Ok(dir.join(scene))
+}
+
+/// Runs the whole demo; `say` prints progress lines.
+pub fn run(config: Config, namespace: String, opts: &ShowcaseOptions) -> Result<bool> {
+    let t0 = Instant::now();
+    let say = |msg: &str| println!("[{:6.1} s] {msg}", t0.elapsed().as_secs_f64());
+    let scene = Scene::load(&scene_path(&config.path)?)?;
+    let object = scene
+        .objects
+        .first()
+        .context("the scene has no object to demonstrate on")?;
+    let store_dir = match &opts.store {
+        Some(dir) => dir.clone(),
+        None => tempfile::Builder::new()
+            .prefix("dinobot-demos-")
+            .tempdir()?
+            .keep(),
+    };
+    let store = DemoStore::open(&store_dir)?;
+    say(&format!(
+        "DINOBot-rs demo: task `{}` on a simulated `{}`; demos in {}",
+        opts.task,
+        object.class,
+        store_dir.display()
+    ));
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("installing the Ctrl-C handler")?;
+    // iceoryx2 ports are single-threaded: the supervisor is built on its own thread.
+    let (ns, flag) = (namespace.clone(), stop.clone());
+    let pipeline = std::thread::spawn(move || Supervisor::new(config, ns, flag)?.run());
+    let result = (|| {
+        let mut client = PipelineClient::connect(&namespace, "demo")?;
+        say(
+            "starting camera, control and perception (the first run fetches and prepares the DINOv2 model)",
+        );
+        wait_for_pipeline(&mut client, &pipeline, &stop)?;
+        say("pipeline up");
+        teach_and_repeat(&mut client, &store, object, opts, &say)
+    })();
+    stop.store(true, Ordering::SeqCst);
+    let stopped = pipeline
+        .join()
+        .map_err(|_| anyhow::anyhow!("supervisor thread panicked"))?;
+    let success = result?;
+    stopped?;
+    say(&format!(
+        "pipeline stopped; demos kept in {}",
+        store_dir.display()
+    ));
+    Ok(success)
+}
+
+fn wait_for_pipeline(
+    client: &mut PipelineClient,
+    pipeline: &std::thread::JoinHandle<Result<crate::supervise::Outcome>>,
+    stop: &AtomicBool,
+) -> Result<()> {
+    let end = Instant::now() + Duration::from_secs(600);
+    let since = shm_types::monotonic_ns();
+    while Instant::now() < end {
+        if pipeline.is_finished() || stop.load(Ordering::SeqCst) {
+            bail!("the pipeline stopped while starting (see the log above)");
+        }
+        if client
+            .embedding_after(since, Duration::from_millis(500))
+            .is_ok()
+        {
+            return Ok(());
+        }
+    }
+    bail!("perception published no embedding within 10 minutes")
+}
+
+fn teach_and_repeat(
+    client: &mut PipelineClient,
+    store: &DemoStore,
+    object: &camera_proc::scene::SceneObject,
+    opts: &ShowcaseOptions,
+    say: &dyn Fn(&str),
+) -> Result<bool> {
+    let params = TeacherParams::default();
+    let timeouts = Timeouts::default();
+    let demo_pose = object.world_pose();
+    client.set_object_pose(
+        0,
+        demo_pose.translation.x,
+        demo_pose.translation.y,
+        yaw_of(&demo_pose),
+    )?;
+    let sim_object = SimObject {
+        pose: demo_pose,
+        height: object.height,
+        class: object.class.clone(),
+    };
+    say("demo: the scripted teacher performs the task once");
+    let recorded =
+        task::record_sim_demo(client, store, &opts.task, &sim_object, &params, &timeouts)?;
+    say(&format!(
+        "demo: stored `{}` ({} samples, {:.1} s)",
+        recorded.demo.meta.id, recorded.demo.meta.samples, recorded.demo.meta.duration_s
+    ));
+
+    let seed = opts.seed.unwrap_or_else(|| shm_types::monotonic_ns());
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let dx = rng.random_range(-opts.max_shift_m..=opts.max_shift_m);
+    let dy = rng.random_range(-opts.max_shift_m..=opts.max_shift_m);
+    let dyaw = rng
+        .random_range(-opts.max_yaw_deg..=opts.max_yaw_deg)
+        .to_radians();
+    let moved = Isometry3::new(
+        demo_pose.translation.vector + Vector3::new(dx, dy, 0.0),
+        Vector3::z() * (yaw_of(&demo_pose) + dyaw),
+    );
+    client.set_object_pose(0, moved.translation.x, moved.translation.y, yaw_of(&moved))?;
+    client.reset_arm(&teacher::bottleneck_pose(&demo_pose, &params))?;
+    say(&format!(
+        "trial: object moved by ({:+.1}, {:+.1}) cm and {:+.1} deg (seed {seed}); arm back at the demo's start",
+        dx * 100.0,
+        dy * 100.0,
+        dyaw.to_degrees()
+    ));
+
+    let align = AlignOptions { dof: opts.dof };
+    let stage = task::run_stage(client, store, &opts.task, &align, &timeouts, &mut |m| {
+        say(m)
+    })?;
+    let want_bottleneck =
+        moved * (demo_pose.inverse() * teacher::bottleneck_pose(&demo_pose, &params));
+    let (align_t, align_r) = teacher::pose_difference(&want_bottleneck, &stage.ee_aligned);
+    say(&format!(
+        "result: alignment error {:.1} mm, {:.2} deg after {} estimates ({:.1} s)",
+        align_t * 1e3,
+        align_r.to_degrees(),
+        stage.align_steps,
+        stage.align_time.as_secs_f64()
+    ));
+    let grasp = teacher::grasp_relative_pose(&moved, stage.ee_at_close);
+    let success = match (recorded.grasp_relative, grasp) {
+        (Some(want), Some(got)) => {
+            let (t, r) = teacher::pose_difference(&want, &got);
+            let ok =
+                stage.completed() && t < GRASP_TOLERANCE.0 && r.to_degrees() < GRASP_TOLERANCE.1;
+            say(&format!(
+                "result: grasp {:.1} mm, {:.2} deg from the demo's grasp (tolerance 10 mm, 5 deg): {}",
+                t * 1e3,
+                r.to_degrees(),
+                if ok { "SUCCESS" } else { "FAILURE" }
+            ));
+            ok
+        }
+        _ => {
+            let ok = stage.completed()
+                && align_t < GRASP_TOLERANCE.0
+                && align_r.to_degrees() < GRASP_TOLERANCE.1;
+            say(&format!(
+                "result: task {}",
+                if ok { "SUCCESS" } else { "FAILURE" }
+            ));
+            ok
+        }
+    };
+    Ok(success)
+}
+
+fn yaw_of(pose: &Isometry3<f64>) -> f64 {
+    pose.rotation.euler_angles().2
+}
