@@ -57,6 +57,9 @@ pub struct AlignConfig {
     /// Refine each live match below the patch grid (parabola through the similarity of the
     /// bottleneck descriptor to the live patch and its 4 neighbours).
     pub subpatch: bool,
+    /// Log-binned descriptors (the reference recipe): the 3x3 neighbourhood of each patch
+    /// plus 8 cells at offset 3 of a 3x3-pooled map, 17 x 384 dims; more context per match.
+    pub log_binned: bool,
 }
 
 impl Default for AlignConfig {
@@ -74,6 +77,7 @@ impl Default for AlignConfig {
             depth_window: 2,
             seed: 7,
             subpatch: true,
+            log_binned: true,
         }
     }
 }
@@ -205,6 +209,13 @@ pub fn prepare_view(
     if !mask.iter().any(|&m| m) {
         return Err(AlignError::NoForeground(which));
     }
+    let features = if cfg.log_binned {
+        // Only foreground patches and their neighbours (read by the sub-patch refinement)
+        // are ever compared: build those.
+        matching::log_binned(&features, &dilate(&mask, grid))
+    } else {
+        features
+    };
     let fg_z = median(
         points
             .iter()
@@ -226,6 +237,22 @@ pub fn prepare_view(
         vertical,
         depth: rgbd.depth_map(),
     })
+}
+
+/// `mask` grown by one patch in the 8 directions.
+fn dilate(mask: &[bool], grid: usize) -> Vec<bool> {
+    let g = grid as i64;
+    (0..mask.len())
+        .map(|i| {
+            let (r, c) = ((i / grid) as i64, (i % grid) as i64);
+            (-1..=1).any(|dr| {
+                (-1..=1).any(|dc| {
+                    let (rr, cc) = (r + dr, c + dc);
+                    rr >= 0 && cc >= 0 && rr < g && cc < g && mask[(rr * g + cc) as usize]
+                })
+            })
+        })
+        .collect()
 }
 
 fn median(mut v: Vec<f64>) -> Option<f64> {

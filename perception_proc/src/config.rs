@@ -17,6 +17,7 @@
 //! min_inliers = 3
 //! dof = 4                       # 4 (x, y, z, yaw) or 6
 //! subpatch = true               # refine matches below the patch grid
+//! log_binned = true             # reference log-binned descriptors (17 x 384 dims)
 //! depth_window = 2              # depth median window half-size, pixels
 //! seed = 7
 //! frame_timeout_ms = 100        # longest blocking wait between frames
@@ -94,6 +95,8 @@ pub struct PerceptionConfig {
     pub dof: u32,
     /// Sub-patch refinement.
     pub subpatch: bool,
+    /// Log-binned descriptors.
+    pub log_binned: bool,
     /// Depth window half-size.
     pub depth_window: usize,
     /// Seed.
@@ -124,6 +127,7 @@ impl Default for PerceptionConfig {
             min_inliers: a.min_inliers,
             dof: 4,
             subpatch: a.subpatch,
+            log_binned: a.log_binned,
             depth_window: a.depth_window,
             seed: a.seed,
             frame_timeout_ms: 100,
@@ -243,6 +247,7 @@ impl PerceptionConfig {
             depth_window: self.depth_window,
             seed: self.seed,
             subpatch: self.subpatch,
+            log_binned: self.log_binned,
         }
     }
 }

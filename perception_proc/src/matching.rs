@@ -103,6 +103,64 @@ pub fn diverse(
     best.into_iter().flatten().map(|i| pairs[i]).collect()
 }
 
+/// Log-binned descriptors: for each patch, the 1x1 cells of its 3x3 neighbourhood and the
+/// 3x3-average-pooled cells at offset 3 in the 8 compass directions, concatenated (17 cells)
+/// and L2-normalised. Cells beyond the border clamp to it. Patches outside `keep` get a zero
+/// descriptor (never compared, not worth building).
+pub fn log_binned(f: &Features, keep: &[bool]) -> Features {
+    let (g, dim) = (f.grid as i64, f.dim);
+    let clamp = |v: i64| v.clamp(0, g - 1) as usize;
+    let cell = |r: i64, c: i64| clamp(r) * f.grid + clamp(c);
+    let mut pooled = vec![0f32; f.descriptors.len()];
+    for r in 0..g {
+        for c in 0..g {
+            let out = &mut pooled[cell(r, c) * dim..(cell(r, c) + 1) * dim];
+            for dr in -1..=1 {
+                for dc in -1..=1 {
+                    out.iter_mut()
+                        .zip(f.descriptor(cell(r + dr, c + dc)))
+                        .for_each(|(o, v)| *o += v / 9.0);
+                }
+            }
+        }
+    }
+    let cells = 17;
+    let mut descriptors = Vec::with_capacity(f.patches() * cells * dim);
+    for r in 0..g {
+        for c in 0..g {
+            let start = descriptors.len();
+            if !keep.get(cell(r, c)).copied().unwrap_or(false) {
+                descriptors.resize(start + cells * dim, 0.0);
+                continue;
+            }
+            for dr in -1..=1 {
+                for dc in -1..=1 {
+                    descriptors.extend_from_slice(f.descriptor(cell(r + dr, c + dc)));
+                }
+            }
+            for (dr, dc) in [
+                (-1, -1),
+                (-1, 0),
+                (-1, 1),
+                (0, -1),
+                (0, 1),
+                (1, -1),
+                (1, 0),
+                (1, 1),
+            ] {
+                let i = cell(r + 3 * dr, c + 3 * dc);
+                descriptors.extend_from_slice(&pooled[i * dim..(i + 1) * dim]);
+            }
+            crate::model::normalise(&mut descriptors[start..]);
+        }
+    }
+    Features {
+        dim: cells * dim,
+        descriptors,
+        ..f.clone()
+    }
+}
+
 fn sq_dist(a: ndarray::ArrayView1<f32>, b: ndarray::ArrayView1<f32>) -> f32 {
     a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum()
 }
@@ -192,6 +250,23 @@ mod tests {
         let got = best_buddies(&a, &all, &b, &[false, true, true, true]);
         assert!(got.iter().all(|p| p.a != 2));
         assert!(best_buddies(&a, &[false; 4], &b, &all).is_empty());
+    }
+
+    #[test]
+    fn log_binned_has_17_cells_and_unit_length() {
+        let f = features(&[0, 1, 2, 3], 4);
+        let lb = log_binned(&f, &[true; 4]);
+        assert!(
+            log_binned(&f, &[false; 4])
+                .descriptors
+                .iter()
+                .all(|&v| v == 0.0)
+        );
+        assert_eq!((lb.dim, lb.descriptors.len()), (68, 4 * 68));
+        let n: f32 = lb.descriptor(0).iter().map(|v| v * v).sum();
+        assert!((n - 1.0).abs() < 1e-5);
+        // Cell 4 of the neighbourhood is the patch itself.
+        assert!(lb.descriptor(3)[4 * 4 + 3] > 0.0);
     }
 
     #[test]
