@@ -87,10 +87,15 @@ pub fn prepare_model(block: usize) -> Result<PreparedModel, ModelError> {
     )?;
     let prepared = dir.join(format!("dinov2_vits14_key{block}.onnx"));
     let sidecar = prepared.with_extension("onnx.sha256");
-    if let (true, Ok(sha)) = (prepared.is_file(), std::fs::read_to_string(&sidecar)) {
+    let recorded = std::fs::read_to_string(&sidecar)
+        .ok()
+        .map(|s| s.trim().to_string());
+    // A sidecar that is not a sha256 (torn by hand, say) is redone rather than trusted.
+    let valid = |s: &String| s.len() == 64 && s.bytes().all(|b| b.is_ascii_hexdigit());
+    if let (true, Some(sha256)) = (prepared.is_file(), recorded.filter(valid)) {
         return Ok(PreparedModel {
             path: prepared,
-            sha256: sha.trim().to_string(),
+            sha256,
             block,
         });
     }

@@ -116,7 +116,10 @@ impl Perception {
 
     /// First 8 bytes of the prepared model's sha256, big-endian (the embeddings' model tag).
     pub fn model_tag(&self) -> u64 {
-        u64::from_str_radix(&self.dino.model().sha256[..16], 16).unwrap_or(0)
+        let sha = &self.dino.model().sha256;
+        sha.get(..16)
+            .and_then(|h| u64::from_str_radix(h, 16).ok())
+            .unwrap_or(0)
     }
 
     /// Features of an image, with timings.
