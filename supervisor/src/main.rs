@@ -149,6 +149,14 @@ fn main() -> ExitCode {
 }
 
 fn run_cli() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    if matches!(cli.command, Command::Demo { action: None, .. })
+        && std::env::var_os("RUST_LOG").is_none()
+    {
+        // The main demo prints its own progress; the processes' info logs would bury it.
+        // SAFETY: single-threaded here, before any thread or child exists.
+        unsafe { std::env::set_var("RUST_LOG", "warn") };
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -158,7 +166,6 @@ fn run_cli() -> anyhow::Result<()> {
         .init();
     // iceoryx2 warns on every start that it uses its default config; that is intended here.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    let cli = Cli::parse();
     match cli.command {
         Command::Run => run(&cli.config, cli.namespace),
         Command::Status { json, listen_ms } => {

@@ -154,7 +154,7 @@ fn teach_and_repeat(
         recorded.demo.meta.id, recorded.demo.meta.samples, recorded.demo.meta.duration_s
     ));
 
-    let seed = opts.seed.unwrap_or_else(|| shm_types::monotonic_ns());
+    let seed = opts.seed.unwrap_or_else(shm_types::monotonic_ns);
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let dx = rng.random_range(-opts.max_shift_m..=opts.max_shift_m);
     let dy = rng.random_range(-opts.max_shift_m..=opts.max_shift_m);

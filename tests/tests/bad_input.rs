@@ -46,7 +46,8 @@ fn config_for_scene(env: &TestEnv, scene: &std::path::Path) -> std::path::PathBu
 #[test]
 fn scene_errors_name_the_field() {
     let env = TestEnv::new("badscene");
-    let cases: [(&str, Box<dyn Fn(&str) -> String>, &str); 3] = [
+    type Edit = Box<dyn Fn(&str) -> String>;
+    let cases: [(&str, Edit, &str); 3] = [
         (
             "missing image",
             Box::new(|s| s.replacen("an_apple_01.png", "no_such_apple.png", 1)),
