@@ -159,9 +159,9 @@ impl OwnedFrame {
         }
     }
 
-    /// Writes frame `seq`'s pixels, as the zero-copy sender does into its loan.
+    /// Writes frame `seq`'s pixels, as the zero-copy sender does into its loan (the trace is
+    /// the caller's: it holds the stamps).
     pub fn fill(&mut self, images: &TestImages, seq: u64) {
-        self.trace = Trace::new(seq);
         self.rgb.copy_from_slice(images.rgb(seq));
         self.depth.copy_from_slice(images.depth(seq));
     }
@@ -256,6 +256,7 @@ mod tests {
     fn wire_frame_round_trips_borrowing_the_pixels() {
         let images = TestImages::new();
         let mut frame = OwnedFrame::new();
+        frame.trace = Trace::new(7);
         frame.fill(&images, 7);
         frame.trace.stamps_ns[1] = 42;
         let mut buf = vec![0u8; WIRE_MAX_BYTES];

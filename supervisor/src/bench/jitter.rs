@@ -240,8 +240,8 @@ impl Bench {
         &mut self,
         name: &str,
         length: Duration,
-        camera: &Proc,
-        perception: Option<&Proc>,
+        camera: &mut Proc,
+        mut perception: Option<&mut Proc>,
     ) -> Result<PhaseReport, BenchError> {
         let spec = self.spec("control")?;
         let mut control = self.start(&spec)?;
@@ -250,10 +250,20 @@ impl Bench {
         while start.elapsed() < length {
             std::thread::sleep(POLL);
             self.drain()?;
-            if let Some(status) = control.exited() {
-                return Err(BenchError::Peer(format!(
-                    "control exited ({status}) during the {name} phase"
-                )));
+            for proc in [
+                Some(&mut control),
+                Some(&mut *camera),
+                perception.as_deref_mut(),
+            ]
+            .into_iter()
+            .flatten()
+            {
+                if let Some(status) = proc.exited() {
+                    return Err(BenchError::Peer(format!(
+                        "{} exited ({status}) during the {name} phase; its error is above",
+                        proc.name
+                    )));
+                }
             }
         }
         // The heartbeat in hand may be up to 100 ms old: take one sent after the window.
@@ -266,8 +276,8 @@ impl Bench {
             name,
             start.elapsed().as_secs_f64(),
             &hb,
-            self.rate_of(Some(camera)),
-            self.rate_of(perception),
+            self.rate_of(Some(&*camera)),
+            self.rate_of(perception.as_deref()),
         );
         drop(control);
         Ok(report)
@@ -329,9 +339,9 @@ impl Bench {
             "sending frames",
             |hb| hb.rate_hz > 0.0,
         )?;
-        let idle = self.phase("idle", length, &camera, None)?;
-        let (perception, load) = self.start_load(&camera)?;
-        let loaded = self.phase("loaded", length, &camera, Some(&perception))?;
+        let idle = self.phase("idle", length, &mut camera, None)?;
+        let (mut perception, load) = self.start_load(&camera)?;
+        let loaded = self.phase("loaded", length, &mut camera, Some(&mut perception))?;
         drop(perception);
         drop(camera);
         let period_us = control_period_us(&self.config);

@@ -253,8 +253,9 @@ fn send_socket(
     let mut frame = OwnedFrame::new();
     let mut out = vec![0u8; 4 + WIRE_MAX_BYTES];
     let sent_fps = send_all(frames, period, |seq| {
-        frame.fill(images, seq);
+        frame.trace = shm_types::Trace::new(seq);
         frame.trace.stamp(Stage::Captured);
+        frame.fill(images, seq);
         frame.trace.stamp(Stage::Published);
         let n =
             bincode::serde::encode_into_slice(frame.wire(), &mut out[4..], frames::wire_config())
