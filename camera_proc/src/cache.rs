@@ -30,9 +30,9 @@ pub enum CacheError {
     /// `apt-get download` or `dpkg -x` failed.
     #[error(
         "fetching `{CLIPART_PACKAGE}` failed at `{step}`: {detail}\n  fix: make the Debian \
-         registry reachable, or extract the package yourself with `dpkg -x \
-         {CLIPART_PACKAGE}_*.deb <cache>/openclipart` (cache = $DINOBOT_CACHE or \
-         ~/.cache/dinobot)"
+         registry reachable (and run `apt-get update` if the package is unknown), install \
+         `{CLIPART_PACKAGE}`, or extract it yourself with `dpkg -x {CLIPART_PACKAGE}_*.deb \
+         <cache>/openclipart` (cache = $DINOBOT_CACHE or ~/.cache/dinobot)"
     )]
     Fetch {
         /// The command that failed.
@@ -69,6 +69,11 @@ pub fn clipart_dir() -> Result<PathBuf, CacheError> {
     let png = done.join(CLIPART_PNG_DIR);
     if png.is_dir() {
         return Ok(png);
+    }
+    // The package installed system-wide serves as well as our own copy.
+    let system = Path::new("/").join(CLIPART_PNG_DIR);
+    if system.is_dir() {
+        return Ok(system);
     }
     fs::create_dir_all(&root).map_err(io("create cache folder", &root))?;
     let lock_path = root.join("openclipart.lock");

@@ -8,10 +8,14 @@ use std::path::Path;
 /// footprint edge never bleeds the colour of transparent texels into the object. Stored as
 /// RGBA8: a 1.2 m table at 0.8 mm per texel is 6 MB this way, and four times that as f32
 /// made rendering slower through cache misses than the conversions it saved.
+///
+/// The storage has one extra column and row, copies of the first ones, so a wrapped bilinear
+/// tap never needs to wrap its second texel (clamped sampling never reads them).
 #[derive(Debug, Clone)]
 pub struct Texture {
     width: usize,
     height: usize,
+    /// `(width + 1) * (height + 1)` texels, row stride `width + 1`.
     texels: Vec<[u8; 4]>,
 }
 
@@ -56,11 +60,7 @@ impl Texture {
             });
         }
         let texels = img.pixels().map(|p| premultiply(p.0)).collect();
-        Ok(Self {
-            width: width as usize,
-            height: height as usize,
-            texels,
-        })
+        Ok(Self::from_texels(width as usize, height as usize, texels))
     }
 
     /// A texture from premultiplied RGBA8 texels, row-major.
@@ -69,10 +69,18 @@ impl Texture {
     /// If `texels.len() != width * height` (a programming error, not input).
     pub fn from_texels(width: usize, height: usize, texels: Vec<[u8; 4]>) -> Self {
         assert_eq!(texels.len(), width * height, "texel count");
+        let mut padded = Vec::with_capacity((width + 1) * (height + 1));
+        for row in texels
+            .chunks_exact(width)
+            .chain(texels.chunks_exact(width).take(1))
+        {
+            padded.extend_from_slice(row);
+            padded.push(row[0]);
+        }
         Self {
             width,
             height,
-            texels,
+            texels: padded,
         }
     }
 
@@ -88,7 +96,7 @@ impl Texture {
 
     /// Straight (not premultiplied) alpha of texel `(x, y)` in `[0, 1]`.
     pub fn alpha_at(&self, x: usize, y: usize) -> f32 {
-        self.texels[y * self.width + x][3] as f32 / 255.0
+        self.texels[y * (self.width + 1) + x][3] as f32 / 255.0
     }
 
     /// Bilinear sample at texel coordinates (texel centres at `i + 0.5`); outside the image
@@ -100,7 +108,7 @@ impl Texture {
             if ix < 0 || iy < 0 || ix as usize >= self.width || iy as usize >= self.height {
                 Vec4::ZERO
             } else {
-                texel(self.texels[iy as usize * self.width + ix as usize])
+                texel(self.texels[iy as usize * (self.width + 1) + ix as usize])
             }
         };
         blend(
@@ -117,34 +125,35 @@ impl Texture {
     #[inline]
     pub fn sample_wrapped(&self, x: f32, y: f32) -> Vec4 {
         let (w, h) = (self.width as f32, self.height as f32);
-        // Wrap in floating point first: cheaper than two integer remainders per sample.
+        // Shift to tap corners, then wrap into [0, w) x [0, h): the tap's first texel is in
+        // range and its second lands at most on the padding copy.
+        let (x, y) = (x - 0.5, y - 0.5);
         let x = x - floor(x / w) * w;
         let y = y - floor(y / h) * h;
-        let (x0, y0, tx, ty) = split(x, y);
-        let wrap = |i: i32, n: usize| -> usize {
-            if i < 0 {
-                n - 1
-            } else if i as usize >= n {
-                i as usize - n
-            } else {
-                i as usize
-            }
-        };
-        let xa = wrap(x0, self.width);
-        let ya = wrap(y0, self.height);
-        let xb = wrap(xa as i32 + 1, self.width);
-        let yb = wrap(ya as i32 + 1, self.height);
-        let row_a = ya * self.width;
-        let row_b = yb * self.width;
-        let t = &self.texels;
+        let (x0, y0) = (
+            (x as usize).min(self.width - 1),
+            (y as usize).min(self.height - 1),
+        );
+        let (tx, ty) = (x - x0 as f32, y - y0 as f32);
+        let stride = self.width + 1;
+        let a = y0 * stride + x0;
+        let t = &self.texels[a..a + stride + 2];
         blend(
-            texel(t[row_a + xa]),
-            texel(t[row_a + xb]),
-            texel(t[row_b + xa]),
-            texel(t[row_b + xb]),
+            texel(t[0]),
+            texel(t[1]),
+            texel(t[stride]),
+            texel(t[stride + 1]),
             tx,
             ty,
         )
+    }
+
+    /// Texels in storage order, padding excluded.
+    pub fn texels(&self) -> impl Iterator<Item = &[u8; 4]> {
+        self.texels
+            .chunks_exact(self.width + 1)
+            .take(self.height)
+            .flat_map(|row| &row[..self.width])
     }
 }
 
@@ -327,7 +336,7 @@ mod tests {
         let c = wood(256, 192, [0.6, 0.42, 0.25], 2);
         assert_eq!(a.texels, b.texels, "same seed, same texture");
         assert_ne!(a.texels, c.texels, "seed changes the texture");
-        let lum: Vec<f32> = a.texels.iter().map(|t| t[0] as f32).collect();
+        let lum: Vec<f32> = a.texels().map(|t| t[0] as f32).collect();
         let mean = lum.iter().sum::<f32>() / lum.len() as f32;
         let var = lum.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / lum.len() as f32;
         assert!(var.sqrt() > 8.0, "texture too flat: std {}", var.sqrt());
@@ -335,7 +344,7 @@ mod tests {
         let col_diff = |x0: usize, x1: usize| -> f32 {
             (0..192)
                 .map(|y| {
-                    (a.texels[y * 256 + x0][0] as f32 - a.texels[y * 256 + x1][0] as f32).abs()
+                    (a.texels[y * 257 + x0][0] as f32 - a.texels[y * 257 + x1][0] as f32).abs()
                 })
                 .sum::<f32>()
                 / 192.0
@@ -354,5 +363,23 @@ mod tests {
         assert_eq!(t.sample_clamped(-3.0, 0.5), Vec4::ZERO);
         let wrapped = t.sample_wrapped(2.0, 0.5);
         assert!((wrapped.x - 0.5).abs() < 1e-6);
+    }
+
+    #[test]
+    fn wrapped_sampling_repeats_and_matches_clamped_inside() {
+        let t = wood(64, 48, [0.6, 0.4, 0.2], 9);
+        for &(x, y) in &[(10.3f32, 7.9f32), (0.2, 0.1), (63.9, 47.7), (31.5, 20.5)] {
+            let a = t.sample_wrapped(x, y);
+            for (kx, ky) in [(1.0, 0.0), (-2.0, 3.0), (5.0, -1.0)] {
+                let b = t.sample_wrapped(x + kx * 64.0, y + ky * 48.0);
+                assert!(
+                    a.abs_diff_eq(b, 2e-3),
+                    "({x},{y}) + ({kx},{ky}): {a} vs {b}"
+                );
+            }
+            if (1.0..63.0).contains(&x) && (1.0..47.0).contains(&y) {
+                assert!(a.abs_diff_eq(t.sample_clamped(x, y), 1e-5));
+            }
+        }
     }
 }
