@@ -124,6 +124,7 @@ struct Camera<'a> {
     name: String,
     source: &'a mut dyn FrameSource,
     robot: Option<RobotView>,
+    robot_at: Instant,
     seq: u64,
     beat_seq: u64,
     sent: VecDeque<Instant>,
@@ -138,6 +139,7 @@ impl<'a> Camera<'a> {
             name: name.to_string(),
             source,
             robot: None,
+            robot_at: Instant::now(),
             seq: 0,
             beat_seq: 0,
             sent: VecDeque::new(),
@@ -186,6 +188,7 @@ impl<'a> Camera<'a> {
             ee_from_camera: state.ee_from_camera.to_isometry(),
             seq: state.trace.seq,
         });
+        self.robot_at = Instant::now();
     }
 
     /// Captures into a loaned sample and sends it; a failure degrades the process instead of
@@ -194,18 +197,16 @@ impl<'a> Camera<'a> {
         match self.try_publish_frame(ports) {
             Ok(()) => {
                 self.state = ProcessState::Running;
+                let name = self.source.name();
+                let age = self.robot_at.elapsed().as_secs_f32();
+                // Frames keep coming with the last known pose; the detail says how old it is.
                 self.detail = match &self.robot {
-                    Some(r) => format!(
-                        "{} frame #{}, robot state #{}",
-                        self.source.name(),
-                        self.seq,
-                        r.seq
+                    Some(r) if age > 0.5 => format!(
+                        "{name} frame #{}, robot state #{} is {age:.1} s old",
+                        self.seq, r.seq
                     ),
-                    None => format!(
-                        "{} frame #{}, no robot state yet",
-                        self.source.name(),
-                        self.seq
-                    ),
+                    Some(r) => format!("{name} frame #{}, robot state #{}", self.seq, r.seq),
+                    None => format!("{name} frame #{}, no robot state yet", self.seq),
                 };
                 self.last_error = None;
             }
