@@ -6,7 +6,7 @@
 //! - [`pipeline::Perception`]: model + [`align::AlignConfig`]; `load_bottleneck(dir)` (features
 //!   cached next to the demo), `step(bottleneck, live, world_from_camera)` -> CLS + alignment.
 //! - [`align`]: foreground, matching and the fit; `camera_delta` convention in its docs.
-//! - [`bench`]: `bench_perception`, `bench_alignment` (printed tables and JSON).
+//! - [`mod@bench`]: `bench_perception`, `bench_alignment` (printed tables and JSON).
 //! - [`scenario`]: rendered trials with ground truth, for tests and benches.
 
 pub mod align;
