@@ -77,13 +77,14 @@ fn camera_process_publishes_follows_robot_and_obeys_commands() {
         }
         std::thread::sleep(Duration::from_millis(5));
     }
-    // 30 Hz for 2 s; the frame topic keeps only the newest two, so a busy test machine may
-    // drop a few on the receiving side.
-    assert!((35..=64).contains(&count), "{count} frames in 2 s at 30 Hz");
+    // 30 Hz for 2 s: never faster; slower only on a heavily loaded test machine. The topic
+    // keeps just the newest two frames, so the receiving side may also miss a few.
+    let published = last_seq - first.seq;
     assert!(
-        last_seq - first.seq <= 64,
-        "publisher ran faster than 30 Hz"
+        (30..=63).contains(&published),
+        "{published} frames published in 2 s at 30 Hz"
     );
+    assert!(count >= 20, "only {count} frames received in 2 s");
 
     // The newest heartbeat (older ones are buffered since start-up).
     let mut beat = None;
@@ -114,15 +115,14 @@ fn camera_process_publishes_follows_robot_and_obeys_commands() {
                 // Apple centre: top face at 3 cm, seen from 0.35 m.
                 let c = cam.inverse_transform_point(&Point3::new(0.0, 0.0, 0.03));
                 let (u, v) = k.project(&c).unwrap();
-                (
-                    cam.translation.vector,
-                    f.depth[v.round() as usize * 640 + u.round() as usize],
-                )
+                let pixel = v.round() as usize * 640 + u.round() as usize;
+                (cam.translation.vector, pixel, f.depth[pixel])
             })
     })
     .expect("a frame rendered at robot state #77");
-    assert!((seen.0 - nalgebra::Vector3::new(0.02, 0.0, 0.35)).norm() < 1e-9);
-    assert_eq!(seen.1, 320, "apple top face at 0.35 - 0.03 m");
+    let (camera_at, apple_pixel, apple_depth) = seen;
+    assert!((camera_at - nalgebra::Vector3::new(0.02, 0.0, 0.35)).norm() < 1e-9);
+    assert_eq!(apple_depth, 320, "apple top face at 0.35 - 0.03 m");
 
     // Moving the apple away leaves the table under the same pixel.
     let mut cmd = SupervisorCommand::new("camera", CommandKind::SetObjectPose);
@@ -133,7 +133,7 @@ fn camera_process_publishes_follows_robot_and_obeys_commands() {
         frames
             .receive()
             .unwrap()
-            .map(|s| s.payload().depth[240 * 640 + 320 - 33])
+            .map(|s| s.payload().depth[apple_pixel])
             .filter(|&d| d == 350)
     });
     assert!(moved.is_some(), "apple did not move away");

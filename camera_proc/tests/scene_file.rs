@@ -94,3 +94,42 @@ fn set_object_pose_moves_ground_truth_and_rejects_bad_index() {
     ));
     assert!(scene.set_object_pose(0, f64::NAN, 0.0, 0.0).is_err());
 }
+
+#[test]
+fn relative_image_paths_resolve_beside_the_scene_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let card = image::RgbaImage::from_fn(20, 10, |x, _| {
+        image::Rgba([
+            200,
+            40,
+            (x * 12) as u8,
+            if (4..16).contains(&x) { 255 } else { 0 },
+        ])
+    });
+    card.save(dir.path().join("card.png")).unwrap();
+    let text = format!(
+        "{}\n",
+        apple_scene_text(0.0, 0.0, 0.0)
+            .replace(APPLE, "card.png")
+            .replace(
+                "seed = 3",
+                "pattern = \"image\"\nimage = \"card.png\"\ntile_size = 0.1"
+            )
+    );
+    let path = dir.path().join("scene.toml");
+    std::fs::write(&path, text).unwrap();
+    let scene = Scene::load(&path).unwrap();
+    let obj = &scene.objects[0];
+    assert!(
+        (obj.length - 0.06).abs() < 1e-12,
+        "length follows the aspect ratio"
+    );
+    let [cx, cy] = obj.footprint_centroid().unwrap();
+    assert!(
+        cx.abs() < 1e-9 && cy.abs() < 1e-9,
+        "opaque band is centred: ({cx}, {cy})"
+    );
+    assert!((scene.table.surface.texel_size - 0.1 / 20.0).abs() < 1e-12);
+    let msg = error_of(&apple_scene_text(0.0, 0.0, 0.0).replace("seed = 3", "pattern = \"image\""));
+    assert!(msg.contains("table.image"), "{msg}");
+}
