@@ -15,6 +15,7 @@ pub mod retrieval;
 pub mod showcase;
 pub mod status;
 pub mod supervise;
+pub mod tabletop;
 pub mod task;
 pub mod teacher;
 

@@ -36,6 +36,27 @@ pub struct ShowcaseOptions {
 /// Tolerances of a successful grasp (the paper's protocol: 1 cm and 5 degrees).
 pub const GRASP_TOLERANCE: (f64, f64) = (0.01, 5.0);
 
+/// How far a grasp is from the demonstration's, both relative to their objects.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraspJudgement {
+    /// Translation between the two object-relative tool poses, metres.
+    pub translation_m: f64,
+    /// Rotation between them, degrees.
+    pub rotation_deg: f64,
+    /// Both within [`GRASP_TOLERANCE`].
+    pub within_tolerance: bool,
+}
+
+/// Judges an object-relative grasp pose `got` against the demo's `want` (ground truth).
+pub fn judge_grasp(want: &Isometry3<f64>, got: &Isometry3<f64>) -> GraspJudgement {
+    let (t, r) = teacher::pose_difference(want, got);
+    GraspJudgement {
+        translation_m: t,
+        rotation_deg: r.to_degrees(),
+        within_tolerance: t < GRASP_TOLERANCE.0 && r.to_degrees() < GRASP_TOLERANCE.1,
+    }
+}
+
 /// The scene file named by `[sim] scene` in the config, resolved against its folder.
 pub fn scene_path(config_path: &Path) -> Result<PathBuf> {
     let text = std::fs::read_to_string(config_path)
@@ -191,13 +212,12 @@ fn teach_and_repeat(
     let grasp = teacher::grasp_relative_pose(&moved, stage.ee_at_close);
     let success = match (recorded.grasp_relative, grasp) {
         (Some(want), Some(got)) => {
-            let (t, r) = teacher::pose_difference(&want, &got);
-            let ok =
-                stage.completed() && t < GRASP_TOLERANCE.0 && r.to_degrees() < GRASP_TOLERANCE.1;
+            let g = judge_grasp(&want, &got);
+            let ok = stage.completed() && g.within_tolerance;
             say(&format!(
                 "result: grasp {:.1} mm, {:.2} deg from the demo's grasp (tolerance 10 mm, 5 deg): {}",
-                t * 1e3,
-                r.to_degrees(),
+                g.translation_m * 1e3,
+                g.rotation_deg,
                 if ok { "SUCCESS" } else { "FAILURE" }
             ));
             ok

@@ -45,6 +45,9 @@ pub enum BenchCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// The DINOBot paper's tabletop protocol in simulation: DINOBot (one demo per training
+    /// object) and VINN (several) on training and unseen objects, success from ground truth.
+    Tabletop(crate::tabletop::cli::TabletopArgs),
     /// The receiving end of `bench transport` (started by it; not for people).
     #[command(hide = true)]
     TransportPeer {
@@ -91,6 +94,9 @@ pub enum BenchError {
     /// A bad argument or unusable data.
     #[error("{0}")]
     Invalid(String),
+    /// The tabletop protocol failed.
+    #[error(transparent)]
+    Tabletop(#[from] crate::tabletop::TabletopError),
     /// The pipeline config could not be used.
     #[error(transparent)]
     Config(#[from] ConfigError),
@@ -127,6 +133,11 @@ pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
             let report = jitter::run(config, seconds)?;
             print_out(&jitter::table(&report))?;
             write_json(json.as_deref(), &report)
+        }
+        BenchCommand::Tabletop(args) => {
+            let report = crate::tabletop::run(config, &args.options())?;
+            print_out(&crate::tabletop::report::table(&report))?;
+            write_json(args.json.as_deref(), &report)
         }
         BenchCommand::TransportPeer {
             mode,

@@ -1,0 +1,387 @@
+//! Trial outcomes, their statistics per object and per group, the printed table and the JSON.
+
+use super::objects::Role;
+use serde::Serialize;
+use std::fmt::Write;
+
+/// Which method a trial ran.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Retrieve, align, replay (one demo per training object).
+    Dinobot,
+    /// Nearest-neighbour baseline (several demos per training object).
+    Vinn,
+}
+
+/// One trial, judged from the simulator's ground truth.
+#[derive(Debug, Clone, Serialize)]
+pub struct Trial {
+    /// Method.
+    pub method: Method,
+    /// Index of the object in the bench file.
+    pub object: usize,
+    /// Whether the task succeeded (grasp within tolerance of the demo's, ground truth).
+    pub success: bool,
+    /// Tool-to-demo-grasp translation error when the gripper closed, mm (None: never closed).
+    pub grasp_error_mm: Option<f64>,
+    /// Same, rotation, degrees.
+    pub grasp_error_deg: Option<f64>,
+    /// DINOBot: bottleneck pose error after alignment, mm.
+    pub align_error_mm: Option<f64>,
+    /// DINOBot: same, degrees.
+    pub align_error_deg: Option<f64>,
+    /// Perception steps used (DINOBot: servo estimates applied; VINN: policy queries).
+    pub iterations: u32,
+    /// Simulated time of the servo (DINOBot) or of the whole policy run (VINN), s.
+    pub servo_time_s: f64,
+    /// DINOBot: whether the retrieved demo is of the live object's class.
+    pub retrieval_correct: Option<bool>,
+    /// How the run ended, for the log ("servo Failed", "replay Done", ...).
+    pub outcome: String,
+}
+
+/// Figures of a set of trials.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Stats {
+    /// Trials.
+    pub trials: usize,
+    /// Successes.
+    pub successes: usize,
+    /// successes / trials (0 when there are none).
+    pub success_rate: f64,
+    /// Median alignment translation error, mm (trials that aligned at all).
+    pub align_error_mm_median: Option<f64>,
+    /// Median alignment rotation error, degrees.
+    pub align_error_deg_median: Option<f64>,
+    /// Median grasp translation error, mm (trials whose gripper closed).
+    pub grasp_error_mm_median: Option<f64>,
+    /// Median grasp rotation error, degrees.
+    pub grasp_error_deg_median: Option<f64>,
+    /// Median perception iterations.
+    pub iterations_median: Option<f64>,
+    /// Median simulated servo / policy time, s.
+    pub servo_time_s_median: Option<f64>,
+}
+
+/// Median of finite values; None when there are none.
+pub fn median(values: impl IntoIterator<Item = f64>) -> Option<f64> {
+    let mut v: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+impl Stats {
+    /// Figures of `trials`.
+    pub fn of<'a>(trials: impl IntoIterator<Item = &'a Trial> + Clone) -> Self {
+        let all: Vec<&Trial> = trials.into_iter().collect();
+        let successes = all.iter().filter(|t| t.success).count();
+        Self {
+            trials: all.len(),
+            successes,
+            success_rate: if all.is_empty() {
+                0.0
+            } else {
+                successes as f64 / all.len() as f64
+            },
+            align_error_mm_median: median(all.iter().filter_map(|t| t.align_error_mm)),
+            align_error_deg_median: median(all.iter().filter_map(|t| t.align_error_deg)),
+            grasp_error_mm_median: median(all.iter().filter_map(|t| t.grasp_error_mm)),
+            grasp_error_deg_median: median(all.iter().filter_map(|t| t.grasp_error_deg)),
+            iterations_median: median(all.iter().map(|t| f64::from(t.iterations))),
+            servo_time_s_median: median(all.iter().map(|t| t.servo_time_s)),
+        }
+    }
+}
+
+/// One object's figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct ObjectStats {
+    /// Short name.
+    pub name: String,
+    /// Class.
+    pub class: String,
+    /// Train or unseen.
+    pub role: Role,
+    /// Figures.
+    #[serde(flatten)]
+    pub stats: Stats,
+}
+
+/// A method's figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct MethodReport {
+    /// Training objects.
+    pub train: Stats,
+    /// Unseen objects.
+    pub unseen: Stats,
+    /// Per object, in bench file order.
+    pub objects: Vec<ObjectStats>,
+}
+
+/// How the bench was run (printed and written with the figures).
+#[derive(Debug, Clone, Serialize)]
+pub struct Settings {
+    /// Bench object file.
+    pub objects_file: String,
+    /// Trials per object and method.
+    pub trials: usize,
+    /// Seed of the trial poses.
+    pub seed: u64,
+    /// VINN demos per training object.
+    pub vinn_demos: usize,
+    /// VINN's k.
+    pub vinn_k: usize,
+    /// Model input size.
+    pub input_size: usize,
+    /// How the arm starts each trial.
+    pub start: String,
+    /// Success tolerance, mm and degrees.
+    pub tolerance_mm: f64,
+    /// Success tolerance, degrees.
+    pub tolerance_deg: f64,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// DINOBot's figures.
+    pub dinobot: MethodReport,
+    /// VINN's figures (absent when VINN was skipped).
+    pub vinn: Option<MethodReport>,
+    /// Fraction of DINOBot trials whose retrieved demo is of the live object's class.
+    pub retrieval_accuracy: f64,
+    /// Settings.
+    pub settings: Settings,
+    /// Median perception step time (inference + matching + fit), ms, as measured.
+    pub perception_ms_median: Option<f64>,
+    /// Wall time of the whole bench, s.
+    pub wall_s: f64,
+    /// 1-minute load average at the start.
+    pub load_average: f64,
+    /// Every trial.
+    pub trials: Vec<Trial>,
+}
+
+/// Builds a method's figures from its trials; `objects` gives (name, class, role) per index.
+pub fn method_report(
+    trials: &[Trial],
+    method: Method,
+    objects: &[(String, String, Role)],
+) -> MethodReport {
+    let of = |f: &dyn Fn(&Trial) -> bool| {
+        Stats::of(trials.iter().filter(|t| t.method == method && f(t)))
+    };
+    let role_of = |t: &Trial| objects.get(t.object).map(|o| o.2);
+    MethodReport {
+        train: of(&|t| role_of(t) == Some(Role::Train)),
+        unseen: of(&|t| role_of(t) == Some(Role::Unseen)),
+        objects: objects
+            .iter()
+            .enumerate()
+            .map(|(i, (name, class, role))| ObjectStats {
+                name: name.clone(),
+                class: class.clone(),
+                role: *role,
+                stats: of(&|t| t.object == i),
+            })
+            .collect(),
+    }
+}
+
+/// Fraction of DINOBot trials that retrieved a demo of the right class.
+pub fn retrieval_accuracy(trials: &[Trial]) -> f64 {
+    let judged: Vec<bool> = trials.iter().filter_map(|t| t.retrieval_correct).collect();
+    if judged.is_empty() {
+        return 0.0;
+    }
+    judged.iter().filter(|&&c| c).count() as f64 / judged.len() as f64
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".into(), |x| format!("{x:.digits$}"))
+}
+
+fn row(out: &mut String, method: &str, name: &str, s: &Stats) {
+    let _ = writeln!(
+        out,
+        "{method:<8} {name:<30} {:>3}/{:<3} {:>5.2} {:>8} {:>7} {:>8} {:>7} {:>6} {:>7}",
+        s.successes,
+        s.trials,
+        s.success_rate,
+        opt(s.align_error_mm_median, 1),
+        opt(s.align_error_deg_median, 1),
+        opt(s.grasp_error_mm_median, 1),
+        opt(s.grasp_error_deg_median, 1),
+        opt(s.iterations_median, 0),
+        opt(s.servo_time_s_median, 1),
+    );
+}
+
+/// The printed table.
+pub fn table(r: &Report) -> String {
+    let mut out = String::new();
+    let s = &r.settings;
+    let _ = writeln!(
+        out,
+        "tabletop protocol (simulated): {} trials per object and method, seed {}, input {}, \
+         objects from {}; load average {:.2} at start",
+        s.trials, s.seed, s.input_size, s.objects_file, r.load_average
+    );
+    let _ = writeln!(out, "start: {}", s.start);
+    let _ = writeln!(
+        out,
+        "{:<8} {:<30} {:>7} {:>5} {:>8} {:>7} {:>8} {:>7} {:>6} {:>7}",
+        "METHOD",
+        "OBJECT (class, role)",
+        "OK",
+        "RATE",
+        "ALIGN mm",
+        "deg",
+        "GRASP mm",
+        "deg",
+        "ITERS",
+        "SERVO s"
+    );
+    let mut methods = vec![("dinobot", &r.dinobot)];
+    if let Some(v) = &r.vinn {
+        methods.push(("vinn", v));
+    }
+    for (name, m) in &methods {
+        for o in &m.objects {
+            let role = match o.role {
+                Role::Train => "train",
+                Role::Unseen => "unseen",
+            };
+            row(
+                &mut out,
+                name,
+                &format!("{} ({}, {role})", o.name, o.class),
+                &o.stats,
+            );
+        }
+        row(&mut out, name, "ALL TRAIN", &m.train);
+        row(&mut out, name, "ALL UNSEEN", &m.unseen);
+    }
+    let _ = writeln!(
+        out,
+        "medians per column; ALIGN = tool pose at the end of the servo vs the demo's bottleneck \
+         pose moved with the object; GRASP = tool pose at gripper close vs the demo's, relative \
+         to the object; success = GRASP within {} mm and {} deg (ground truth); ITERS = \
+         estimates applied (VINN: policy queries); SERVO s = simulated time",
+        s.tolerance_mm, s.tolerance_deg
+    );
+    let _ = writeln!(
+        out,
+        "retrieval accuracy (retrieved demo of the live object's class): {:.2}; perception step \
+         median {} ms; wall time {:.0} s",
+        r.retrieval_accuracy,
+        opt(r.perception_ms_median, 0),
+        r.wall_s
+    );
+    let verdict = |got: f64, want: f64| if got >= want { "met" } else { "MISSED" };
+    let _ = writeln!(
+        out,
+        "target: DINOBot success >= 0.9 on training objects: {} ({:.2}); >= 0.8 on unseen: {} ({:.2})",
+        verdict(r.dinobot.train.success_rate, 0.9),
+        r.dinobot.train.success_rate,
+        verdict(r.dinobot.unseen.success_rate, 0.8),
+        r.dinobot.unseen.success_rate
+    );
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trial(method: Method, object: usize, success: bool, mm: f64) -> Trial {
+        Trial {
+            method,
+            object,
+            success,
+            grasp_error_mm: Some(mm),
+            grasp_error_deg: Some(1.0),
+            align_error_mm: (method == Method::Dinobot).then_some(mm),
+            align_error_deg: None,
+            iterations: 10,
+            servo_time_s: 2.0,
+            retrieval_correct: (method == Method::Dinobot).then_some(object != 1),
+            outcome: String::new(),
+        }
+    }
+
+    #[test]
+    fn median_handles_even_odd_and_empty() {
+        assert_eq!(median([3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median([4.0, 1.0, 2.0, 3.0]), Some(2.5));
+        assert_eq!(median([f64::NAN]), None);
+        assert_eq!(median(std::iter::empty()), None);
+    }
+
+    #[test]
+    fn groups_rates_and_json_shape() {
+        let objects = vec![
+            ("a".to_string(), "apple".to_string(), Role::Train),
+            ("b".to_string(), "apple".to_string(), Role::Unseen),
+        ];
+        let trials = vec![
+            trial(Method::Dinobot, 0, true, 2.0),
+            trial(Method::Dinobot, 0, false, 20.0),
+            trial(Method::Dinobot, 1, true, 4.0),
+            trial(Method::Vinn, 0, false, 50.0),
+            trial(Method::Vinn, 1, false, 60.0),
+        ];
+        let d = method_report(&trials, Method::Dinobot, &objects);
+        assert_eq!((d.train.trials, d.train.successes), (2, 1));
+        assert_eq!(d.train.success_rate, 0.5);
+        assert_eq!(d.train.grasp_error_mm_median, Some(11.0));
+        assert_eq!(d.unseen.success_rate, 1.0);
+        assert_eq!(d.objects[1].stats.trials, 1);
+        let v = method_report(&trials, Method::Vinn, &objects);
+        assert_eq!(v.train.success_rate, 0.0);
+        assert_eq!(v.train.align_error_mm_median, None);
+        assert!((retrieval_accuracy(&trials) - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!(Stats::of(std::iter::empty::<&Trial>()).success_rate, 0.0);
+
+        let report = Report {
+            dinobot: d,
+            vinn: Some(v),
+            retrieval_accuracy: retrieval_accuracy(&trials),
+            settings: Settings {
+                objects_file: "b.toml".into(),
+                trials: 2,
+                seed: 1,
+                vinn_demos: 10,
+                vinn_k: 5,
+                input_size: 224,
+                start: "x".into(),
+                tolerance_mm: 10.0,
+                tolerance_deg: 5.0,
+            },
+            perception_ms_median: Some(80.0),
+            wall_s: 1.0,
+            load_average: 0.0,
+            trials,
+        };
+        let json = serde_json::to_value(&report).unwrap();
+        assert_eq!(json["dinobot"]["train"]["success_rate"], 0.5);
+        assert_eq!(json["dinobot"]["train"]["trials"], 2);
+        assert_eq!(json["vinn"]["unseen"]["success_rate"], 0.0);
+        assert_eq!(json["dinobot"]["objects"][1]["role"], "unseen");
+        assert!(json["retrieval_accuracy"].as_f64().unwrap() > 0.66);
+        let text = table(&report);
+        assert!(
+            text.contains("ALL UNSEEN") && text.contains("MISSED"),
+            "{text}"
+        );
+    }
+}

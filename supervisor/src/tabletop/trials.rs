@@ -1,0 +1,729 @@
+//! Demonstrations and trials of both methods, over the in-process [`World`].
+
+use super::objects::{BenchObject, BenchObjects, Role};
+use super::report::{self, Method, Report, Settings, Trial};
+use super::vinn::{self, Vinn};
+use super::world::{self, Motion, World};
+use super::{Options, TabletopError};
+use crate::memory::{Demo, DemoStore, NewDemo};
+use crate::showcase::{self, GRASP_TOLERANCE};
+use crate::teacher::{self, Skill, TeacherParams};
+use camera_proc::{RgbdImage, Scene};
+use control_proc::Settings as ControlSettings;
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use perception_proc::pipeline::{Bottleneck, Perception, view_of};
+use rand::{Rng, SeedableRng, rngs::StdRng};
+use shm_types::{AlignmentEstimate, EstimateStatus, JobState, Pose};
+use std::path::Path;
+use std::time::Instant;
+
+/// The task the protocol teaches.
+const TASK: &str = "grasp";
+/// Points must stand this far above the table plane to count as the object (m).
+const LOCATE_MIN_HEIGHT_M: f64 = 0.01;
+/// Fewer object points than this in the overview: the object is not in view.
+const LOCATE_MIN_POINTS: usize = 50;
+/// The overview camera height above the table (m): a 40 cm area plus a 12 cm object fits in
+/// the 43° vertical field of view of the default camera from here.
+const OVERVIEW_CAMERA_HEIGHT_M: f64 = 0.68;
+
+/// One training demo as DINOBot keeps it.
+struct DinoDemo {
+    demo: Demo,
+    object: usize,
+    class: String,
+    bottleneck: Bottleneck,
+    object_pose: Isometry3<f64>,
+    grasp_relative: Isometry3<f64>,
+}
+
+/// Everything the trials share.
+struct Bench<'a> {
+    opts: &'a Options,
+    objects: Vec<BenchObject>,
+    base_scene: toml::Table,
+    scene_path: std::path::PathBuf,
+    control: ControlSettings,
+    perception: Perception,
+    params: TeacherParams,
+    perception_ms: Vec<f64>,
+    bar: ProgressBar,
+}
+
+/// Runs the whole protocol (demos, DINOBot trials, VINN demos and trials) and reports.
+pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> {
+    let t0 = Instant::now();
+    let load_average = crate::bench::load_average();
+    check_options(opts)?;
+    let bench_file = BenchObjects::load(&opts.objects)?;
+    let mut objects = bench_file.objects.clone();
+    if let Some(n) = opts.max_objects {
+        objects.truncate(n);
+    }
+    if !objects.iter().any(|o| o.role == Role::Train) {
+        return Err(TabletopError::Invalid(
+            "the objects kept (--max-objects) include no training object".into(),
+        ));
+    }
+    let scene_path =
+        showcase::scene_path(config_path).map_err(|e| TabletopError::Invalid(format!("{e:#}")))?;
+    let text = std::fs::read_to_string(&scene_path).map_err(|e| {
+        TabletopError::Invalid(format!("reading the scene {}: {e}", scene_path.display()))
+    })?;
+    let base_scene: toml::Table = toml::from_str(&text).map_err(|e| {
+        TabletopError::Invalid(format!("parsing the scene {}: {e}", scene_path.display()))
+    })?;
+    let control = control_proc::config::load(config_path)?;
+    let pcfg = perception_proc::config::PerceptionConfig::load(config_path)?;
+    let perception = Perception::new(pcfg.dino(), pcfg.align())?;
+    let train = objects.iter().filter(|o| o.role == Role::Train).count();
+    let vinn_units = if opts.vinn {
+        train * opts.vinn_demos + objects.len() * opts.trials
+    } else {
+        0
+    };
+    let bar = progress_bar(
+        opts.progress,
+        (train + objects.len() * opts.trials + vinn_units) as u64,
+    );
+    let mut bench = Bench {
+        opts,
+        objects,
+        base_scene,
+        scene_path,
+        control,
+        perception,
+        params: TeacherParams::default(),
+        perception_ms: Vec::new(),
+        bar,
+    };
+    let store_dir = tempfile::Builder::new()
+        .prefix("dinobot-tabletop-")
+        .tempdir()
+        .map_err(|e| TabletopError::Invalid(format!("creating a demo folder: {e}")))?;
+    let store = DemoStore::open(store_dir.path())?;
+
+    let mut worlds = Vec::new();
+    for i in 0..bench.objects.len() {
+        worlds.push(bench.world_for(i)?);
+    }
+    let mut demos = Vec::new();
+    let train_objects: Vec<usize> = (0..bench.objects.len())
+        .filter(|&i| bench.objects[i].role == Role::Train)
+        .collect();
+    for i in train_objects {
+        bench
+            .bar
+            .set_message(format!("DINOBot demo: {}", bench.objects[i].name()));
+        demos.push(bench.record_dino_demo(&mut worlds[i], i, &store)?);
+        bench.bar.inc(1);
+    }
+    let mut rng = StdRng::seed_from_u64(opts.seed);
+    let poses: Vec<Vec<(f64, f64, f64)>> = (0..bench.objects.len())
+        .map(|_| {
+            (0..opts.trials)
+                .map(|_| bench.sample_pose(&mut rng))
+                .collect()
+        })
+        .collect();
+    let mut trials = Vec::new();
+    for (i, world) in worlds.iter_mut().enumerate() {
+        for (n, pose) in poses[i].iter().enumerate() {
+            bench.bar.set_message(format!(
+                "DINOBot trial {}/{} on {}",
+                n + 1,
+                opts.trials,
+                bench.objects[i].name()
+            ));
+            trials.push(bench.dinobot_trial(world, i, *pose, &demos)?);
+            bench.bar.inc(1);
+        }
+    }
+    if opts.vinn {
+        let memory = bench.record_vinn_demos(&mut worlds, &demos)?;
+        for (i, world) in worlds.iter_mut().enumerate() {
+            for (n, pose) in poses[i].iter().enumerate() {
+                bench.bar.set_message(format!(
+                    "VINN trial {}/{} on {}",
+                    n + 1,
+                    opts.trials,
+                    bench.objects[i].name()
+                ));
+                trials.push(bench.vinn_trial(world, i, *pose, &memory, &demos)?);
+                bench.bar.inc(1);
+            }
+        }
+    }
+    bench.bar.finish_and_clear();
+    let names: Vec<(String, String, Role)> = bench
+        .objects
+        .iter()
+        .map(|o| (o.name(), o.class.clone(), o.role))
+        .collect();
+    Ok(Report {
+        dinobot: report::method_report(&trials, Method::Dinobot, &names),
+        vinn: opts
+            .vinn
+            .then(|| report::method_report(&trials, Method::Vinn, &names)),
+        retrieval_accuracy: report::retrieval_accuracy(&trials),
+        settings: Settings {
+            objects_file: bench_file.path.display().to_string(),
+            trials: opts.trials,
+            seed: opts.seed,
+            vinn_demos: opts.vinn_demos,
+            vinn_k: opts.vinn_k,
+            input_size: pcfg.input_size,
+            start: START.into(),
+            tolerance_mm: GRASP_TOLERANCE.0 * 1e3,
+            tolerance_deg: GRASP_TOLERANCE.1,
+        },
+        perception_ms_median: report::median(bench.perception_ms.iter().copied()),
+        wall_s: t0.elapsed().as_secs_f64(),
+        load_average,
+        trials,
+    })
+}
+
+/// How trials start, as printed with the figures.
+const START: &str = "arm high above the area centre (whole area in view); one depth image \
+    locates the object (points above the table); arm moves to the demo's start height over \
+    that point with the demo's tool yaw; then the method runs on wrist images only";
+
+fn check_options(o: &Options) -> Result<(), TabletopError> {
+    let bad = |m: &str| Err(TabletopError::Invalid(m.into()));
+    if o.trials == 0 {
+        return bad("--trials must be at least 1");
+    }
+    if !(o.area_m.is_finite() && o.area_m > 0.0 && o.area_m <= 0.6) {
+        return bad("the area side must be in (0, 0.6] m");
+    }
+    if !(o.max_yaw_deg.is_finite() && (0.0..=90.0).contains(&o.max_yaw_deg)) {
+        return bad("the yaw range must be in [0, 90] degrees");
+    }
+    if o.dof != 4 && o.dof != 6 {
+        return bad("--dof must be 4 or 6");
+    }
+    if o.vinn && (o.vinn_demos == 0 || o.vinn_k == 0) {
+        return bad("--vinn-demos and --vinn-k must be at least 1 (or pass --no-vinn)");
+    }
+    if !(o.vinn_period_s.is_finite() && o.vinn_period_s >= 0.01) {
+        return bad("--vinn-period-ms must be at least 10");
+    }
+    Ok(())
+}
+
+fn progress_bar(show: bool, total: u64) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(total);
+    if let Ok(style) =
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} eta {eta} {msg}")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
+}
+
+/// Tool pointing down with yaw `yaw` about world z.
+fn tool_down(yaw: f64) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+        * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+}
+
+impl Bench<'_> {
+    /// A scene with the base scene's table, camera and arm and only bench object `i`.
+    fn world_for(&self, i: usize) -> Result<World, TabletopError> {
+        let o = &self.objects[i];
+        let mut table = self.base_scene.clone();
+        let mut obj = toml::Table::new();
+        obj.insert("class".into(), o.class.clone().into());
+        obj.insert("image".into(), o.image.clone().into());
+        obj.insert("width".into(), o.width.into());
+        obj.insert("height".into(), o.height.into());
+        let mut pose = toml::Table::new();
+        for key in ["x", "y", "yaw_deg"] {
+            pose.insert(key.into(), 0.0.into());
+        }
+        obj.insert("pose".into(), pose.into());
+        table.insert("object".into(), toml::Value::Array(vec![obj.into()]));
+        let text = toml::to_string(&table)
+            .map_err(|e| TabletopError::Invalid(format!("writing the bench scene: {e}")))?;
+        let scene = Scene::from_toml(&text, &self.scene_path)?;
+        World::new(scene, &self.control.arm, &self.control.control)
+    }
+
+    /// Object position uniform in the area around the table centre, yaw uniform in range
+    /// around the demo's (0).
+    fn sample_pose(&self, rng: &mut StdRng) -> (f64, f64, f64) {
+        let h = self.opts.area_m / 2.0;
+        let y = self.opts.max_yaw_deg;
+        (
+            rng.random_range(-h..=h),
+            rng.random_range(-h..=h),
+            if y > 0.0 {
+                rng.random_range(-y..=y)
+            } else {
+                0.0
+            },
+        )
+    }
+
+    fn place(
+        world: &mut World,
+        (x, y, yaw_deg): (f64, f64, f64),
+    ) -> Result<Isometry3<f64>, TabletopError> {
+        world.scene.set_object_pose(0, x, y, yaw_deg.to_radians())?;
+        Ok(world.scene.objects[0].world_pose())
+    }
+
+    fn perceive_cls(&mut self, image: &RgbdImage) -> Option<Vec<f32>> {
+        let out = self
+            .perception
+            .step(None, &view_of(image), image.world_from_camera.as_ref());
+        out.cls
+    }
+
+    /// The teacher's demo at the area centre, yaw 0: bottleneck image, features, the
+    /// recorded motion (stored in the memory buffer) and the ground-truth grasp.
+    fn record_dino_demo(
+        &mut self,
+        world: &mut World,
+        i: usize,
+        store: &DemoStore,
+    ) -> Result<DinoDemo, TabletopError> {
+        let object_pose = Self::place(world, (0.0, 0.0, 0.0))?;
+        let bottleneck_pose = teacher::bottleneck_pose(&object_pose, &self.params);
+        world.reset_arm(&bottleneck_pose)?;
+        let image = world.capture()?;
+        let cls = self.perceive_cls(&image).ok_or_else(|| {
+            TabletopError::Invalid("the model gave no embedding for a bottleneck".into())
+        })?;
+        let (motion, state) = self.teach(world, &object_pose)?;
+        let grasp_relative = teacher::grasp_relative_pose(&object_pose, motion.ee_at_close)
+            .filter(|_| state == JobState::Done)
+            .ok_or_else(|| {
+                TabletopError::Invalid(format!(
+                    "the teacher's grasp on {} ended {state:?} without closing the gripper",
+                    self.objects[i].name()
+                ))
+            })?;
+        let o = &self.objects[i];
+        let demo = store.save(&NewDemo {
+            task: TASK,
+            object_class: Some(&o.class),
+            bottleneck: &image,
+            trajectory: &world::trajectory(&motion),
+            control_rate_hz: self.control.control.rate_hz,
+        })?;
+        demo.cache_embedding(self.perception.model_tag(), &cls)?;
+        let bottleneck = self.perception.bottleneck_from_image(image)?;
+        Ok(DinoDemo {
+            demo,
+            object: i,
+            class: o.class.clone(),
+            bottleneck,
+            object_pose,
+            grasp_relative,
+        })
+    }
+
+    /// Plays the teacher's script from where the arm is, recording what the arm did.
+    fn teach(
+        &self,
+        world: &mut World,
+        object_pose: &Isometry3<f64>,
+    ) -> Result<(Motion, JobState), TabletopError> {
+        let skill = Skill::from_task(TASK).expect("the protocol's task is a teacher skill");
+        let height = object_pose.translation.z;
+        let script = teacher::script(skill, height, &self.params);
+        let file = tempfile::Builder::new()
+            .prefix("teacher-")
+            .suffix(".traj")
+            .tempfile()
+            .map_err(|e| TabletopError::Invalid(format!("creating a trajectory file: {e}")))?;
+        script.save(file.path())?;
+        let mut motion = Motion::default();
+        let state = world.replay(file.path(), Some(&mut motion))?;
+        Ok((motion, state))
+    }
+
+    /// The trial start: overview above the area centre, coarse localisation from depth, move
+    /// to the demo's start height over the object with the demo's tool yaw.
+    fn coarse_start(&self, world: &mut World) -> Result<Option<Isometry3<f64>>, TabletopError> {
+        let rot = tool_down(0.0);
+        let cam_offset = rot * world.ee_from_camera().translation.vector;
+        let overview = Isometry3::from_parts(
+            Translation3::new(
+                -cam_offset.x,
+                -cam_offset.y,
+                OVERVIEW_CAMERA_HEIGHT_M - cam_offset.z,
+            ),
+            rot,
+        );
+        world.reset_arm(&overview)?;
+        let image = world.capture()?;
+        let Some((x, y)) = locate(&image) else {
+            return Ok(None);
+        };
+        let start =
+            Isometry3::from_parts(Translation3::new(x, y, self.params.bottleneck_height), rot);
+        if world.go_to(start, None) != JobState::Done {
+            return Ok(None);
+        }
+        Ok(Some(start))
+    }
+
+    fn dinobot_trial(
+        &mut self,
+        world: &mut World,
+        i: usize,
+        pose: (f64, f64, f64),
+        demos: &[DinoDemo],
+    ) -> Result<Trial, TabletopError> {
+        let object_pose = Self::place(world, pose)?;
+        let mut trial = Trial {
+            method: Method::Dinobot,
+            object: i,
+            success: false,
+            grasp_error_mm: None,
+            grasp_error_deg: None,
+            align_error_mm: None,
+            align_error_deg: None,
+            iterations: 0,
+            servo_time_s: 0.0,
+            retrieval_correct: None,
+            outcome: String::new(),
+        };
+        if self.coarse_start(world)?.is_none() {
+            trial.outcome = "object not located in the overview".into();
+            return Ok(trial);
+        }
+        // Retrieval: the live view against every training demo's bottleneck embedding.
+        let live = world.capture()?;
+        let Some(cls) = self.perceive_cls(&live) else {
+            trial.outcome = "no embedding for the live view".into();
+            return Ok(trial);
+        };
+        let tag = self.perception.model_tag();
+        let candidates: Vec<(Demo, Vec<f32>)> = demos
+            .iter()
+            .filter_map(|d| Some((d.demo.clone(), d.demo.cached_embedding(tag)?)))
+            .collect();
+        let ranked = crate::retrieval::rank(&cls, candidates);
+        let Some(best) = ranked.first() else {
+            trial.outcome = "no demo with an embedding".into();
+            return Ok(trial);
+        };
+        let Some(demo) = demos.iter().find(|d| d.demo.meta.id == best.demo.meta.id) else {
+            trial.outcome = "retrieved an unknown demo".into();
+            return Ok(trial);
+        };
+        trial.retrieval_correct = Some(demo.class == self.objects[i].class);
+
+        // Alignment: servo on estimates from rendered frames, perception latency modelled.
+        let servo_start = world.now_ns();
+        let goal = 1000 + demo.object as u64;
+        world.start_servo(goal, self.opts.dof);
+        while world.job().state == JobState::Running {
+            let captured_ns = world.now_ns();
+            let image = world.capture()?;
+            let t = Instant::now();
+            let out = self.perception.step(
+                Some(&demo.bottleneck),
+                &view_of(&image),
+                image.world_from_camera.as_ref(),
+            );
+            let took = t.elapsed().as_secs_f64();
+            self.perception_ms.push(took * 1e3);
+            world.advance(took, None);
+            world.deliver_estimate(estimate(&out.alignment, goal, &image), captured_ns);
+        }
+        let servo_state = world.job().state;
+        trial.iterations = world.job().steps;
+        trial.servo_time_s = (world.now_ns() - servo_start) as f64 * 1e-9;
+        let want_bottleneck = object_pose
+            * (demo.object_pose.inverse()
+                * teacher::bottleneck_pose(&demo.object_pose, &self.params));
+        let (t_err, r_err) = teacher::pose_difference(&want_bottleneck, &world.ee_pose());
+        trial.align_error_mm = Some(t_err * 1e3);
+        trial.align_error_deg = Some(r_err.to_degrees());
+        if servo_state != JobState::Done {
+            world.halt();
+            trial.outcome = format!("servo {servo_state:?}");
+            return Ok(trial);
+        }
+        // Replay the retrieved demo's recorded motion.
+        let mut motion = Motion::default();
+        let replay = world.replay(&demo.demo.trajectory_path(), Some(&mut motion))?;
+        trial.outcome = format!("replay {replay:?}");
+        self.judge(&mut trial, &object_pose, motion.ee_at_close, replay, demos);
+        Ok(trial)
+    }
+
+    /// Success from ground truth: the tool pose relative to the object when the gripper
+    /// closed, against the demo grasp of the object's class.
+    fn judge(
+        &self,
+        trial: &mut Trial,
+        object_pose: &Isometry3<f64>,
+        ee_at_close: Option<Isometry3<f64>>,
+        state: JobState,
+        demos: &[DinoDemo],
+    ) {
+        let class = &self.objects[trial.object].class;
+        let Some(want) = demos
+            .iter()
+            .find(|d| &d.class == class)
+            .map(|d| d.grasp_relative)
+        else {
+            return;
+        };
+        let Some(got) = teacher::grasp_relative_pose(object_pose, ee_at_close) else {
+            trial.outcome += ", gripper never closed";
+            return;
+        };
+        let g = showcase::judge_grasp(&want, &got);
+        trial.grasp_error_mm = Some(g.translation_m * 1e3);
+        trial.grasp_error_deg = Some(g.rotation_deg);
+        trial.success = state == JobState::Done && g.within_tolerance;
+    }
+
+    /// VINN's memory: for each training object, `vinn_demos` teacher demos from random object
+    /// poses, each starting where a trial starts (after the coarse move) and going to the
+    /// bottleneck then through the task; frames embedded every `vinn_period_s`.
+    fn record_vinn_demos(
+        &mut self,
+        worlds: &mut [World],
+        _demos: &[DinoDemo],
+    ) -> Result<Vinn, TabletopError> {
+        let mut memory = Vinn::new();
+        let mut rng = StdRng::seed_from_u64(self.opts.seed ^ 0x5649_4e4e);
+        let train: Vec<usize> = (0..self.objects.len())
+            .filter(|&i| self.objects[i].role == Role::Train)
+            .collect();
+        for i in train {
+            for n in 0..self.opts.vinn_demos {
+                self.bar.set_message(format!(
+                    "VINN demo {}/{} on {}",
+                    n + 1,
+                    self.opts.vinn_demos,
+                    self.objects[i].name()
+                ));
+                let world = &mut worlds[i];
+                let pose = self.sample_pose(&mut rng);
+                let object_pose = Self::place(world, pose)?;
+                if self.coarse_start(world)?.is_none() {
+                    self.bar.inc(1);
+                    continue;
+                }
+                world.record_frames(self.opts.vinn_period_s);
+                let mut motion = Motion::default();
+                let to_bottleneck = teacher::bottleneck_pose(&object_pose, &self.params);
+                let approach = world.go_to(to_bottleneck, Some(&mut motion));
+                let (task_motion, state) = if approach == JobState::Done {
+                    self.teach_continuing(world, &object_pose, &mut motion)?
+                } else {
+                    (JobState::Failed, approach)
+                };
+                let frames = world.take_frames();
+                if task_motion == JobState::Done && state == JobState::Done {
+                    for (k, (image, at)) in frames.iter().enumerate() {
+                        let end = frames.get(k + 1).map_or(motion.samples.len(), |f| f.1);
+                        let Some(embedding) = self.perceive_cls(image) else {
+                            continue;
+                        };
+                        let (twist, gripper) = mean_action(&motion.samples[(*at).min(end)..end]);
+                        memory.push(vinn::Frame {
+                            embedding,
+                            twist,
+                            gripper,
+                        });
+                    }
+                }
+                self.bar.inc(1);
+            }
+        }
+        if memory.is_empty() {
+            return Err(TabletopError::Invalid(
+                "VINN has no usable demonstration frame (every VINN demo failed)".into(),
+            ));
+        }
+        Ok(memory)
+    }
+
+    /// The teacher's script appended to `motion` (recording into the same motion).
+    fn teach_continuing(
+        &self,
+        world: &mut World,
+        object_pose: &Isometry3<f64>,
+        motion: &mut Motion,
+    ) -> Result<(JobState, JobState), TabletopError> {
+        let (more, state) = self.teach(world, object_pose)?;
+        let offset = motion.samples.len() as f64 / self.control.control.rate_hz;
+        for mut s in more.samples {
+            s.t += offset;
+            motion.samples.push(s);
+        }
+        motion.ee_at_close = motion.ee_at_close.or(more.ee_at_close);
+        Ok((JobState::Done, state))
+    }
+
+    fn vinn_trial(
+        &mut self,
+        world: &mut World,
+        i: usize,
+        pose: (f64, f64, f64),
+        memory: &Vinn,
+        demos: &[DinoDemo],
+    ) -> Result<Trial, TabletopError> {
+        let object_pose = Self::place(world, pose)?;
+        let mut trial = Trial {
+            method: Method::Vinn,
+            object: i,
+            success: false,
+            grasp_error_mm: None,
+            grasp_error_deg: None,
+            align_error_mm: None,
+            align_error_deg: None,
+            iterations: 0,
+            servo_time_s: 0.0,
+            retrieval_correct: None,
+            outcome: String::new(),
+        };
+        if self.coarse_start(world)?.is_none() {
+            trial.outcome = "object not located in the overview".into();
+            return Ok(trial);
+        }
+        // As long as the longest VINN demo plus a margin: VINN has no stop signal of its own.
+        let horizon_s = 1.5 * (self.vinn_horizon_s());
+        let start = world.now_ns();
+        let end = start + (horizon_s * 1e9) as u64;
+        world.start_velocity();
+        let mut motion = Motion::default();
+        let mut action = ([0.0; 6], 0.0f32);
+        let period_ns = (self.opts.vinn_period_s * 1e9) as u64;
+        while world.now_ns() < end {
+            let query_at = world.now_ns();
+            let image = world.capture()?;
+            let t = Instant::now();
+            let cls = self.perceive_cls(&image);
+            let took_ns = (t.elapsed().as_secs_f64() * 1e9) as u64;
+            trial.iterations += 1;
+            // The previous action is held (streamed) while perception works on this frame.
+            while world.now_ns() < query_at + took_ns {
+                world.send_twist(&action.0, action.1);
+                world.tick(Some(&mut motion));
+            }
+            action = match cls.and_then(|c| memory.act(&c, self.opts.vinn_k)) {
+                Some(a) => (a.twist, a.gripper),
+                // Unsure: zero velocity, gripper as it was.
+                None => ([0.0; 6], action.1),
+            };
+            while world.now_ns() < (query_at + period_ns).max(query_at + took_ns) {
+                world.send_twist(&action.0, action.1);
+                world.tick(Some(&mut motion));
+            }
+        }
+        world.halt();
+        world.advance(0.5, Some(&mut motion));
+        trial.servo_time_s = (world.now_ns() - start) as f64 * 1e-9;
+        trial.outcome = "policy ran its horizon".into();
+        self.judge(
+            &mut trial,
+            &object_pose,
+            motion.ee_at_close,
+            JobState::Done,
+            demos,
+        );
+        Ok(trial)
+    }
+
+    /// The teacher's approach and task take about this long (the script plus a typical
+    /// approach of 2 s).
+    fn vinn_horizon_s(&self) -> f64 {
+        let script = teacher::script(Skill::Grasp, 0.03, &self.params);
+        script.duration() + 2.0
+    }
+}
+
+/// Mean twist and gripper of a run of samples (zero for none).
+fn mean_action(samples: &[control_proc::TrajectorySample]) -> ([f64; 6], f32) {
+    if samples.is_empty() {
+        return ([0.0; 6], 0.0);
+    }
+    let n = samples.len() as f64;
+    let mut twist = [0.0; 6];
+    let mut gripper = 0.0;
+    for s in samples {
+        for (t, v) in twist.iter_mut().zip(s.twist) {
+            *t += v / n;
+        }
+        gripper += f64::from(s.gripper) / n;
+    }
+    (twist, gripper as f32)
+}
+
+/// The estimate perception would publish for this result (as perception_proc does).
+fn estimate(
+    alignment: &Result<
+        perception_proc::align::Alignment,
+        perception_proc::pipeline::PerceptionError,
+    >,
+    goal_id: u64,
+    image: &RgbdImage,
+) -> AlignmentEstimate {
+    let mut est = AlignmentEstimate {
+        goal_id,
+        world_from_camera: image
+            .world_from_camera
+            .map(Pose::from)
+            .unwrap_or(Pose::IDENTITY),
+        ..AlignmentEstimate::default()
+    };
+    match alignment {
+        Ok(a) => {
+            est.status = EstimateStatus::Valid;
+            est.camera_delta = Pose::from(&a.camera_delta);
+            est.residual_m = a.residual_m as f32;
+            est.inliers = a.inliers as u32;
+            est.pairs = a.pairs.len() as u32;
+            est.confidence = a.confidence();
+        }
+        Err(e) => {
+            est.status = e.status();
+            est.camera_delta = Pose::IDENTITY;
+        }
+    }
+    est
+}
+
+/// World (x, y) of the centroid of the depth points standing above the table plane (z = 0)
+/// by more than [`LOCATE_MIN_HEIGHT_M`]; None when too few (object not in view).
+pub fn locate(image: &RgbdImage) -> Option<(f64, f64)> {
+    let wfc = image.world_from_camera?;
+    let k = image.intrinsics;
+    let (w, h) = (image.width as usize, image.height as usize);
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+    for v in 0..h {
+        for u in 0..w {
+            let d = f64::from(image.depth[v * w + u]) * image.depth_scale;
+            if d <= 0.0 {
+                continue;
+            }
+            let p = wfc
+                * nalgebra::Point3::new(
+                    (u as f64 - k.cx) / k.fx * d,
+                    (v as f64 - k.cy) / k.fy * d,
+                    d,
+                );
+            if p.z > LOCATE_MIN_HEIGHT_M {
+                sx += p.x;
+                sy += p.y;
+                n += 1;
+            }
+        }
+    }
+    (n >= LOCATE_MIN_POINTS).then(|| (sx / n as f64, sy / n as f64))
+}

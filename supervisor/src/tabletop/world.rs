@@ -1,0 +1,322 @@
+//! The closed loop in-process, in simulated time: the scene (renderer), the simulated arm and
+//! the same `Controller` control_proc runs, stepped at the control rate. Nothing here sleeps:
+//! time advances by control periods, and perception latency is modelled by the caller
+//! advancing the clock by the measured step time before handing an estimate over.
+
+use super::TabletopError;
+use camera_proc::{RgbdImage, Scene};
+use control_proc::events::{Event, EventSink};
+use control_proc::{ControlConfig, Controller, Robot, SimArm, Trajectory, TrajectorySample};
+use nalgebra::{Isometry3, Vector6};
+use shm_types::{AlignmentEstimate, CommandKind, JobState, Stage, SupervisorCommand};
+use std::sync::mpsc::Receiver;
+
+/// Simulated seconds a go-to or replay may take before it counts as hung.
+const JOB_LIMIT_S: f64 = 120.0;
+
+/// What a motion did: the twists the arm executed and the tool pose when the gripper closed.
+#[derive(Debug, Clone, Default)]
+pub struct Motion {
+    /// Executed twists, one per control period (for storing as a demo).
+    pub samples: Vec<TrajectorySample>,
+    /// World-from-ee at the gripper's closing edge.
+    pub ee_at_close: Option<Isometry3<f64>>,
+}
+
+/// Scene + arm + controller + simulated clock.
+pub struct World {
+    /// The rendered scene (object poses are ground truth).
+    pub scene: Scene,
+    arm: SimArm,
+    controller: Controller,
+    events: Receiver<Event>,
+    cfg: ControlConfig,
+    ee_from_camera: Isometry3<f64>,
+    now_ns: u64,
+    job_id: u64,
+    frame_seq: u64,
+    gripper_was_open: bool,
+    rgb: Vec<u8>,
+    depth: Vec<u16>,
+    frames: Option<FrameRecorder>,
+}
+
+/// Wrist frames taken at a fixed simulated interval while a motion is recorded.
+struct FrameRecorder {
+    period_ns: u64,
+    next_ns: u64,
+    taken: Vec<(RgbdImage, usize)>,
+}
+
+impl World {
+    /// A world at rest with the arm at the scene's start pose.
+    pub fn new(
+        scene: Scene,
+        arm: &control_proc::ArmParams,
+        cfg: &ControlConfig,
+    ) -> Result<Self, TabletopError> {
+        let (sink, events) = EventSink::channel();
+        let sim = SimArm::new(arm);
+        let ee_from_camera = sim.ee_from_camera();
+        let controller = Controller::new(cfg, arm.limits(), ee_from_camera, sink)
+            .map_err(|e| TabletopError::Invalid(format!("starting the controller: {e}")))?;
+        let n = scene.camera.width as usize * scene.camera.height as usize;
+        Ok(Self {
+            scene,
+            arm: sim,
+            controller,
+            events,
+            cfg: cfg.clone(),
+            ee_from_camera,
+            // Stamps of 0 mean "not stamped" in a trace: start the clock at one second.
+            now_ns: 1_000_000_000,
+            job_id: 0,
+            frame_seq: 0,
+            gripper_was_open: false,
+            rgb: vec![0; n * 3],
+            depth: vec![0; n],
+            frames: None,
+        })
+    }
+
+    /// Simulated time, ns.
+    pub fn now_ns(&self) -> u64 {
+        self.now_ns
+    }
+
+    /// World-from-ee now.
+    pub fn ee_pose(&self) -> Isometry3<f64> {
+        self.arm.pose()
+    }
+
+    /// The hand-eye extrinsic.
+    pub fn ee_from_camera(&self) -> Isometry3<f64> {
+        self.ee_from_camera
+    }
+
+    /// The controller's job.
+    pub fn job(&self) -> control_proc::JobStatus {
+        self.controller.job()
+    }
+
+    fn period_s(&self) -> f64 {
+        1.0 / self.cfg.rate_hz
+    }
+
+    fn next_job(&mut self) -> u64 {
+        self.job_id += 1;
+        self.job_id
+    }
+
+    /// Puts the arm at `pose` at rest, gripper open (the simulator's reset).
+    pub fn reset_arm(&mut self, pose: &Isometry3<f64>) -> Result<(), TabletopError> {
+        let mut cmd = SupervisorCommand::new("control", CommandKind::ResetArm);
+        cmd.pose = pose.into();
+        self.controller
+            .handle_command(&cmd, self.now_ns, &mut self.arm);
+        self.drain_events();
+        let at = self.arm.pose();
+        if (at.translation.vector - pose.translation.vector).norm() > 1e-9 {
+            return Err(TabletopError::Invalid(format!(
+                "the arm cannot be put at {:?} (outside the scene's [arm] workspace?)",
+                pose.translation.vector.as_slice()
+            )));
+        }
+        // The gripper command of a previous trial may still read closed: only a closing edge
+        // after an open reading counts (as in the pipeline's recorder).
+        self.gripper_was_open = false;
+        Ok(())
+    }
+
+    /// Renders the wrist camera's view from the arm's current pose.
+    pub fn capture(&mut self) -> Result<RgbdImage, TabletopError> {
+        let world_from_ee = self.arm.pose();
+        let world_from_camera = world_from_ee * self.ee_from_camera;
+        camera_proc::render(
+            &self.scene,
+            &world_from_camera,
+            &mut self.rgb,
+            &mut self.depth,
+        )
+        .map_err(|e| TabletopError::Invalid(format!("rendering the wrist view: {e}")))?;
+        let cam = &self.scene.camera;
+        self.frame_seq += 1;
+        Ok(RgbdImage {
+            width: cam.width,
+            height: cam.height,
+            intrinsics: cam.intrinsics,
+            depth_scale: 0.001,
+            rgb: self.rgb.clone(),
+            depth: self.depth.clone(),
+            world_from_camera: Some(world_from_camera),
+            world_from_ee: Some(world_from_ee),
+            seq: self.frame_seq,
+        })
+    }
+
+    /// One control period: controller step, arm step, clock forward. Returns the executed
+    /// twist and gripper command.
+    pub fn tick(&mut self, motion: Option<&mut Motion>) -> (Vector6<f64>, f32) {
+        let dt = self.period_s();
+        let reading = match self.arm.read() {
+            Ok(r) => r,
+            Err(_) => unreachable!("the sim arm always reads"),
+        };
+        let out = self.controller.step(&reading, self.now_ns, dt);
+        let _ = self.arm.command(&out.twist, out.gripper, dt);
+        let closed = out.gripper > 0.5;
+        let executed = self.arm.twist();
+        if self
+            .frames
+            .as_ref()
+            .is_some_and(|f| self.now_ns >= f.next_ns)
+        {
+            let at = motion.as_ref().map_or(0, |m| m.samples.len());
+            if let Ok(image) = self.capture() {
+                let f = self.frames.as_mut().expect("checked above");
+                f.next_ns = self.now_ns + f.period_ns;
+                f.taken.push((image, at));
+            }
+        }
+        if let Some(m) = motion {
+            let t = m.samples.len() as f64 * dt;
+            m.samples.push(TrajectorySample {
+                t,
+                twist: std::array::from_fn(|i| executed[i]),
+                gripper: out.gripper,
+            });
+            if closed && self.gripper_was_open && m.ee_at_close.is_none() {
+                m.ee_at_close = Some(self.arm.pose());
+            }
+        }
+        self.gripper_was_open = !closed;
+        self.now_ns += self.cfg.period_ns();
+        (out.twist, out.gripper)
+    }
+
+    /// Ticks for `seconds` of simulated time.
+    pub fn advance(&mut self, seconds: f64, mut motion: Option<&mut Motion>) {
+        let n = (seconds / self.period_s()).ceil().max(0.0) as u64;
+        for _ in 0..n {
+            self.tick(motion.as_deref_mut());
+        }
+    }
+
+    fn run_job(&mut self, mut motion: Option<&mut Motion>) -> JobState {
+        let end = self.now_ns + (JOB_LIMIT_S * 1e9) as u64;
+        while self.controller.job().state == JobState::Running && self.now_ns < end {
+            self.tick(motion.as_deref_mut());
+            // The replay loader is a real thread: give it the core while it reads the file.
+            if self.controller.mode() == shm_types::ControlMode::Replay
+                && self.controller.job().steps == 0
+            {
+                std::thread::yield_now();
+            }
+        }
+        self.drain_events();
+        self.controller.job().state
+    }
+
+    /// Moves to `target` with the controller's go-to law; returns how the job ended.
+    pub fn go_to(&mut self, target: Isometry3<f64>, motion: Option<&mut Motion>) -> JobState {
+        let id = self.next_job();
+        if !self.controller.go_to(target, id, self.now_ns) {
+            self.drain_events();
+            return JobState::Failed;
+        }
+        self.run_job(motion)
+    }
+
+    /// Replays the trajectory file through the controller's replay job.
+    pub fn replay(
+        &mut self,
+        path: &std::path::Path,
+        motion: Option<&mut Motion>,
+    ) -> Result<JobState, TabletopError> {
+        let mut cmd = SupervisorCommand::new("control", CommandKind::StartReplay);
+        cmd.arg = self.next_job();
+        cmd.path = shm_types::FixedStr::new(&path.to_string_lossy());
+        if cmd.path.as_str().len() != path.as_os_str().len() {
+            return Err(TabletopError::Invalid(format!(
+                "trajectory path {} is too long for a command",
+                path.display()
+            )));
+        }
+        self.controller
+            .handle_command(&cmd, self.now_ns, &mut self.arm);
+        Ok(self.run_job(motion))
+    }
+
+    /// Starts a servo job on `goal_id` in `dof` (4 or 6).
+    pub fn start_servo(&mut self, goal_id: u64, dof: u32) {
+        let mut cmd = SupervisorCommand::new("control", CommandKind::StartServo);
+        cmd.arg = goal_id;
+        cmd.mode = dof;
+        self.controller
+            .handle_command(&cmd, self.now_ns, &mut self.arm);
+    }
+
+    /// Hands an estimate of a frame captured at `captured_ns` to the controller, stamped as
+    /// published now (after the caller advanced the clock by the perception time).
+    pub fn deliver_estimate(&mut self, mut est: AlignmentEstimate, captured_ns: u64) {
+        est.trace.seq = self.frame_seq;
+        est.trace.stamps_ns[Stage::Captured as usize] = captured_ns;
+        est.trace.stamps_ns[Stage::Processed as usize] = self.now_ns;
+        est.trace.stamps_ns[Stage::ResultPublished as usize] = self.now_ns;
+        self.controller.handle_estimate(&est, self.now_ns);
+    }
+
+    /// Starts velocity mode (twists streamed by a policy).
+    pub fn start_velocity(&mut self) {
+        let mut cmd = SupervisorCommand::new("control", CommandKind::VelocityMode);
+        cmd.arg = self.next_job();
+        self.controller
+            .handle_command(&cmd, self.now_ns, &mut self.arm);
+    }
+
+    /// Streams one twist command, stamped now.
+    pub fn send_twist(&mut self, twist: &[f64; 6], gripper: f32) {
+        let mut cmd = shm_types::TwistCommand {
+            trace: shm_types::Trace::new(self.now_ns),
+            twist: *twist,
+            gripper,
+        };
+        cmd.trace.stamps_ns[Stage::Published as usize] = self.now_ns;
+        self.controller.handle_twist(&cmd, self.now_ns);
+    }
+
+    /// Stops any job (zero velocity from the next tick).
+    pub fn halt(&mut self) {
+        let cmd = SupervisorCommand::new("control", CommandKind::Halt);
+        self.controller
+            .handle_command(&cmd, self.now_ns, &mut self.arm);
+        self.drain_events();
+    }
+
+    /// From now on, takes a wrist frame every `period_s` of simulated time while ticking.
+    pub fn record_frames(&mut self, period_s: f64) {
+        self.frames = Some(FrameRecorder {
+            period_ns: (period_s.max(1e-3) * 1e9) as u64,
+            next_ns: self.now_ns,
+            taken: Vec::new(),
+        });
+    }
+
+    /// Stops taking frames; returns each frame with the index of the motion sample it was
+    /// taken before.
+    pub fn take_frames(&mut self) -> Vec<(RgbdImage, usize)> {
+        self.frames.take().map(|f| f.taken).unwrap_or_default()
+    }
+
+    /// Discards controller log events (they would otherwise fill the channel).
+    pub fn drain_events(&mut self) {
+        while self.events.try_recv().is_ok() {}
+    }
+}
+
+/// A trajectory from a recorded motion.
+pub fn trajectory(motion: &Motion) -> Trajectory {
+    Trajectory {
+        samples: motion.samples.clone(),
+    }
+}
