@@ -3,8 +3,10 @@
 //!
 //! The real control_proc and camera_proc (at its configured 30 Hz) run as children in a
 //! private namespace, configured by the given `dinobot.toml`. control_proc's heartbeat
-//! timing is cumulative over its life, so each phase gets a fresh control_proc and its
-//! figures are read from the last heartbeat of that phase. "Flat out" is the real
+//! timing is cumulative over its life, so each phase gets a fresh control_proc: cycles and
+//! missed deadlines are the exact difference between its first Running heartbeat and one sent
+//! after the phase (so its own start-up is not booked against the phase), and the
+//! percentiles cover its whole run (start-up is well under 1% of the cycles). "Flat out" is the real
 //! perception_proc taking the newest frame whenever it is free (its model is slower than the
 //! camera, so it never waits); if it cannot start, the load is perception_proc's own forward-
 //! pass benchmark, and the report says which load was used.
@@ -30,10 +32,12 @@ pub struct PhaseReport {
     pub phase: String,
     /// Seconds control ran in this phase after its first heartbeat.
     pub seconds: f64,
-    /// Control cycles run.
+    /// Control cycles run in the phase.
     pub cycles: u64,
-    /// Cycles that started more than a period late.
+    /// Cycles in the phase that started more than a period late.
     pub missed_deadlines: u64,
+    /// Deadlines control missed while starting, before its first Running heartbeat.
+    pub missed_at_startup: u64,
     /// Median period error (wake-up lateness), us.
     pub p50_us: f64,
     /// 99th percentile period error, us.
@@ -246,6 +250,7 @@ impl Bench {
         let spec = self.spec("control")?;
         let mut control = self.start(&spec)?;
         self.wait_until(&mut control, spec.startup_timeout(), "running", |_| true)?;
+        let at_start = self.beat_of(&control).expect("waited for it").timing;
         let start = Instant::now();
         while start.elapsed() < length {
             std::thread::sleep(POLL);
@@ -275,6 +280,7 @@ impl Bench {
         let report = phase_report(
             name,
             start.elapsed().as_secs_f64(),
+            &at_start,
             &hb,
             self.rate_of(Some(&*camera)),
             self.rate_of(perception.as_deref()),
@@ -372,10 +378,11 @@ fn control_period_us(config: &Config) -> f64 {
         .unwrap_or(0.0)
 }
 
-/// A phase's figures from control's last heartbeat of it.
+/// A phase's figures from control's first Running heartbeat (`start`) and its last one.
 pub fn phase_report(
     phase: &str,
     seconds: f64,
+    start: &LoopTiming,
     hb: &Heartbeat,
     camera_hz: f32,
     perception_hz: f32,
@@ -385,8 +392,9 @@ pub fn phase_report(
     PhaseReport {
         phase: phase.to_string(),
         seconds,
-        cycles: t.cycles,
-        missed_deadlines: t.missed_deadlines,
+        cycles: t.cycles.saturating_sub(start.cycles),
+        missed_deadlines: t.missed_deadlines.saturating_sub(start.missed_deadlines),
+        missed_at_startup: start.missed_deadlines,
         p50_us: us(t.jitter_p50_ns),
         p99_us: us(t.jitter_p99_ns),
         max_us: us(t.jitter_max_ns),
@@ -408,23 +416,29 @@ pub fn table(r: &JitterReport) -> String {
     let _ = writeln!(out, "load in the loaded phase: {}", r.load);
     let _ = writeln!(
         out,
-        "{:<8} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}",
-        "PHASE", "P50 us", "P99 us", "MAX us", "CYCLES", "MISSED", "CAM Hz", "PERC Hz"
+        "{:<8} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8} {:>8}",
+        "PHASE", "P50 us", "P99 us", "MAX us", "CYCLES", "MISSED", "START", "CAM Hz", "PERC Hz"
     );
     for p in [&r.idle, &r.loaded] {
         let _ = writeln!(
             out,
-            "{:<8} {:>9.1} {:>9.1} {:>9.1} {:>9} {:>8} {:>8.1} {:>8.1}",
+            "{:<8} {:>9.1} {:>9.1} {:>9.1} {:>9} {:>8} {:>8} {:>8.1} {:>8.1}",
             p.phase,
             p.p50_us,
             p.p99_us,
             p.max_us,
             p.cycles,
             p.missed_deadlines,
+            p.missed_at_startup,
             p.camera_hz,
             p.perception_hz
         );
     }
+    let _ = writeln!(
+        out,
+        "period error = how late a cycle woke; MISSED = over one period late, during the \
+         phase; START = missed while control started"
+    );
     let _ = writeln!(out, "control reports: {}", r.loaded.control_detail);
     let _ = writeln!(
         out,
@@ -458,8 +472,15 @@ mod tests {
             detail: shm_types::FixedStr::new("Idle | fifo 50"),
             ..Heartbeat::default()
         };
-        let p = phase_report("loaded", 60.0, &hb, 30.0, 12.5);
-        assert_eq!((p.cycles, p.missed_deadlines), (30_000, 2));
+        let start = LoopTiming {
+            cycles: 40,
+            missed_deadlines: 1,
+            ..LoopTiming::default()
+        };
+        let p = phase_report("loaded", 60.0, &start, &hb, 30.0, 12.5);
+        // Counts are the phase's own: what control booked while starting is apart.
+        assert_eq!((p.cycles, p.missed_deadlines), (29_960, 1));
+        assert_eq!(p.missed_at_startup, 1);
         assert_eq!((p.p50_us, p.p99_us, p.max_us), (12.0, 80.5, 2500.0));
         assert_eq!(p.control_detail, "Idle | fifo 50");
     }
@@ -471,6 +492,7 @@ mod tests {
             seconds: 1.0,
             cycles: 500,
             missed_deadlines: missed,
+            missed_at_startup: 0,
             p50_us: 10.0,
             p99_us: p99,
             max_us: 300.0,
