@@ -92,9 +92,17 @@ impl SensorNoise {
             *d = (noisy + 0.5).clamp(1.0, u16::MAX as f32) as u16;
         }
         if m.rgb_sigma > 0.0 {
-            for c in rgb.iter_mut() {
-                let g = gaussian(&mut rng);
+            let noisy = |c: &mut u8, g: f32| {
                 *c = (*c as f32 + g * m.rgb_sigma + 0.5).clamp(0.0, 255.0) as u8;
+            };
+            let mut pairs = rgb.chunks_exact_mut(2);
+            for pair in &mut pairs {
+                let (g0, g1) = gaussian_pair(&mut rng);
+                noisy(&mut pair[0], g0);
+                noisy(&mut pair[1], g1);
+            }
+            if let [c] = pairs.into_remainder() {
+                noisy(c, gaussian(&mut rng));
             }
         }
     }
@@ -136,6 +144,18 @@ fn gaussian(rng: &mut SmallRng) -> f32 {
     (sum as f32 / 65536.0 - 2.0) * 3.0f32.sqrt()
 }
 
+/// Two coarser near-Gaussian samples from one draw (four bytes summed for each): plenty for
+/// 8-bit colour noise, and the colour pass is three quarters of the noise work.
+#[inline]
+fn gaussian_pair(rng: &mut SmallRng) -> (f32, f32) {
+    let r = rng.next_u64();
+    let bytes = |r: u64| (r & 0xFF) + ((r >> 8) & 0xFF) + ((r >> 16) & 0xFF) + ((r >> 24) & 0xFF);
+    // Mean 4 * 127.5, standard deviation sqrt(4 * (256^2 - 1) / 12).
+    const SD: f32 = 147.801_22;
+    let z = |s: u64| (s as f32 - 510.0) / SD;
+    (z(bytes(r)), z(bytes(r >> 32)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -174,5 +194,18 @@ mod tests {
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / xs.len() as f32;
         assert!(mean.abs() < 0.02, "mean {mean}");
         assert!((var - 1.0).abs() < 0.03, "variance {var}");
+        let pairs: Vec<(f32, f32)> = (0..50_000).map(|_| gaussian_pair(&mut rng)).collect();
+        let ys: Vec<f32> = pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
+        let mean = ys.iter().sum::<f32>() / ys.len() as f32;
+        let var = ys.iter().map(|y| (y - mean).powi(2)).sum::<f32>() / ys.len() as f32;
+        let cov = pairs.iter().map(|&(a, b)| a * b).sum::<f32>() / pairs.len() as f32;
+        assert!(
+            mean.abs() < 0.02 && (var - 1.0).abs() < 0.03,
+            "pair mean {mean} var {var}"
+        );
+        assert!(
+            cov.abs() < 0.02,
+            "pair samples must be independent: cov {cov}"
+        );
     }
 }

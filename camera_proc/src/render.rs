@@ -8,7 +8,7 @@
 
 use crate::scene::{Scene, SceneObject};
 use crate::texture::Texture;
-use glam::{Mat3, Vec3, Vec4Swizzles};
+use glam::{DMat3, Vec3, Vec4Swizzles};
 use nalgebra::{Isometry3, Point3};
 use shm_types::Intrinsics;
 
@@ -177,13 +177,8 @@ impl RayFrame {
     fn new(scene: &Scene, world_from_camera: &Isometry3<f64>) -> Self {
         let k = &scene.camera.intrinsics;
         let r = world_from_camera.rotation.to_rotation_matrix();
-        let r = Mat3::from_cols_slice(
-            &r.matrix()
-                .as_slice()
-                .iter()
-                .map(|&v| v as f32)
-                .collect::<Vec<_>>(),
-        );
+        let cols: [f64; 9] = r.matrix().as_slice().try_into().expect("a 3x3 matrix");
+        let r = DMat3::from_cols_array(&cols).as_mat3();
         let t = world_from_camera.translation.vector;
         Self {
             origin: Vec3::new(t.x as f32, t.y as f32, t.z as f32),
