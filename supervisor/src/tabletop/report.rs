@@ -287,14 +287,16 @@ pub fn table(r: &Report) -> String {
         opt(r.perception_ms_median, 0),
         r.wall_s
     );
-    let verdict = |got: f64, want: f64| if got >= want { "met" } else { "MISSED" };
+    let verdict = |s: &Stats, want: f64| match s.trials {
+        0 => "no trials".to_string(),
+        _ if s.success_rate >= want => format!("met ({:.2})", s.success_rate),
+        _ => format!("MISSED ({:.2})", s.success_rate),
+    };
     let _ = writeln!(
         out,
-        "target: DINOBot success >= 0.9 on training objects: {} ({:.2}); >= 0.8 on unseen: {} ({:.2})",
-        verdict(r.dinobot.train.success_rate, 0.9),
-        r.dinobot.train.success_rate,
-        verdict(r.dinobot.unseen.success_rate, 0.8),
-        r.dinobot.unseen.success_rate
+        "target: DINOBot success >= 0.9 on training objects: {}; >= 0.8 on unseen: {}",
+        verdict(&r.dinobot.train, 0.9),
+        verdict(&r.dinobot.unseen, 0.8),
     );
     out
 }

@@ -141,7 +141,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
         }
     }
     if opts.vinn {
-        let memory = bench.record_vinn_demos(&mut worlds, &demos)?;
+        let memory = bench.record_vinn_demos(&mut worlds)?;
         for (i, world) in worlds.iter_mut().enumerate() {
             for (n, pose) in poses[i].iter().enumerate() {
                 bench.bar.set_message(format!(
@@ -300,7 +300,8 @@ impl Bench<'_> {
         let cls = self.perceive_cls(&image).ok_or_else(|| {
             TabletopError::Invalid("the model gave no embedding for a bottleneck".into())
         })?;
-        let (motion, state) = self.teach(world, &object_pose)?;
+        let mut motion = Motion::default();
+        let state = self.teach(world, &object_pose, &mut motion)?;
         let grasp_relative = teacher::grasp_relative_pose(&object_pose, motion.ee_at_close)
             .filter(|_| state == JobState::Done)
             .ok_or_else(|| {
@@ -329,24 +330,13 @@ impl Bench<'_> {
         })
     }
 
-    /// Plays the teacher's script from where the arm is, recording what the arm did.
     fn teach(
         &self,
         world: &mut World,
         object_pose: &Isometry3<f64>,
-    ) -> Result<(Motion, JobState), TabletopError> {
-        let skill = Skill::from_task(TASK).expect("the protocol's task is a teacher skill");
-        let height = object_pose.translation.z;
-        let script = teacher::script(skill, height, &self.params);
-        let file = tempfile::Builder::new()
-            .prefix("teacher-")
-            .suffix(".traj")
-            .tempfile()
-            .map_err(|e| TabletopError::Invalid(format!("creating a trajectory file: {e}")))?;
-        script.save(file.path())?;
-        let mut motion = Motion::default();
-        let state = world.replay(file.path(), Some(&mut motion))?;
-        Ok((motion, state))
+        motion: &mut Motion,
+    ) -> Result<JobState, TabletopError> {
+        teach(world, &self.params, object_pose, motion)
     }
 
     /// The trial start: overview above the area centre, coarse localisation from depth, move
@@ -473,31 +463,15 @@ impl Bench<'_> {
         demos: &[DinoDemo],
     ) {
         let class = &self.objects[trial.object].class;
-        let Some(want) = demos
-            .iter()
-            .find(|d| &d.class == class)
-            .map(|d| d.grasp_relative)
-        else {
-            return;
-        };
-        let Some(got) = teacher::grasp_relative_pose(object_pose, ee_at_close) else {
-            trial.outcome += ", gripper never closed";
-            return;
-        };
-        let g = showcase::judge_grasp(&want, &got);
-        trial.grasp_error_mm = Some(g.translation_m * 1e3);
-        trial.grasp_error_deg = Some(g.rotation_deg);
-        trial.success = state == JobState::Done && g.within_tolerance;
+        if let Some(want) = demos.iter().find(|d| &d.class == class) {
+            judge_trial(trial, &want.grasp_relative, object_pose, ee_at_close, state);
+        }
     }
 
     /// VINN's memory: for each training object, `vinn_demos` teacher demos from random object
     /// poses, each starting where a trial starts (after the coarse move) and going to the
     /// bottleneck then through the task; frames embedded every `vinn_period_s`.
-    fn record_vinn_demos(
-        &mut self,
-        worlds: &mut [World],
-        _demos: &[DinoDemo],
-    ) -> Result<Vinn, TabletopError> {
+    fn record_vinn_demos(&mut self, worlds: &mut [World]) -> Result<Vinn, TabletopError> {
         let mut memory = Vinn::new();
         let mut rng = StdRng::seed_from_u64(self.opts.seed ^ 0x5649_4e4e);
         let train: Vec<usize> = (0..self.objects.len())
@@ -522,13 +496,14 @@ impl Bench<'_> {
                 let mut motion = Motion::default();
                 let to_bottleneck = teacher::bottleneck_pose(&object_pose, &self.params);
                 let approach = world.go_to(to_bottleneck, Some(&mut motion));
-                let (task_motion, state) = if approach == JobState::Done {
-                    self.teach_continuing(world, &object_pose, &mut motion)?
+                // One motion for approach and task, so frame indices stay in step with it.
+                let state = if approach == JobState::Done {
+                    self.teach(world, &object_pose, &mut motion)?
                 } else {
-                    (JobState::Failed, approach)
+                    approach
                 };
                 let frames = world.take_frames();
-                if task_motion == JobState::Done && state == JobState::Done {
+                if state == JobState::Done {
                     for (k, (image, at)) in frames.iter().enumerate() {
                         let end = frames.get(k + 1).map_or(motion.samples.len(), |f| f.1);
                         let Some(embedding) = self.perceive_cls(image) else {
@@ -551,23 +526,6 @@ impl Bench<'_> {
             ));
         }
         Ok(memory)
-    }
-
-    /// The teacher's script appended to `motion` (recording into the same motion).
-    fn teach_continuing(
-        &self,
-        world: &mut World,
-        object_pose: &Isometry3<f64>,
-        motion: &mut Motion,
-    ) -> Result<(JobState, JobState), TabletopError> {
-        let (more, state) = self.teach(world, object_pose)?;
-        let offset = motion.samples.len() as f64 / self.control.control.rate_hz;
-        for mut s in more.samples {
-            s.t += offset;
-            motion.samples.push(s);
-        }
-        motion.ee_at_close = motion.ee_at_close.or(more.ee_at_close);
-        Ok((JobState::Done, state))
     }
 
     fn vinn_trial(
@@ -648,6 +606,46 @@ impl Bench<'_> {
     }
 }
 
+/// Plays the teacher's grasp script from where the arm is, recording what the arm did into
+/// `motion`; returns how the replay ended.
+pub fn teach(
+    world: &mut World,
+    params: &TeacherParams,
+    object_pose: &Isometry3<f64>,
+    motion: &mut Motion,
+) -> Result<JobState, TabletopError> {
+    let skill = Skill::from_task(TASK).expect("the protocol's task is a teacher skill");
+    let script = teacher::script(skill, object_pose.translation.z, params);
+    let file = tempfile::Builder::new()
+        .prefix("teacher-")
+        .suffix(".traj")
+        .tempfile()
+        .map_err(|e| TabletopError::Invalid(format!("creating a trajectory file: {e}")))?;
+    script.save(file.path())?;
+    world.replay(file.path(), Some(motion))
+}
+
+/// Judges `trial` from ground truth: success when the run ended `Done` and the tool pose
+/// relative to the object at the gripper's closing edge is within the demo's tolerance of
+/// `want` (the demo's object-relative grasp).
+pub fn judge_trial(
+    trial: &mut Trial,
+    want: &Isometry3<f64>,
+    object_pose: &Isometry3<f64>,
+    ee_at_close: Option<Isometry3<f64>>,
+    state: JobState,
+) {
+    let Some(got) = teacher::grasp_relative_pose(object_pose, ee_at_close) else {
+        trial.outcome += ", gripper never closed";
+        trial.success = false;
+        return;
+    };
+    let g = showcase::judge_grasp(want, &got);
+    trial.grasp_error_mm = Some(g.translation_m * 1e3);
+    trial.grasp_error_deg = Some(g.rotation_deg);
+    trial.success = state == JobState::Done && g.within_tolerance;
+}
+
 /// Mean twist and gripper of a run of samples (zero for none).
 fn mean_action(samples: &[control_proc::TrajectorySample]) -> ([f64; 6], f32) {
     if samples.is_empty() {
@@ -726,4 +724,144 @@ pub fn locate(image: &RgbdImage) -> Option<(f64, f64)> {
         }
     }
     (n >= LOCATE_MIN_POINTS).then(|| (sx / n as f64, sy / n as f64))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::PathBuf;
+
+    fn repo() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+    }
+
+    fn empty_trial() -> Trial {
+        Trial {
+            method: Method::Dinobot,
+            object: 0,
+            success: true,
+            grasp_error_mm: None,
+            grasp_error_deg: None,
+            align_error_mm: None,
+            align_error_deg: None,
+            iterations: 0,
+            servo_time_s: 0.0,
+            retrieval_correct: None,
+            outcome: String::new(),
+        }
+    }
+
+    /// The demo's own motion replayed from the right start succeeds; from a start 3 cm off
+    /// (the object moved, the arm not aligned) or rotated 8 degrees it fails: the judgement
+    /// looks at where the simulated arm really closed the gripper.
+    #[test]
+    fn success_is_judged_from_the_simulated_grasp() {
+        let scene_path = repo().join("scenes/tabletop.toml");
+        let text = std::fs::read_to_string(&scene_path).unwrap();
+        let scene = Scene::load(&scene_path).unwrap();
+        let arm = control_proc::config::parse_arm(&scene_path, &text).unwrap();
+        let mut world = World::new(scene, &arm, &control_proc::ControlConfig::default()).unwrap();
+        let params = TeacherParams::default();
+        let demo_pose = Bench::place(&mut world, (0.0, 0.0, 0.0)).unwrap();
+        world
+            .reset_arm(&teacher::bottleneck_pose(&demo_pose, &params))
+            .unwrap();
+        let mut motion = Motion::default();
+        assert_eq!(
+            teach(&mut world, &params, &demo_pose, &mut motion).unwrap(),
+            JobState::Done
+        );
+        let want = teacher::grasp_relative_pose(&demo_pose, motion.ee_at_close).unwrap();
+        let traj = tempfile::NamedTempFile::new().unwrap();
+        world::trajectory(&motion).save(traj.path()).unwrap();
+
+        let mut run = |object: (f64, f64, f64), start_of: (f64, f64, f64)| {
+            let live = Bench::place(&mut world, object).unwrap();
+            let start = Isometry3::new(
+                Vector3::new(start_of.0, start_of.1, live.translation.z),
+                Vector3::z() * start_of.2.to_radians(),
+            );
+            world
+                .reset_arm(&teacher::bottleneck_pose(&start, &params))
+                .unwrap();
+            let mut m = Motion::default();
+            let state = world.replay(traj.path(), Some(&mut m)).unwrap();
+            let mut t = empty_trial();
+            judge_trial(&mut t, &want, &live, m.ee_at_close, state);
+            t
+        };
+        let right = run((0.1, -0.05, 20.0), (0.1, -0.05, 20.0));
+        assert!(right.success, "{right:?}");
+        assert!(right.grasp_error_mm.unwrap() < 1.0);
+        let shifted = run((0.1, -0.05, 20.0), (0.13, -0.05, 20.0));
+        assert!(!shifted.success, "{shifted:?}");
+        assert!(
+            (shifted.grasp_error_mm.unwrap() - 30.0).abs() < 2.0,
+            "{shifted:?}"
+        );
+        let turned = run((0.1, -0.05, 20.0), (0.1, -0.05, 28.0));
+        assert!(!turned.success, "{turned:?}");
+        assert!(
+            (turned.grasp_error_deg.unwrap() - 8.0).abs() < 0.5,
+            "{turned:?}"
+        );
+        // A gripper that never closed is a failure, whatever the state.
+        let mut never = empty_trial();
+        judge_trial(&mut never, &want, &demo_pose, None, JobState::Done);
+        assert!(!never.success && never.outcome.contains("never closed"));
+    }
+
+    #[test]
+    fn locate_finds_the_object_from_depth_alone() {
+        let scene_path = repo().join("scenes/tabletop.toml");
+        let mut scene = Scene::load(&scene_path).unwrap();
+        scene.objects.truncate(1);
+        scene.set_object_pose(0, 0.15, -0.12, 0.3).unwrap();
+        let cam = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, OVERVIEW_CAMERA_HEIGHT_M),
+            tool_down(0.0),
+        );
+        let image = perception_proc::scenario::render(&scene, &cam).unwrap();
+        let (x, y) = locate(&image).unwrap();
+        let c = scene.objects[0].footprint_centroid().unwrap();
+        assert!((x - c[0]).hypot(y - c[1]) < 0.01, "({x}, {y}) vs {c:?}");
+        // Nothing above the table: nothing located.
+        scene.set_object_pose(0, 5.0, 5.0, 0.0).unwrap();
+        let empty = perception_proc::scenario::render(&scene, &cam).unwrap();
+        assert_eq!(locate(&empty), None);
+    }
+
+    /// A whole (short) run through the real model: JSON figures in the documented shape.
+    #[test]
+    fn smoke_run_reports_in_the_documented_shape() {
+        let opts = Options {
+            objects: repo().join("bench/tabletop_objects.toml"),
+            trials: 1,
+            max_objects: Some(1),
+            vinn_demos: 1,
+            vinn_period_s: 0.4,
+            progress: false,
+            ..Options::default()
+        };
+        let report = run(&repo().join("dinobot.toml"), &opts).unwrap();
+        let json = serde_json::to_value(&report).unwrap();
+        for method in ["dinobot", "vinn"] {
+            for group in ["train", "unseen"] {
+                let g = &json[method][group];
+                assert!(g["success_rate"].is_f64(), "{method}.{group}: {g}");
+                assert!(g["trials"].is_u64(), "{method}.{group}: {g}");
+            }
+            assert_eq!(json[method]["train"]["trials"], 1);
+        }
+        let acc = json["retrieval_accuracy"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&acc));
+        assert_eq!(report.trials.len(), 2);
+        for t in &report.trials {
+            // Success only ever comes with a measured grasp inside the tolerance.
+            if t.success {
+                assert!(t.grasp_error_mm.unwrap() < 10.0 && t.grasp_error_deg.unwrap() < 5.0);
+            }
+        }
+        assert!(report.perception_ms_median.unwrap() > 0.0);
+    }
 }

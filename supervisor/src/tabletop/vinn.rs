@@ -156,7 +156,13 @@ mod tests {
         assert!((f64::from(a.gripper) - w / (1.0 + w)).abs() < 1e-6);
         // The far frame only enters at k = 3, with weight exp(-2).
         let a3 = v.act(&live, 3).unwrap();
-        assert!(a3.twist[0] > a.twist[0] + 10.0);
+        let w2 = (-2f64).exp();
+        let want3 = (1.0 + 3.0 * w + 100.0 * w2) / (1.0 + w + w2);
+        assert!(
+            (a3.twist[0] - want3).abs() < 1e-12,
+            "{} vs {want3}",
+            a3.twist[0]
+        );
         // k larger than the memory is the whole memory.
         assert_eq!(v.act(&live, 50), v.act(&live, 3));
     }
