@@ -139,6 +139,9 @@ pub struct PreparedView {
     pub depth: DepthMap,
 }
 
+/// Cells of a log-binned descriptor (the patch's own cell is number 4).
+const LOG_BINNED_CELLS: usize = 17;
+
 /// Samples per patch side for the depth foreground test.
 const SAMPLES: usize = 4;
 
@@ -344,11 +347,19 @@ pub fn correspond(
             need,
         });
     }
+    let dim = bottleneck.features.dim;
+    let part = if cfg.log_binned {
+        let raw = dim / LOG_BINNED_CELLS;
+        4 * raw..5 * raw
+    } else {
+        0..dim
+    };
     let chosen = matching::diverse(
         &candidates,
         &bottleneck.features,
         &live.features,
         cfg.pairs,
+        part,
         &mut rng,
     );
     // The masks only admit patches with a point; the filter keeps that promise explicit.

@@ -73,25 +73,33 @@ fn mutual_best(sim: ArrayView2<f32>) -> Vec<(usize, usize, f32)> {
 
 /// Keeps at most `k` pairs spread over the descriptor space: k-means (k-means++ seeding, a few
 /// Lloyd rounds) on the concatenated descriptor pairs, keeping each cluster's most salient
-/// pair. With `k` or fewer pairs, all are kept.
+/// pair. With `k` or fewer pairs, all are kept. Only the `part` of each descriptor is
+/// clustered (for log-binned descriptors, the patch's own cell: 17x fewer dims, same spread).
 pub fn diverse(
     pairs: &[PatchPair],
     a: &Features,
     b: &Features,
     k: usize,
+    part: std::ops::Range<usize>,
     rng: &mut impl Rng,
 ) -> Vec<PatchPair> {
     if pairs.len() <= k || k == 0 {
         return pairs.to_vec();
     }
-    let dim = a.dim + b.dim;
-    let mut x = Array2::<f32>::zeros((pairs.len(), dim));
+    let common = a.dim.min(b.dim);
+    let part = if part.end <= common && !part.is_empty() {
+        part
+    } else {
+        0..common
+    };
+    let d = part.len();
+    let mut x = Array2::<f32>::zeros((pairs.len(), 2 * d));
     for (r, p) in pairs.iter().enumerate() {
         let mut row = x.row_mut(r);
-        row.slice_mut(ndarray::s![..a.dim])
-            .assign(&ndarray::ArrayView1::from(a.descriptor(p.a)));
-        row.slice_mut(ndarray::s![a.dim..])
-            .assign(&ndarray::ArrayView1::from(b.descriptor(p.b)));
+        row.slice_mut(ndarray::s![..d])
+            .assign(&ndarray::ArrayView1::from(&a.descriptor(p.a)[part.clone()]));
+        row.slice_mut(ndarray::s![d..])
+            .assign(&ndarray::ArrayView1::from(&b.descriptor(p.b)[part.clone()]));
     }
     let labels = kmeans(&x, k, 8, rng);
     let mut best: Vec<Option<usize>> = vec![None; k];
@@ -290,11 +298,11 @@ mod tests {
             })
             .collect();
         let mut rng = rand::rngs::StdRng::seed_from_u64(3);
-        let mut kept = diverse(&pairs, &a, &b, 2, &mut rng);
+        let mut kept = diverse(&pairs, &a, &b, 2, 0..4, &mut rng);
         kept.sort_by_key(|p| p.a);
         // The two clusters {0,1} and {2,3}: the more salient of each survives.
         assert_eq!(kept.iter().map(|p| p.a).collect::<Vec<_>>(), [1, 3]);
         pairs.truncate(2);
-        assert_eq!(diverse(&pairs, &a, &b, 5, &mut rng).len(), 2);
+        assert_eq!(diverse(&pairs, &a, &b, 5, 0..4, &mut rng).len(), 2);
     }
 }
