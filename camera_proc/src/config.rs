@@ -94,6 +94,12 @@ pub struct CameraConfig {
     pub supersample: u32,
 }
 
+/// The one table of the config file this process owns; the others are other processes'.
+#[derive(Deserialize)]
+struct CameraSection {
+    camera: Option<CameraConfig>,
+}
+
 fn default_rate() -> f64 {
     30.0
 }
@@ -151,14 +157,12 @@ impl Config {
             field,
             problem,
         };
-        let mut root: toml::Table = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
+        let root: toml::Table = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
         let base = path.parent().unwrap_or(Path::new("."));
-        let mut camera: CameraConfig = match root.remove("camera") {
-            Some(v) => v
-                .try_into()
-                .map_err(|e: toml::de::Error| parse(format!("[camera]: {}", e.message())))?,
-            None => CameraConfig::default(),
-        };
+        // Parsed from the text, not from the table: only then does toml's error quote the
+        // offending line and key (`rate_hz = "fast"`), not just the type it expected.
+        let section: CameraSection = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
+        let mut camera = section.camera.unwrap_or_default();
         if !(camera.rate_hz.is_finite() && camera.rate_hz > 0.0 && camera.rate_hz <= 1000.0) {
             return Err(invalid(
                 "camera.rate_hz",

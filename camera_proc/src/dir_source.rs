@@ -15,12 +15,15 @@ pub struct DirSource {
 }
 
 impl DirSource {
-    /// Opens `dir`; fails if it holds no frames.
+    /// Opens `dir`; fails if it holds no frames or its first frame does not load.
     pub fn open(dir: &Path, looping: bool) -> Result<Self, SourceError> {
         let stems = list_frames(dir)?;
         if stems.is_empty() {
             return Err(RgbdFileError::Empty(dir.to_path_buf()).into());
         }
+        // A folder that cannot play is rejected at start, with the reason, rather than
+        // turning into a camera that runs and publishes nothing.
+        load_rgbd(dir, &stems[0])?;
         Ok(Self {
             dir: dir.to_path_buf(),
             stems,
