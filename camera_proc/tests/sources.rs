@@ -164,8 +164,8 @@ fn mismatched_rgb_and_depth_sizes_are_rejected_naming_the_files() {
         err.contains("(640, 480)") && err.contains("(320, 240)"),
         "{err}"
     );
-    let mut player = DirSource::open(dir.path(), true).unwrap();
-    assert!(player.capture(None, &mut frame).is_err());
+    let err = DirSource::open(dir.path(), true).unwrap_err().to_string();
+    assert!(err.contains("size mismatch"), "rejected at open: {err}");
 
     // An 8-bit depth image is refused too: depth must be 16-bit.
     image::GrayImage::from_raw(640, 480, vec![1u8; 640 * 480])
