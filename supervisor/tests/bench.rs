@@ -60,7 +60,7 @@ fn transport_bench_writes_finite_positive_figures() {
             }
             let received = number(&v, &[case, side, "received"]);
             assert!(
-                received >= 1.0 && received <= 30.0,
+                (1.0..=30.0).contains(&received),
                 "{case}.{side}.received = {received}"
             );
         }

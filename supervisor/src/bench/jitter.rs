@@ -207,6 +207,7 @@ impl Bench {
     ) -> Result<(), BenchError> {
         let start = Instant::now();
         loop {
+            super::check_interrupt()?;
             self.drain()?;
             if self
                 .beat_of(proc)
@@ -253,6 +254,7 @@ impl Bench {
         let at_start = self.beat_of(&control).expect("waited for it").timing;
         let start = Instant::now();
         while start.elapsed() < length {
+            super::check_interrupt()?;
             std::thread::sleep(POLL);
             self.drain()?;
             for proc in [

@@ -15,8 +15,10 @@ use clap::Subcommand;
 use shm_types::BusError;
 use std::fmt::Debug;
 use std::io::{BufRead, BufReader};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use transport::{PeerMode, PeerReport};
 
 /// The benchmarks.
@@ -94,6 +96,9 @@ pub enum BenchError {
     /// A bad argument or unusable data.
     #[error("{0}")]
     Invalid(String),
+    /// Ctrl-C or SIGTERM arrived; the helper processes were stopped and shared memory cleaned.
+    #[error("interrupted; helper processes stopped, shared memory cleaned")]
+    Interrupted,
     /// The tabletop protocol failed.
     #[error(transparent)]
     Tabletop(#[from] crate::tabletop::TabletopError),
@@ -117,8 +122,32 @@ pub(crate) fn ipc_err<E: Debug>(what: &'static str) -> impl FnOnce(E) -> BenchEr
     }
 }
 
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Makes Ctrl-C / SIGTERM set a flag the benchmarks poll, so they stop their children and
+/// clean their shared memory instead of dying with files left in /dev/shm.
+fn catch_interrupts() -> Result<(), BenchError> {
+    ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst))
+        .map_err(|e| BenchError::Invalid(format!("installing the Ctrl-C handler: {e}")))
+}
+
+/// `Err(Interrupted)` once Ctrl-C or SIGTERM arrived.
+pub(crate) fn check_interrupt() -> Result<(), BenchError> {
+    if INTERRUPTED.load(Ordering::SeqCst) {
+        Err(BenchError::Interrupted)
+    } else {
+        Ok(())
+    }
+}
+
 /// Runs one benchmark command; `config` is the global `--config` (the jitter bench's graph).
 pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
+    if matches!(
+        command,
+        BenchCommand::Transport { .. } | BenchCommand::Jitter { .. }
+    ) {
+        catch_interrupts()?;
+    }
     match command {
         BenchCommand::Transport {
             frames,
@@ -196,7 +225,10 @@ impl PeerChild {
                 .args(["--mode", "socket", "--socket"])
                 .arg(socket.unwrap_or(Path::new(""))),
         };
+        // Its own process group: a terminal's Ctrl-C reaches only the sender, which then
+        // stops the peer and cleans the namespace.
         let mut child = cmd
+            .process_group(0)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .spawn()

@@ -188,6 +188,7 @@ fn send_all(
             deadline += p;
             sleep_until(deadline);
         }
+        super::check_interrupt()?;
         let seq = seq_of(i);
         if seq == 1 {
             first = monotonic_ns();
@@ -203,33 +204,41 @@ fn send_shm(
     images: &TestImages,
 ) -> Result<SideReport, BenchError> {
     let ns = format!("bench_{}", std::process::id());
-    let report = {
-        let bus = Bus::with_namespace("bench_sender", &ns, false)?;
-        let publisher = bus.publisher::<Frames>()?;
-        let notifier = bus.notifier::<Frames>()?;
-        let mut peer = PeerChild::transport(PeerMode::Shm, &ns, None, frames)?;
-        peer.expect_line("ready")?;
-        let sent_fps = send_all(frames, period, |seq| {
-            let mut sample = publisher
-                .loan_uninit()
-                .map_err(ipc_err("loaning a frame"))?;
-            let frame = RgbdFrame::init_in_place(sample.payload_mut(), seq);
-            frame.trace.stamp(Stage::Captured);
-            images.fill(frame);
-            frame.trace.stamp(Stage::Published);
-            // SAFETY: `init_in_place` wrote the header and `fill` every used pixel; the
-            // unused tail is plain integers (see `RgbdFrame::init_in_place`).
-            let sample = unsafe { sample.assume_init() };
-            sample.send().map_err(ipc_err("sending a frame"))?;
-            notifier
-                .notify()
-                .map_err(ipc_err("notifying the receiver"))?;
-            Ok(())
-        })?;
-        side(peer.finish()?, frames, sent_fps)?
-    };
+    let report = measure_shm(&ns, frames, period, images);
+    // Every port and the peer are gone now, on success or error: the files can go.
     shm_types::bus::remove_namespace_files(&ns);
-    Ok(report)
+    report
+}
+
+fn measure_shm(
+    ns: &str,
+    frames: u64,
+    period: Option<u64>,
+    images: &TestImages,
+) -> Result<SideReport, BenchError> {
+    let bus = Bus::with_namespace("bench_sender", ns, false)?;
+    let publisher = bus.publisher::<Frames>()?;
+    let notifier = bus.notifier::<Frames>()?;
+    let mut peer = PeerChild::transport(PeerMode::Shm, ns, None, frames)?;
+    peer.expect_line("ready")?;
+    let sent_fps = send_all(frames, period, |seq| {
+        let mut sample = publisher
+            .loan_uninit()
+            .map_err(ipc_err("loaning a frame"))?;
+        let frame = RgbdFrame::init_in_place(sample.payload_mut(), seq);
+        frame.trace.stamp(Stage::Captured);
+        images.fill(frame);
+        frame.trace.stamp(Stage::Published);
+        // SAFETY: `init_in_place` wrote the header and `fill` every used pixel; the
+        // unused tail is plain integers (see `RgbdFrame::init_in_place`).
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(ipc_err("sending a frame"))?;
+        notifier
+            .notify()
+            .map_err(ipc_err("notifying the receiver"))?;
+        Ok(())
+    })?;
+    side(peer.finish()?, frames, sent_fps)
 }
 
 fn socket_path() -> PathBuf {
@@ -286,6 +295,7 @@ fn accept(listener: &UnixListener, peer: &mut PeerChild) -> Result<UnixStream, B
             Err(e) => return Err(io_err("accepting the peer's connection")(e)),
         }
         peer.check_alive()?;
+        super::check_interrupt()?;
         if start.elapsed() > RECEIVE_TIMEOUT {
             return Err(BenchError::Peer(
                 "the receiving peer did not connect within 10 s".into(),
