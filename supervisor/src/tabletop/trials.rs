@@ -504,6 +504,8 @@ impl Bench<'_> {
                 };
                 let frames = world.take_frames();
                 if state == JobState::Done {
+                    let cut = lift_start(&motion.samples);
+                    let frames: Vec<_> = frames.into_iter().filter(|f| f.1 < cut).collect();
                     for (k, (image, at)) in frames.iter().enumerate() {
                         let end = frames.get(k + 1).map_or(motion.samples.len(), |f| f.1);
                         let Some(embedding) = self.perceive_cls(image) else {
@@ -644,6 +646,18 @@ pub fn judge_trial(
     trial.grasp_error_mm = Some(g.translation_m * 1e3);
     trial.grasp_error_deg = Some(g.rotation_deg);
     trial.success = state == JobState::Done && g.within_tolerance;
+}
+
+/// Index of the first sample that lifts with the gripper closed (the samples' length when
+/// none does). The simulator does not carry a grasped object, so on the way up the wrist sees
+/// exactly what it saw on the way down: frames of the lift would teach VINN "close and go up"
+/// for the descent's views. VINN's memory therefore ends at the grasp, which is where the
+/// task is judged.
+fn lift_start(samples: &[control_proc::TrajectorySample]) -> usize {
+    samples
+        .iter()
+        .position(|s| s.gripper > 0.5 && s.twist[2] < -1e-4)
+        .unwrap_or(samples.len())
 }
 
 /// Mean twist and gripper of a run of samples (zero for none).

@@ -9,6 +9,9 @@
 //! controller takes, it is expressed in the tool frame (so it transfers across object
 //! positions the way the demos were recorded), and DINOBot replays the same quantity.
 //!
+//! Demos end at the grasp: the simulated object is not carried, so the lift's views equal
+//! the descent's and would contradict them (see `trials::lift_start`).
+//!
 //! Policy: embed the live frame, take the `k` nearest memory frames by Euclidean distance of
 //! the L2-normalised embeddings, and act with their average weighted by `exp(-distance)`
 //! (VINN's kernel), holding the action until the next query. VINN looks at frames, not at
