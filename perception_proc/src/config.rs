@@ -61,6 +61,12 @@ pub enum ConfigError {
     },
 }
 
+/// The one table of the config file this process owns; the others are other processes'.
+#[derive(Deserialize)]
+struct PerceptionSection {
+    perception: Option<PerceptionConfig>,
+}
+
 /// The `[perception]` table, every key optional.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -152,13 +158,10 @@ impl PerceptionConfig {
             path: path.to_path_buf(),
             message,
         };
-        let mut root: toml::Table = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
-        let mut cfg: PerceptionConfig = match root.remove("perception") {
-            Some(v) => v
-                .try_into()
-                .map_err(|e: toml::de::Error| parse(e.message().to_string()))?,
-            None => PerceptionConfig::default(),
-        };
+        // Parsed from the text, not from a sub-table: only then does toml's error quote the
+        // offending line and key, not just the type it expected.
+        let section: PerceptionSection = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
+        let mut cfg = section.perception.unwrap_or_default();
         let base = path.parent().unwrap_or(Path::new("."));
         cfg.ort_library = cfg.ort_library.map(|p| base.join(p));
         cfg.validate(path)?;
