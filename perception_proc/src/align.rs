@@ -9,6 +9,7 @@
 use crate::geometry::{self, DepthMap, Plane, RgbdView, ViewError};
 use crate::matching::{self, PatchPair};
 use crate::model::Features;
+use crate::preprocess::CropMap;
 use crate::rigid::{self, Dof, FitError, RansacParams};
 use nalgebra::{Isometry3, Point3, Unit, Vector3};
 use rand::SeedableRng;
@@ -60,6 +61,9 @@ pub struct AlignConfig {
     /// Log-binned descriptors (the reference recipe): the 3x3 neighbourhood of each patch
     /// plus 8 cells at offset 3 of a 3x3-pooled map, 17 x 384 dims; more context per match.
     pub log_binned: bool,
+    /// Coarse to fine: once the coarse estimate is small, re-image a square crop around the
+    /// bottleneck's object at the full input size in both views and align again (stage 1).
+    pub refine: bool,
 }
 
 impl Default for AlignConfig {
@@ -78,6 +82,7 @@ impl Default for AlignConfig {
             seed: 7,
             subpatch: true,
             log_binned: true,
+            refine: true,
         }
     }
 }
@@ -154,6 +159,19 @@ pub fn prepare_view(
     cfg: &AlignConfig,
     which: &'static str,
 ) -> Result<PreparedView, AlignError> {
+    prepare_view_on(features, rgbd, world_from_camera, None, cfg, which)
+}
+
+/// [`prepare_view`] with the support plane already known (a crop of a view whose plane was
+/// found in the whole frame: inside a tight crop the table may not dominate).
+pub fn prepare_view_on(
+    features: Features,
+    rgbd: &RgbdView<'_>,
+    world_from_camera: Option<&Isometry3<f64>>,
+    known_plane: Option<Plane>,
+    cfg: &AlignConfig,
+    which: &'static str,
+) -> Result<PreparedView, AlignError> {
     rgbd.validate()?;
     let map = features.map;
     let grid = features.grid;
@@ -188,7 +206,8 @@ pub fn prepare_view(
     let median_z = median(all.iter().map(|p| p.z).collect()).unwrap_or(0.5);
     let mut rng = StdRng::seed_from_u64(cfg.seed);
     let plane_tol = (0.01 * median_z).max(0.004);
-    let plane = geometry::dominant_plane(&all, plane_tol, 150, 0.3, &mut rng);
+    let plane =
+        known_plane.or_else(|| geometry::dominant_plane(&all, plane_tol, 150, 0.3, &mut rng));
     let above = |s: &Vec<Point3<f64>>| match &plane {
         Some(pl) => {
             let up = s.iter().filter(|p| pl.height(p) > cfg.min_height_m).count();
@@ -240,6 +259,48 @@ pub fn prepare_view(
         vertical,
         depth: rgbd.depth_map(),
     })
+}
+
+/// The square crop, re-imaged at `view`'s input size, that holds its foreground with a
+/// margin: `margin` times the foreground's larger extent (never smaller than `min_side`
+/// frame pixels), centred on it and moved inside the `width x height` frame. None without
+/// a foreground, or when the crop would not be finer than the whole view.
+pub fn object_window(
+    view: &PreparedView,
+    width: usize,
+    height: usize,
+    margin: f64,
+    min_side: f64,
+) -> Option<CropMap> {
+    let map = view.features.map;
+    let grid = view.features.grid;
+    let half = map.patch_pixels() / 2.0;
+    let (mut lo, mut hi) = (
+        (f64::INFINITY, f64::INFINITY),
+        (f64::NEG_INFINITY, f64::NEG_INFINITY),
+    );
+    for i in (0..view.mask.len()).filter(|&i| view.mask[i]) {
+        let (u, v) = map.patch_centre(i / grid, i % grid);
+        lo = (lo.0.min(u - half), lo.1.min(v - half));
+        hi = (hi.0.max(u + half), hi.1.max(v + half));
+    }
+    if !lo.0.is_finite() {
+        return None;
+    }
+    let side = ((hi.0 - lo.0).max(hi.1 - lo.1) * margin).max(min_side);
+    if side >= map.side() as f64 * 0.9 {
+        return None;
+    }
+    let centre = ((lo.0 + hi.0) / 2.0, (lo.1 + hi.1) / 2.0);
+    let side_px = side.round() as usize;
+    Some(CropMap::window(
+        width,
+        height,
+        (centre.0 - side / 2.0).round() as i64,
+        (centre.1 - side / 2.0).round() as i64,
+        side_px,
+        map.size,
+    ))
 }
 
 /// `mask` grown by one patch in the 8 directions.
@@ -295,16 +356,45 @@ pub struct Alignment {
     pub pairs: Vec<FitPair>,
     /// RANSAC threshold used, metres.
     pub threshold_m: f64,
+    /// 0: patch matching over the whole frame; 1: the same on a crop around the object,
+    /// re-imaged at the full input size (see `pipeline`).
+    pub stage: u32,
 }
 
+/// Inliers at which a fit's support counts as full: fewer scale the confidence down, since
+/// a handful of consistent pairs can agree by chance on a coarse grid.
+pub const FULL_SUPPORT_INLIERS: usize = 12;
+
 impl Alignment {
-    /// Fraction of fitted pairs that are inliers, as a confidence in [0, 1].
+    /// Confidence in [0, 1]: the inlier fraction, scaled down when fewer than
+    /// [`FULL_SUPPORT_INLIERS`] pairs support the fit.
     pub fn confidence(&self) -> f32 {
         if self.pairs.is_empty() {
-            0.0
-        } else {
-            self.inliers as f32 / self.pairs.len() as f32
+            return 0.0;
         }
+        let fraction = self.inliers as f32 / self.pairs.len() as f32;
+        let support = (self.inliers as f32 / FULL_SUPPORT_INLIERS as f32).min(1.0);
+        fraction * support
+    }
+
+    /// How far the estimate moves the object: (displacement of the inliers' bottleneck
+    /// centroid in metres, rotation angle in radians).
+    pub fn motion_size(&self) -> (f64, f64) {
+        let inl: Vec<&FitPair> = self.pairs.iter().filter(|p| p.inlier).collect();
+        let centre = if inl.is_empty() {
+            Point3::origin()
+        } else {
+            Point3::from(
+                inl.iter()
+                    .map(|p| p.bottleneck.coords)
+                    .sum::<Vector3<f64>>()
+                    / inl.len() as f64,
+            )
+        };
+        (
+            (self.camera_delta * centre - centre).norm(),
+            self.camera_delta.rotation.angle(),
+        )
     }
 }
 
@@ -422,6 +512,7 @@ pub fn fit(
         candidates: matches.candidates,
         pairs,
         threshold_m,
+        stage: 0,
     })
 }
 

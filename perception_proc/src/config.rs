@@ -18,6 +18,7 @@
 //! dof = 4                       # 4 (x, y, z, yaw) or 6
 //! subpatch = true               # refine matches below the patch grid
 //! log_binned = true             # reference log-binned descriptors (17 x 384 dims)
+//! refine = true                 # coarse to fine: re-image a crop around the object (stage 1)
 //! depth_window = 2              # depth median window half-size, pixels
 //! seed = 7
 //! frame_timeout_ms = 100        # longest blocking wait between frames
@@ -103,6 +104,8 @@ pub struct PerceptionConfig {
     pub subpatch: bool,
     /// Log-binned descriptors.
     pub log_binned: bool,
+    /// Coarse-to-fine refinement on a crop around the object.
+    pub refine: bool,
     /// Depth window half-size.
     pub depth_window: usize,
     /// Seed.
@@ -134,6 +137,7 @@ impl Default for PerceptionConfig {
             dof: 4,
             subpatch: a.subpatch,
             log_binned: a.log_binned,
+            refine: a.refine,
             depth_window: a.depth_window,
             seed: a.seed,
             frame_timeout_ms: 100,
@@ -251,6 +255,7 @@ impl PerceptionConfig {
             seed: self.seed,
             subpatch: self.subpatch,
             log_binned: self.log_binned,
+            refine: self.refine,
         }
     }
 }

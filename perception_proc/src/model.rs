@@ -303,16 +303,32 @@ impl Dino {
         &self.options
     }
 
-    /// One forward pass on an RGB8 frame.
+    /// One forward pass on an RGB8 frame (its centred square).
     pub fn features(
         &mut self,
         rgb: &[u8],
         width: usize,
         height: usize,
     ) -> Result<(Features, FeatureTiming), ModelError> {
+        let map = CropMap::centred(width, height, self.options.input_size);
+        self.features_in(rgb, width, height, map)
+    }
+
+    /// One forward pass on the square window `map` of an RGB8 frame (a crop re-imaged at
+    /// the full input size); `map.size` must be the session's input size.
+    pub fn features_in(
+        &mut self,
+        rgb: &[u8],
+        width: usize,
+        height: usize,
+        map: CropMap,
+    ) -> Result<(Features, FeatureTiming), ModelError> {
         let t0 = std::time::Instant::now();
         let size = self.options.input_size;
-        let (input, map) = preprocess::model_input(rgb, width, height, size)?;
+        if map.size != size {
+            return Err(PreprocessError::InputSize(map.size).into());
+        }
+        let (input, map) = preprocess::model_input_window(rgb, width, height, map)?;
         let t1 = std::time::Instant::now();
         let tensor = TensorRef::from_array_view(([1usize, 3, size, size], input.as_slice()))
             .map_err(ort_err("building the input tensor"))?;

@@ -69,6 +69,8 @@ pub struct StepTiming {
     pub matching_ms: f64,
     /// RANSAC rigid fit.
     pub fit_ms: f64,
+    /// Refinement stage (crop forward pass, matching, fit); 0 when it did not run.
+    pub refine_ms: f64,
     /// Whole step.
     pub total_ms: f64,
 }
@@ -89,9 +91,23 @@ pub struct StepOutput {
 pub struct Bottleneck {
     /// Prepared view (features, points, foreground).
     pub view: PreparedView,
+    /// The crop around the object re-imaged at the full input size (its features cached like
+    /// the full frame's); None when refinement is off or the object fills the view.
+    pub fine: Option<PreparedView>,
     /// The image it came from.
     pub image: RgbdImage,
 }
+
+/// Crop side relative to the bottleneck object's extent: room for the residual motion the
+/// coarse stage hands over (below [`REFINE_BELOW_M`], [`REFINE_BELOW_DEG`]).
+pub const CROP_MARGIN: f64 = 1.3;
+/// Smallest crop side in model-input pixels' worth of frame pixels (1: one frame pixel per
+/// model pixel; finer crops only upsample).
+const MIN_CROP_SCALE: f64 = 1.0;
+/// The refinement runs when the coarse estimate moves the object less than this, metres.
+pub const REFINE_BELOW_M: f64 = 0.02;
+/// ... and turns it by less than this, degrees (the coarse dead zone hides about 10).
+pub const REFINE_BELOW_DEG: f64 = 15.0;
 
 /// Model session plus alignment settings.
 pub struct Perception {
@@ -130,8 +146,8 @@ impl Perception {
         Ok(self.dino.features(view.rgb, view.width, view.height)?)
     }
 
-    /// Loads the bottleneck of demo folder `dir`, reusing its cached features when they were
-    /// computed by this model at this input size.
+    /// Loads the bottleneck of demo folder `dir`, reusing its cached features (whole frame
+    /// and object crop) when they were computed by this model at this input size.
     pub fn load_bottleneck(&mut self, dir: &Path) -> Result<Bottleneck, PerceptionError> {
         let image = camera_proc::load_rgbd(dir, BOTTLENECK_STEM).map_err(|e| {
             PerceptionError::Bottleneck {
@@ -140,23 +156,7 @@ impl Perception {
             }
         })?;
         let cache = self.cache_path(dir);
-        let map = CropMap::centred(
-            image.width as usize,
-            image.height as usize,
-            self.dino.options().input_size,
-        );
-        let features = match read_features(&cache, map) {
-            Some(f) => f,
-            None => {
-                let (f, _) = self.features(&view_of(&image))?;
-                if let Err(e) = fetch::write_atomic(&cache, &encode_features(&f)) {
-                    // A read-only demo folder only costs a forward pass next time.
-                    tracing::warn!("cannot cache bottleneck features: {e}");
-                }
-                f
-            }
-        };
-        self.bottleneck_with(image, features)
+        self.bottleneck_cached(image, Some(&cache))
     }
 
     /// A bottleneck from an image in memory (no cache).
@@ -164,23 +164,68 @@ impl Perception {
         &mut self,
         image: RgbdImage,
     ) -> Result<Bottleneck, PerceptionError> {
-        let (features, _) = self.features(&view_of(&image))?;
-        self.bottleneck_with(image, features)
+        self.bottleneck_cached(image, None)
     }
 
-    fn bottleneck_with(
-        &self,
+    fn bottleneck_cached(
+        &mut self,
         image: RgbdImage,
-        features: Features,
+        cache: Option<&Path>,
     ) -> Result<Bottleneck, PerceptionError> {
+        let rgbd = view_of(&image);
+        let map = CropMap::centred(rgbd.width, rgbd.height, self.dino.options().input_size);
+        let features = self.cached_features(&rgbd, map, cache)?;
+        let cfg = &self.config;
         let view = align::prepare_view(
             features,
-            &view_of(&image),
+            &rgbd,
             image.world_from_camera.as_ref(),
-            &self.config,
+            cfg,
             "bottleneck",
         )?;
-        Ok(Bottleneck { view, image })
+        let fine = match self.crop_window(&view, &rgbd) {
+            Some(window) if self.config.refine => {
+                let crop_cache = cache.map(|c| c.with_extension("crop.bin"));
+                let features = self.cached_features(&rgbd, window, crop_cache.as_deref())?;
+                Some(align::prepare_view_on(
+                    features,
+                    &rgbd,
+                    image.world_from_camera.as_ref(),
+                    view.plane,
+                    &self.config,
+                    "bottleneck crop",
+                )?)
+            }
+            _ => None,
+        };
+        Ok(Bottleneck { view, fine, image })
+    }
+
+    fn crop_window(&self, view: &PreparedView, rgbd: &RgbdView<'_>) -> Option<CropMap> {
+        let min_side = MIN_CROP_SCALE * self.dino.options().input_size as f64;
+        align::object_window(view, rgbd.width, rgbd.height, CROP_MARGIN, min_side)
+    }
+
+    /// Features of window `map`, from `cache` when it holds them for this map's size.
+    fn cached_features(
+        &mut self,
+        rgbd: &RgbdView<'_>,
+        map: CropMap,
+        cache: Option<&Path>,
+    ) -> Result<Features, PerceptionError> {
+        if let Some(f) = cache.and_then(|c| read_features(c, map)) {
+            return Ok(f);
+        }
+        let (f, _) = self
+            .dino
+            .features_in(rgbd.rgb, rgbd.width, rgbd.height, map)?;
+        if let Some(cache) = cache
+            && let Err(e) = fetch::write_atomic(cache, &encode_features(&f))
+        {
+            // A read-only demo folder only costs a forward pass next time.
+            tracing::warn!("cannot cache bottleneck features: {e}");
+        }
+        Ok(f)
     }
 
     /// Where the features of `dir`'s bottleneck are cached for this model and input size.
@@ -229,7 +274,7 @@ impl Perception {
     }
 
     fn align_features(
-        &self,
+        &mut self,
         bottleneck: &Bottleneck,
         features: Features,
         live: &RgbdView<'_>,
@@ -241,9 +286,58 @@ impl Perception {
         let matches = align::correspond(&bottleneck.view, &view, &self.config);
         timing.matching_ms = ms(t);
         let t = Instant::now();
-        let result = align::fit(&bottleneck.view, &view, &matches?, &self.config);
+        let coarse = align::fit(&bottleneck.view, &view, &matches?, &self.config);
         timing.fit_ms = ms(t);
-        Ok(result?)
+        let coarse = coarse?;
+        let Some(fine) = bottleneck.fine.as_ref().filter(|_| self.config.refine) else {
+            return Ok(coarse);
+        };
+        let (moved_m, turned_rad) = coarse.motion_size();
+        if moved_m >= REFINE_BELOW_M || turned_rad.to_degrees() >= REFINE_BELOW_DEG {
+            return Ok(coarse);
+        }
+        let t = Instant::now();
+        match self.refine(fine, &view, live, world_from_camera, timing) {
+            Ok(a) => {
+                timing.refine_ms = ms(t);
+                Ok(a)
+            }
+            Err(e) => {
+                timing.refine_ms = ms(t);
+                // The coarse estimate still moves the arm; only stage 1 may claim convergence.
+                tracing::debug!("refinement failed, publishing the coarse estimate: {e}");
+                Ok(coarse)
+            }
+        }
+    }
+
+    /// Stage 1: the live frame imaged through the bottleneck crop's window (same frame
+    /// pixels, so both views see the object at the same, finer scale), matched and fitted.
+    fn refine(
+        &mut self,
+        fine: &PreparedView,
+        coarse_live: &PreparedView,
+        live: &RgbdView<'_>,
+        world_from_camera: Option<&Isometry3<f64>>,
+        timing: &mut StepTiming,
+    ) -> Result<Alignment, PerceptionError> {
+        let (features, ft) =
+            self.dino
+                .features_in(live.rgb, live.width, live.height, fine.features.map)?;
+        timing.preprocess_ms += ft.preprocess_ms;
+        timing.inference_ms += ft.inference_ms;
+        let view = align::prepare_view_on(
+            features,
+            live,
+            world_from_camera,
+            coarse_live.plane,
+            &self.config,
+            "live crop",
+        )?;
+        let matches = align::correspond(fine, &view, &self.config)?;
+        let mut a = align::fit(fine, &view, &matches, &self.config)?;
+        a.stage = 1;
+        Ok(a)
     }
 }
 

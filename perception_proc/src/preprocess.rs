@@ -64,6 +64,27 @@ impl CropMap {
         }
     }
 
+    /// The map of the square window `side x side` at frame pixel `(x0, y0)` onto
+    /// `size x size`, moved (and if need be shrunk) to lie inside a `width x height` frame.
+    /// The refinement stage images a crop around the object this way: the same window in
+    /// two frames maps their patches to the same frame pixels.
+    pub fn window(width: usize, height: usize, x0: i64, y0: i64, side: usize, size: usize) -> Self {
+        let side = side.clamp(1, width.min(height));
+        let x0 = x0.clamp(0, (width - side) as i64);
+        let y0 = y0.clamp(0, (height - side) as i64);
+        CropMap {
+            x0: x0 as f64,
+            y0: y0 as f64,
+            scale: side as f64 / size as f64,
+            size,
+        }
+    }
+
+    /// Frame pixels on the window's side.
+    pub fn side(&self) -> usize {
+        (self.scale * self.size as f64).round() as usize
+    }
+
     /// Patches per side.
     pub fn grid(&self) -> usize {
         self.size / PATCH
@@ -146,9 +167,36 @@ pub fn resize_square(
             height,
         });
     }
-    let map = CropMap::centred(width, height, size);
-    let side = width.min(height);
+    resize_window(rgb, width, height, CropMap::centred(width, height, size))
+}
+
+/// Resizes the square window of `map` (which must lie inside the frame, as
+/// [`CropMap::window`] makes it) to `map.size x map.size`, as [`resize_square`] does.
+pub fn resize_window(
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    map: CropMap,
+) -> Result<(Vec<f32>, CropMap), PreprocessError> {
+    let size = map.size;
+    if size == 0 || !size.is_multiple_of(PATCH) {
+        return Err(PreprocessError::InputSize(size));
+    }
+    if width == 0 || height == 0 {
+        return Err(PreprocessError::Empty { width, height });
+    }
+    if rgb.len() != width * height * 3 {
+        return Err(PreprocessError::BufferSize {
+            got: rgb.len(),
+            width,
+            height,
+        });
+    }
+    let side = map.side();
     let (x0, y0) = (map.x0 as usize, map.y0 as usize);
+    if side == 0 || x0 + side > width || y0 + side > height {
+        return Err(PreprocessError::Empty { width, height });
+    }
     let htaps = taps(side, size);
     let vtaps = taps(side, size);
     // Horizontal pass over the square's rows, then vertical: 2 x O(S * side) multiply-adds.
@@ -185,7 +233,18 @@ pub fn model_input(
     height: usize,
     size: usize,
 ) -> Result<(Vec<f32>, CropMap), PreprocessError> {
-    let (resized, map) = resize_square(rgb, width, height, size)?;
+    model_input_window(rgb, width, height, CropMap::centred(width, height, size))
+}
+
+/// The model input of the square window `map` of an RGB8 frame (see [`model_input`]).
+pub fn model_input_window(
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    map: CropMap,
+) -> Result<(Vec<f32>, CropMap), PreprocessError> {
+    let size = map.size;
+    let (resized, map) = resize_window(rgb, width, height, map)?;
     let plane = size * size;
     let mut input = vec![0f32; 3 * plane];
     for (i, px) in resized.chunks_exact(3).enumerate() {
