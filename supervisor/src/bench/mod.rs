@@ -3,6 +3,8 @@
 //!
 //! - [`transport`]: iceoryx2 zero-copy vs a Unix socket with bincode, two real processes.
 //! - [`jitter`]: control loop period error with perception idle vs flat out.
+//! - `perception`, `alignment`: perception_proc's per-frame timing and single-shot accuracy.
+//! - [`crate::tabletop`]: the paper's tabletop protocol, DINOBot vs VINN.
 
 pub mod frames;
 pub mod jitter;
@@ -43,6 +45,35 @@ pub enum BenchCommand {
         /// Length of each phase, seconds.
         #[arg(long, default_value_t = 60.0)]
         seconds: f64,
+        /// Also write the figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Per-frame perception time (preprocess, inference, matching, fit, total; median and
+    /// p90 ms) at each input size, through the real model.
+    Perception {
+        /// Input sizes.
+        #[arg(long, value_delimiter = ',', default_value = "224,336,448")]
+        sizes: Vec<usize>,
+        /// Frames per size.
+        #[arg(long, default_value_t = 20)]
+        frames: usize,
+        /// Also write the figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Single-shot alignment accuracy on rendered scenes with known motions: same object vs
+    /// another object of the class, per class, for each input size and pair count K.
+    Alignment {
+        /// Input sizes.
+        #[arg(long, value_delimiter = ',', default_value = "224")]
+        sizes: Vec<usize>,
+        /// Pair counts K.
+        #[arg(long, value_delimiter = ',', default_value = "8,32")]
+        pairs: Vec<usize>,
+        /// Trials per object and case.
+        #[arg(long, default_value_t = 8)]
+        trials: usize,
         /// Also write the figures as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -163,6 +194,29 @@ pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
             print_out(&jitter::table(&report))?;
             write_json(json.as_deref(), &report)
         }
+        BenchCommand::Perception {
+            sizes,
+            frames,
+            json,
+        } => {
+            let cfg = perception_config(config)?;
+            let report = perception_proc::bench::bench_perception(&cfg, &sizes, frames)
+                .map_err(|e| BenchError::Peer(e.to_string()))?;
+            print_out(&(report.table() + "\n"))?;
+            write_json(json.as_deref(), &report.json())
+        }
+        BenchCommand::Alignment {
+            sizes,
+            pairs,
+            trials,
+            json,
+        } => {
+            let cfg = perception_config(config)?;
+            let report = perception_proc::bench::bench_alignment(&cfg, &sizes, &pairs, trials)
+                .map_err(|e| BenchError::Peer(e.to_string()))?;
+            print_out(&(report.table() + "\n"))?;
+            write_json(json.as_deref(), &report.json())
+        }
         BenchCommand::Tabletop(args) => {
             let report = crate::tabletop::run(config, &args.options())?;
             print_out(&crate::tabletop::report::table(&report))?;
@@ -175,6 +229,17 @@ pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
             frames,
         } => transport::peer(mode, bus.as_deref(), socket.as_deref(), frames),
     }
+}
+
+/// The `[perception]` settings of the config (defaults when the file is absent).
+fn perception_config(
+    config: &Path,
+) -> Result<perception_proc::config::PerceptionConfig, BenchError> {
+    if !config.exists() {
+        return Ok(Default::default());
+    }
+    perception_proc::config::PerceptionConfig::load(config)
+        .map_err(|e| BenchError::Invalid(e.to_string()))
 }
 
 fn print_out(text: &str) -> Result<(), BenchError> {
