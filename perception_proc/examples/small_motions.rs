@@ -54,6 +54,12 @@ fn main() -> anyhow::Result<()> {
                             a.pairs.len(),
                             out.timing.refine_ms
                         );
+                        if let Some(d) = &a.dense {
+                            println!(
+                                "      dense: agreement {:.2}, min eigen {:.3}, {} samples, {} iterations",
+                                d.agreement, d.min_eigen, d.samples, d.iterations
+                            );
+                        }
                     }
                     Err(e) => println!("{name} {dx} {dy} {yaw_deg} | error {e}"),
                 }

@@ -128,8 +128,10 @@ impl AlignError {
 /// A view ready for matching: features plus per-patch 3D points and foreground.
 #[derive(Debug, Clone)]
 pub struct PreparedView {
-    /// Model output.
+    /// Model output, as matched (log-binned when configured).
     pub features: Features,
+    /// The model's own descriptor map, for the dense refinement (`dense`).
+    pub dense: Features,
     /// Camera-frame point at each patch centre (None: no reliable depth).
     pub points: Vec<Option<Point3<f64>>>,
     /// Patches allowed in matching.
@@ -231,6 +233,7 @@ pub fn prepare_view_on(
     if !mask.iter().any(|&m| m) {
         return Err(AlignError::NoForeground(which));
     }
+    let dense = features.clone();
     let features = if cfg.log_binned {
         // Only foreground patches and their neighbours (read by the sub-patch refinement)
         // are ever compared: build those.
@@ -253,6 +256,7 @@ pub fn prepare_view_on(
     Ok(PreparedView {
         patch_footprint_m: map.patch_pixels() * fg_z / rgbd.intrinsics.fx,
         features,
+        dense,
         points,
         mask,
         plane,
@@ -357,8 +361,11 @@ pub struct Alignment {
     /// RANSAC threshold used, metres.
     pub threshold_m: f64,
     /// 0: patch matching over the whole frame; 1: the same on a crop around the object,
-    /// re-imaged at the full input size (see `pipeline`).
+    /// re-imaged at the full input size (see `pipeline`); 2: refined further by the dense
+    /// feature-metric stage (`dense`), whose figures are in `dense`.
     pub stage: u32,
+    /// The dense refinement's result (stage 2).
+    pub dense: Option<crate::dense::DenseFit>,
 }
 
 /// Inliers at which a fit's support counts as full: fewer scale the confidence down, since
@@ -513,6 +520,7 @@ pub fn fit(
         pairs,
         threshold_m,
         stage: 0,
+        dense: None,
     })
 }
 

@@ -12,6 +12,7 @@
 pub mod align;
 pub mod bench;
 pub mod config;
+pub mod dense;
 pub mod fetch;
 pub mod geometry;
 pub mod graph_edit;

@@ -2,6 +2,7 @@
 //! features cached on disk), and `step` = one live frame -> CLS embedding + alignment.
 
 use crate::align::{self, AlignConfig, AlignError, Alignment, PreparedView};
+use crate::dense::{self, DenseParams};
 use crate::fetch;
 use crate::geometry::RgbdView;
 use crate::model::{Dino, DinoOptions, FeatureTiming, Features, ModelError};
@@ -337,6 +338,21 @@ impl Perception {
         let matches = align::correspond(fine, &view, &self.config)?;
         let mut a = align::fit(fine, &view, &matches, &self.config)?;
         a.stage = 1;
+        match dense::refine(
+            fine,
+            &view,
+            &a.camera_delta,
+            self.config.depth_window,
+            &DenseParams::default(),
+        ) {
+            Ok(d) => {
+                a.camera_delta = d.camera_delta;
+                a.residual_m = d.residual_m;
+                a.stage = 2;
+                a.dense = Some(d);
+            }
+            Err(e) => tracing::debug!("dense refinement failed, keeping the crop stage: {e}"),
+        }
         Ok(a)
     }
 }

@@ -1,0 +1,451 @@
+//! Dense feature-metric refinement (stage 2): the in-image rigid motion (rotation + shift,
+//! continuous, below the patch grid) that best maps the bottleneck crop's descriptor map onto
+//! the live crop's, by Levenberg-Marquardt on bilinearly sampled descriptors over the
+//! bottleneck's foreground; the warped patch centres are then lifted to 3D and fitted in
+//! 4 DOF like any other correspondences.
+//!
+//! Why: best-buddy matches snap to patch indices, so a motion below about half a patch reads
+//! as zero (the dead zone). The sampled descriptor map varies continuously with the warp, so
+//! its minimum moves with the object however small the motion.
+
+use crate::align::PreparedView;
+use crate::preprocess::CropMap;
+use crate::rigid::{self, FitError};
+use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
+
+/// Levenberg-Marquardt settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DenseParams {
+    /// Most iterations.
+    pub iterations: usize,
+    /// Converged once a step moves every sample by less than this, patches.
+    pub step_tol_patches: f64,
+    /// Cauchy scale of the per-sample descriptor difference (unit descriptors: 0..2).
+    pub robust_scale: f64,
+    /// Samples needed (foreground patch centres landing inside the live grid).
+    pub min_samples: usize,
+    /// Smallest eigenvalue of the per-sample Gauss-Newton matrix (in patch units) for the
+    /// pose to count as fixed by the data: below it one direction is unobserved.
+    pub min_eigen: f64,
+}
+
+impl Default for DenseParams {
+    fn default() -> Self {
+        Self {
+            iterations: 30,
+            step_tol_patches: 1e-3,
+            robust_scale: 0.5,
+            min_samples: 12,
+            min_eigen: 1e-3,
+        }
+    }
+}
+
+/// Why the dense refinement gives no pose.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum DenseError {
+    /// The two views are not imaged through the same window.
+    #[error("bottleneck and live descriptor maps come from different windows")]
+    Window,
+    /// Too few foreground samples.
+    #[error("{found} foreground samples inside the live view, {need} needed")]
+    TooFewSamples {
+        /// Samples used.
+        found: usize,
+        /// Needed.
+        need: usize,
+    },
+    /// The data do not fix the 2D motion.
+    #[error("ill-conditioned refinement (smallest eigenvalue {0:.2e})")]
+    IllConditioned(f64),
+    /// Levenberg-Marquardt did not settle.
+    #[error("no convergence in {0} iterations")]
+    NoConvergence(usize),
+    /// The 3D fit of the warped samples failed.
+    #[error("rigid fit of the refined samples: {0}")]
+    Fit(#[from] FitError),
+}
+
+/// A refined pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DenseFit {
+    /// Pose of the bottleneck camera in the live camera frame (as `Alignment::camera_delta`).
+    pub camera_delta: Isometry3<f64>,
+    /// In-image warp: rotation (radians) and shift (patches, column then row).
+    pub warp: (f64, f64, f64),
+    /// Samples (foreground patch centres) that entered the final fit.
+    pub samples: usize,
+    /// Mean robust weight of the samples at the solution, in [0, 1] (1: all agree).
+    pub agreement: f64,
+    /// Smallest eigenvalue of the per-sample Gauss-Newton matrix.
+    pub min_eigen: f64,
+    /// Mean 3D distance of the lifted pairs after the 4-DOF fit, metres.
+    pub residual_m: f64,
+    /// Iterations run.
+    pub iterations: usize,
+}
+
+/// A descriptor map sampled with bilinear interpolation, clamped to the grid.
+struct Sampler<'a> {
+    grid: usize,
+    dim: usize,
+    data: &'a [f32],
+}
+
+impl Sampler<'_> {
+    fn cell(&self, r: usize, c: usize) -> &[f32] {
+        let i = r * self.grid + c;
+        &self.data[i * self.dim..(i + 1) * self.dim]
+    }
+
+    /// Value and derivatives along column and row at fractional `(row, col)`, or None
+    /// outside the grid.
+    fn sample(&self, row: f64, col: f64, out: &mut [Vec<f64>; 3]) -> bool {
+        let last = (self.grid - 1) as f64;
+        if !(0.0..=last).contains(&row) || !(0.0..=last).contains(&col) {
+            return false;
+        }
+        let (r0, c0) = (
+            (row.floor() as usize).min(self.grid - 2),
+            (col.floor() as usize).min(self.grid - 2),
+        );
+        let (b, a) = (row - r0 as f64, col - c0 as f64);
+        let (f00, f01) = (self.cell(r0, c0), self.cell(r0, c0 + 1));
+        let (f10, f11) = (self.cell(r0 + 1, c0), self.cell(r0 + 1, c0 + 1));
+        for k in 0..self.dim {
+            let (p, q, s, t) = (f00[k] as f64, f01[k] as f64, f10[k] as f64, f11[k] as f64);
+            out[0][k] =
+                (1.0 - a) * (1.0 - b) * p + a * (1.0 - b) * q + (1.0 - a) * b * s + a * b * t;
+            out[1][k] = (1.0 - b) * (q - p) + b * (t - s);
+            out[2][k] = (1.0 - a) * (s - p) + a * (t - q);
+        }
+        true
+    }
+}
+
+/// The warp `x -> R(theta) (x - centre) + centre + shift` in (col, row) patch coordinates.
+#[derive(Debug, Clone, Copy)]
+struct Warp {
+    theta: f64,
+    tc: f64,
+    tr: f64,
+}
+
+impl Warp {
+    fn apply(&self, centre: (f64, f64), col: f64, row: f64) -> (f64, f64) {
+        let (dc, dr) = (col - centre.0, row - centre.1);
+        let (s, c) = self.theta.sin_cos();
+        (
+            centre.0 + c * dc - s * dr + self.tc,
+            centre.1 + s * dc + c * dr + self.tr,
+        )
+    }
+
+    /// d(col, row)/d(theta) at `(col, row)`.
+    fn d_theta(&self, centre: (f64, f64), col: f64, row: f64) -> (f64, f64) {
+        let (dc, dr) = (col - centre.0, row - centre.1);
+        let (s, c) = self.theta.sin_cos();
+        (-s * dc - c * dr, c * dc - s * dr)
+    }
+}
+
+/// Frame pixel -> fractional patch coordinates (col, row) of `map` (inverse of
+/// `CropMap::patch_point`).
+fn to_grid(map: &CropMap, u: f64, v: f64) -> (f64, f64) {
+    let half = crate::preprocess::PATCH as f64 / 2.0;
+    let p = crate::preprocess::PATCH as f64;
+    (
+        ((u + 0.5 - map.x0) / map.scale - half) / p,
+        ((v + 0.5 - map.y0) / map.scale - half) / p,
+    )
+}
+
+/// Refines `init` (a `camera_delta`, e.g. the crop stage's) on views imaged through the same
+/// window; `depth_window` as in `AlignConfig`.
+pub fn refine(
+    bottleneck: &PreparedView,
+    live: &PreparedView,
+    init: &Isometry3<f64>,
+    depth_window: usize,
+    params: &DenseParams,
+) -> Result<DenseFit, DenseError> {
+    let (fb, fl) = (&bottleneck.dense, &live.dense);
+    if fb.map != fl.map || fb.dim != fl.dim || fb.grid < 2 {
+        return Err(DenseError::Window);
+    }
+    let map = fb.map;
+    let grid = fb.grid;
+    // Samples: bottleneck foreground patch centres with a 3D point.
+    let samples: Vec<(usize, f64, f64, Point3<f64>)> = (0..bottleneck.mask.len())
+        .filter(|&i| bottleneck.mask[i])
+        .filter_map(|i| {
+            Some((
+                i,
+                (i % grid) as f64,
+                (i / grid) as f64,
+                bottleneck.points[i]?,
+            ))
+        })
+        .collect();
+    if samples.len() < params.min_samples {
+        return Err(DenseError::TooFewSamples {
+            found: samples.len(),
+            need: params.min_samples,
+        });
+    }
+    let n = samples.len() as f64;
+    let centre = (
+        samples.iter().map(|s| s.1).sum::<f64>() / n,
+        samples.iter().map(|s| s.2).sum::<f64>() / n,
+    );
+    let mut warp = initial_warp(&samples, centre, &map, init, &live.depth.intrinsics);
+    let sampler = Sampler {
+        grid,
+        dim: fl.dim,
+        data: &fl.descriptors,
+    };
+    let mut buf = [vec![0.0; fl.dim], vec![0.0; fl.dim], vec![0.0; fl.dim]];
+    let c2 = params.robust_scale * params.robust_scale;
+    // Robust cost, Gauss-Newton matrix and gradient at `w`.
+    let mut evaluate = |w: &Warp| -> (f64, Matrix3<f64>, Vector3<f64>, usize, f64) {
+        let (mut cost, mut h, mut g, mut used, mut wsum) =
+            (0.0, Matrix3::zeros(), Vector3::zeros(), 0, 0.0);
+        for &(i, col, row, _) in &samples {
+            let (wc, wr) = w.apply(centre, col, row);
+            if !sampler.sample(wr, wc, &mut buf) {
+                continue;
+            }
+            let target = fb.descriptor(i);
+            let (dtc, dtr) = w.d_theta(centre, col, row);
+            let mut e2 = 0.0;
+            let mut j = Matrix3x1s::default();
+            let mut jr = Vector3::zeros();
+            for k in 0..fl.dim {
+                let r = buf[0][k] - target[k] as f64;
+                let (gc, gr) = (buf[1][k], buf[2][k]);
+                let row_j = Vector3::new(gc * dtc + gr * dtr, gc, gr);
+                e2 += r * r;
+                j.add(&row_j);
+                jr += row_j * r;
+            }
+            // Cauchy weight: a sample that does not match (occlusion, a part that changed)
+            // loses its pull instead of dragging the pose.
+            let weight = 1.0 / (1.0 + e2 / c2);
+            cost += c2 * (1.0 + e2 / c2).ln();
+            h += j.m * weight;
+            g += jr * weight;
+            used += 1;
+            wsum += weight;
+        }
+        (cost, h, g, used, wsum)
+    };
+    let (mut cost, mut h, mut g, mut used, mut wsum) = evaluate(&warp);
+    let mut lambda = 1e-3;
+    let mut converged = false;
+    let mut iterations = 0;
+    let radius = samples
+        .iter()
+        .map(|s| (s.1 - centre.0).hypot(s.2 - centre.1))
+        .fold(1.0, f64::max);
+    while iterations < params.iterations {
+        iterations += 1;
+        let mut damped = h;
+        for d in 0..3 {
+            damped[(d, d)] += lambda * h[(d, d)].max(1e-9);
+        }
+        let Some(step) = damped.lu().solve(&(-g)) else {
+            break;
+        };
+        let trial = Warp {
+            theta: warp.theta + step.x,
+            tc: warp.tc + step.y,
+            tr: warp.tr + step.z,
+        };
+        let (c, hh, gg, u, ws) = evaluate(&trial);
+        if c < cost && u >= params.min_samples {
+            (warp, cost, h, g, used, wsum) = (trial, c, hh, gg, u, ws);
+            lambda = (lambda * 0.3).max(1e-7);
+            // The largest sample displacement of this step, in patches.
+            let moved = step.x.abs() * radius + step.y.hypot(step.z);
+            if moved < params.step_tol_patches {
+                converged = true;
+                break;
+            }
+        } else {
+            lambda *= 10.0;
+            if lambda > 1e6 {
+                // No descent direction left: the current warp is a minimum.
+                converged = true;
+                break;
+            }
+        }
+    }
+    if !converged {
+        return Err(DenseError::NoConvergence(iterations));
+    }
+    if used < params.min_samples {
+        return Err(DenseError::TooFewSamples {
+            found: used,
+            need: params.min_samples,
+        });
+    }
+    // Rotation is measured in radians at the samples' spread: scale it to patches so the
+    // three directions compare.
+    let mut hs = h / used as f64;
+    for k in 0..3 {
+        hs[(0, k)] /= radius;
+        hs[(k, 0)] /= radius;
+    }
+    let min_eigen = hs
+        .symmetric_eigen()
+        .eigenvalues
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    if min_eigen < params.min_eigen {
+        return Err(DenseError::IllConditioned(min_eigen));
+    }
+    let (src, dst): (Vec<Point3<f64>>, Vec<Point3<f64>>) = samples
+        .iter()
+        .filter_map(|&(_, col, row, p)| {
+            let (wc, wr) = warp.apply(centre, col, row);
+            let (u, v) = map.patch_point(wr, wc);
+            Some((p, live.depth.point_near(u, v, depth_window)?))
+        })
+        .unzip();
+    if src.len() < params.min_samples {
+        return Err(DenseError::TooFewSamples {
+            found: src.len(),
+            need: params.min_samples,
+        });
+    }
+    let camera_delta = rigid::fit_4dof(&src, &dst, &live.vertical)?;
+    let residual_m = src
+        .iter()
+        .zip(&dst)
+        .map(|(s, d)| (camera_delta * s - d).norm())
+        .sum::<f64>()
+        / src.len() as f64;
+    Ok(DenseFit {
+        camera_delta,
+        warp: (warp.theta, warp.tc, warp.tr),
+        samples: src.len(),
+        agreement: wsum / used as f64,
+        min_eigen,
+        residual_m,
+        iterations,
+    })
+}
+
+/// Accumulates `J^T J` of one sample from its per-dimension Jacobian rows.
+#[derive(Default)]
+struct Matrix3x1s {
+    m: Matrix3<f64>,
+}
+
+impl Matrix3x1s {
+    fn add(&mut self, row: &Vector3<f64>) {
+        self.m += row * row.transpose();
+    }
+}
+
+/// The 2D rigid warp closest (least squares) to where `init` sends the samples.
+fn initial_warp(
+    samples: &[(usize, f64, f64, Point3<f64>)],
+    centre: (f64, f64),
+    map: &CropMap,
+    init: &Isometry3<f64>,
+    intrinsics: &shm_types::Intrinsics,
+) -> Warp {
+    let moved: Vec<((f64, f64), (f64, f64))> = samples
+        .iter()
+        .filter_map(|&(_, col, row, p)| {
+            let (u, v) = intrinsics.project(&(init * p))?;
+            Some(((col, row), to_grid(map, u, v)))
+        })
+        .collect();
+    if moved.len() < 2 {
+        return Warp {
+            theta: 0.0,
+            tc: 0.0,
+            tr: 0.0,
+        };
+    }
+    let n = moved.len() as f64;
+    let dst_c = (
+        moved.iter().map(|m| m.1.0).sum::<f64>() / n,
+        moved.iter().map(|m| m.1.1).sum::<f64>() / n,
+    );
+    let src_c = (
+        moved.iter().map(|m| m.0.0).sum::<f64>() / n,
+        moved.iter().map(|m| m.0.1).sum::<f64>() / n,
+    );
+    let (mut sin, mut cos) = (0.0, 0.0);
+    for ((sc, sr), (dc, dr)) in &moved {
+        let (a, b) = ((sc - src_c.0, sr - src_c.1), (dc - dst_c.0, dr - dst_c.1));
+        cos += a.0 * b.0 + a.1 * b.1;
+        sin += a.0 * b.1 - a.1 * b.0;
+    }
+    let theta = sin.atan2(cos);
+    // dst = R (src - centre) + centre + t, at the centroids.
+    let w = Warp {
+        theta,
+        tc: 0.0,
+        tr: 0.0,
+    };
+    let (pc, pr) = w.apply(centre, src_c.0, src_c.1);
+    Warp {
+        theta,
+        tc: dst_c.0 - pc,
+        tr: dst_c.1 - pr,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn warp_derivative_matches_finite_difference() {
+        let w = Warp {
+            theta: 0.3,
+            tc: 0.5,
+            tr: -0.2,
+        };
+        let centre = (4.0, 5.0);
+        let (dc, dr) = w.d_theta(centre, 7.0, 2.0);
+        let e = 1e-6;
+        let a = Warp {
+            theta: 0.3 + e,
+            ..w
+        }
+        .apply(centre, 7.0, 2.0);
+        let b = w.apply(centre, 7.0, 2.0);
+        assert!(((a.0 - b.0) / e - dc).abs() < 1e-4 && ((a.1 - b.1) / e - dr).abs() < 1e-4);
+    }
+
+    #[test]
+    fn grid_mapping_inverts_patch_point() {
+        let map = CropMap::window(640, 480, 200, 100, 250, 224);
+        let (u, v) = map.patch_point(3.25, 7.5);
+        let (c, r) = to_grid(&map, u, v);
+        assert!((c - 7.5).abs() < 1e-9 && (r - 3.25).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bilinear_sampler_interpolates_and_rejects_outside() {
+        // 2x2 grid, 1-dim: values 0, 1 / 2, 3.
+        let data = [0.0f32, 1.0, 2.0, 3.0];
+        let s = Sampler {
+            grid: 2,
+            dim: 1,
+            data: &data,
+        };
+        let mut out = [vec![0.0], vec![0.0], vec![0.0]];
+        assert!(s.sample(0.5, 0.25, &mut out));
+        assert!((out[0][0] - 1.25).abs() < 1e-12);
+        assert!((out[1][0] - 1.0).abs() < 1e-12 && (out[2][0] - 2.0).abs() < 1e-12);
+        assert!(!s.sample(-0.1, 0.0, &mut out));
+        assert!(!s.sample(0.0, 1.1, &mut out));
+    }
+}
