@@ -281,6 +281,10 @@ pub struct ServoConfig {
     pub max_correction_m: f64,
     /// Estimates below this confidence are ignored.
     pub min_confidence: f32,
+    /// Only estimates from this refinement stage on may declare convergence (0: coarse
+    /// patch matching, whose dead zone reads small motions as zero; 1+: refined). Coarse
+    /// estimates still move the arm.
+    pub converge_min_stage: u32,
     /// Failed when not converged after this long, seconds.
     pub timeout_s: f64,
     /// Failed when not converged after this many estimates.
@@ -300,6 +304,7 @@ impl Default for ServoConfig {
             converge_residual_mm: 10.0,
             max_correction_m: 0.3,
             min_confidence: 0.0,
+            converge_min_stage: 1,
             timeout_s: 30.0,
             max_steps: 300,
         }

@@ -419,7 +419,8 @@ impl Controller {
         }
         job.last_seq = est.trace.seq;
         job.target = Some(target);
-        job.converging = step_m * 1e3 < servo.converge_mm
+        job.converging = est.stage >= servo.converge_min_stage
+            && step_m * 1e3 < servo.converge_mm
             && step_rad.to_degrees() < servo.converge_deg
             && (est.residual_m as f64) * 1e3 < servo.converge_residual_mm;
         job.watchdog.feed(produced_at(

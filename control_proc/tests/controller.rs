@@ -97,7 +97,7 @@ impl Rig {
         self.arm.pose() * self.arm.ee_from_camera()
     }
 
-    /// What a perfect perception says when the bottleneck camera is at `bottleneck`.
+    /// What a perfect, refined perception says when the bottleneck camera is at `bottleneck`.
     fn estimate(&mut self, goal: u64, bottleneck: &Isometry3<f64>) -> AlignmentEstimate {
         self.seq += 1;
         let mut trace = Trace::new(self.seq);
@@ -113,7 +113,7 @@ impl Rig {
             residual_m: 0.002,
             inliers: 100,
             pairs: 120,
-            stage: 0,
+            stage: 1,
             confidence: 0.9,
         }
     }
@@ -271,6 +271,44 @@ fn four_dof_servo_corrects_position_and_yaw_only() {
         .angle()
         .to_degrees();
     assert!((yaw - 15.0).abs() < 2.0, "yaw {yaw}");
+}
+
+#[test]
+fn coarse_estimates_move_the_arm_but_never_converge() {
+    let cfg = ControlConfig {
+        servo: config::ServoConfig {
+            timeout_s: 4.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut rig = Rig::with_config(cfg);
+    let goal = bottleneck();
+    rig.command(CommandKind::StartServo, 11, 4, Pose::IDENTITY);
+    for i in 0..(6.0 / DT) as usize {
+        if i % 50 == 0 {
+            // Patch-level matching: its dead zone reads a small residual as zero, so even a
+            // perfect-looking coarse estimate must not end the servo.
+            let mut est = rig.estimate(11, &goal);
+            est.stage = 0;
+            rig.ctl.handle_estimate(&est, rig.now);
+        }
+        rig.step();
+        if rig.ctl.job().state != JobState::Running {
+            break;
+        }
+    }
+    let cam = rig.camera();
+    assert!(
+        (cam.translation.vector - goal.translation.vector).norm() < 0.003,
+        "coarse estimates still servo"
+    );
+    assert_eq!(
+        rig.ctl.job().state,
+        JobState::Failed,
+        "stage 0 claimed convergence"
+    );
+    assert_eq!(rig.arm.twist(), Vector6::zeros());
 }
 
 #[test]

@@ -217,6 +217,7 @@ fn ipc_cycles_allocate_only_iceoryx2_loan_bookkeeping() {
                     world_from_camera: Pose::from(cam),
                     residual_m: 0.001,
                     confidence: 1.0,
+                    stage: 1,
                     ..Default::default()
                 })
                 .unwrap();
