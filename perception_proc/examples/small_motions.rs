@@ -54,6 +54,12 @@ fn main() -> anyhow::Result<()> {
                             a.pairs.len(),
                             out.timing.refine_ms
                         );
+                        if let Some(ph) = &a.photometric {
+                            println!(
+                                "      photometric: zncc {:.3}, {} samples",
+                                ph.zncc, ph.samples
+                            );
+                        }
                         if let Some(d) = &a.dense {
                             println!(
                                 "      dense: agreement {:.2}, min eigen {:.3}, {} samples, {} iterations",

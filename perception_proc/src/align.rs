@@ -362,10 +362,13 @@ pub struct Alignment {
     pub threshold_m: f64,
     /// 0: patch matching over the whole frame; 1: the same on a crop around the object,
     /// re-imaged at the full input size (see `pipeline`); 2: refined further by the dense
-    /// feature-metric stage (`dense`), whose figures are in `dense`.
+    /// feature-metric stage (`dense`), whose figures are in `dense`; 3: then by the
+    /// photometric stage (`photometric`, same object only).
     pub stage: u32,
     /// The dense refinement's result (stage 2).
     pub dense: Option<crate::dense::DenseFit>,
+    /// The photometric refinement's result (stage 3: the same object, pixel-aligned).
+    pub photometric: Option<crate::photometric::PhotoFit>,
 }
 
 /// Inliers at which a fit's support counts as full: fewer scale the confidence down, since
@@ -373,15 +376,24 @@ pub struct Alignment {
 pub const FULL_SUPPORT_INLIERS: usize = 12;
 
 impl Alignment {
-    /// Confidence in [0, 1]: the inlier fraction, scaled down when fewer than
-    /// [`FULL_SUPPORT_INLIERS`] pairs support the fit.
+    /// Confidence in [0, 1]. Matching stages: the inlier fraction, scaled down when fewer
+    /// than [`FULL_SUPPORT_INLIERS`] pairs support the fit; the dense stage caps it by the
+    /// share of samples that agree at its solution; the photometric stage (accepted only
+    /// when pixels agree) reports the aligned intensities' correlation.
     pub fn confidence(&self) -> f32 {
         if self.pairs.is_empty() {
             return 0.0;
         }
         let fraction = self.inliers as f32 / self.pairs.len() as f32;
         let support = (self.inliers as f32 / FULL_SUPPORT_INLIERS as f32).min(1.0);
-        fraction * support
+        let matched = fraction * support;
+        if let Some(p) = &self.photometric {
+            return p.zncc.clamp(0.0, 1.0) as f32;
+        }
+        match &self.dense {
+            Some(d) => matched.min(d.agreement as f32),
+            None => matched,
+        }
     }
 
     /// How far the estimate moves the object: (displacement of the inliers' bottleneck
@@ -521,6 +533,7 @@ pub fn fit(
         threshold_m,
         stage: 0,
         dense: None,
+        photometric: None,
     })
 }
 

@@ -124,15 +124,15 @@ impl Sampler<'_> {
 }
 
 /// The warp `x -> R(theta) (x - centre) + centre + shift` in (col, row) patch coordinates.
-#[derive(Debug, Clone, Copy)]
-struct Warp {
-    theta: f64,
-    tc: f64,
-    tr: f64,
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Warp {
+    pub(crate) theta: f64,
+    pub(crate) tc: f64,
+    pub(crate) tr: f64,
 }
 
 impl Warp {
-    fn apply(&self, centre: (f64, f64), col: f64, row: f64) -> (f64, f64) {
+    pub(crate) fn apply(&self, centre: (f64, f64), col: f64, row: f64) -> (f64, f64) {
         let (dc, dr) = (col - centre.0, row - centre.1);
         let (s, c) = self.theta.sin_cos();
         (
@@ -142,7 +142,7 @@ impl Warp {
     }
 
     /// d(col, row)/d(theta) at `(col, row)`.
-    fn d_theta(&self, centre: (f64, f64), col: f64, row: f64) -> (f64, f64) {
+    pub(crate) fn d_theta(&self, centre: (f64, f64), col: f64, row: f64) -> (f64, f64) {
         let (dc, dr) = (col - centre.0, row - centre.1);
         let (s, c) = self.theta.sin_cos();
         (-s * dc - c * dr, c * dc - s * dr)
@@ -357,13 +357,21 @@ fn initial_warp(
     init: &Isometry3<f64>,
     intrinsics: &shm_types::Intrinsics,
 ) -> Warp {
-    let moved: Vec<((f64, f64), (f64, f64))> = samples
+    let moved: Vec<Pair2> = samples
         .iter()
         .filter_map(|&(_, col, row, p)| {
             let (u, v) = intrinsics.project(&(init * p))?;
             Some(((col, row), to_grid(map, u, v)))
         })
         .collect();
+    procrustes_2d(&moved, centre)
+}
+
+/// A 2D point pair `(from, to)`.
+pub(crate) type Pair2 = ((f64, f64), (f64, f64));
+
+/// The rigid 2D warp about `centre` closest (least squares) to the pairs `(from, to)`.
+pub(crate) fn procrustes_2d(moved: &[Pair2], centre: (f64, f64)) -> Warp {
     if moved.len() < 2 {
         return Warp {
             theta: 0.0,
@@ -381,7 +389,7 @@ fn initial_warp(
         moved.iter().map(|m| m.0.1).sum::<f64>() / n,
     );
     let (mut sin, mut cos) = (0.0, 0.0);
-    for ((sc, sr), (dc, dr)) in &moved {
+    for ((sc, sr), (dc, dr)) in moved {
         let (a, b) = ((sc - src_c.0, sr - src_c.1), (dc - dst_c.0, dr - dst_c.1));
         cos += a.0 * b.0 + a.1 * b.1;
         sin += a.0 * b.1 - a.1 * b.0;

@@ -18,6 +18,7 @@ pub mod geometry;
 pub mod graph_edit;
 pub mod matching;
 pub mod model;
+pub mod photometric;
 pub mod pipeline;
 pub mod preprocess;
 pub mod rigid;

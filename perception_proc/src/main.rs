@@ -355,6 +355,7 @@ fn publish(r: &FrameResult, ports: &Ports, tag: u64) {
             est.inliers = a.inliers as u32;
             est.pairs = a.pairs.len() as u32;
             est.confidence = a.confidence();
+            est.stage = a.stage;
         }
         Err((status, _)) => {
             // No transform leaves this process without a Valid status; identity otherwise.

@@ -6,6 +6,7 @@ use crate::dense::{self, DenseParams};
 use crate::fetch;
 use crate::geometry::RgbdView;
 use crate::model::{Dino, DinoOptions, FeatureTiming, Features, ModelError};
+use crate::photometric::{self, PhotoParams};
 use crate::preprocess::CropMap;
 use camera_proc::RgbdImage;
 use nalgebra::Isometry3;
@@ -298,7 +299,7 @@ impl Perception {
             return Ok(coarse);
         }
         let t = Instant::now();
-        match self.refine(fine, &view, live, world_from_camera, timing) {
+        match self.refine(bottleneck, fine, &view, live, world_from_camera, timing) {
             Ok(a) => {
                 timing.refine_ms = ms(t);
                 Ok(a)
@@ -316,6 +317,7 @@ impl Perception {
     /// pixels, so both views see the object at the same, finer scale), matched and fitted.
     fn refine(
         &mut self,
+        bottleneck: &Bottleneck,
         fine: &PreparedView,
         coarse_live: &PreparedView,
         live: &RgbdView<'_>,
@@ -352,6 +354,23 @@ impl Perception {
                 a.dense = Some(d);
             }
             Err(e) => tracing::debug!("dense refinement failed, keeping the crop stage: {e}"),
+        }
+        match photometric::refine(
+            &view_of(&bottleneck.image),
+            fine,
+            live,
+            &view.vertical,
+            &a.camera_delta,
+            &self.config,
+            &PhotoParams::default(),
+        ) {
+            Ok(p) => {
+                a.camera_delta = p.camera_delta;
+                a.residual_m = p.residual_m;
+                a.stage = 3;
+                a.photometric = Some(p);
+            }
+            Err(e) => tracing::debug!("photometric refinement not used: {e}"),
         }
         Ok(a)
     }
