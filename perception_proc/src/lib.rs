@@ -6,6 +6,10 @@
 //! - [`pipeline::Perception`]: model + [`align::AlignConfig`]; `load_bottleneck(dir)` (features
 //!   cached next to the demo), `step(bottleneck, live, world_from_camera)` -> CLS + alignment.
 //! - [`align`]: foreground, matching and the fit; `camera_delta` convention in its docs.
+//! - Coarse to fine (`AlignConfig::refine`, in `pipeline`): once the whole-frame estimate
+//!   (stage 0) is small, the bottleneck's object crop is re-imaged at full input size in both
+//!   views and matched again (stage 1), refined by [`dense`] feature-metric alignment
+//!   (stage 2) and, for the same object only, by [`photometric`] alignment (stage 3).
 //! - [`mod@bench`]: `bench_perception`, `bench_alignment` (printed tables and JSON).
 //! - [`scenario`]: rendered trials with ground truth, for tests and benches.
 

@@ -1,5 +1,12 @@
 //! The whole perception step without IPC: a model session, bottleneck views (with their
 //! features cached on disk), and `step` = one live frame -> CLS embedding + alignment.
+//!
+//! Coarse to fine: the whole-frame estimate (stage 0) moves the arm; once it says the object
+//! is within [`REFINE_BELOW_M`] / [`REFINE_BELOW_DEG`], a second forward pass images the live
+//! frame through the bottleneck crop's window (the same frame pixels, so both crops share
+//! one scale and patches map back exactly), then matching (1), dense (2) and photometric (3)
+//! stages refine it. Each stage that fails leaves the previous one's estimate; only refined
+//! stages may end the servo (control's `converge_min_stage`).
 
 use crate::align::{self, AlignConfig, AlignError, Alignment, PreparedView};
 use crate::dense::{self, DenseParams};
@@ -8,6 +15,7 @@ use crate::geometry::RgbdView;
 use crate::model::{Dino, DinoOptions, FeatureTiming, Features, ModelError};
 use crate::photometric::{self, PhotoParams};
 use crate::preprocess::CropMap;
+use crate::rigid::Dof;
 use camera_proc::RgbdImage;
 use nalgebra::Isometry3;
 use shm_types::EstimateStatus;
@@ -340,6 +348,11 @@ impl Perception {
         let matches = align::correspond(fine, &view, &self.config)?;
         let mut a = align::fit(fine, &view, &matches, &self.config)?;
         a.stage = 1;
+        if self.config.dof != Dof::Four {
+            // Both later stages model the motion as an in-image rotation and shift: a
+            // rotation about the optical axis, which only the 4-DOF (top-down) case is.
+            return Ok(a);
+        }
         match dense::refine(
             fine,
             &view,

@@ -1,0 +1,135 @@
+//! Coarse to fine on rendered pairs with known sub-patch motions (real ONNX Runtime).
+//!
+//! At 224 one patch covers about 2.2 cm of the table and a 12 cm object's rim moves by about
+//! 1 mm per degree, so patch-level matching reads motions of a few millimetres and degrees
+//! as (nearly) nothing: its dead zone. Measured here (apple / mug, `examples/small_motions`):
+//! 3 degrees came back as 0.2 / 0.9 degrees from the coarse stage, as 3.0 / 3.0 from the
+//! refined one (the photometric stage, under 0.1 degree and 1 mm off).
+//! Tolerances asserted: refined within 1.5 mm and 0.5 degree; coarse at least 1 degree off
+//! for motions of 2 degrees or more (the dead zone this stage exists for).
+
+use perception_proc::align::AlignConfig;
+use perception_proc::model::DinoOptions;
+use perception_proc::pipeline::{Perception, view_of};
+use perception_proc::scenario::{self, Motion, Trial};
+use std::sync::{Mutex, OnceLock};
+
+fn perception() -> std::sync::MutexGuard<'static, Perception> {
+    static P: OnceLock<Mutex<Perception>> = OnceLock::new();
+    P.get_or_init(|| {
+        Mutex::new(Perception::new(DinoOptions::default(), AlignConfig::default()).expect("model"))
+    })
+    .lock()
+    .unwrap_or_else(|e| e.into_inner())
+}
+
+/// (translation error mm, rotation error deg, stage) of one estimate.
+fn estimate(p: &mut Perception, t: &Trial, refine: bool) -> (f64, f64, u32) {
+    p.config.refine = refine;
+    let b = p.bottleneck_from_image(t.bottleneck.clone()).unwrap();
+    let out = p.step(
+        Some(&b),
+        &view_of(&t.live),
+        t.live.world_from_camera.as_ref(),
+    );
+    p.config.refine = true;
+    let a = out.alignment.expect("an estimate");
+    let (te, re) = scenario::errors(&a.camera_delta, &t.truth, &t.object_in_bottleneck);
+    (te * 1e3, re, a.stage)
+}
+
+const SUB_PATCH: [(f64, f64, f64); 4] = [
+    (0.002, 0.0, 0.0),
+    (0.0, 0.0, 1.0),
+    (0.0, 0.0, 3.0),
+    (0.002, -0.001, -2.0),
+];
+
+fn recovers_sub_patch_motions(index: usize) {
+    let (name, image, _, width) = scenario::OBJECTS[index];
+    let mut p = perception();
+    for (dx, dy, yaw_deg) in SUB_PATCH {
+        let t = scenario::trial(
+            image,
+            image,
+            width,
+            (0.01, -0.01, 10.0),
+            Motion { dx, dy, yaw_deg },
+        )
+        .unwrap();
+        let (ct, cr, cs) = estimate(&mut p, &t, false);
+        let (ft, fr, fs) = estimate(&mut p, &t, true);
+        eprintln!(
+            "{name} {dx} {dy} {yaw_deg}: coarse {ct:.1} mm {cr:.2} deg (stage {cs}), \
+             refined {ft:.1} mm {fr:.2} deg (stage {fs})"
+        );
+        assert_eq!(cs, 0);
+        assert!(fs >= 1, "refinement did not run");
+        assert!(
+            ft < 1.5 && fr < 0.5,
+            "{name} {dx} {dy} {yaw_deg}: refined {ft:.1} mm {fr:.2} deg"
+        );
+        if yaw_deg.abs() >= 2.0 {
+            assert!(
+                cr > 1.0,
+                "coarse already resolves {yaw_deg} deg: {cr:.2} off"
+            );
+        }
+    }
+}
+
+#[test]
+fn apple_sub_patch_motions_are_recovered() {
+    recovers_sub_patch_motions(0);
+}
+
+#[test]
+fn mug_sub_patch_motions_are_recovered() {
+    recovers_sub_patch_motions(1);
+}
+
+/// Another apple of the class: pixels do not line up, so the photometric stage must not be
+/// trusted (stage 3 is the same object only), and the feature stages stay within the
+/// different-object tolerance of 1 cm.
+#[test]
+fn another_apple_is_not_pixel_aligned() {
+    let (_, image, other, width) = scenario::OBJECTS[0];
+    let mut p = perception();
+    for (dx, dy, yaw_deg) in [(0.0, 0.0, 0.0), (0.003, -0.002, 2.0)] {
+        let t = scenario::trial(
+            image,
+            other,
+            width,
+            (0.01, -0.01, 10.0),
+            Motion { dx, dy, yaw_deg },
+        )
+        .unwrap();
+        let (te, re, stage) = estimate(&mut p, &t, true);
+        eprintln!("other apple {dx} {dy} {yaw_deg}: {te:.1} mm {re:.2} deg (stage {stage})");
+        assert!((1..=2).contains(&stage), "stage {stage}");
+        assert!(te < 10.0, "{te:.1} mm");
+    }
+}
+
+/// The crop is imaged through the same frame window in both views, and patches map back to
+/// frame pixels exactly: zero motion gives (almost) zero.
+#[test]
+fn no_motion_refines_to_no_motion() {
+    let (_, image, _, width) = scenario::OBJECTS[1];
+    let mut p = perception();
+    let t = scenario::trial(
+        image,
+        image,
+        width,
+        (0.0, 0.02, -20.0),
+        Motion {
+            dx: 0.0,
+            dy: 0.0,
+            yaw_deg: 0.0,
+        },
+    )
+    .unwrap();
+    let (te, re, stage) = estimate(&mut p, &t, true);
+    assert_eq!(stage, 3);
+    assert!(te < 0.5 && re < 0.1, "{te:.2} mm {re:.3} deg");
+}
