@@ -22,7 +22,10 @@ fn main() -> anyhow::Result<()> {
         (0.008, 0.004, 10.0),
         (0.0, 0.0, 0.0),
     ];
-    println!("object motion (mm, mm, deg) | stage | est: yaw deg | err: mm deg | conf | refine ms");
+    let mut totals = [Vec::new(), Vec::new()];
+    println!(
+        "object motion (mm, mm, deg) | stage | est: yaw deg | err: mm deg | conf (inliers/pairs) | refine ms"
+    );
     for (obj, (name, first, other, width)) in scenario::OBJECTS.iter().enumerate().take(2) {
         let live_image = if same { first } else { other };
         for &(dx, dy, yaw_deg) in &motions {
@@ -54,6 +57,7 @@ fn main() -> anyhow::Result<()> {
                             a.pairs.len(),
                             out.timing.refine_ms
                         );
+                        totals[usize::from(refine)].push(out.timing.total_ms);
                         if let Some(ph) = &a.photometric {
                             println!(
                                 "      photometric: zncc {:.3}, {} samples",
@@ -70,6 +74,19 @@ fn main() -> anyhow::Result<()> {
                     Err(e) => println!("{name} {dx} {dy} {yaw_deg} | error {e}"),
                 }
             }
+        }
+    }
+    for (name, mut t) in ["coarse only", "coarse + refinement"]
+        .into_iter()
+        .zip(totals)
+    {
+        t.sort_by(f64::total_cmp);
+        if !t.is_empty() {
+            println!(
+                "{name}: median step {:.0} ms over {} frames",
+                t[t.len() / 2],
+                t.len()
+            );
         }
     }
     Ok(())

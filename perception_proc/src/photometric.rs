@@ -65,6 +65,9 @@ pub enum PhotoError {
         /// Needed.
         need: usize,
     },
+    /// The frames differ in size, so one window cannot fit both.
+    #[error("live and bottleneck frames differ in size")]
+    Size,
     /// The aligned pixels do not agree: not the same object, or not converged.
     #[error("aligned intensities disagree (ZNCC {0:.2})")]
     Disagree(f64),
@@ -89,8 +92,10 @@ pub struct PhotoFit {
     pub residual_m: f64,
 }
 
-/// A grey image with its gradients, blurred.
+/// A blurred grey image of a frame region (at `x0, y0`) with its gradients.
 struct Level {
+    x0: usize,
+    y0: usize,
     width: usize,
     height: usize,
     grey: Vec<f32>,
@@ -98,11 +103,26 @@ struct Level {
     gy: Vec<f32>,
 }
 
-fn grey(view: &RgbdView<'_>) -> Vec<f32> {
-    view.rgb
-        .chunks_exact(3)
-        .map(|p| 0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2]))
-        .collect()
+/// A frame rectangle: only the crop window and its neighbourhood is ever sampled.
+#[derive(Debug, Clone, Copy)]
+struct Region {
+    x0: usize,
+    y0: usize,
+    width: usize,
+    height: usize,
+}
+
+fn grey(view: &RgbdView<'_>, r: Region) -> Vec<f32> {
+    let mut out = Vec::with_capacity(r.width * r.height);
+    for y in r.y0..r.y0 + r.height {
+        let row = &view.rgb[(y * view.width + r.x0) * 3..(y * view.width + r.x0 + r.width) * 3];
+        out.extend(
+            row.chunks_exact(3).map(|p| {
+                0.299 * f32::from(p[0]) + 0.587 * f32::from(p[1]) + 0.114 * f32::from(p[2])
+            }),
+        );
+    }
+    out
 }
 
 /// One box-blur pass of radius `r` along rows (`step` 1) or columns (`step` = width).
@@ -134,7 +154,8 @@ fn box_pass(src: &[f32], width: usize, height: usize, r: usize, horizontal: bool
 }
 
 impl Level {
-    fn new(grey: &[f32], width: usize, height: usize, radius: usize) -> Self {
+    fn new(grey: &[f32], region: Region, radius: usize) -> Self {
+        let (width, height) = (region.width, region.height);
         let mut g = grey.to_vec();
         for _ in 0..if radius > 0 { 2 } else { 0 } {
             g = box_pass(&g, width, height, radius, true);
@@ -149,6 +170,8 @@ impl Level {
             }
         }
         Level {
+            x0: region.x0,
+            y0: region.y0,
             width,
             height,
             grey: g,
@@ -159,6 +182,7 @@ impl Level {
 
     /// Bilinear (value, d/du, d/dv) at `(u, v)`, None outside.
     fn sample(&self, u: f64, v: f64) -> Option<(f64, f64, f64)> {
+        let (u, v) = (u - self.x0 as f64, v - self.y0 as f64);
         if !(1.0..(self.width - 2) as f64).contains(&u)
             || !(1.0..(self.height - 2) as f64).contains(&v)
         {
@@ -193,10 +217,13 @@ pub fn refine(
     params: &PhotoParams,
 ) -> Result<PhotoFit, PhotoError> {
     let (min_height_m, depth_window) = (cfg.min_height_m, cfg.depth_window);
-    let (w, h) = (bottleneck.width, bottleneck.height);
-    let grey_b = grey(bottleneck);
-    let grey_l = grey(live);
-    let sharp_b = Level::new(&grey_b, w, h, 0);
+    let region = search_region(fine, bottleneck, params);
+    if live.width != bottleneck.width || live.height != bottleneck.height {
+        return Err(PhotoError::Size);
+    }
+    let grey_b = grey(bottleneck, region);
+    let grey_l = grey(live, region);
+    let sharp_b = Level::new(&grey_b, region, 0);
     let samples = object_samples(bottleneck, fine, &sharp_b, min_height_m, params);
     if samples.len() < params.min_samples {
         return Err(PhotoError::TooFewSamples {
@@ -217,8 +244,8 @@ pub fn refine(
     let mut warp = start;
     let c2 = params.robust_scale * params.robust_scale;
     for &radius in &params.blur_radii {
-        let lb = Level::new(&grey_b, w, h, radius);
-        let ll = Level::new(&grey_l, live.width, live.height, radius);
+        let lb = Level::new(&grey_b, region, radius);
+        let ll = Level::new(&grey_l, region, radius);
         let targets: Vec<f64> = samples
             .iter()
             .map(|&(u, v, _)| lb.sample(u, v).map_or(f64::NAN, |s| s.0))
@@ -260,7 +287,7 @@ pub fn refine(
     if !drift.is_finite() || drift > params.max_shift_px {
         return Err(PhotoError::Drifted(drift));
     }
-    let sharp_l = Level::new(&grey_l, live.width, live.height, 0);
+    let sharp_l = Level::new(&grey_l, region, 0);
     let zncc = zncc(&samples, &sharp_b, &sharp_l, &warp, centre);
     if zncc.is_nan() || zncc < params.min_zncc {
         return Err(PhotoError::Disagree(zncc));
@@ -290,6 +317,25 @@ pub fn refine(
     })
 }
 
+/// The crop window grown by the largest allowed motion plus the blur's reach, inside the
+/// frame.
+fn search_region(fine: &PreparedView, view: &RgbdView<'_>, params: &PhotoParams) -> Region {
+    let map = fine.features.map;
+    let reach = params.max_shift_px as usize + 4 * params.blur_radii.iter().max().unwrap_or(&0) + 4;
+    let (x0, y0) = (
+        (map.x0 as usize).saturating_sub(reach),
+        (map.y0 as usize).saturating_sub(reach),
+    );
+    let x1 = (map.x0 as usize + map.side() + reach).min(view.width);
+    let y1 = (map.y0 as usize + map.side() + reach).min(view.height);
+    Region {
+        x0,
+        y0,
+        width: x1 - x0,
+        height: y1 - y0,
+    }
+}
+
 /// Textured object pixels of the bottleneck inside the crop window, with their 3D points.
 fn object_samples(
     view: &RgbdView<'_>,
@@ -304,7 +350,7 @@ fn object_samples(
     let mut out = Vec::new();
     for y in (y0..(y0 + side).min(view.height)).step_by(params.stride.max(1)) {
         for x in (x0..(x0 + side).min(view.width)).step_by(params.stride.max(1)) {
-            let i = y * view.width + x;
+            let i = (y - sharp.y0) * sharp.width + (x - sharp.x0);
             if f64::from(sharp.gx[i]).hypot(f64::from(sharp.gy[i])) < params.min_gradient {
                 continue;
             }
@@ -372,7 +418,13 @@ mod tests {
         let (w, h) = (20, 20);
         let g: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 101) as f32).collect();
         let g2: Vec<f32> = g.iter().map(|v| 2.0 * v + 5.0).collect();
-        let (a, b) = (Level::new(&g, w, h, 0), Level::new(&g2, w, h, 0));
+        let region = Region {
+            x0: 0,
+            y0: 0,
+            width: w,
+            height: h,
+        };
+        let (a, b) = (Level::new(&g, region, 0), Level::new(&g2, region, 0));
         let samples: Vec<(f64, f64, Point3<f64>)> = (3..15)
             .flat_map(|y| (3..15).map(move |x| (x as f64, y as f64, Point3::origin())))
             .collect();

@@ -15,7 +15,7 @@ use crate::geometry::RgbdView;
 use crate::model::{Dino, DinoOptions, FeatureTiming, Features, ModelError};
 use crate::photometric::{self, PhotoParams};
 use crate::preprocess::CropMap;
-use crate::rigid::Dof;
+use crate::rigid::{Dof, FitError};
 use camera_proc::RgbdImage;
 use nalgebra::Isometry3;
 use shm_types::EstimateStatus;
@@ -347,6 +347,15 @@ impl Perception {
         )?;
         let matches = align::correspond(fine, &view, &self.config)?;
         let mut a = align::fit(fine, &view, &matches, &self.config)?;
+        if a.inliers < align::FULL_SUPPORT_INLIERS {
+            // Too thin to be called refined (and so allowed to end the servo).
+            return Err(AlignError::Fit(FitError::NoConsensus {
+                best: a.inliers,
+                pairs: a.pairs.len(),
+                need: align::FULL_SUPPORT_INLIERS,
+            })
+            .into());
+        }
         a.stage = 1;
         if self.config.dof != Dof::Four {
             // Both later stages model the motion as an in-image rotation and shift: a
