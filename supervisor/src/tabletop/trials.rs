@@ -826,6 +826,28 @@ mod tests {
     }
 
     #[test]
+    fn reset_opens_a_gripper_left_closed() {
+        let scene_path = repo().join("scenes/tabletop.toml");
+        let text = std::fs::read_to_string(&scene_path).unwrap();
+        let arm = control_proc::config::parse_arm(&scene_path, &text).unwrap();
+        let scene = Scene::load(&scene_path).unwrap();
+        let mut world = World::new(scene, &arm, &control_proc::ControlConfig::default()).unwrap();
+        let start = world.ee_pose();
+        world.start_velocity();
+        for _ in 0..500 {
+            world.send_twist(&[0.0; 6], 1.0);
+            world.tick(None);
+        }
+        assert!(world.tick(None).1 > 0.5, "the gripper should be closed now");
+        world.reset_arm(&start).unwrap();
+        assert_eq!(
+            world.tick(None).1,
+            0.0,
+            "reset must leave the gripper commanded open"
+        );
+    }
+
+    #[test]
     fn locate_finds_the_object_from_depth_alone() {
         let scene_path = repo().join("scenes/tabletop.toml");
         let mut scene = Scene::load(&scene_path).unwrap();

@@ -11,6 +11,10 @@ use nalgebra::{Isometry3, Vector6};
 use shm_types::{AlignmentEstimate, CommandKind, JobState, Stage, SupervisorCommand};
 use std::sync::mpsc::Receiver;
 
+/// Simulated seconds to hold still with the gripper commanded open after a reset (the sim
+/// gripper moves at 2 strokes per second).
+const OPEN_GRIPPER_S: f64 = 0.6;
+
 /// Simulated seconds a go-to or replay may take before it counts as hung.
 const JOB_LIMIT_S: f64 = 120.0;
 
@@ -122,8 +126,16 @@ impl World {
                 pose.translation.vector.as_slice()
             )));
         }
-        // The gripper command of a previous trial may still read closed: only a closing edge
-        // after an open reading counts (as in the pipeline's recorder).
+        // Open the gripper a previous run left closed (the controller keeps its last gripper
+        // command across jobs): a zero twist with the gripper open, held until it is open.
+        self.start_velocity();
+        let end = self.now_ns + (OPEN_GRIPPER_S * 1e9) as u64;
+        while self.now_ns < end {
+            self.send_twist(&[0.0; 6], 0.0);
+            self.tick(None);
+        }
+        self.halt();
+        // Only a closing edge after an open reading counts (as in the pipeline's recorder).
         self.gripper_was_open = false;
         Ok(())
     }
