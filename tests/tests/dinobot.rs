@@ -9,9 +9,8 @@ use tests::*;
 fn one_demonstration_teaches_a_grasp_that_transfers_to_a_moved_object() {
     let env = TestEnv::new("e2e");
     let store = env.dir.path().join("demos");
-    // Translation up to 8 cm and a small yaw: what the coarse patch-level servo reaches
-    // within the paper's 1 cm / 5 degree grasp tolerance. Larger yaws need sub-patch
-    // alignment (tracked separately); this test is about the three phases working together.
+    // The default protocol range (up to 10 cm and 45 degrees); seed 11 moves the apple by
+    // (-4.5, +5.2) cm and +32.7 degrees, well outside the patch grid's dead zone.
     let mut p = Proc::spawn(
         env.command("supervisor")
             .args(["--config"])
