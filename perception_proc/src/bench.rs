@@ -19,6 +19,81 @@ pub enum BenchError {
     /// The rendered scene could not be built.
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
+    /// The JSON report could not be written.
+    #[error("writing {path}: {source}")]
+    Write {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+}
+
+/// The perception benchmarks as a command line, shared by `perception_proc bench` and
+/// `supervisor bench`.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum BenchKind {
+    /// Per-stage timing of the perception step at several input sizes.
+    Perception {
+        /// Input sizes.
+        #[arg(long, value_delimiter = ',', default_value = "224,336,448")]
+        sizes: Vec<usize>,
+        /// Frames per size.
+        #[arg(long, default_value_t = 20)]
+        frames: usize,
+        /// Also write the figures as JSON.
+        #[arg(long)]
+        json: Option<std::path::PathBuf>,
+    },
+    /// Single-shot alignment accuracy on rendered scenes with known motions: same object vs
+    /// another object of the class, per class, for each input size and pair count K.
+    Alignment {
+        /// Input sizes.
+        #[arg(long, value_delimiter = ',', default_value = "224")]
+        sizes: Vec<usize>,
+        /// Pair counts K.
+        #[arg(long, value_delimiter = ',', default_value = "8,32")]
+        pairs: Vec<usize>,
+        /// Trials per object and case.
+        #[arg(long, default_value_t = 8)]
+        trials: usize,
+        /// Also write the figures as JSON.
+        #[arg(long)]
+        json: Option<std::path::PathBuf>,
+    },
+}
+
+/// Runs the benchmark `kind`, prints its table and writes its JSON where asked.
+pub fn run(config: &PerceptionConfig, kind: &BenchKind) -> Result<(), BenchError> {
+    let (table, json, path) = match kind {
+        BenchKind::Perception {
+            sizes,
+            frames,
+            json,
+        } => {
+            let report = bench_perception(config, sizes, *frames)?;
+            (report.table(), report.json(), json)
+        }
+        BenchKind::Alignment {
+            sizes,
+            pairs,
+            trials,
+            json,
+        } => {
+            let report = bench_alignment(config, sizes, pairs, *trials)?;
+            (report.table(), report.json(), json)
+        }
+    };
+    println!("{table}");
+    if let Some(path) = path {
+        let text = serde_json::to_string_pretty(&json).expect("JSON values serialise");
+        std::fs::write(path, text + "\n").map_err(|source| BenchError::Write {
+            path: path.clone(),
+            source,
+        })?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
 }
 
 /// Median and 90th percentile.

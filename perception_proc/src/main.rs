@@ -49,7 +49,7 @@ enum Tool {
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
-        which: BenchKind,
+        which: bench::BenchKind,
     },
     /// Draw the matches between a bottleneck and a live RGB-D image into a PNG.
     Visualize {
@@ -62,37 +62,6 @@ enum Tool {
         /// Output PNG.
         #[arg(long, default_value = "match.png")]
         out: PathBuf,
-    },
-}
-
-#[derive(Subcommand, Debug)]
-enum BenchKind {
-    /// Per-stage timing of the perception step at several input sizes.
-    Perception {
-        /// Input sizes.
-        #[arg(long, value_delimiter = ',', default_value = "224,336,448")]
-        sizes: Vec<usize>,
-        /// Frames per size.
-        #[arg(long, default_value_t = 20)]
-        frames: usize,
-        /// Also write the figures as JSON.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
-    /// Single-shot alignment accuracy on rendered scenes with known motions.
-    Alignment {
-        /// Input sizes.
-        #[arg(long, value_delimiter = ',', default_value = "224")]
-        sizes: Vec<usize>,
-        /// Pair counts K.
-        #[arg(long, value_delimiter = ',', default_value = "8,32")]
-        pairs: Vec<usize>,
-        /// Trials per object and case.
-        #[arg(long, default_value_t = 8)]
-        trials: usize,
-        /// Also write the figures as JSON.
-        #[arg(long)]
-        json: Option<PathBuf>,
     },
 }
 
@@ -112,31 +81,7 @@ fn main() -> Result<()> {
     };
     match args.command {
         Some(Tool::PrepareModel { block }) => prepare(&config, block),
-        Some(Tool::Bench {
-            which:
-                BenchKind::Perception {
-                    sizes,
-                    frames,
-                    json,
-                },
-        }) => {
-            let report = bench::bench_perception(&config, &sizes, frames)?;
-            println!("{}", report.table());
-            write_json(json, &report.json())
-        }
-        Some(Tool::Bench {
-            which:
-                BenchKind::Alignment {
-                    sizes,
-                    pairs,
-                    trials,
-                    json,
-                },
-        }) => {
-            let report = bench::bench_alignment(&config, &sizes, &pairs, trials)?;
-            println!("{}", report.table());
-            write_json(json, &report.json())
-        }
+        Some(Tool::Bench { which }) => Ok(bench::run(&config, &which)?),
         Some(Tool::Visualize {
             bottleneck,
             live,
@@ -164,15 +109,6 @@ fn prepare(config: &PerceptionConfig, block: Option<usize>) -> Result<()> {
         m.sha256,
         lib.display()
     );
-    Ok(())
-}
-
-fn write_json(path: Option<PathBuf>, value: &serde_json::Value) -> Result<()> {
-    if let Some(path) = path {
-        let text = serde_json::to_string_pretty(value)?;
-        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
-        println!("wrote {}", path.display());
-    }
     Ok(())
 }
 

@@ -46,7 +46,7 @@ enum Command {
     },
     /// Halt the arm, then stop every process and the supervisor.
     Stop,
-    /// Benchmarks: frame transport, control loop jitter (figures, not pass/fail).
+    /// Benchmarks: transport, jitter, perception, alignment, tabletop (figures, not pass/fail).
     Bench {
         #[command(subcommand)]
         which: supervisor::bench::BenchCommand,
@@ -190,11 +190,9 @@ fn run_cli() -> anyhow::Result<()> {
 }
 
 fn run_showcase(path: &Path, flag: Option<String>, args: ShowcaseArgs) -> anyhow::Result<()> {
-    let config = Config::load(path).with_context(|| {
-        format!(
-            "the demo needs the pipeline config (run it from the repository root or pass --config)"
-        )
-    })?;
+    let config = Config::load(path).context(
+        "the demo needs the pipeline config (run it from the repository root or pass --config)",
+    )?;
     // Its own namespace, so the demo never collides with a pipeline already running.
     let ns = format!(
         "{}_demo{}",

@@ -49,35 +49,9 @@ pub enum BenchCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
-    /// Per-frame perception time (preprocess, inference, matching, fit, total; median and
-    /// p90 ms) at each input size, through the real model.
-    Perception {
-        /// Input sizes.
-        #[arg(long, value_delimiter = ',', default_value = "224,336,448")]
-        sizes: Vec<usize>,
-        /// Frames per size.
-        #[arg(long, default_value_t = 20)]
-        frames: usize,
-        /// Also write the figures as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
-    /// Single-shot alignment accuracy on rendered scenes with known motions: same object vs
-    /// another object of the class, per class, for each input size and pair count K.
-    Alignment {
-        /// Input sizes.
-        #[arg(long, value_delimiter = ',', default_value = "224")]
-        sizes: Vec<usize>,
-        /// Pair counts K.
-        #[arg(long, value_delimiter = ',', default_value = "8,32")]
-        pairs: Vec<usize>,
-        /// Trials per object and case.
-        #[arg(long, default_value_t = 8)]
-        trials: usize,
-        /// Also write the figures as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
+    /// perception_proc's benchmarks: per-frame timing and single-shot alignment accuracy.
+    #[command(flatten)]
+    Perception(perception_proc::bench::BenchKind),
     /// The DINOBot paper's tabletop protocol in simulation: DINOBot (one demo per training
     /// object) and VINN (several) on training and unseen objects, success from ground truth.
     Tabletop(crate::tabletop::cli::TabletopArgs),
@@ -194,28 +168,9 @@ pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
             print_out(&jitter::table(&report))?;
             write_json(json.as_deref(), &report)
         }
-        BenchCommand::Perception {
-            sizes,
-            frames,
-            json,
-        } => {
-            let cfg = perception_config(config)?;
-            let report = perception_proc::bench::bench_perception(&cfg, &sizes, frames)
-                .map_err(|e| BenchError::Peer(e.to_string()))?;
-            print_out(&(report.table() + "\n"))?;
-            write_json(json.as_deref(), &report.json())
-        }
-        BenchCommand::Alignment {
-            sizes,
-            pairs,
-            trials,
-            json,
-        } => {
-            let cfg = perception_config(config)?;
-            let report = perception_proc::bench::bench_alignment(&cfg, &sizes, &pairs, trials)
-                .map_err(|e| BenchError::Peer(e.to_string()))?;
-            print_out(&(report.table() + "\n"))?;
-            write_json(json.as_deref(), &report.json())
+        BenchCommand::Perception(kind) => {
+            perception_proc::bench::run(&perception_config(config)?, &kind)
+                .map_err(|e| BenchError::Peer(e.to_string()))
         }
         BenchCommand::Tabletop(args) => {
             let report = crate::tabletop::run(config, &args.options())?;
