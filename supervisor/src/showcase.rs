@@ -116,8 +116,13 @@ pub fn run(config: Config, namespace: String, opts: &ShowcaseOptions) -> Result<
     let stopped = pipeline
         .join()
         .map_err(|_| anyhow::anyhow!("supervisor thread panicked"))?;
+    // The supervisor's own failure (a missing binary, a bad config) is the root cause of
+    // whatever the demo ran into after it, so it is reported first.
+    let stopped = stopped.context("the pipeline failed")?;
+    if stopped.failed {
+        bail!("the pipeline stopped: {}", stopped.reason);
+    }
     let success = result?;
-    stopped?;
     say(&format!(
         "pipeline stopped; demos kept in {}",
         store_dir.display()
