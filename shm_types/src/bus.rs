@@ -64,7 +64,11 @@ impl Bus {
     }
 
     /// Creates a node in an explicit namespace.
-    pub fn with_namespace(name: &str, namespace: &str, own_signals: bool) -> Result<Self, BusError> {
+    pub fn with_namespace(
+        name: &str,
+        namespace: &str,
+        own_signals: bool,
+    ) -> Result<Self, BusError> {
         let node_err = |reason: String| BusError::Node {
             name: name.to_string(),
             reason,
@@ -295,7 +299,10 @@ mod tests {
             .collect();
         assert!(!files.is_empty(), "no /dev/shm file with prefix {prefix}");
         assert_eq!(alive_node_pids(&ns, "a"), vec![std::process::id()]);
-        assert!(!remove_namespace_files(&ns), "must refuse while a node is alive");
+        assert!(
+            !remove_namespace_files(&ns),
+            "must refuse while a node is alive"
+        );
         drop((publisher, sub_same, sub_other, a, other));
         assert!(remove_namespace_files(&ns));
         remove_namespace_files(&format!("{ns}x"));
