@@ -41,6 +41,25 @@ pub struct Trial {
     pub outcome: String,
 }
 
+impl Trial {
+    /// A trial of `method` on object `object` that has not run yet (judged a failure).
+    pub fn pending(method: Method, object: usize) -> Self {
+        Self {
+            method,
+            object,
+            success: false,
+            grasp_error_mm: None,
+            grasp_error_deg: None,
+            align_error_mm: None,
+            align_error_deg: None,
+            iterations: 0,
+            servo_time_s: 0.0,
+            retrieval_correct: None,
+            outcome: String::new(),
+        }
+    }
+}
+
 /// Figures of a set of trials.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Stats {

@@ -373,19 +373,7 @@ impl Bench<'_> {
         demos: &[DinoDemo],
     ) -> Result<Trial, TabletopError> {
         let object_pose = Self::place(world, pose)?;
-        let mut trial = Trial {
-            method: Method::Dinobot,
-            object: i,
-            success: false,
-            grasp_error_mm: None,
-            grasp_error_deg: None,
-            align_error_mm: None,
-            align_error_deg: None,
-            iterations: 0,
-            servo_time_s: 0.0,
-            retrieval_correct: None,
-            outcome: String::new(),
-        };
+        let mut trial = Trial::pending(Method::Dinobot, i);
         if self.coarse_start(world)?.is_none() {
             trial.outcome = "object not located in the overview".into();
             return Ok(trial);
@@ -539,19 +527,7 @@ impl Bench<'_> {
         demos: &[DinoDemo],
     ) -> Result<Trial, TabletopError> {
         let object_pose = Self::place(world, pose)?;
-        let mut trial = Trial {
-            method: Method::Vinn,
-            object: i,
-            success: false,
-            grasp_error_mm: None,
-            grasp_error_deg: None,
-            align_error_mm: None,
-            align_error_deg: None,
-            iterations: 0,
-            servo_time_s: 0.0,
-            retrieval_correct: None,
-            outcome: String::new(),
-        };
+        let mut trial = Trial::pending(Method::Vinn, i);
         if self.coarse_start(world)?.is_none() {
             trial.outcome = "object not located in the overview".into();
             return Ok(trial);
