@@ -154,6 +154,18 @@ pub fn resize_square(
     height: usize,
     size: usize,
 ) -> Result<(Vec<f32>, CropMap), PreprocessError> {
+    check_frame(rgb, width, height, size)?;
+    resize_window(rgb, width, height, CropMap::centred(width, height, size))
+}
+
+/// Rejects a model size that is not a patch multiple and a frame buffer that does not match
+/// its dimensions.
+fn check_frame(
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+    size: usize,
+) -> Result<(), PreprocessError> {
     if size == 0 || !size.is_multiple_of(PATCH) {
         return Err(PreprocessError::InputSize(size));
     }
@@ -167,7 +179,7 @@ pub fn resize_square(
             height,
         });
     }
-    resize_window(rgb, width, height, CropMap::centred(width, height, size))
+    Ok(())
 }
 
 /// Resizes the square window of `map` (which must lie inside the frame, as
@@ -179,19 +191,7 @@ pub fn resize_window(
     map: CropMap,
 ) -> Result<(Vec<f32>, CropMap), PreprocessError> {
     let size = map.size;
-    if size == 0 || !size.is_multiple_of(PATCH) {
-        return Err(PreprocessError::InputSize(size));
-    }
-    if width == 0 || height == 0 {
-        return Err(PreprocessError::Empty { width, height });
-    }
-    if rgb.len() != width * height * 3 {
-        return Err(PreprocessError::BufferSize {
-            got: rgb.len(),
-            width,
-            height,
-        });
-    }
+    check_frame(rgb, width, height, size)?;
     let side = map.side();
     let (x0, y0) = (map.x0 as usize, map.y0 as usize);
     if side == 0 || x0 + side > width || y0 + side > height {
