@@ -299,6 +299,7 @@ impl<R: Robot> ControlLoop<R> {
             job_id: job.id,
             job_state: job.state,
             job_steps: job.steps,
+            applied: Trace::default(),
         };
         if sample.write_payload(state).send().is_err() {
             self.fault("sending the robot state failed");

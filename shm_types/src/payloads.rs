@@ -166,6 +166,11 @@ pub struct RobotState {
     pub job_state: JobState,
     /// Servo: number of estimates applied; replay: samples played.
     pub job_steps: u32,
+    /// Trace of the alignment estimate the loop is servoing on (the frame's trace as
+    /// perception forwarded it), stamped `ControlReceived` when the loop took it and
+    /// `Commanded` when the first command using it went to the robot; all zero when none.
+    /// Repeated in every state so a profiler that samples states sees every estimate.
+    pub applied: Trace,
 }
 
 /// Progress of a servo or replay job.
