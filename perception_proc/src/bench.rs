@@ -10,6 +10,8 @@ use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
+pub mod python;
+
 /// Why a benchmark could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {
@@ -27,6 +29,9 @@ pub enum BenchError {
         /// The OS error.
         source: std::io::Error,
     },
+    /// The Python reference (`--vs-python`) could not be set up or run.
+    #[error("Python reference: {0}")]
+    Python(String),
 }
 
 /// The perception benchmarks as a command line, shared by `perception_proc bench` and
@@ -44,6 +49,11 @@ pub enum BenchKind {
         /// Also write the figures as JSON.
         #[arg(long)]
         json: Option<std::path::PathBuf>,
+        /// Instead, time the coarse step side by side with the Python reference
+        /// (benchmarks/perception_reference.py, numpy + onnxruntime) on the same model and
+        /// frames, and check their estimates agree (JSON: `ratio_vs_python`).
+        #[arg(long)]
+        vs_python: bool,
     },
     /// Single-shot alignment accuracy on rendered scenes with known motions: same object vs
     /// another object of the class, per class, for each input size and pair count K.
@@ -70,6 +80,16 @@ pub fn run(config: &PerceptionConfig, kind: &BenchKind) -> Result<(), BenchError
             sizes,
             frames,
             json,
+            vs_python: true,
+        } => {
+            let report = python::bench_vs_python(config, sizes, *frames)?;
+            (report.table(), report.json(), json)
+        }
+        BenchKind::Perception {
+            sizes,
+            frames,
+            json,
+            vs_python: false,
         } => {
             let report = bench_perception(config, sizes, *frames)?;
             (report.table(), report.json(), json)

@@ -1,0 +1,743 @@
+//! `bench perception --vs-python`: this crate's coarse perception step against the Python
+//! reference (`benchmarks/perception_reference.py`, numpy + onnxruntime) on the same prepared
+//! model, the same rendered frames and the same ONNX Runtime version and thread count.
+//!
+//! The frames go to a temporary folder as `.npy` files (`frames.json` holds the camera,
+//! poses, model path and alignment settings), so both sides read identical pixels. The
+//! Python side runs in a virtual environment under the asset cache, created with pinned
+//! packages on first use.
+
+use super::{BenchError, STAGES, Spread};
+use crate::align::AlignConfig;
+use crate::config::PerceptionConfig;
+use crate::fetch;
+use crate::pipeline::{Perception, view_of};
+use crate::scenario::{self, Motion, Trial};
+use camera_proc::RgbdImage;
+use nalgebra::{Isometry3, Matrix4};
+use serde_json::{Value, json};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The reference script, in the repository's `benchmarks` folder.
+pub const SCRIPT: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../benchmarks/perception_reference.py"
+);
+/// numpy release pinned in the reference environment.
+pub const NUMPY: &str = "numpy==2.3.5";
+/// Interpreter that creates the environment (override: `$DINOBOT_PYTHON`).
+const PYTHON_ENV: &str = "DINOBOT_PYTHON";
+/// Warm-up frames per side, not timed.
+const WARMUP: usize = 2;
+/// Estimates of the two sides agree when they differ by less than this at the object
+/// centre (half a patch footprint at the bench's 0.43 m: the coarse step's resolution)...
+pub const AGREE_MM: f64 = 10.0;
+/// ... and by less than this in rotation.
+pub const AGREE_DEG: f64 = 2.0;
+
+/// Live motions of the object (x, y metres, yaw degrees): each is one live frame, cycled.
+/// All move it by more than the refinement threshold, so both sides run the coarse step.
+const MOTIONS: [(f64, f64, f64); 4] = [
+    (0.03, 0.02, 10.0),
+    (-0.04, 0.03, -20.0),
+    (0.05, -0.03, 30.0),
+    (-0.03, -0.05, -35.0),
+];
+
+/// What the Python reference environment needs: numpy and the ONNX Runtime wheel whose
+/// library the Rust side loads (`fetch::ONNXRUNTIME`), so the inference engine is the same.
+pub fn requirements() -> [&'static str; 2] {
+    [NUMPY, fetch::ONNXRUNTIME]
+}
+
+/// One side's figures at one input size.
+#[derive(Debug, Clone, Default)]
+pub struct SideTiming {
+    /// Per stage (see [`STAGES`]), ms.
+    pub stages: BTreeMap<&'static str, Spread>,
+    /// Frames measured.
+    pub frames: usize,
+}
+
+/// How the two estimates of one live frame compare.
+#[derive(Debug, Clone)]
+pub struct FrameCheck {
+    /// Rust estimate vs Python estimate at the object centre, mm (None: a side failed).
+    pub diff_mm: Option<f64>,
+    /// ... and in rotation, degrees.
+    pub diff_deg: Option<f64>,
+    /// Rust error to the true motion, mm / deg.
+    pub rust_err: Option<(f64, f64)>,
+    /// Python error to the true motion, mm / deg.
+    pub python_err: Option<(f64, f64)>,
+    /// Best-buddy candidates (Rust, Python).
+    pub candidates: (Option<usize>, Option<usize>),
+    /// Cosine between the two sides' CLS embeddings (same pixels, same model).
+    pub cls_cosine: f64,
+    /// Python's error message when it found no estimate.
+    pub python_error: Option<String>,
+}
+
+impl FrameCheck {
+    /// Both sides produced an estimate and they agree within [`AGREE_MM`] / [`AGREE_DEG`].
+    pub fn agrees(&self) -> bool {
+        matches!((self.diff_mm, self.diff_deg), (Some(t), Some(r)) if t < AGREE_MM && r < AGREE_DEG)
+    }
+}
+
+/// Both sides at one input size.
+#[derive(Debug, Clone, Default)]
+pub struct SizeComparison {
+    /// Rust.
+    pub rust: SideTiming,
+    /// Python.
+    pub python: SideTiming,
+    /// Per live frame.
+    pub checks: Vec<FrameCheck>,
+}
+
+impl SizeComparison {
+    /// Python median total / Rust median total.
+    pub fn ratio(&self) -> f64 {
+        self.python.stages["total"].median / self.rust.stages["total"].median
+    }
+}
+
+/// Result of [`bench_vs_python`].
+#[derive(Debug, Clone, Default)]
+pub struct VsPythonReport {
+    /// Per input size.
+    pub sizes: BTreeMap<usize, SizeComparison>,
+    /// ONNX Runtime intra-op threads, both sides.
+    pub threads: usize,
+    /// Versions on the Python side.
+    pub python_versions: String,
+    /// 1-minute load average when the run started.
+    pub load_average: f64,
+}
+
+impl VsPythonReport {
+    /// A printable table.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "perception step per frame, Rust vs Python reference (numpy + onnxruntime), ms median / p90\n\
+             same model, same frames, {} ORT threads each; Python: {}; load average {:.2}\n",
+            self.threads, self.python_versions, self.load_average
+        );
+        let _ = writeln!(
+            s,
+            "{:>5} {:>7} {:>14} {:>14} {:>14} {:>14} {:>14}",
+            "size", "side", STAGES[0], STAGES[1], STAGES[2], STAGES[3], STAGES[4]
+        );
+        for (size, c) in &self.sizes {
+            for (name, side) in [("rust", &c.rust), ("python", &c.python)] {
+                let _ = write!(s, "{size:>5} {name:>7}");
+                for st in STAGES {
+                    let v = side.stages.get(st).copied().unwrap_or_default();
+                    let _ = write!(s, " {:>6.1} / {:>5.1}", v.median, v.p90);
+                }
+                s.push('\n');
+            }
+            let _ = writeln!(
+                s,
+                "{size:>5} ratio python / rust (median total): {:.2}x (target: >= 1)",
+                c.ratio()
+            );
+            for (i, k) in c.checks.iter().enumerate() {
+                let pair = |e: Option<(f64, f64)>| {
+                    e.map_or("no estimate".to_string(), |(t, r)| {
+                        format!("{t:.1} mm {r:.1} deg")
+                    })
+                };
+                let _ = writeln!(
+                    s,
+                    "      frame {i}: rust-python {} ({}); to truth rust {}, python {}; candidates {} / {}; CLS cosine {:.5}{}",
+                    match (k.diff_mm, k.diff_deg) {
+                        (Some(t), Some(r)) => format!("{t:.1} mm {r:.2} deg"),
+                        _ => "-".into(),
+                    },
+                    if k.agrees() { "agree" } else { "DISAGREE" },
+                    pair(k.rust_err),
+                    pair(k.python_err),
+                    k.candidates.0.map_or("-".into(), |c| c.to_string()),
+                    k.candidates.1.map_or("-".into(), |c| c.to_string()),
+                    k.cls_cosine,
+                    k.python_error
+                        .as_ref()
+                        .map_or(String::new(), |e| format!("; python: {e}")),
+                );
+            }
+        }
+        let _ = write!(
+            s,
+            "agreement: estimates within {AGREE_MM} mm and {AGREE_DEG} deg of each other at the object centre"
+        );
+        s
+    }
+
+    /// `{"ratio_vs_python": ..., "sizes": {...}}`; the headline ratio is the first size's.
+    pub fn json(&self) -> Value {
+        let side = |t: &SideTiming| {
+            let mut m = serde_json::Map::new();
+            for st in STAGES {
+                let v = t.stages.get(st).copied().unwrap_or_default();
+                m.insert(format!("{st}_ms_median"), json!(v.median));
+                m.insert(format!("{st}_ms_p90"), json!(v.p90));
+            }
+            m.insert("frames".into(), json!(t.frames));
+            Value::Object(m)
+        };
+        let sizes: serde_json::Map<String, Value> = self
+            .sizes
+            .iter()
+            .map(|(size, c)| {
+                let checks: Vec<Value> = c
+                    .checks
+                    .iter()
+                    .map(|k| {
+                        json!({"diff_mm": k.diff_mm, "diff_deg": k.diff_deg, "agrees": k.agrees(),
+                               "rust_err_mm_deg": k.rust_err, "python_err_mm_deg": k.python_err,
+                               "candidates_rust": k.candidates.0, "candidates_python": k.candidates.1,
+                               "cls_cosine": k.cls_cosine, "python_error": k.python_error})
+                    })
+                    .collect();
+                let value = json!({"rust": side(&c.rust), "python": side(&c.python),
+                                   "ratio_vs_python": c.ratio(), "frames_checked": checks,
+                                   "all_agree": c.checks.iter().all(FrameCheck::agrees)});
+                (size.to_string(), value)
+            })
+            .collect();
+        let head = self
+            .sizes
+            .values()
+            .next()
+            .map_or(f64::NAN, SizeComparison::ratio);
+        json!({"ratio_vs_python": head, "threads": self.threads, "python": self.python_versions,
+               "load_average": self.load_average, "agree_mm": AGREE_MM, "agree_deg": AGREE_DEG,
+               "sizes": sizes})
+    }
+}
+
+/// Times `n_frames` coarse steps of each side at each input size on the same rendered
+/// frames (an apple moved by each of [`MOTIONS`], cycled) and compares their estimates.
+pub fn bench_vs_python(
+    config: &PerceptionConfig,
+    sizes: &[usize],
+    n_frames: usize,
+) -> Result<VsPythonReport, BenchError> {
+    if n_frames == 0 {
+        return Err(BenchError::Python("--frames must be at least 1".into()));
+    }
+    let python = ensure_python()?;
+    let trials = render_trials()?;
+    let folder = TempDir::new()?;
+    let mut report = VsPythonReport {
+        threads: config.threads,
+        load_average: load_average(),
+        ..Default::default()
+    };
+    for &size in sizes {
+        let mut opts = config.dino();
+        opts.input_size = size;
+        // The coarse step only: the Python reference mirrors stage 0.
+        let align = AlignConfig {
+            refine: false,
+            ..config.align()
+        };
+        let mut p = Perception::new(opts, align.clone())?;
+        let model = p.dino().model().path.clone();
+        write_frames(
+            folder.path(),
+            &trials,
+            &model,
+            size,
+            config.threads,
+            n_frames,
+            &align,
+        )?;
+        let (rust, estimates) = time_rust(&mut p, &trials, n_frames)?;
+        let out = folder.path().join(format!("python-{size}.json"));
+        let py = run_python(&python, folder.path(), &out)?;
+        report.python_versions = format!(
+            "python {}, numpy {}, onnxruntime {}",
+            py["python"].as_str().unwrap_or("?"),
+            py["numpy"].as_str().unwrap_or("?"),
+            py["onnxruntime"].as_str().unwrap_or("?")
+        );
+        let python_timing = python_timing(&py)?;
+        let checks = compare(&trials, &estimates, &py)?;
+        report.sizes.insert(
+            size,
+            SizeComparison {
+                rust,
+                python: python_timing,
+                checks,
+            },
+        );
+    }
+    Ok(report)
+}
+
+fn render_trials() -> Result<Vec<Trial>, BenchError> {
+    let (_, image, _, width) = scenario::OBJECTS[0];
+    MOTIONS
+        .iter()
+        .map(|&(dx, dy, yaw_deg)| {
+            Ok(scenario::trial(
+                image,
+                image,
+                width,
+                (0.0, 0.0, 0.0),
+                Motion { dx, dy, yaw_deg },
+            )?)
+        })
+        .collect()
+}
+
+/// What the Rust side saw on one live frame.
+struct RustEstimate {
+    camera_delta: Option<Isometry3<f64>>,
+    candidates: Option<usize>,
+    cls: Vec<f32>,
+}
+
+fn time_rust(
+    p: &mut Perception,
+    trials: &[Trial],
+    n_frames: usize,
+) -> Result<(SideTiming, Vec<RustEstimate>), BenchError> {
+    let bottleneck = p.bottleneck_from_image(trials[0].bottleneck.clone())?;
+    let mut estimates: Vec<Option<RustEstimate>> = trials.iter().map(|_| None).collect();
+    let mut samples: Vec<[f64; 5]> = Vec::new();
+    for i in 0..n_frames + WARMUP {
+        let k = i % trials.len();
+        let trial = &trials[k];
+        let out = p.step(
+            Some(&bottleneck),
+            &view_of(&trial.live),
+            trial.live.world_from_camera.as_ref(),
+        );
+        let t = out.timing;
+        if i >= WARMUP {
+            samples.push([
+                t.preprocess_ms,
+                t.inference_ms,
+                t.matching_ms,
+                t.fit_ms,
+                t.total_ms,
+            ]);
+        }
+        if estimates[k].is_none() {
+            let a = out.alignment.as_ref().ok();
+            estimates[k] = Some(RustEstimate {
+                camera_delta: a.map(|a| a.camera_delta),
+                candidates: a.map(|a| a.candidates),
+                cls: out.cls.unwrap_or_default(),
+            });
+        }
+    }
+    let mut timing = SideTiming {
+        frames: samples.len(),
+        ..Default::default()
+    };
+    for (k, st) in STAGES.iter().enumerate() {
+        let v: Vec<f64> = samples.iter().map(|s| s[k]).collect();
+        timing.stages.insert(st, Spread::of(&v));
+    }
+    // Warm-up covers every frame whenever n_frames + WARMUP >= the frame count.
+    let estimates = estimates
+        .into_iter()
+        .map(|e| {
+            e.unwrap_or(RustEstimate {
+                camera_delta: None,
+                candidates: None,
+                cls: Vec::new(),
+            })
+        })
+        .collect();
+    Ok((timing, estimates))
+}
+
+fn python_timing(py: &Value) -> Result<SideTiming, BenchError> {
+    let mut timing = SideTiming::default();
+    for st in STAGES {
+        let values: Vec<f64> = py["samples_ms"][st]
+            .as_array()
+            .ok_or_else(|| {
+                BenchError::Python(format!("the reference's output has no `{st}` times"))
+            })?
+            .iter()
+            .filter_map(Value::as_f64)
+            .collect();
+        timing.frames = values.len();
+        timing.stages.insert(st, Spread::of(&values));
+    }
+    Ok(timing)
+}
+
+fn matrix_of(v: &Value) -> Option<Isometry3<f64>> {
+    let m: Vec<f64> = v.as_array()?.iter().filter_map(Value::as_f64).collect();
+    if m.len() != 16 {
+        return None;
+    }
+    let m = Matrix4::from_row_slice(&m);
+    let rot = nalgebra::Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned());
+    Some(Isometry3::from_parts(
+        nalgebra::Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&rot),
+    ))
+}
+
+fn compare(
+    trials: &[Trial],
+    rust: &[RustEstimate],
+    py: &Value,
+) -> Result<Vec<FrameCheck>, BenchError> {
+    let entries = py["estimates"]
+        .as_array()
+        .filter(|e| e.len() == trials.len())
+        .ok_or_else(|| {
+            BenchError::Python(format!(
+                "the reference returned no estimate list of {} frames",
+                trials.len()
+            ))
+        })?;
+    Ok(trials
+        .iter()
+        .zip(rust)
+        .zip(entries)
+        .map(|((trial, r), e)| {
+            let p = matrix_of(&e["camera_delta"]);
+            let object = &trial.object_in_bottleneck;
+            let err = |t: &Isometry3<f64>| {
+                let (m, d) = scenario::errors(t, &trial.truth, object);
+                (m * 1e3, d)
+            };
+            let diff = r
+                .camera_delta
+                .as_ref()
+                .zip(p.as_ref())
+                .map(|(a, b)| scenario::errors(a, b, object));
+            let py_cls: Vec<f64> = e["cls"]
+                .as_array()
+                .map(|v| v.iter().filter_map(Value::as_f64).collect())
+                .unwrap_or_default();
+            FrameCheck {
+                diff_mm: diff.map(|d| d.0 * 1e3),
+                diff_deg: diff.map(|d| d.1),
+                rust_err: r.camera_delta.as_ref().map(err),
+                python_err: p.as_ref().map(err),
+                candidates: (r.candidates, e["candidates"].as_u64().map(|c| c as usize)),
+                cls_cosine: cosine(&r.cls, &py_cls),
+                python_error: e["error"].as_str().map(str::to_string),
+            }
+        })
+        .collect())
+}
+
+fn cosine(a: &[f32], b: &[f64]) -> f64 {
+    if a.len() != b.len() || a.is_empty() {
+        return f64::NAN;
+    }
+    let dot: f64 = a.iter().zip(b).map(|(x, y)| f64::from(*x) * y).sum();
+    let na = a.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
+    let nb = b.iter().map(|x| x * x).sum::<f64>().sqrt();
+    dot / (na * nb)
+}
+
+fn load_average() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse().ok())
+        .unwrap_or(f64::NAN)
+}
+
+// ------------------------------------------------------------------- frames on disk
+
+/// A folder removed when dropped.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new() -> Result<Self, BenchError> {
+        let path = std::env::temp_dir().join(format!(
+            "dinobot-vs-python-{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos())
+        ));
+        std::fs::create_dir_all(&path).map_err(|source| BenchError::Write {
+            path: path.clone(),
+            source,
+        })?;
+        Ok(Self(path))
+    }
+
+    fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A `.npy` file (format 1.0): C-order array of `descr` (`|u1`, `<u2`) and `shape`.
+pub fn npy_bytes(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
+    let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
+    let shape = match dims.len() {
+        1 => format!("({},)", dims[0]),
+        _ => format!("({})", dims.join(", ")),
+    };
+    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
+    // Magic (6) + version (2) + length (2) + header + newline, padded to 64 bytes.
+    let unpadded = 10 + header.len() + 1;
+    header.push_str(&" ".repeat(unpadded.next_multiple_of(64) - unpadded));
+    header.push('\n');
+    let mut out = Vec::with_capacity(10 + header.len() + data.len());
+    out.extend_from_slice(b"\x93NUMPY\x01\x00");
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    out.extend_from_slice(data);
+    out
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> Result<(), BenchError> {
+    std::fs::write(path, bytes).map_err(|source| BenchError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// `STEM.rgb.npy` (H x W x 3 u8), `STEM.depth.npy` (H x W u16) and the image's camera.
+fn write_image(dir: &Path, stem: &str, image: &RgbdImage) -> Result<Value, BenchError> {
+    let (w, h) = (image.width as usize, image.height as usize);
+    write_file(
+        &dir.join(format!("{stem}.rgb.npy")),
+        &npy_bytes("|u1", &[h, w, 3], &image.rgb),
+    )?;
+    let depth: Vec<u8> = image.depth.iter().flat_map(|d| d.to_le_bytes()).collect();
+    write_file(
+        &dir.join(format!("{stem}.depth.npy")),
+        &npy_bytes("<u2", &[h, w], &depth),
+    )?;
+    let pose = image
+        .world_from_camera
+        .unwrap_or_else(Isometry3::identity)
+        .to_homogeneous();
+    let k = image.intrinsics;
+    Ok(json!({
+        "stem": stem,
+        "depth_scale": image.depth_scale,
+        "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy},
+        "world_from_camera": pose.transpose().as_slice(),
+    }))
+}
+
+fn write_frames(
+    dir: &Path,
+    trials: &[Trial],
+    model: &Path,
+    size: usize,
+    threads: usize,
+    n_frames: usize,
+    align: &AlignConfig,
+) -> Result<(), BenchError> {
+    let bottleneck = write_image(dir, "bottleneck", &trials[0].bottleneck)?;
+    let live = trials
+        .iter()
+        .enumerate()
+        .map(|(i, t)| write_image(dir, &format!("live{i}"), &t.live))
+        .collect::<Result<Vec<_>, _>>()?;
+    let spec = json!({
+        "model": model, "input_size": size, "threads": threads.max(1),
+        "frames": n_frames, "warmup": WARMUP,
+        "bottleneck": bottleneck, "live": live,
+        "align": serde_json::to_value(align).expect("AlignConfig serialises"),
+    });
+    write_file(
+        &dir.join("frames.json"),
+        serde_json::to_string_pretty(&spec)
+            .expect("JSON values serialise")
+            .as_bytes(),
+    )
+}
+
+// ------------------------------------------------------------------- Python side
+
+/// The reference environment's interpreter, created under the asset cache on first use
+/// (`python3 -m venv`, then `pip install` of [`requirements`]); a marker file records what
+/// was installed, so a changed pin reinstalls.
+pub fn ensure_python() -> Result<PathBuf, BenchError> {
+    let dir = fetch::cache_dir().join("python").join("venv");
+    let python = dir.join("bin").join("python");
+    let marker = dir.join("dinobot-requirements.txt");
+    let wanted = requirements().join("\n");
+    if python.is_file() && std::fs::read_to_string(&marker).is_ok_and(|m| m.trim() == wanted) {
+        return Ok(python);
+    }
+    let base = std::env::var(PYTHON_ENV).unwrap_or_else(|_| "python3".into());
+    eprintln!(
+        "setting up the Python reference environment in {} (first use: {} -m venv, pip install {}) ...",
+        dir.display(),
+        base,
+        requirements().join(" ")
+    );
+    if dir.exists() {
+        // A half-made environment (no marker) is made again, not patched.
+        std::fs::remove_dir_all(&dir).map_err(|source| BenchError::Write {
+            path: dir.clone(),
+            source,
+        })?;
+    }
+    let venv = Command::new(&base).arg("-m").arg("venv").arg(&dir).output();
+    check_command(venv, &format!("`{base} -m venv {}`", dir.display()), || {
+        format!(
+            "install python3 with its venv module (Debian: python3-venv) or point ${PYTHON_ENV} at one"
+        )
+    })?;
+    let pip = Command::new(&python)
+        .args(["-m", "pip", "install", "--disable-pip-version-check", "-q"])
+        .args(requirements())
+        .status();
+    let ok = pip.as_ref().is_ok_and(|s| s.success());
+    if !ok {
+        return Err(BenchError::Python(format!(
+            "pip install {} into {} failed ({}). Fix: check that PyPI is reachable (pip's own \
+             message is above), then run the bench again",
+            requirements().join(" "),
+            dir.display(),
+            match pip {
+                Ok(s) => s.to_string(),
+                Err(e) => e.to_string(),
+            }
+        )));
+    }
+    write_file(&marker, wanted.as_bytes())?;
+    eprintln!("Python reference environment ready");
+    Ok(python)
+}
+
+fn check_command(
+    out: std::io::Result<std::process::Output>,
+    what: &str,
+    fix: impl FnOnce() -> String,
+) -> Result<(), BenchError> {
+    match out {
+        Ok(o) if o.status.success() => Ok(()),
+        Ok(o) => Err(BenchError::Python(format!(
+            "{what} failed ({}): {}. Fix: {}",
+            o.status,
+            String::from_utf8_lossy(&o.stderr).trim(),
+            fix()
+        ))),
+        Err(e) => Err(BenchError::Python(format!(
+            "{what} could not start: {e}. Fix: {}",
+            fix()
+        ))),
+    }
+}
+
+fn run_python(python: &Path, frames: &Path, out: &Path) -> Result<Value, BenchError> {
+    let script = Path::new(SCRIPT);
+    if !script.is_file() {
+        return Err(BenchError::Python(format!(
+            "the reference script `{}` is missing: run the bench from a checkout of the repository",
+            script.display()
+        )));
+    }
+    let status = Command::new(python)
+        .arg(script)
+        .arg(frames)
+        .arg(out)
+        .status();
+    match status {
+        Ok(s) if s.success() => {}
+        Ok(s) => {
+            return Err(BenchError::Python(format!(
+                "`{} {}` failed ({s}); its message is above",
+                python.display(),
+                script.display()
+            )));
+        }
+        Err(e) => {
+            return Err(BenchError::Python(format!(
+                "cannot start `{}`: {e}",
+                python.display()
+            )));
+        }
+    }
+    let text = std::fs::read_to_string(out).map_err(|e| {
+        BenchError::Python(format!(
+            "reading the reference's output {}: {e}",
+            out.display()
+        ))
+    })?;
+    serde_json::from_str(&text).map_err(|e| {
+        BenchError::Python(format!(
+            "the reference's output {} is not JSON: {e}",
+            out.display()
+        ))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn npy_header_is_aligned_and_describes_the_array() {
+        let bytes = npy_bytes("<u2", &[2, 3], &[0u8; 12]);
+        assert_eq!(&bytes[..8], b"\x93NUMPY\x01\x00");
+        let len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+        assert_eq!((10 + len) % 64, 0, "data starts on a 64-byte boundary");
+        let header = std::str::from_utf8(&bytes[10..10 + len]).unwrap();
+        assert!(header.contains("'descr': '<u2'") && header.contains("'shape': (2, 3)"));
+        assert!(header.ends_with('\n'));
+        assert_eq!(bytes.len(), 10 + len + 12);
+        let one = npy_bytes("|u1", &[5], &[0u8; 5]);
+        let len = u16::from_le_bytes([one[8], one[9]]) as usize;
+        assert!(
+            std::str::from_utf8(&one[10..10 + len])
+                .unwrap()
+                .contains("(5,)")
+        );
+    }
+
+    #[test]
+    fn python_pins_the_onnxruntime_the_rust_side_loads() {
+        let [_, ort] = requirements();
+        let version = ort.strip_prefix("onnxruntime==").unwrap();
+        assert!(fetch::ONNXRUNTIME_MEMBER.ends_with(version));
+    }
+
+    /// Needs PyPI on first use (the venv) and the model; run with `--ignored`.
+    #[test]
+    #[ignore = "creates a Python environment from PyPI on first use"]
+    fn python_reference_estimates_agree_with_rust() {
+        let config = PerceptionConfig::default();
+        let report = bench_vs_python(&config, &[224], MOTIONS.len()).unwrap();
+        let c = &report.sizes[&224];
+        assert!(c.ratio().is_finite() && c.ratio() > 0.0);
+        for k in &c.checks {
+            assert!(k.agrees(), "{k:?}");
+            assert!(k.cls_cosine > 0.9999, "same pixels, same model: {k:?}");
+            assert_eq!(k.candidates.0, k.candidates.1, "deterministic best buddies");
+        }
+    }
+
+    #[test]
+    fn poses_round_trip_through_row_major_json() {
+        let t = scenario::camera_motion(0.1, -0.2, 0.3, 10.0, -5.0, 30.0);
+        let v = json!(t.to_homogeneous().transpose().as_slice());
+        let back = matrix_of(&v).unwrap();
+        assert!((back.translation.vector - t.translation.vector).norm() < 1e-12);
+        assert!(back.rotation.angle_to(&t.rotation) < 1e-9);
+        assert!(matrix_of(&json!([1.0, 2.0])).is_none());
+    }
+}
