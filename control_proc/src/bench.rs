@@ -119,6 +119,7 @@ fn measure(
     );
     let mut work = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
     control.restart_schedule();
+    crate::block_pool::serve_this_thread(true);
     let end_ns = monotonic_ns() + (seconds * 1e9) as u64;
     let (mut moves, mut leg, mut job_id) = (0u64, 0usize, 0u64);
     let mut first = true;
@@ -141,6 +142,7 @@ fn measure(
         control.cycle(tick);
         work.saturating_record(monotonic_ns().saturating_sub(tick.actual_ns));
     }
+    crate::block_pool::serve_this_thread(false);
     let t = control.stats().snapshot();
     let us = |ns: u64| ns as f64 / 1e3;
     Ok(BenchReport {

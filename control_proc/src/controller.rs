@@ -30,6 +30,9 @@ pub struct Output {
     pub twist: Vector6<f64>,
     /// Gripper command, 0 = open, 1 = closed.
     pub gripper: f32,
+    /// Trace of the alignment estimate this output was computed from (stamped
+    /// `ControlReceived`); all zero when none was.
+    pub applied: Trace,
 }
 
 /// The current (or last) job as reported in `RobotState`.
@@ -93,6 +96,10 @@ pub struct Controller {
     finished: bool,
     was_clamped: bool,
     ignore_reason: Option<&'static str>,
+    /// Trace of the estimate the servo target came from (zero when none).
+    estimate_trace: Trace,
+    /// What this cycle's output was computed from, see [`Output::applied`].
+    used_trace: Trace,
     loader: ReplayLoader,
     events: EventSink,
 }
@@ -162,6 +169,8 @@ impl Controller {
             finished: false,
             was_clamped: false,
             ignore_reason: None,
+            estimate_trace: Trace::default(),
+            used_trace: Trace::default(),
             loader: ReplayLoader::spawn(cfg.replay_max_samples)?,
             events,
         })
@@ -198,6 +207,8 @@ impl Controller {
     }
 
     fn set_job(&mut self, job: Job) {
+        // A new job (or none) owes nothing to the old servo's estimates.
+        self.estimate_trace = Trace::default();
         if let Job::Replay { buffer, .. } = std::mem::replace(&mut self.job, job) {
             self.loader.give_back(buffer);
         }
@@ -377,7 +388,8 @@ impl Controller {
         }
     }
 
-    /// Takes in an alignment estimate (used while servoing).
+    /// Takes in an alignment estimate (used while servoing). Its trace should carry
+    /// `ControlReceived` (the process loop stamps it on receipt); `now_ns` stands in if not.
     pub fn handle_estimate(&mut self, est: &AlignmentEstimate, now_ns: u64) {
         let servo = &self.cfg.servo;
         let Job::Servo(job) = &mut self.job else {
@@ -419,6 +431,10 @@ impl Controller {
         }
         job.last_seq = est.trace.seq;
         job.target = Some(target);
+        self.estimate_trace = est.trace;
+        if est.trace.at(Stage::ControlReceived).is_none() {
+            self.estimate_trace.stamps_ns[Stage::ControlReceived as usize] = now_ns;
+        }
         job.converging = est.stage >= servo.converge_min_stage
             && step_m * 1e3 < servo.converge_mm
             && step_rad.to_degrees() < servo.converge_deg
@@ -490,12 +506,14 @@ impl Controller {
         Output {
             twist: self.limiter.apply(&desired, dt),
             gripper: self.gripper,
+            applied: self.used_trace,
         }
     }
 
     fn desired(&mut self, reading: &RobotReading, now_ns: u64) -> Vector6<f64> {
         let zero = Vector6::zeros();
         let current = reading.world_from_ee;
+        self.used_trace = Trace::default();
         match &mut self.job {
             Job::Idle => {
                 self.mode = ControlMode::Idle;
@@ -553,6 +571,8 @@ impl Controller {
                 let target = job.target;
                 self.watch(f, "alignment estimates", timeout_ns);
                 if converged {
+                    // Stopping here is this estimate's doing too.
+                    self.used_trace = self.estimate_trace;
                     self.finish(JobState::Done, "");
                     return zero;
                 }
@@ -573,6 +593,7 @@ impl Controller {
                 match (f.usable(), target) {
                     (true, Some(target)) => {
                         self.mode = ControlMode::Servo;
+                        self.used_trace = self.estimate_trace;
                         self.servo_law.twist(&current, &target)
                     }
                     (true, None) => {

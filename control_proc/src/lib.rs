@@ -5,9 +5,10 @@
 //! The reusable parts live here so benchmarks can run the same controller against the
 //! simulated arm in-process: [`robot::Robot`] and [`sim::SimArm`], [`controller::Controller`],
 //! [`laws`], [`watchdog`], [`timing`] and [`trajectory::Trajectory`]. [`process`] wires them to
-//! shared memory.
+//! shared memory; [`block_pool`] keeps the loop off the system allocator.
 
 pub mod bench;
+pub mod block_pool;
 pub mod config;
 pub mod controller;
 pub mod events;

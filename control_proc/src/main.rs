@@ -2,6 +2,7 @@
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
+use control_proc::block_pool::BlockPool;
 use control_proc::controller::Controller;
 use control_proc::events::EventSink;
 use control_proc::process::{ControlLoop, Ports};
@@ -9,7 +10,14 @@ use control_proc::robot::Robot;
 use control_proc::sim::SimArm;
 use control_proc::{bench, config, geometry, realtime, timing};
 use shm_types::{Bus, monotonic_ns};
+use std::alloc::System;
 use std::path::PathBuf;
+
+/// iceoryx2 0.10 heap-allocates per published sample; the pool serves those blocks to the
+/// loop thread from static memory, so a cycle never calls the system allocator (see
+/// `control_proc::block_pool`).
+#[global_allocator]
+static ALLOCATOR: BlockPool<System> = BlockPool::new(System);
 
 #[derive(Parser, Debug)]
 #[command(
@@ -118,6 +126,12 @@ fn run_process(config_path: PathBuf, name: &str, goal: Option<&str>) -> anyhow::
     control.restart_schedule();
     control.run(None);
     let t = control.stats().snapshot();
+    let pool = ALLOCATOR.stats();
+    if pool.overflowed > 0 {
+        tracing::warn!("{name}: loop block pool: {pool}");
+    } else {
+        tracing::info!("{name}: loop block pool: {pool}");
+    }
     // Dropping the loop drops the last event sink: the log thread drains and ends.
     drop(control);
     let _ = log_thread.join();
@@ -152,6 +166,7 @@ fn bench_settings(
 }
 
 fn main() -> anyhow::Result<()> {
+    ALLOCATOR.prefault();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),

@@ -2,6 +2,7 @@
 //! controller, commands the robot, publishes the robot state, and about ten times a second a
 //! heartbeat. Nothing in a cycle allocates; the no-allocation test drives [`ControlLoop`].
 
+use crate::block_pool;
 use crate::controller::Controller;
 use crate::events::Event;
 use crate::robot::{Robot, RobotReading};
@@ -73,6 +74,29 @@ impl StackText {
     }
 }
 
+/// `RobotState::applied`: the trace of the estimate the robot commands come from, stamped
+/// `Commanded` once, when the first command computed from it reached the robot.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+struct AppliedTrace(Trace);
+
+impl AppliedTrace {
+    /// After a cycle's command: `used` is what the output was computed from (zero = none),
+    /// `sent` whether the robot took the command.
+    fn update(&mut self, used: &Trace, sent: bool) {
+        // An estimate is one receipt: the sequence number alone may repeat across restarts.
+        let same = used.seq == self.0.seq
+            && used.at(Stage::ControlReceived) == self.0.at(Stage::ControlReceived);
+        if !same {
+            self.0 = *used;
+        }
+        let pending =
+            self.0.at(Stage::ControlReceived).is_some() && self.0.at(Stage::Commanded).is_none();
+        if pending && sent {
+            self.0.stamp(Stage::Commanded);
+        }
+    }
+}
+
 /// The fixed-rate control loop of one process.
 pub struct ControlLoop<R: Robot> {
     name: FixedStr<32>,
@@ -93,6 +117,7 @@ pub struct ControlLoop<R: Robot> {
     robot_fault: bool,
     ipc_fault: bool,
     last_reading: Option<RobotReading>,
+    applied: AppliedTrace,
 }
 
 impl<R: Robot> ControlLoop<R> {
@@ -129,6 +154,7 @@ impl<R: Robot> ControlLoop<R> {
             robot_fault: false,
             ipc_fault: false,
             last_reading: None,
+            applied: AppliedTrace::default(),
         }
     }
 
@@ -162,12 +188,16 @@ impl<R: Robot> ControlLoop<R> {
     /// Runs cycles until a shutdown has brought the arm to rest (or `max_cycles` ran), then
     /// publishes a final Stopping heartbeat and stops the robot.
     pub fn run(&mut self, max_cycles: Option<u64>) {
+        // Set-up is done: the cycles' small allocations (iceoryx2's per-sample state) come
+        // from the block pool when it is the global allocator.
+        block_pool::serve_this_thread(true);
         let mut n = 0u64;
         while !self.controller.finished() && max_cycles.is_none_or(|m| n < m) {
             let start = self.wait();
             self.cycle(start);
             n += 1;
         }
+        block_pool::serve_this_thread(false);
         let now = monotonic_ns();
         self.publish_heartbeat(now, ProcessState::Stopping);
         self.robot.stop();
@@ -210,7 +240,13 @@ impl<R: Robot> ControlLoop<R> {
         }
         loop {
             match self.ports.alignments.receive() {
-                Ok(Some(sample)) => self.controller.handle_estimate(sample.payload(), now),
+                Ok(Some(sample)) => {
+                    // A copy (a few hundred bytes, on the stack) so the receipt can be stamped.
+                    let mut est = *sample.payload();
+                    drop(sample);
+                    est.trace.stamp(Stage::ControlReceived);
+                    self.controller.handle_estimate(&est, now);
+                }
                 Ok(None) => break,
                 Err(_) => {
                     self.fault("receiving alignment estimates failed");
@@ -255,7 +291,9 @@ impl<R: Robot> ControlLoop<R> {
         trace.stamp(Stage::Captured);
         self.drain_inputs(now);
         let out = self.controller.step(&reading, now, dt);
-        if let Err(e) = self.robot.command(&out.twist, out.gripper, dt) {
+        let sent = self.robot.command(&out.twist, out.gripper, dt);
+        self.applied.update(&out.applied, sent.is_ok());
+        if let Err(e) = sent {
             if !self.robot_fault {
                 self.robot_fault = true;
                 self.controller.events().send(Event::RobotFault(e));
@@ -299,7 +337,7 @@ impl<R: Robot> ControlLoop<R> {
             job_id: job.id,
             job_state: job.state,
             job_steps: job.steps,
-            applied: Trace::default(),
+            applied: self.applied.0,
         };
         if sample.write_payload(state).send().is_err() {
             self.fault("sending the robot state failed");
@@ -343,5 +381,50 @@ impl<R: Robot> ControlLoop<R> {
         if sample.write_payload(hb).send().is_err() {
             self.fault("sending a heartbeat failed");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn received(seq: u64, at_ns: u64) -> Trace {
+        let mut t = Trace::new(seq);
+        t.stamps_ns[Stage::ResultPublished as usize] = at_ns - 10;
+        t.stamps_ns[Stage::ControlReceived as usize] = at_ns;
+        t
+    }
+
+    #[test]
+    fn applied_trace_is_stamped_commanded_once_per_estimate() {
+        let mut a = AppliedTrace::default();
+        a.update(&Trace::default(), true);
+        assert_eq!(a.0, Trace::default(), "nothing used, nothing stamped");
+
+        let first = received(5, 1_000);
+        a.update(&first, false);
+        assert_eq!(
+            a.0.at(Stage::Commanded),
+            None,
+            "the robot refused the command"
+        );
+        a.update(&first, true);
+        let commanded = a.0.at(Stage::Commanded).expect("stamped when sent");
+        assert_eq!(a.0.at(Stage::ControlReceived), Some(1_000));
+        a.update(&first, true);
+        assert_eq!(
+            a.0.at(Stage::Commanded),
+            Some(commanded),
+            "only the first command"
+        );
+
+        // The same sequence number received again (a restarted producer) is a new estimate.
+        std::thread::sleep(std::time::Duration::from_millis(1));
+        a.update(&received(5, 2_000), true);
+        assert!(a.0.at(Stage::Commanded).unwrap() > commanded);
+        assert_eq!(a.0.at(Stage::ControlReceived), Some(2_000));
+
+        a.update(&Trace::default(), true);
+        assert_eq!(a.0, Trace::default(), "no estimate in use: all zero");
     }
 }

@@ -1,12 +1,15 @@
-//! The loop body does not touch the heap. A counting global allocator counts only on the
-//! test's loop thread while a cycle runs:
+//! The loop body never calls the system allocator. The global allocator here is the binary's
+//! [`BlockPool`] in front of a counting system allocator, which counts only on the test's loop
+//! thread while a cycle runs:
 //!
 //! - the controller and the sim arm, through every mode and a replay hand-over: zero;
-//! - the full loop with shared memory: the only heap traffic is iceoryx2 0.10's own
-//!   bookkeeping for each loaned sample (one 48-byte `Rc` allocated in `loan_uninit` and freed
-//!   by `send`, see `ChunkMutSharedState::new`), so allocations must equal the samples
-//!   published, all of that one size, all freed within the cycle.
+//! - the full loop with shared memory: iceoryx2 0.10 heap-allocates one 48-byte `Rc` per
+//!   loaned sample (`ChunkMutSharedState::new`) and frees it in `send`. Without the pool the
+//!   cycles allocate exactly that, one per published sample; with the pool serving the loop
+//!   thread, zero system allocations and frees over thousands of cycles, every sample's block
+//!   back in the pool.
 
+use control_proc::block_pool::{self, BlockPool};
 use control_proc::config::{self, ControlConfig};
 use control_proc::events::EventSink;
 use control_proc::process::{ControlLoop, Ports};
@@ -20,6 +23,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::path::Path;
 
+/// The system allocator, counting what reaches it on counting threads.
 struct Counting;
 
 /// What one thread allocated while counting.
@@ -98,7 +102,7 @@ unsafe impl GlobalAlloc for Counting {
 }
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: BlockPool<Counting> = BlockPool::new(Counting);
 
 const ARM: &str = r#"
 [arm]
@@ -118,7 +122,7 @@ fn command(kind: CommandKind, arg: u64, mode: u32, pose: Pose, path: &str) -> Su
 }
 
 #[test]
-fn ipc_cycles_allocate_only_iceoryx2_loan_bookkeeping() {
+fn ipc_cycles_make_no_system_allocations_once_the_pool_serves_the_loop() {
     let dir = tempfile::tempdir().unwrap();
     let traj_path = dir.path().join("demo.traj");
     Trajectory {
@@ -184,10 +188,21 @@ fn ipc_cycles_allocate_only_iceoryx2_loan_bookkeeping() {
         ),
         (2200, command(CommandKind::Halt, 0, 0, Pose::IDENTITY, "")),
     ];
+    // The first cycles run without the pool, to show what it takes away.
+    const UNPOOLED: u64 = 200;
     let (mut seen_states, mut seen_heartbeats) = (0u64, 0u64);
-    let mut modes = Vec::with_capacity(4096);
+    let mut unpooled = (ZERO, 0u64);
+    let mut pool_before = GLOBAL.stats();
+    let mut states_seen = Vec::with_capacity(4096);
     control.restart_schedule();
     for i in 0..2500u64 {
+        if i == UNPOOLED {
+            unpooled = (counts(), seen_states + seen_heartbeats);
+            COUNTS.with(|c| c.set(ZERO));
+            (seen_states, seen_heartbeats) = (0, 0);
+            block_pool::serve_this_thread(true);
+            pool_before = GLOBAL.stats();
+        }
         let tick = control.wait();
         if let Some((_, c)) = script.iter().find(|(at, _)| *at == i) {
             commands.send_copy(*c).unwrap();
@@ -227,7 +242,7 @@ fn ipc_cycles_allocate_only_iceoryx2_loan_bookkeeping() {
 
         while let Ok(Some(s)) = states.receive() {
             seen_states += 1;
-            modes.push((s.mode, s.job_state));
+            states_seen.push((s.mode, s.job_state, s.applied));
         }
         while let Ok(Some(_)) = heartbeats.receive() {
             seen_heartbeats += 1;
@@ -237,18 +252,28 @@ fn ipc_cycles_allocate_only_iceoryx2_loan_bookkeeping() {
             std::thread::sleep(std::time::Duration::from_millis(20));
         }
     }
-    // Every allocation is iceoryx2's per-loan bookkeeping: one per published sample, one
-    // size, freed again; nothing of ours.
-    let c = counts();
-    assert_eq!(
-        c.allocs,
-        seen_states + seen_heartbeats,
-        "{c:?}: more than iceoryx2's loans"
+    block_pool::serve_this_thread(false);
+    let pool_after = GLOBAL.stats();
+    // Without the pool: iceoryx2's per-loan `Rc`, one per published sample, freed by `send`.
+    let (c, published) = unpooled;
+    assert!(
+        published >= UNPOOLED,
+        "{published} samples published before the pool"
     );
-    assert_eq!(c.frees, c.allocs, "{c:?}");
+    assert_eq!((c.allocs, c.frees), (published, published), "{c:?}");
     assert_eq!((c.min_size, c.max_size), (48, 48), "{c:?}");
+    // With it: not one system allocation or free in thousands of cycles, every published
+    // sample's block served by the pool and back in it.
+    let c = counts();
+    assert_eq!((c.allocs, c.frees), (0, 0), "{c:?}");
+    assert_eq!(pool_after.overflowed, pool_before.overflowed);
+    assert!(
+        pool_after.served - pool_before.served >= seen_states + seen_heartbeats,
+        "{pool_before:?} -> {pool_after:?}"
+    );
+    assert_eq!(pool_after.in_use, pool_before.in_use, "{pool_after:?}");
     // And the cycles did what they should.
-    assert!(seen_states >= 2400, "{seen_states} states");
+    assert!(seen_states >= 2200, "{seen_states} states");
     assert!(seen_heartbeats >= 15, "{seen_heartbeats} heartbeats");
     for mode in [
         ControlMode::Velocity,
@@ -256,13 +281,36 @@ fn ipc_cycles_allocate_only_iceoryx2_loan_bookkeeping() {
         ControlMode::Servo,
         ControlMode::Replay,
     ] {
-        assert!(modes.iter().any(|(m, _)| *m == mode), "never in {mode:?}");
+        assert!(
+            states_seen.iter().any(|(m, ..)| *m == mode),
+            "never in {mode:?}"
+        );
     }
     assert!(
-        modes
+        states_seen
             .iter()
-            .any(|(m, s)| *m == ControlMode::Idle && *s == JobState::Done)
+            .any(|(m, s, _)| *m == ControlMode::Idle && *s == JobState::Done)
     );
+    // The servo's estimates came back in the states, stamped in order.
+    let mut applied_seqs: Vec<u64> = Vec::new();
+    for (mode, _, applied) in &states_seen {
+        if *applied == Trace::default() {
+            continue;
+        }
+        assert_eq!(*mode, ControlMode::Servo, "{applied:?}");
+        let published = applied.at(Stage::ResultPublished).unwrap();
+        let received = applied.at(Stage::ControlReceived).unwrap();
+        let commanded = applied.at(Stage::Commanded).unwrap();
+        assert!(
+            published <= received && received <= commanded,
+            "{applied:?}"
+        );
+        if applied_seqs.last() != Some(&applied.seq) {
+            applied_seqs.push(applied.seq);
+        }
+    }
+    assert!(applied_seqs.len() >= 20, "{applied_seqs:?}");
+    assert!(applied_seqs.windows(2).all(|w| w[0] < w[1]));
 }
 
 #[test]
