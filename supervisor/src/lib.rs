@@ -11,6 +11,7 @@ pub mod graph;
 pub mod launch;
 pub mod memory;
 pub mod policy;
+pub mod profile;
 pub mod retrieval;
 pub mod showcase;
 pub mod status;

@@ -58,6 +58,9 @@ enum Command {
         #[command(flatten)]
         showcase: ShowcaseArgs,
     },
+    /// Latency profile: run the pipeline busy aligning, record every payload's trace stamps,
+    /// write DIR/summary.txt, DIR/report.json and PNG plots.
+    Profile(ProfileArgs),
     /// Run retrieve-align-replay for TASK (or stages `a,b,c` in turn) on what the camera sees.
     Task {
         /// Task name, or comma-separated stage names.
@@ -87,6 +90,37 @@ struct ShowcaseArgs {
     /// Alignment degrees of freedom: 4 (x, y, z, yaw) or 6.
     #[arg(long, default_value_t = 4)]
     dof: u32,
+}
+
+#[derive(clap::Args)]
+struct ProfileArgs {
+    /// Seconds the recorder stays attached.
+    #[arg(long, default_value_t = 30.0)]
+    duration: f64,
+    /// Output folder (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Seconds of control timing from heartbeats alone, before the recorder attaches.
+    #[arg(long, default_value_t = 3.0)]
+    baseline: f64,
+    /// Task whose demo the workload servoes to (recorded by the sim teacher if missing).
+    #[arg(long, default_value = "grasp")]
+    task: String,
+    /// Demo store folder (default: `[memory] dir` of the config).
+    #[arg(long)]
+    store: Option<PathBuf>,
+    /// Alignment degrees of freedom: 4 (x, y, z, yaw) or 6.
+    #[arg(long, default_value_t = 4)]
+    dof: u32,
+    /// Largest object shift between servos, cm.
+    #[arg(long, default_value_t = 5.0)]
+    max_shift_cm: f64,
+    /// Largest object rotation between servos, degrees.
+    #[arg(long, default_value_t = 20.0)]
+    max_yaw_deg: f64,
+    /// Seed of the displacements (default: from the clock).
+    #[arg(long)]
+    seed: Option<u64>,
 }
 
 #[derive(clap::Args)]
@@ -150,8 +184,10 @@ fn main() -> ExitCode {
 
 fn run_cli() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    if matches!(cli.command, Command::Demo { action: None, .. })
-        && std::env::var_os("RUST_LOG").is_none()
+    if matches!(
+        cli.command,
+        Command::Demo { action: None, .. } | Command::Profile(_)
+    ) && std::env::var_os("RUST_LOG").is_none()
     {
         // The main demo prints its own progress; the processes' info logs would bury it.
         // SAFETY: single-threaded here, before any thread or child exists.
@@ -185,6 +221,7 @@ fn run_cli() -> anyhow::Result<()> {
             None => run_showcase(&cli.config, cli.namespace, showcase),
             Some(action) => demos::run(&cli.config, cli.namespace, action),
         },
+        Command::Profile(args) => run_profile(&cli.config, cli.namespace, args),
         Command::Task { task, run } => demos::run_task(&cli.config, cli.namespace, &task, run),
     }
 }
@@ -209,6 +246,45 @@ fn run_showcase(path: &Path, flag: Option<String>, args: ShowcaseArgs) -> anyhow
     };
     if !supervisor::showcase::run(config, ns, &opts)? {
         bail!("the task did not succeed (see the result lines above)");
+    }
+    Ok(())
+}
+
+fn run_profile(path: &Path, flag: Option<String>, args: ProfileArgs) -> anyhow::Result<()> {
+    let secs = |name: &str, v: f64| {
+        if v.is_finite() && v >= 0.0 {
+            Ok(Duration::from_secs_f64(v))
+        } else {
+            Err(anyhow::anyhow!(
+                "--{name} {v}: must be a number of seconds >= 0"
+            ))
+        }
+    };
+    let config = Config::load(path).context(
+        "the profile needs the pipeline config (run it from the repository root or pass --config)",
+    )?;
+    // Its own namespace, so the profile never collides with a pipeline already running.
+    let ns = format!(
+        "{}_profile{}",
+        namespace(flag, Some(&config)),
+        std::process::id()
+    );
+    let opts = supervisor::profile::ProfileOptions {
+        duration: secs("duration", args.duration)?,
+        baseline: secs("baseline", args.baseline)?,
+        out: args.out,
+        store: args.store,
+        workload: supervisor::profile::workload::WorkloadOptions {
+            task: args.task,
+            dof: args.dof,
+            max_shift_m: args.max_shift_cm / 100.0,
+            max_yaw_deg: args.max_yaw_deg,
+            seed: args.seed.unwrap_or_else(shm_types::monotonic_ns),
+        },
+    };
+    let report = supervisor::profile::run(config, ns, &opts)?;
+    if let Some(e) = report.workload_error {
+        bail!("the workload stopped early: {e} (the report covers what was recorded)");
     }
     Ok(())
 }

@@ -1,0 +1,218 @@
+//! `supervisor profile` through real processes: the simulator pipeline runs busy aligning for
+//! a short session, and the report it writes holds every stage, ordered stamps, decodable
+//! plots and a summary, with nothing left in /dev/shm.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+const SUPERVISOR: &str = env!("CARGO_BIN_EXE_supervisor");
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("supervisor sits in the workspace root")
+        .to_path_buf()
+}
+
+/// The children are found next to the supervisor binary; they are other packages' binaries.
+fn require_children() {
+    let dir = Path::new(SUPERVISOR).parent().unwrap();
+    for name in ["camera_proc", "control_proc", "perception_proc"] {
+        assert!(
+            dir.join(name).exists(),
+            "{} not built: run `cargo build --workspace` first (the profile starts the real pipeline)",
+            dir.join(name).display()
+        );
+    }
+}
+
+/// The repository's config with the scene path made absolute, written into `dir`.
+fn config_in(dir: &Path) -> PathBuf {
+    let root = repo_root();
+    let text = std::fs::read_to_string(root.join("dinobot.toml")).unwrap();
+    let mut table: toml::Table = toml::from_str(&text).unwrap();
+    let sim = table["sim"].as_table_mut().unwrap();
+    let scene = root.join(sim["scene"].as_str().unwrap());
+    sim.insert(
+        "scene".into(),
+        toml::Value::String(scene.display().to_string()),
+    );
+    let path = dir.join("dinobot.toml");
+    std::fs::write(&path, toml::to_string(&table).unwrap()).unwrap();
+    path
+}
+
+fn shm_files(prefix: &str) -> Vec<String> {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(prefix))
+        .collect()
+}
+
+fn num(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("`{key}` is not a number in {v}"))
+}
+
+#[test]
+fn a_short_profile_reports_every_stage_with_plots_and_leaves_no_shared_memory() {
+    require_children();
+    let dir = tempfile::tempdir().unwrap();
+    let config = config_in(dir.path());
+    let out = dir.path().join("out");
+    let ns = format!("prof{}", std::process::id());
+    let mut child = Command::new(SUPERVISOR)
+        .args([
+            "profile",
+            "--duration",
+            "10",
+            "--baseline",
+            "2",
+            "--seed",
+            "7",
+        ])
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .arg("--store")
+        .arg(dir.path().join("demos"))
+        .env(shm_types::bus::NAMESPACE_ENV, &ns)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Start-up (model load), the teacher's demo and the 12 s session fit well inside this.
+    let end = Instant::now() + Duration::from_secs(420);
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() > end {
+            let _ = child.kill();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let output = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        output.status.success(),
+        "profile failed ({:?})\nstdout:\n{stdout}\nstderr:\n{stderr}",
+        output.status
+    );
+
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    let stages = report["stages"].as_array().unwrap();
+    let keys: Vec<&str> = stages.iter().map(|s| s["key"].as_str().unwrap()).collect();
+    for want in [
+        "capture_to_publish",
+        "publish_to_perception",
+        "perception_processing",
+        "result_publish",
+        "estimate_to_control",
+        "control_to_command",
+        "end_to_end",
+    ] {
+        assert!(keys.contains(&want), "stage {want} missing from {keys:?}");
+    }
+    for s in stages {
+        let key = &s["key"];
+        assert!(num(s, "count") > 0.0, "stage {key} has no samples: {s}");
+        assert_eq!(
+            num(s, "out_of_order"),
+            0.0,
+            "stage {key} has unordered stamps"
+        );
+        let (p50, p90, p99, max) = (
+            num(s, "p50_ms"),
+            num(s, "p90_ms"),
+            num(s, "p99_ms"),
+            num(s, "max_ms"),
+        );
+        assert!(
+            0.0 <= p50 && p50 <= p90 && p90 <= p99 && p99 <= max,
+            "stage {key}: percentiles out of order: {s}"
+        );
+    }
+    // A span covers the spans inside it: end to end is no shorter than perception's work.
+    let p50 = |k: &str| num(stages.iter().find(|s| s["key"] == k).unwrap(), "p50_ms");
+    assert!(p50("end_to_end") >= p50("perception_processing"));
+
+    let frames = &report["frames"];
+    let (camera, processed) = (
+        num(frames, "camera_frames"),
+        num(frames, "perception_processed"),
+    );
+    assert!(camera > 100.0, "a 10 s session at 30 Hz: {frames}");
+    assert!(processed > 0.0 && processed <= camera, "{frames}");
+    assert!(num(&report["perception"], "rate_hz") > 0.0);
+    let control = &report["control"];
+    for window in ["baseline", "attached"] {
+        assert!(
+            num(&control[window], "cycles") > 0.0,
+            "control {window} window: {control}"
+        );
+    }
+    assert!(
+        num(&report["workload"], "servos") >= 1.0,
+        "{}",
+        report["workload"]
+    );
+    assert_eq!(report["interrupted"], false);
+
+    for png in ["latency_histograms.png", "timeline.png"] {
+        let img =
+            image::open(out.join(png)).unwrap_or_else(|e| panic!("{png} does not decode: {e}"));
+        assert!(img.width() >= 800 && img.height() >= 600, "{png} is tiny");
+    }
+    let summary = std::fs::read_to_string(out.join("summary.txt")).unwrap();
+    assert!(
+        summary.contains("end-to-end capture -> command"),
+        "{summary}"
+    );
+    assert!(
+        stdout.contains("end-to-end capture -> command"),
+        "summary not printed"
+    );
+    assert_eq!(report["shm_files_left"].as_array().unwrap().len(), 0);
+    let prefix = shm_types::bus::shm_prefix(&ns);
+    assert!(
+        shm_files(&prefix).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_files(&prefix)
+    );
+}
+
+#[test]
+fn bad_arguments_are_clear_errors_before_anything_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config_in(dir.path());
+    for (args, says) in [
+        (vec!["--duration", "0"], "--duration"),
+        (vec!["--duration", "5", "--dof", "5"], "--dof"),
+        (vec!["--baseline", "-1"], "--baseline"),
+    ] {
+        let out = Command::new(SUPERVISOR)
+            .arg("profile")
+            .args(&args)
+            .arg("--config")
+            .arg(&config)
+            .arg("--out")
+            .arg(dir.path().join("out"))
+            .env(
+                shm_types::bus::NAMESPACE_ENV,
+                format!("profbad{}", std::process::id()),
+            )
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} was accepted");
+        assert!(stderr.contains(says), "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    }
+}
