@@ -21,6 +21,11 @@ pub enum BenchError {
     /// The rendered scene could not be built.
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
+    /// `--closed-loop` needs the simulated arm and controller.
+    #[error(
+        "--closed-loop runs under `supervisor bench alignment --closed-loop` (it needs the simulated arm and controller)"
+    )]
+    ClosedLoop,
     /// The JSON report could not be written.
     #[error("writing {path}: {source}")]
     Write {
@@ -64,13 +69,84 @@ pub enum BenchKind {
         /// Pair counts K.
         #[arg(long, value_delimiter = ',', default_value = "8,32")]
         pairs: Vec<usize>,
-        /// Trials per object and case.
-        #[arg(long, default_value_t = 8)]
-        trials: usize,
+        /// Trials per object and case (default 8; 20 with --closed-loop).
+        #[arg(long)]
+        trials: Option<usize>,
         /// Also write the figures as JSON.
         #[arg(long)]
         json: Option<std::path::PathBuf>,
+        /// Closed loop in the simulator through the real controller, per refinement variant
+        /// (`supervisor bench alignment --closed-loop`: it needs the simulated arm).
+        #[arg(long)]
+        closed_loop: bool,
+        /// Settings of the closed loop.
+        #[command(flatten)]
+        closed: ClosedLoopArgs,
     },
+}
+
+/// Flags of `bench alignment --closed-loop` (run by the supervisor).
+#[derive(Debug, Clone, clap::Args)]
+pub struct ClosedLoopArgs {
+    /// Seed of the start offsets and table placements (--closed-loop).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Bench object file; the first two objects of each class are used (--closed-loop).
+    #[arg(long, default_value = "bench/tabletop_objects.toml")]
+    pub objects: std::path::PathBuf,
+    /// Classes to run (--closed-loop).
+    #[arg(long, value_delimiter = ',', default_value = "apple,pear,mug")]
+    pub classes: Vec<String>,
+    /// Pipeline variants (--closed-loop).
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "coarse,crop,dense,photometric,final"
+    )]
+    pub variants: Vec<ClosedLoopVariant>,
+    /// No progress bar (--closed-loop).
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// A pipeline variant of the closed-loop bench.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, clap::ValueEnum)]
+pub enum ClosedLoopVariant {
+    /// Patch-level best buddies only (stage 0), converging on them.
+    Coarse,
+    /// Up to the crop re-imaged (stage 1).
+    Crop,
+    /// Up to dense feature-metric (stage 2).
+    Dense,
+    /// Up to photometric (stage 3).
+    Photometric,
+    /// The configured pipeline and convergence rule, as `supervisor run` uses them.
+    Final,
+}
+
+impl ClosedLoopVariant {
+    /// The stage cap; None: as configured.
+    pub fn stage(self) -> Option<u8> {
+        match self {
+            Self::Coarse => Some(0),
+            Self::Crop => Some(1),
+            Self::Dense => Some(2),
+            Self::Photometric => Some(3),
+            Self::Final => None,
+        }
+    }
+
+    /// The name in tables and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Coarse => "coarse",
+            Self::Crop => "crop",
+            Self::Dense => "dense",
+            Self::Photometric => "photometric",
+            Self::Final => "final",
+        }
+    }
 }
 
 /// Runs the benchmark `kind`, prints its table and writes its JSON where asked.
@@ -95,12 +171,16 @@ pub fn run(config: &PerceptionConfig, kind: &BenchKind) -> Result<(), BenchError
             (report.table(), report.json(), json)
         }
         BenchKind::Alignment {
+            closed_loop: true, ..
+        } => return Err(BenchError::ClosedLoop),
+        BenchKind::Alignment {
             sizes,
             pairs,
             trials,
             json,
+            ..
         } => {
-            let report = bench_alignment(config, sizes, pairs, *trials)?;
+            let report = bench_alignment(config, sizes, pairs, trials.unwrap_or(8))?;
             (report.table(), report.json(), json)
         }
     };

@@ -19,6 +19,13 @@
 //! subpatch = true               # refine matches below the patch grid
 //! log_binned = true             # reference log-binned descriptors (17 x 384 dims)
 //! refine = true                 # coarse to fine: re-image a crop around the object (stage 1)
+//! max_stage = 3                 # highest stage run: 0 coarse, 1 crop, 2 dense, 3 photometric
+//! refine_below_mm = 20.0        # refinement takes over when the coarse move is below this...
+//! refine_below_deg = 15.0       # ...and its turn below this
+//! refine_min_inliers = 12       # crop inliers a stage-1 (refined) estimate needs
+//! dense_step_tol_patches = 0.001  # dense LM has converged when a step moves samples less
+//! dense_min_eigen = 0.001       # dense fit must fix the pose this well (conditioning)
+//! photometric_min_zncc = 0.9    # photometric result kept only when intensities agree this well
 //! depth_window = 2              # depth median window half-size, pixels
 //! seed = 7
 //! frame_timeout_ms = 100        # longest blocking wait between frames
@@ -27,6 +34,7 @@
 
 use crate::align::{AlignConfig, ForegroundMode};
 use crate::model::{DinoOptions, Provider};
+use crate::pipeline::RefineConfig;
 use crate::rigid::Dof;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -106,6 +114,20 @@ pub struct PerceptionConfig {
     pub log_binned: bool,
     /// Coarse-to-fine refinement on a crop around the object.
     pub refine: bool,
+    /// Highest refinement stage run (0..=3).
+    pub max_stage: u8,
+    /// Refinement takes over below this coarse move, mm.
+    pub refine_below_mm: f64,
+    /// ... and below this coarse turn, degrees.
+    pub refine_below_deg: f64,
+    /// Crop inliers a refined estimate needs.
+    pub refine_min_inliers: usize,
+    /// Dense stage's step tolerance, patches.
+    pub dense_step_tol_patches: f64,
+    /// Dense stage's conditioning floor (smallest eigenvalue, patch units).
+    pub dense_min_eigen: f64,
+    /// Photometric stage's ZNCC gate.
+    pub photometric_min_zncc: f64,
     /// Depth window half-size.
     pub depth_window: usize,
     /// Seed.
@@ -120,6 +142,7 @@ impl Default for PerceptionConfig {
     fn default() -> Self {
         let d = DinoOptions::default();
         let a = AlignConfig::default();
+        let r = RefineConfig::default();
         Self {
             input_size: d.input_size,
             threads: d.threads,
@@ -138,6 +161,13 @@ impl Default for PerceptionConfig {
             subpatch: a.subpatch,
             log_binned: a.log_binned,
             refine: a.refine,
+            max_stage: r.max_stage,
+            refine_below_mm: r.below_m * 1e3,
+            refine_below_deg: r.below_deg,
+            refine_min_inliers: r.min_inliers,
+            dense_step_tol_patches: r.dense.step_tol_patches,
+            dense_min_eigen: r.dense.min_eigen,
+            photometric_min_zncc: r.photo.min_zncc,
             depth_window: a.depth_window,
             seed: a.seed,
             frame_timeout_ms: 100,
@@ -219,6 +249,7 @@ impl PerceptionConfig {
         if self.dof != 4 && self.dof != 6 {
             return bad("dof", format!("must be 4 or 6, got {}", self.dof));
         }
+        self.validate_refinement(path)?;
         if !self.min_height_m.is_finite() || self.min_height_m < 0.0 {
             return bad(
                 "min_height_m",
@@ -226,6 +257,71 @@ impl PerceptionConfig {
             );
         }
         Ok(())
+    }
+
+    fn validate_refinement(&self, path: &Path) -> Result<(), ConfigError> {
+        let bad = |field, problem: String| {
+            Err(ConfigError::Invalid {
+                path: path.to_path_buf(),
+                field,
+                problem,
+            })
+        };
+        if self.max_stage > 3 {
+            return bad(
+                "max_stage",
+                format!(
+                    "must be 0 (coarse), 1 (crop), 2 (dense) or 3 (photometric), got {}",
+                    self.max_stage
+                ),
+            );
+        }
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        for (field, v) in [
+            ("refine_below_mm", self.refine_below_mm),
+            ("refine_below_deg", self.refine_below_deg),
+            ("dense_step_tol_patches", self.dense_step_tol_patches),
+            ("dense_min_eigen", self.dense_min_eigen),
+        ] {
+            if !positive(v) {
+                return bad(field, format!("must be a positive number, got {v}"));
+            }
+        }
+        if self.refine_min_inliers < 3 {
+            return bad(
+                "refine_min_inliers",
+                format!("must be at least 3, got {}", self.refine_min_inliers),
+            );
+        }
+        if !(self.photometric_min_zncc.is_finite()
+            && (0.0..=1.0).contains(&self.photometric_min_zncc))
+        {
+            return bad(
+                "photometric_min_zncc",
+                format!("must be in [0, 1], got {}", self.photometric_min_zncc),
+            );
+        }
+        Ok(())
+    }
+
+    /// Refinement stages and gates.
+    pub fn refinement(&self) -> RefineConfig {
+        let d = RefineConfig::default();
+        RefineConfig {
+            max_stage: self.max_stage,
+            below_m: self.refine_below_mm * 1e-3,
+            below_deg: self.refine_below_deg,
+            min_inliers: self.refine_min_inliers,
+            dense: crate::dense::DenseParams {
+                step_tol_patches: self.dense_step_tol_patches,
+                min_eigen: self.dense_min_eigen,
+                ..d.dense
+            },
+            photo: crate::photometric::PhotoParams {
+                min_zncc: self.photometric_min_zncc,
+                ..d.photo
+            },
+        }
     }
 
     /// Model options.
@@ -284,6 +380,23 @@ mod tests {
     }
 
     #[test]
+    fn refinement_keys_default_to_the_pipeline_constants_and_override() {
+        let p = Path::new("d.toml");
+        let cfg = PerceptionConfig::from_toml("", p).unwrap();
+        assert_eq!(cfg.refinement(), RefineConfig::default());
+        let cfg = PerceptionConfig::from_toml(
+            "[perception]\nmax_stage = 1\nrefine_below_mm = 5.0\nphotometric_min_zncc = 0.8\n",
+            p,
+        )
+        .unwrap();
+        let r = cfg.refinement();
+        assert_eq!(r.max_stage, 1);
+        assert!((r.below_m - 0.005).abs() < 1e-12);
+        assert_eq!(r.photo.min_zncc, 0.8);
+        assert_eq!(r.dense, RefineConfig::default().dense);
+    }
+
+    #[test]
     fn bad_values_name_the_key() {
         let p = Path::new("d.toml");
         for (text, key) in [
@@ -293,6 +406,10 @@ mod tests {
             ("threads = 0", "threads"),
             ("typo_key = 1", "typo_key"),
             ("provider = \"tpu\"", "tpu"),
+            ("max_stage = 4", "max_stage"),
+            ("refine_below_mm = -1.0", "refine_below_mm"),
+            ("refine_min_inliers = 2", "refine_min_inliers"),
+            ("photometric_min_zncc = 1.5", "photometric_min_zncc"),
         ] {
             let err =
                 PerceptionConfig::from_toml(&format!("[perception]\n{text}\n"), p).unwrap_err();

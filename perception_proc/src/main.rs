@@ -135,8 +135,9 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
     let mut status = Status::new(name);
     status.beat(&ports, ProcessState::Starting, "loading model");
 
-    let perception = Perception::new(config.dino(), config.align())
+    let mut perception = Perception::new(config.dino(), config.align())
         .with_context(|| format!("perception `{name}` with config `{}`", path.display()))?;
+    perception.refine = config.refinement();
     let tag = perception.model_tag();
     let (jobs, events, worker) = worker::spawn(
         perception,

@@ -2,7 +2,7 @@
 //! features cached on disk), and `step` = one live frame -> CLS embedding + alignment.
 //!
 //! Coarse to fine: the whole-frame estimate (stage 0) moves the arm; once it says the object
-//! is within [`REFINE_BELOW_M`] / [`REFINE_BELOW_DEG`], a second forward pass images the live
+//! is within [`RefineConfig::below_m`] / [`RefineConfig::below_deg`], a second forward pass images the live
 //! frame through the bottleneck crop's window (the same frame pixels, so both crops share
 //! one scale and patches map back exactly), then matching (1), dense (2) and photometric (3)
 //! stages refine it. Each stage that fails leaves the previous one's estimate; only refined
@@ -114,16 +114,52 @@ pub const CROP_MARGIN: f64 = 1.3;
 /// Smallest crop side in model-input pixels' worth of frame pixels (1: one frame pixel per
 /// model pixel; finer crops only upsample).
 const MIN_CROP_SCALE: f64 = 1.0;
-/// The refinement runs when the coarse estimate moves the object less than this, metres.
+/// Default: the refinement runs when the coarse estimate moves the object less than this,
+/// metres (`perception.refine_below_mm`).
 pub const REFINE_BELOW_M: f64 = 0.02;
-/// ... and turns it by less than this, degrees (the coarse dead zone hides about 10).
+/// ... and turns it by less than this, degrees (the coarse dead zone hides about 10;
+/// `perception.refine_below_deg`).
 pub const REFINE_BELOW_DEG: f64 = 15.0;
+
+/// When the refinement takes over and what it must show to be kept (the `[perception]`
+/// keys `max_stage`, `refine_below_mm`, `refine_below_deg`, `refine_min_inliers`,
+/// `dense_step_tol_patches`, `dense_min_eigen`, `photometric_min_zncc`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineConfig {
+    /// Highest stage that may run: 0 coarse only, 1 crop re-imaged, 2 dense, 3 photometric.
+    pub max_stage: u8,
+    /// The refinement runs when the coarse estimate moves the object less than this, metres.
+    pub below_m: f64,
+    /// ... and turns it by less than this, degrees.
+    pub below_deg: f64,
+    /// Crop inliers a stage-1 estimate needs to count as refined.
+    pub min_inliers: usize,
+    /// Dense feature-metric stage settings.
+    pub dense: DenseParams,
+    /// Photometric stage settings.
+    pub photo: PhotoParams,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self {
+            max_stage: 3,
+            below_m: REFINE_BELOW_M,
+            below_deg: REFINE_BELOW_DEG,
+            min_inliers: align::FULL_SUPPORT_INLIERS,
+            dense: DenseParams::default(),
+            photo: PhotoParams::default(),
+        }
+    }
+}
 
 /// Model session plus alignment settings.
 pub struct Perception {
     dino: Dino,
     /// Alignment settings.
     pub config: AlignConfig,
+    /// Refinement stages and gates.
+    pub refine: RefineConfig,
 }
 
 impl Perception {
@@ -132,6 +168,7 @@ impl Perception {
         Ok(Self {
             dino: Dino::new(options)?,
             config,
+            refine: RefineConfig::default(),
         })
     }
 
@@ -299,11 +336,12 @@ impl Perception {
         let coarse = align::fit(&bottleneck.view, &view, &matches?, &self.config);
         timing.fit_ms = ms(t);
         let coarse = coarse?;
-        let Some(fine) = bottleneck.fine.as_ref().filter(|_| self.config.refine) else {
+        let refining = self.config.refine && self.refine.max_stage >= 1;
+        let Some(fine) = bottleneck.fine.as_ref().filter(|_| refining) else {
             return Ok(coarse);
         };
         let (moved_m, turned_rad) = coarse.motion_size();
-        if moved_m >= REFINE_BELOW_M || turned_rad.to_degrees() >= REFINE_BELOW_DEG {
+        if moved_m >= self.refine.below_m || turned_rad.to_degrees() >= self.refine.below_deg {
             return Ok(coarse);
         }
         let t = Instant::now();
@@ -347,17 +385,17 @@ impl Perception {
         )?;
         let matches = align::correspond(fine, &view, &self.config)?;
         let mut a = align::fit(fine, &view, &matches, &self.config)?;
-        if a.inliers < align::FULL_SUPPORT_INLIERS {
+        if a.inliers < self.refine.min_inliers {
             // Too thin to be called refined (and so allowed to end the servo).
             return Err(AlignError::Fit(FitError::NoConsensus {
                 best: a.inliers,
                 pairs: a.pairs.len(),
-                need: align::FULL_SUPPORT_INLIERS,
+                need: self.refine.min_inliers,
             })
             .into());
         }
         a.stage = 1;
-        if self.config.dof != Dof::Four {
+        if self.config.dof != Dof::Four || self.refine.max_stage < 2 {
             // Both later stages model the motion as an in-image rotation and shift: a
             // rotation about the optical axis, which only the 4-DOF (top-down) case is.
             return Ok(a);
@@ -367,7 +405,7 @@ impl Perception {
             &view,
             &a.camera_delta,
             self.config.depth_window,
-            &DenseParams::default(),
+            &self.refine.dense,
         ) {
             Ok(d) => {
                 a.camera_delta = d.camera_delta;
@@ -377,6 +415,9 @@ impl Perception {
             }
             Err(e) => tracing::debug!("dense refinement failed, keeping the crop stage: {e}"),
         }
+        if self.refine.max_stage < 3 {
+            return Ok(a);
+        }
         match photometric::refine(
             &view_of(&bottleneck.image),
             fine,
@@ -384,7 +425,7 @@ impl Perception {
             &view.vertical,
             &a.camera_delta,
             &self.config,
-            &PhotoParams::default(),
+            &self.refine.photo,
         ) {
             Ok(p) => {
                 a.camera_delta = p.camera_delta;
