@@ -11,7 +11,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use perception_proc::config::PerceptionConfig;
 use perception_proc::pipeline::Perception;
-use perception_proc::worker::{self, Event, FrameResult, Job, LiveFrame};
+use perception_proc::worker::{self, Event, FrameResult, Health, Job, LiveFrame};
 use perception_proc::{bench, model, visualize};
 use shm_types::bus::Ipc;
 use shm_types::topics::{Alignments, Commands, Embeddings, Frames, Heartbeats};
@@ -66,6 +66,9 @@ enum Tool {
 }
 
 const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
+/// Without a camera frame for this long perception reports Degraded: at 30 Hz that is
+/// 15 frames, far beyond scheduling hiccups on a loaded machine.
+const FRAME_STALL: Duration = Duration::from_millis(500);
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
@@ -153,6 +156,7 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
 
     let mut busy = false;
     let mut pending: Option<Box<LiveFrame>> = None;
+    let mut health = Health::new(FRAME_STALL, Instant::now());
     let mut next_beat = Instant::now();
     let frame_timeout = Duration::from_millis(config.frame_timeout_ms.max(1));
     'main: loop {
@@ -172,6 +176,7 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
         // Only the newest frame matters: drain, keep the last.
         while let Some(sample) = frames.receive().map_err(|e| anyhow!("frames: {e:?}"))? {
             pending = Some(Box::new(copy_frame(sample.payload())));
+            health.frame_arrived(Instant::now());
         }
         if !busy && let Some(frame) = pending.take() {
             jobs.send(Job::Frame(frame))
@@ -179,7 +184,10 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
             busy = true;
         }
         if Instant::now() >= next_beat {
-            status.beat(&ports, ProcessState::Running, "");
+            match health.degraded(Instant::now()) {
+                Some(why) => status.beat(&ports, ProcessState::Degraded, &why),
+                None => status.beat(&ports, ProcessState::Running, ""),
+            }
             next_beat = Instant::now() + HEARTBEAT_PERIOD;
         }
         let wait = next_beat
@@ -188,7 +196,14 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
         if busy {
             match events.recv_timeout(wait) {
                 Ok(event) => {
-                    busy &= !handle_event(event, &ports, &mut status, tag, config.input_size)
+                    busy &= !handle_event(
+                        event,
+                        &ports,
+                        &mut status,
+                        &mut health,
+                        tag,
+                        config.input_size,
+                    )
                 }
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => {
@@ -201,7 +216,14 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
                 .map_err(|e| anyhow!("frames listener: {e:?}"))?;
         }
         while let Ok(event) = events.try_recv() {
-            busy &= !handle_event(event, &ports, &mut status, tag, config.input_size);
+            busy &= !handle_event(
+                event,
+                &ports,
+                &mut status,
+                &mut health,
+                tag,
+                config.input_size,
+            );
         }
     }
     status.beat(&ports, ProcessState::Stopping, "stopping");
@@ -243,7 +265,14 @@ fn copy_frame(frame: &RgbdFrame) -> LiveFrame {
 }
 
 /// Publishes what the worker reports; returns true when it finished a frame.
-fn handle_event(event: Event, ports: &Ports, status: &mut Status, tag: u64, size: usize) -> bool {
+fn handle_event(
+    event: Event,
+    ports: &Ports,
+    status: &mut Status,
+    health: &mut Health,
+    tag: u64,
+    size: usize,
+) -> bool {
     match event {
         Event::Goal { id, error: None } => {
             status.goal = Some(id);
@@ -258,6 +287,7 @@ fn handle_event(event: Event, ports: &Ports, status: &mut Status, tag: u64, size
         Event::Frame(result) => {
             publish(&result, ports, tag);
             status.frame_done(&result, size);
+            health.frame_done(&result);
             true
         }
     }

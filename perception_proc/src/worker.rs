@@ -13,7 +13,7 @@ use shm_types::{EstimateStatus, Trace};
 use std::path::PathBuf;
 use std::sync::mpsc::{self, Receiver, Sender};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// A live frame copied out of shared memory.
 #[derive(Debug, Clone)]
@@ -134,6 +134,10 @@ fn process(
     let mut trace = frame.trace;
     trace.stamp(shm_types::Stage::Processed);
     let alignment = match (goal, out.alignment) {
+        // A failed forward pass is reported as such, goal or not: it makes the process Degraded.
+        (_, Err(e)) if e.status() == EstimateStatus::InferenceFailed => {
+            Err((e.status(), e.to_string()))
+        }
         (None, _) => Err((EstimateStatus::NoGoal, "no goal set".to_string())),
         (Some(_), Ok(a)) => Ok(a),
         (Some(_), Err(e)) => Err((e.status(), e.to_string())),
@@ -145,5 +149,100 @@ fn process(
         cls: out.cls,
         alignment,
         timing: out.timing,
+    }
+}
+
+/// Whether perception can do its job, for the heartbeat: Degraded while frames have stopped
+/// coming or the model fails on them, Running again as soon as both are fine.
+#[derive(Debug)]
+pub struct Health {
+    stall_after: Duration,
+    last_frame: Instant,
+    inference_error: Option<String>,
+}
+
+impl Health {
+    /// Frames count as stopped after `stall_after` without one; the clock starts at `now`.
+    pub fn new(stall_after: Duration, now: Instant) -> Self {
+        Self {
+            stall_after,
+            last_frame: now,
+            inference_error: None,
+        }
+    }
+
+    /// A frame arrived from the camera at `now`.
+    pub fn frame_arrived(&mut self, now: Instant) {
+        self.last_frame = now;
+    }
+
+    /// The worker finished a frame.
+    pub fn frame_done(&mut self, r: &FrameResult) {
+        self.inference_error = match &r.alignment {
+            Err((EstimateStatus::InferenceFailed, why)) => Some(why.clone()),
+            _ => None,
+        };
+    }
+
+    /// Why perception is degraded at `now`, or None when it is running fine.
+    pub fn degraded(&self, now: Instant) -> Option<String> {
+        let quiet = now.saturating_duration_since(self.last_frame);
+        if quiet >= self.stall_after {
+            return Some(format!(
+                "no camera frames for {:.1} s (is camera_proc running?)",
+                quiet.as_secs_f64()
+            ));
+        }
+        self.inference_error
+            .as_ref()
+            .map(|e| format!("inference failed: {e}"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(alignment: Result<Alignment, (EstimateStatus, String)>) -> FrameResult {
+        FrameResult {
+            trace: Trace::default(),
+            goal_id: 0,
+            world_from_camera: Isometry3::identity(),
+            cls: None,
+            alignment,
+            timing: StepTiming::default(),
+        }
+    }
+
+    #[test]
+    fn stopped_frames_degrade_until_the_next_frame() {
+        let t0 = Instant::now();
+        let mut h = Health::new(Duration::from_millis(500), t0);
+        assert_eq!(h.degraded(t0 + Duration::from_millis(400)), None);
+        let why = h.degraded(t0 + Duration::from_millis(1200)).unwrap();
+        assert!(why.contains("no camera frames for 1.2 s"), "{why}");
+        h.frame_arrived(t0 + Duration::from_millis(1300));
+        assert_eq!(h.degraded(t0 + Duration::from_millis(1350)), None);
+    }
+
+    #[test]
+    fn a_failed_forward_pass_degrades_until_one_succeeds() {
+        let t0 = Instant::now();
+        let mut h = Health::new(Duration::from_secs(1), t0);
+        h.frame_done(&result(Err((
+            EstimateStatus::InferenceFailed,
+            "onnx: out of memory".into(),
+        ))));
+        let why = h.degraded(t0).unwrap();
+        assert!(
+            why.contains("inference failed: onnx: out of memory"),
+            "{why}"
+        );
+        // Poor matches are not a fault of the process.
+        h.frame_done(&result(Err((
+            EstimateStatus::TooFewMatches,
+            "2 pairs".into(),
+        ))));
+        assert_eq!(h.degraded(t0), None);
     }
 }

@@ -130,10 +130,24 @@ impl PipelineClient {
     /// to end, calling `each` on every robot state meanwhile.
     pub fn run_job(
         &mut self,
+        cmd: SupervisorCommand,
+        keep_arg: bool,
+        timeout: Duration,
+        each: impl FnMut(&RobotState),
+    ) -> Result<JobOutcome> {
+        self.run_job_watched(cmd, keep_arg, timeout, each, |_| Ok(()))
+    }
+
+    /// [`Self::run_job`], also calling `tick` with the client at every poll (about once a
+    /// millisecond), so a watcher can send commands while the job runs (e.g. re-send a goal to
+    /// a restarted perception). An error from `tick` halts the arm and ends the wait.
+    pub fn run_job_watched(
+        &mut self,
         mut cmd: SupervisorCommand,
         keep_arg: bool,
         timeout: Duration,
         mut each: impl FnMut(&RobotState),
+        mut tick: impl FnMut(&Self) -> Result<()>,
     ) -> Result<JobOutcome> {
         if !keep_arg {
             cmd.arg = self.job_id();
@@ -163,6 +177,10 @@ impl PipelineClient {
                     elapsed: start.elapsed(),
                     last,
                 });
+            }
+            if let Err(e) = tick(self) {
+                let _ = self.halt();
+                return Err(e);
             }
             std::thread::sleep(POLL);
         }

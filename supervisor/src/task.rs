@@ -7,9 +7,18 @@ use crate::retrieval::{self, Ranked};
 use crate::teacher::{self, Skill, TeacherParams};
 use anyhow::{Context, Result, bail};
 use control_proc::trajectory::{Trajectory, TrajectorySample};
+use iceoryx2::port::subscriber::Subscriber;
 use nalgebra::Isometry3;
-use shm_types::{CommandKind, ControlMode, JobState, RobotState, Stage, SupervisorCommand};
-use std::time::Duration;
+use shm_types::bus::Ipc;
+use shm_types::topics::{Alignments, Heartbeats};
+use shm_types::{
+    AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, Heartbeat, JobState, RobotState,
+    Stage, SupervisorCommand, monotonic_ns,
+};
+use std::time::{Duration, Instant};
+
+/// The process that aligns (command address and heartbeat name).
+const PERCEPTION: &str = "perception";
 
 /// How long to wait for each phase.
 #[derive(Debug, Clone, Copy)]
@@ -26,7 +35,9 @@ impl Default for Timeouts {
     fn default() -> Self {
         Self {
             perception: Duration::from_secs(180),
-            align: Duration::from_secs(40),
+            // Control's own `servo.timeout_s` ends a servo first; this only catches a
+            // control that stopped answering, and leaves room for a perception restart.
+            align: Duration::from_secs(90),
             replay: Duration::from_secs(60),
         }
     }
@@ -186,6 +197,9 @@ pub struct StageReport {
     pub ee_at_close: Option<Isometry3<f64>>,
     /// World-from-ee when alignment ended.
     pub ee_aligned: Isometry3<f64>,
+    /// For each perception restart during the servo: the time from its last estimate (or
+    /// the restart, if it had none) to the restarted one's first valid estimate.
+    pub perception_back_after: Vec<Duration>,
 }
 
 impl StageReport {
@@ -214,10 +228,11 @@ pub fn run_stage(
 ) -> Result<StageReport> {
     let (retrieved, runner_up) = retrieve(client, store, task, timeouts, progress)?;
     let goal = client.job_id();
-    let mut set_goal = SupervisorCommand::new("perception", CommandKind::SetGoal);
+    let mut set_goal = SupervisorCommand::new(PERCEPTION, CommandKind::SetGoal);
     set_goal.arg = goal;
     set_goal.path = shm_types::FixedStr::new(&retrieved.demo.dir.to_string_lossy());
-    client.send(set_goal)?;
+    let mut keeper = GoalKeeper::new(client, set_goal)?;
+    keeper.send(client)?;
     let mut servo = SupervisorCommand::new("control", CommandKind::StartServo);
     servo.arg = goal;
     servo.mode = align.dof;
@@ -226,13 +241,22 @@ pub fn run_stage(
         retrieved.demo.meta.id, align.dof
     ));
     let mut last_steps = 0;
-    let aligned = client.run_job(servo, true, timeouts.align, |s| {
-        if s.job_steps >= last_steps + 10 {
-            last_steps = s.job_steps;
-            progress(&format!("align: {} estimates applied", s.job_steps));
-        }
-    });
-    let _ = client.send(SupervisorCommand::new("perception", CommandKind::ClearGoal));
+    // Both the state callback and the goal keeper report progress.
+    let progress = std::cell::RefCell::new(progress);
+    let aligned = client.run_job_watched(
+        servo,
+        true,
+        timeouts.align,
+        |s| {
+            if s.job_steps >= last_steps + 10 {
+                last_steps = s.job_steps;
+                (progress.borrow_mut())(&format!("align: {} estimates applied", s.job_steps));
+            }
+        },
+        |c| keeper.tick(c, &mut |m| (progress.borrow_mut())(m)),
+    );
+    let progress = progress.into_inner();
+    let _ = client.send(SupervisorCommand::new(PERCEPTION, CommandKind::ClearGoal));
     let aligned = aligned?;
     progress(&format!(
         "align: {:?} after {} estimates in {:.1} s",
@@ -250,6 +274,7 @@ pub fn run_stage(
         replay_state: None,
         ee_at_close: None,
         ee_aligned: aligned.last.world_from_ee.to_isometry(),
+        perception_back_after: keeper.recoveries,
     };
     if aligned.state != JobState::Done {
         client.halt()?;
@@ -319,4 +344,140 @@ fn retrieve(
             .unwrap_or_default()
     ));
     Ok((best, runner_up))
+}
+
+/// Keeps perception aligning to the servo's goal through a restart of perception.
+///
+/// A restarted perception starts without a goal, and the commands sent while it loads its
+/// model reach nobody, so the goal is sent again whenever perception shows it lost it: its
+/// heartbeat comes from a new pid, or it publishes `NoGoal` for a frame captured well after
+/// the goal was sent. Re-sends are spaced by [`GoalKeeper::RESEND_EVERY`], so a goal that
+/// perception rejects is not hammered.
+pub struct GoalKeeper {
+    set_goal: SupervisorCommand,
+    heartbeats: Subscriber<Ipc, Heartbeat, ()>,
+    alignments: Subscriber<Ipc, AlignmentEstimate, ()>,
+    pid: Option<u32>,
+    sent_ns: u64,
+    last_sent: Option<Instant>,
+    last_valid: Option<Instant>,
+    outage: Option<Outage>,
+    /// One entry per recovered restart: last old estimate to first new valid estimate.
+    pub recoveries: Vec<Duration>,
+}
+
+/// Perception has lost the goal since `since`; estimates captured before `noticed_ns` are the
+/// old run's.
+struct Outage {
+    since: Instant,
+    noticed_ns: u64,
+    resends: u32,
+}
+
+impl GoalKeeper {
+    /// NoGoal estimates of frames captured within this long after a SetGoal may predate it.
+    const GOAL_GRACE: Duration = Duration::from_millis(300);
+    /// Shortest spacing of re-sends.
+    const RESEND_EVERY: Duration = Duration::from_millis(500);
+
+    /// Watches perception for the goal `set_goal` (a `SetGoal` command).
+    pub fn new(client: &PipelineClient, set_goal: SupervisorCommand) -> Result<Self> {
+        Ok(Self {
+            set_goal,
+            heartbeats: client.bus().subscriber::<Heartbeats>()?,
+            alignments: client.bus().subscriber::<Alignments>()?,
+            pid: None,
+            sent_ns: 0,
+            last_sent: None,
+            last_valid: None,
+            outage: None,
+            recoveries: Vec::new(),
+        })
+    }
+
+    /// Sends the goal (again).
+    pub fn send(&mut self, client: &PipelineClient) -> Result<()> {
+        self.sent_ns = monotonic_ns();
+        self.last_sent = Some(Instant::now());
+        client.send(self.set_goal)
+    }
+
+    /// Reads what perception published since the last call; re-sends the goal when it was
+    /// lost, and reports through `progress` when perception is back.
+    pub fn tick(&mut self, client: &PipelineClient, progress: &mut dyn FnMut(&str)) -> Result<()> {
+        while let Some(hb) = self.heartbeats.receive()? {
+            if hb.process.as_str() != PERCEPTION {
+                continue;
+            }
+            match self.pid.replace(hb.pid) {
+                Some(old) if old != hb.pid => {
+                    progress(&format!(
+                        "align: perception restarted (pid {old} -> {}); re-sending the goal",
+                        hb.pid
+                    ));
+                    self.lost();
+                }
+                _ => {}
+            }
+        }
+        while let Some(est) = self.alignments.receive()? {
+            self.estimate(&est, progress);
+        }
+        let due = self
+            .last_sent
+            .is_none_or(|t| t.elapsed() >= Self::RESEND_EVERY);
+        if due && let Some(outage) = &mut self.outage {
+            outage.resends += 1;
+            self.send(client)?;
+        }
+        Ok(())
+    }
+
+    fn lost(&mut self) {
+        if self.outage.is_none() {
+            self.outage = Some(Outage {
+                since: self.last_valid.unwrap_or_else(Instant::now),
+                noticed_ns: monotonic_ns(),
+                resends: 0,
+            });
+            // The first re-send goes out at once.
+            self.last_sent = None;
+        }
+    }
+
+    fn estimate(&mut self, est: &AlignmentEstimate, progress: &mut dyn FnMut(&str)) {
+        let captured = est.trace.at(Stage::Captured).unwrap_or(0);
+        let grace = Self::GOAL_GRACE.as_nanos() as u64;
+        if est.status == EstimateStatus::NoGoal && captured > self.sent_ns + grace {
+            if self.outage.is_none() {
+                progress("align: perception reports no goal; re-sending it");
+            }
+            self.lost();
+            return;
+        }
+        if est.status != EstimateStatus::Valid || est.goal_id != self.set_goal.arg {
+            return;
+        }
+        if let Some(outage) = &self.outage {
+            if captured <= outage.noticed_ns {
+                // Still the old run's backlog.
+                return;
+            }
+            let back = outage.since.elapsed();
+            progress(&format!(
+                "align: perception back after {:.2} s (goal re-sent {} time{})",
+                back.as_secs_f64(),
+                outage.resends,
+                if outage.resends == 1 { "" } else { "s" }
+            ));
+            tracing::info!(
+                back_after_s = back.as_secs_f64(),
+                "perception back after {:.2} s",
+                back.as_secs_f64()
+            );
+            self.recoveries.push(back);
+            self.outage = None;
+        }
+        self.last_valid = Some(Instant::now());
+    }
 }
