@@ -105,7 +105,7 @@ pub fn run(config: Config, namespace: String, opts: &ProfileOptions) -> Result<R
         .context("the pipeline failed")?;
     shm_types::bus::remove_namespace_files(&namespace);
     let shm_files_left = shm_files(&namespace);
-    let (recording, workload, workload_error) = session?;
+    let (recording, intervals, workload, workload_error) = session?;
     if stopped.failed {
         bail!("the pipeline stopped: {}", stopped.reason);
     }
@@ -116,7 +116,7 @@ pub fn run(config: Config, namespace: String, opts: &ProfileOptions) -> Result<R
         workload,
         workload_error,
         interrupted: interrupted.load(Ordering::SeqCst),
-        analysis: report::analyse(&recording),
+        analysis: report::analyse(&recording, &intervals),
         shm_files_left,
         outputs: Vec::new(),
     };
@@ -138,7 +138,12 @@ fn check(opts: &ProfileOptions) -> Result<()> {
     Ok(())
 }
 
-type Session = (recorder::Recording, WorkloadSummary, Option<String>);
+type Session = (
+    recorder::Recording,
+    Vec<(u64, u64)>,
+    WorkloadSummary,
+    Option<String>,
+);
 
 /// Pipeline up, demo ready, recorder running beside the servo loop; the recorder's data
 /// survives a workload error (the error goes into the report).
@@ -177,7 +182,14 @@ fn profile_session(
             || pipeline.is_finished()
             || recorder.is_finished()
     };
-    let worked = workload::servo_loop(&mut client, &prepared, &opts.workload, &stop);
+    let mut intervals = workload::StateIntervals::default();
+    let worked = workload::servo_loop(
+        &mut client,
+        &prepared,
+        &opts.workload,
+        &mut intervals,
+        &stop,
+    );
     rec_stop.store(true, Ordering::SeqCst);
     let recording = recorder
         .join()
@@ -190,7 +202,7 @@ fn profile_session(
         Ok(s) => (s, None),
         Err(e) => (WorkloadSummary::default(), Some(format!("{e:#}"))),
     };
-    Ok((recording, summary, error))
+    Ok((recording, intervals.samples, summary, error))
 }
 
 fn wait_for_pipeline(
@@ -355,6 +367,8 @@ pub fn summary(r: &Report) -> String {
 
 /// Formats one figure of a control window.
 type Cell = dyn Fn(&report::WindowTiming) -> String;
+/// Formats one windowed figure from robot states.
+type StateCell = dyn Fn(&report::StatePeriods) -> String;
 
 fn control_summary(s: &mut String, a: &Analysis) {
     let Some(c) = &a.control else {
@@ -401,6 +415,32 @@ fn control_summary(s: &mut String, a: &Analysis) {
             cell(&c.attached, f)
         );
     }
+    let states: [(&str, &StateCell); 3] = [
+        ("states: period error p50, us", &|p| {
+            format!("{:.1}", p.error_p50_us)
+        }),
+        ("states: period error p99, us", &|p| {
+            format!("{:.1}", p.error_p99_us)
+        }),
+        ("states: max (>2 periods)", &|p| {
+            format!("{:.0} ({})", p.error_max_us, p.over_two_periods)
+        }),
+    ];
+    for (name, f) in states {
+        let cell = |w: &Option<report::StatePeriods>| w.as_ref().map_or("-".to_string(), f);
+        let _ = writeln!(
+            s,
+            "{:<28} {:>22} {:>22}",
+            name,
+            cell(&c.baseline_states),
+            cell(&c.attached_states)
+        );
+    }
+    let _ = writeln!(
+        s,
+        "(\"states\": intervals between consecutive robot states the workload follows in both \
+         windows, so these are per window; the heartbeat percentiles above are cumulative)"
+    );
     let _ = writeln!(
         s,
         "missed deadlines since control started: {} at the first heartbeat seen, {} at the last",

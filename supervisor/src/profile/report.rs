@@ -211,6 +211,21 @@ pub struct ControlPoint {
     pub p99_us: f64,
 }
 
+/// The control period over one window from consecutive robot states' capture stamps.
+#[derive(Debug, Clone, Serialize)]
+pub struct StatePeriods {
+    /// Intervals measured (pairs of consecutive states).
+    pub intervals: usize,
+    /// Median |interval - period|, us.
+    pub error_p50_us: f64,
+    /// 99th percentile |interval - period|, us.
+    pub error_p99_us: f64,
+    /// Largest |interval - period|, us.
+    pub error_max_us: f64,
+    /// Intervals longer than two periods (a cycle started late by more than a period).
+    pub over_two_periods: usize,
+}
+
 /// Control's timing: the loop without and with the recorder attached.
 #[derive(Debug, Clone, Serialize)]
 pub struct ControlFigures {
@@ -220,6 +235,10 @@ pub struct ControlFigures {
     pub baseline: Option<WindowTiming>,
     /// While it was attached.
     pub attached: Option<WindowTiming>,
+    /// Windowed period figures from the workload's robot states, before the recorder attached.
+    pub baseline_states: Option<StatePeriods>,
+    /// The same while it was attached.
+    pub attached_states: Option<StatePeriods>,
     /// Missed deadlines since control started, at the first and last heartbeat seen.
     pub missed_at_start: u64,
     /// See `missed_at_start`.
@@ -260,8 +279,9 @@ pub struct Analysis {
     pub rate_timeline: Vec<(f64, f64)>,
 }
 
-/// Analyses a recording.
-pub fn analyse(rec: &Recording) -> Analysis {
+/// Analyses a recording; `intervals` are (capture stamp, interval) pairs of consecutive
+/// robot states seen by the workload.
+pub fn analyse(rec: &Recording, intervals: &[(u64, u64)]) -> Analysis {
     let stages = STAGES.iter().map(|d| stage_stats(d, rec)).collect();
     let attached_s = secs(rec.detached_ns.saturating_sub(rec.attached_ns));
     let control_stamped = rec
@@ -276,7 +296,7 @@ pub fn analyse(rec: &Recording) -> Analysis {
         applied_estimates: rec.applied.len(),
         frames: frame_accounting(rec),
         perception: perception_figures(rec),
-        control: control_figures(&rec.beats, rec.baseline_start_ns),
+        control: control_figures(rec, intervals),
         robot_states: rec.robot_states,
         end_to_end_timeline: timeline(&rec.applied, rec.attached_ns, Stage::Commanded),
         estimate_timeline: timeline(
@@ -476,8 +496,34 @@ fn control_beats(beats: &[Beat]) -> Vec<&Beat> {
     beats.iter().filter(|b| b.timing.period_ns > 0).collect()
 }
 
-fn control_figures(beats: &[Beat], t0: u64) -> Option<ControlFigures> {
-    let control = control_beats(beats);
+/// Period error figures of the intervals whose later state was captured in `[from, to)`.
+fn state_periods(
+    intervals: &[(u64, u64)],
+    period_ns: u64,
+    from: u64,
+    to: u64,
+) -> Option<StatePeriods> {
+    let errors: Vec<f64> = intervals
+        .iter()
+        .filter(|(at, _)| (from..to).contains(at))
+        .map(|&(_, dt)| dt.abs_diff(period_ns) as f64 / 1e3)
+        .collect();
+    let p = Percentiles::of(&errors)?;
+    Some(StatePeriods {
+        intervals: errors.len(),
+        error_p50_us: p.p50,
+        error_p99_us: p.p99,
+        error_max_us: p.max,
+        over_two_periods: intervals
+            .iter()
+            .filter(|(at, dt)| (from..to).contains(at) && *dt > 2 * period_ns)
+            .count(),
+    })
+}
+
+fn control_figures(rec: &Recording, intervals: &[(u64, u64)]) -> Option<ControlFigures> {
+    let t0 = rec.baseline_start_ns;
+    let control = control_beats(&rec.beats);
     let first = control.first()?;
     let last = control.last()?;
     let last_baseline = control.iter().rev().find(|b| b.phase == Phase::Baseline);
@@ -490,6 +536,18 @@ fn control_figures(beats: &[Beat], t0: u64) -> Option<ControlFigures> {
         period_us: us(first.timing.period_ns),
         baseline,
         attached,
+        baseline_states: state_periods(
+            intervals,
+            first.timing.period_ns,
+            rec.baseline_start_ns,
+            rec.attached_ns,
+        ),
+        attached_states: state_periods(
+            intervals,
+            first.timing.period_ns,
+            rec.attached_ns,
+            rec.detached_ns,
+        ),
         missed_at_start: first.timing.missed_deadlines,
         missed_at_end: last.timing.missed_deadlines,
         timeline: control
@@ -612,7 +670,11 @@ mod tests {
             beat(2_000, Phase::Baseline, 2_000, 2, 900_000),
             beat(4_000, Phase::Attached, 3_000, 3, 1_200_000),
         ];
-        let a = analyse(&rec);
+        // States every 2 ms, one 5 ms gap while attached.
+        let mut intervals: Vec<(u64, u64)> =
+            (1..1000u64).map(|k| (base + k * 2 * MS, 2 * MS)).collect();
+        intervals.push((rec.attached_ns + 100 * MS, 5 * MS));
+        let a = analyse(&rec, &intervals);
         let get = |k: &str| a.stages.iter().find(|s| s.key == k).unwrap();
         assert_eq!(get("capture_to_publish").count, 10);
         assert_eq!(get("capture_to_publish").p50_ms, Some(1.0));
@@ -635,6 +697,11 @@ mod tests {
         assert_eq!((t.cycles, t.missed_deadlines, t.max_grew), (1_000, 1, true));
         assert!((t.rate_hz - 500.0).abs() < 1e-9);
         assert_eq!((c.missed_at_start, c.missed_at_end), (2, 3));
+        let (bs, at) = (c.baseline_states.unwrap(), c.attached_states.unwrap());
+        assert_eq!((bs.intervals, bs.over_two_periods), (999, 0));
+        assert_eq!(bs.error_max_us, 0.0);
+        assert_eq!((at.intervals, at.over_two_periods), (1, 1));
+        assert_eq!(at.error_max_us, 3000.0);
         assert_eq!(a.rate_timeline.len(), 2);
         assert_eq!(a.rate_timeline[0].1, 5.0);
     }

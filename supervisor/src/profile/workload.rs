@@ -51,6 +51,32 @@ pub struct WorkloadSummary {
     pub estimates_applied: u64,
 }
 
+/// Intervals between consecutive robot states (by their `Captured` stamps), as the
+/// workload's own subscription sees them: a windowed view of the control period that exists
+/// with or without the recorder, since the workload follows the states either way.
+#[derive(Debug, Default)]
+pub struct StateIntervals {
+    /// (capture stamp of the later state, interval) pairs, ns.
+    pub samples: Vec<(u64, u64)>,
+    last: Option<(u64, u64)>,
+}
+
+impl StateIntervals {
+    /// Takes one state; only consecutive sequence numbers make an interval.
+    pub fn note(&mut self, s: &shm_types::RobotState) {
+        let Some(at) = s.trace.at(shm_types::Stage::Captured) else {
+            return;
+        };
+        if let Some((seq, prev)) = self.last
+            && s.trace.seq == seq + 1
+            && at >= prev
+        {
+            self.samples.push((at, at - prev));
+        }
+        self.last = Some((s.trace.seq, at));
+    }
+}
+
 /// The demo to servo to and the object pose it was taught on.
 pub struct Prepared {
     demo: Demo,
@@ -120,6 +146,7 @@ pub fn servo_loop(
     client: &mut PipelineClient,
     prepared: &Prepared,
     opts: &WorkloadOptions,
+    intervals: &mut StateIntervals,
     stop: &dyn Fn() -> bool,
 ) -> Result<WorkloadSummary> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed);
@@ -141,7 +168,14 @@ pub fn servo_loop(
                 moved.rotation.euler_angles().2,
             )?;
             client.reset_arm(&start_pose)?;
-            let (state, steps) = servo_once(client, &prepared.demo, opts.dof, align_timeout, stop)?;
+            let (state, steps) = servo_once(
+                client,
+                &prepared.demo,
+                opts.dof,
+                align_timeout,
+                intervals,
+                stop,
+            )?;
             summary.servos += 1;
             summary.estimates_applied += u64::from(steps);
             match state {
@@ -200,6 +234,7 @@ fn servo_once(
     demo: &Demo,
     dof: u32,
     timeout: Duration,
+    intervals: &mut StateIntervals,
     stop: &dyn Fn() -> bool,
 ) -> Result<(JobState, u32)> {
     let goal = client.job_id();
@@ -223,6 +258,7 @@ fn servo_once(
     while !stop() && start.elapsed() < timeout {
         let mut ended = None;
         client.drain_states(|s| {
+            intervals.note(s);
             if s.job_id == goal {
                 last = (s.job_state, s.job_steps);
                 if matches!(s.job_state, JobState::Done | JobState::Failed) {
