@@ -1,6 +1,9 @@
 //! The control process's loop: each cycle drains its inputs without blocking, steps the
 //! controller, commands the robot, publishes the robot state, and about ten times a second a
-//! heartbeat. Nothing in a cycle allocates; the no-allocation test drives [`ControlLoop`].
+//! heartbeat. Nothing in a cycle calls the system allocator: our code does not allocate, and
+//! iceoryx2's per-sample block comes from [`crate::block_pool`] (the binary's global
+//! allocator), which [`ControlLoop::run`] turns on for its thread. The no-allocation test
+//! drives [`ControlLoop`].
 
 use crate::block_pool;
 use crate::controller::Controller;
