@@ -254,6 +254,10 @@ fn ipc_cycles_make_no_system_allocations_once_the_pool_serves_the_loop() {
     }
     block_pool::serve_this_thread(false);
     let pool_after = GLOBAL.stats();
+    drop((
+        control, commands, twists, alignments, states, heartbeats, tester, bus,
+    ));
+    shm_types::bus::remove_namespace_files(&namespace);
     // Without the pool: iceoryx2's per-loan `Rc`, one per published sample, freed by `send`.
     let (c, published) = unpooled;
     assert!(
