@@ -106,9 +106,6 @@ pub fn run(config: Config, namespace: String, opts: &ProfileOptions) -> Result<R
     shm_types::bus::remove_namespace_files(&namespace);
     let shm_files_left = shm_files(&namespace);
     let (recording, intervals, workload, workload_error) = session?;
-    if stopped.failed {
-        bail!("the pipeline stopped: {}", stopped.reason);
-    }
     let mut report = Report {
         format_version: 1,
         namespace,
@@ -120,6 +117,14 @@ pub fn run(config: Config, namespace: String, opts: &ProfileOptions) -> Result<R
         shm_files_left,
         outputs: Vec::new(),
     };
+    if stopped.failed {
+        // What was recorded up to the failure is still worth reading.
+        report
+            .workload_error
+            .get_or_insert_with(|| stopped.reason.clone());
+        write_outputs(&mut report, &opts.out)?;
+        bail!("the pipeline stopped: {}", stopped.reason);
+    }
     write_outputs(&mut report, &opts.out)?;
     Ok(report)
 }
@@ -198,10 +203,8 @@ fn profile_session(
     if interrupted.load(Ordering::SeqCst) {
         say("profile: interrupted; writing the report of what was recorded");
     }
-    let (summary, error) = match worked {
-        Ok(s) => (s, None),
-        Err(e) => (WorkloadSummary::default(), Some(format!("{e:#}"))),
-    };
+    let (summary, worked) = worked;
+    let error = worked.err().map(|e| format!("{e:#}"));
     Ok((recording, intervals.samples, summary, error))
 }
 

@@ -141,14 +141,15 @@ pub fn prepare(
 }
 
 /// Displaces the object and servos onto the demo's bottleneck, over and over, until `stop`
-/// says so; the arm is halted and the goal cleared before returning.
+/// says so; the arm is halted and the goal cleared before returning. The summary covers the
+/// servos run even when an error ended the loop (returned beside it).
 pub fn servo_loop(
     client: &mut PipelineClient,
     prepared: &Prepared,
     opts: &WorkloadOptions,
     intervals: &mut StateIntervals,
     stop: &dyn Fn() -> bool,
-) -> Result<WorkloadSummary> {
+) -> (WorkloadSummary, Result<()>) {
     let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed);
     let params = TeacherParams::default();
     let start_pose = teacher::bottleneck_pose(&prepared.object_pose, &params);
@@ -188,7 +189,6 @@ pub fn servo_loop(
     })();
     let halted = client.halt();
     let cleared = client.send(SupervisorCommand::new("perception", CommandKind::ClearGoal));
-    result.and(halted).and(cleared)?;
     summary.description = format!(
         "simulator: demo `{}`{}; object displaced up to +-{:.0} cm / +-{:.0} deg (seed {}), arm \
          reset to the demo's start, {}-DOF servo to the bottleneck, repeated: {} servos \
@@ -209,7 +209,7 @@ pub fn servo_loop(
         summary.cut_short,
         summary.estimates_applied
     );
-    Ok(summary)
+    (summary, result.and(halted).and(cleared))
 }
 
 fn displaced(
