@@ -51,7 +51,9 @@ pub fn write_all(analysis: &Analysis, dir: &Path) -> Result<Vec<PathBuf>, PlotEr
         histograms(root, &analysis.stages)
     })?;
     let timeline_path = dir.join(TIMELINE);
-    render(&timeline_path, (1600, 900), |root| timeline(root, analysis))?;
+    render(&timeline_path, (1600, 1200), |root| {
+        timeline(root, analysis)
+    })?;
     Ok(vec![hist, timeline_path])
 }
 
@@ -183,9 +185,58 @@ fn histogram(area: &Area<'_>, s: &StageStats) -> DrawResult {
 }
 
 fn timeline(root: &Area<'_>, a: &Analysis) -> DrawResult {
-    let (upper, lower) = root.split_vertically(root.dim_in_pixel().1 * 3 / 5);
+    let h = root.dim_in_pixel().1;
+    let (upper, rest) = root.split_vertically(h * 9 / 20);
+    let (middle, lower) = rest.split_vertically(h * 5 / 20);
     latency_timeline(&upper.margin(10, 10, 20, 20), a)?;
-    rate_timeline(&lower.margin(10, 10, 20, 20), a)
+    rate_timeline(&middle.margin(10, 10, 20, 20), a)?;
+    control_timeline(&lower.margin(10, 10, 20, 20), a)
+}
+
+/// Missed deadlines over the whole session, baseline included (negative time), with the
+/// moment the recorder attached marked: a step there would be the recorder's cost.
+fn control_timeline(area: &Area<'_>, a: &Analysis) -> DrawResult {
+    let Some(c) = &a.control else {
+        area.draw(&Text::new(
+            "control loop: no heartbeat with timing seen",
+            (10, 10),
+            (FONT, 20),
+        ))?;
+        return Ok(());
+    };
+    let first = c.timeline.first().map_or(0, |p| p.missed_deadlines);
+    let points: Vec<(f64, f64)> = c
+        .timeline
+        .iter()
+        .map(|p| {
+            (
+                p.t_s - a.baseline_s,
+                p.missed_deadlines.saturating_sub(first) as f64,
+            )
+        })
+        .collect();
+    let y_max = points.iter().map(|p| p.1).fold(1.0_f64, f64::max) * 1.2;
+    let mut chart = ChartBuilder::on(area)
+        .caption(
+            "control loop: missed deadlines since the baseline began (recorder attaches at 0)",
+            (FONT, 22),
+        )
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(-a.baseline_s.max(0.1)..a.attached_s.max(1.0), 0.0..y_max)?;
+    chart
+        .configure_mesh()
+        .x_desc("seconds since the recorder attached")
+        .y_desc("missed")
+        .label_style((FONT, 15))
+        .axis_desc_style((FONT, 16))
+        .draw()?;
+    chart.draw_series(std::iter::once(PathElement::new(
+        vec![(0.0, 0.0), (0.0, y_max)],
+        BLACK.stroke_width(2),
+    )))?;
+    chart.draw_series(LineSeries::new(points, MAGENTA.stroke_width(2)))?;
+    Ok(())
 }
 
 fn latency_timeline(area: &Area<'_>, a: &Analysis) -> DrawResult {
@@ -224,7 +275,7 @@ fn latency_timeline(area: &Area<'_>, a: &Analysis) -> DrawResult {
         .legend(|(x, y)| Circle::new((x + 10, y), 4, GREEN.filled()));
     if !a.end_to_end_timeline.is_empty() {
         chart
-            .draw_series(LineSeries::new(a.end_to_end_timeline.iter().copied(), RED))?
+            .draw_series(LineSeries::new(a.end_to_end_timeline.iter().copied(), RED).point_size(3))?
             .label("end-to-end capture -> command")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
     }
