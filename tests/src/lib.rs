@@ -408,6 +408,8 @@ pub struct SeenEstimate {
     pub status: shm_types::EstimateStatus,
     /// Goal id.
     pub goal_id: u64,
+    /// Sequence number of the frame it was computed on.
+    pub seq: u64,
 }
 
 /// One heartbeat as the watcher saw it.
@@ -498,6 +500,7 @@ impl Watch {
                         at: Instant::now(),
                         status: e.status,
                         goal_id: e.goal_id,
+                        seq: e.trace.seq,
                     });
                 }
                 while let Some(h) = beats.receive()? {
