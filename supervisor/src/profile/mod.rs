@@ -449,4 +449,5 @@ fn control_summary(s: &mut String, a: &Analysis) {
         "missed deadlines since control started: {} at the first heartbeat seen, {} at the last",
         c.missed_at_start, c.missed_at_end
     );
+    let _ = writeln!(s, "control's last heartbeat: {}", c.detail);
 }

@@ -12,9 +12,11 @@ use std::time::Duration;
 
 use iceoryx2::port::subscriber::Subscriber;
 
-/// Poll period while attached: robot states arrive at the control rate into an 8-deep
-/// buffer (16 ms at 500 Hz), so draining every 2 ms loses none.
-const POLL_ATTACHED: Duration = Duration::from_millis(2);
+/// Poll period while attached. Every robot state repeats the estimate in use, which stays
+/// in use for at least one perception period (tens of ms), and a state buffer holds the
+/// newest 8 (16 ms at 500 Hz): draining every 10 ms sees every applied estimate and every
+/// frame (2-deep buffer at 30 Hz) while waking only 100 times a second.
+const POLL_ATTACHED: Duration = Duration::from_millis(10);
 /// Poll period of the heartbeat-only baseline (64-deep buffer, ~30 beats/s).
 const POLL_BASELINE: Duration = Duration::from_millis(20);
 
@@ -41,6 +43,8 @@ pub struct Beat {
     pub rate_hz: f32,
     /// Loop timing (control only; zero elsewhere).
     pub timing: LoopTiming,
+    /// The process's status line (control: mode, real-time treatment, figures).
+    pub detail: shm_types::FixedStr<96>,
 }
 
 /// One alignment estimate's trace and status.
@@ -70,7 +74,7 @@ pub struct Recording {
     /// The control loop's `RobotState.applied` traces, one per estimate (by frame seq), with
     /// the most complete stamps seen.
     pub applied: Vec<Trace>,
-    /// Robot states read while attached.
+    /// Robot states read while attached (not all of them: see the poll period).
     pub robot_states: u64,
     /// Heartbeats of every process, both phases.
     pub beats: Vec<Beat>,
@@ -155,6 +159,7 @@ fn drain_beats(sub: &Subscriber<Ipc, Heartbeat, ()>, phase: Phase, out: &mut Vec
             process: hb.process,
             rate_hz: hb.rate_hz,
             timing: hb.timing,
+            detail: hb.detail,
         });
     }
 }

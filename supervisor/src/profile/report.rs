@@ -231,6 +231,8 @@ pub struct StatePeriods {
 pub struct ControlFigures {
     /// Loop period, us.
     pub period_us: f64,
+    /// Control's status line in its last heartbeat (says whether it runs SCHED_FIFO).
+    pub detail: String,
     /// Before the recorder attached (heartbeats only).
     pub baseline: Option<WindowTiming>,
     /// While it was attached.
@@ -534,6 +536,7 @@ fn control_figures(rec: &Recording, intervals: &[(u64, u64)]) -> Option<ControlF
     let us = |ns: u64| ns as f64 / 1e3;
     Some(ControlFigures {
         period_us: us(first.timing.period_ns),
+        detail: last.detail.as_str().to_string(),
         baseline,
         attached,
         baseline_states: state_periods(
@@ -656,6 +659,7 @@ mod tests {
             phase,
             process: shm_types::FixedStr::new("control"),
             rate_hz: 500.0,
+            detail: shm_types::FixedStr::new("Servo"),
             timing: LoopTiming {
                 period_ns: 2_000_000,
                 cycles,
