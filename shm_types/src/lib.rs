@@ -11,6 +11,7 @@ pub mod text;
 pub mod time;
 pub mod topics;
 pub mod trace;
+pub mod wait;
 
 pub use bus::{Bus, BusError};
 pub use payloads::*;

@@ -160,7 +160,7 @@ pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
             json,
         } => {
             let report = transport::run(frames, rate_hz)?;
-            print_out(&transport_table(&report))?;
+            print_out(&transport::table(&report))?;
             write_json(json.as_deref(), &report)
         }
         BenchCommand::Jitter { seconds, json } => {
@@ -239,12 +239,12 @@ impl PeerChild {
         let exe = std::env::current_exe().map_err(io_err("finding the supervisor binary"))?;
         let mut cmd = Command::new(&exe);
         cmd.args(["bench", "transport-peer", "--frames", &frames.to_string()]);
-        match mode {
-            PeerMode::Shm => cmd.args(["--mode", "shm", "--bus", bus]),
-            PeerMode::Socket => cmd
-                .args(["--mode", "socket", "--socket"])
-                .arg(socket.unwrap_or(Path::new(""))),
-        };
+        if mode.is_shm() {
+            cmd.args(["--mode", mode.arg(), "--bus", bus]);
+        } else {
+            cmd.args(["--mode", mode.arg(), "--socket"])
+                .arg(socket.unwrap_or(Path::new("")));
+        }
         // Its own process group: a terminal's Ctrl-C reaches only the sender, which then
         // stops the peer and cleans the namespace.
         let mut child = cmd
@@ -316,80 +316,3 @@ impl Drop for PeerChild {
     }
 }
 
-fn transport_table(r: &transport::TransportReport) -> String {
-    use std::fmt::Write;
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "frame transport: {}x{} RGB-D ({:.2} MB of pixels), {} measured frames per run, \
-         two processes; load average {:.2} at start",
-        r.width,
-        r.height,
-        r.frame_bytes as f64 / 1e6,
-        r.frames,
-        r.load_average
-    );
-    let _ = writeln!(
-        out,
-        "{:<9} {:<22} {:>14} {:>16} {:>8}",
-        "PACE", "FIGURE", "ZERO-COPY", "SOCKET+BINCODE", "RATIO"
-    );
-    for case in [&r.paced, &r.flat_out] {
-        let (z, s) = (&case.zero_copy, &case.socket);
-        let rows: [(&str, f64, f64, &str); 7] = [
-            (
-                "latency median",
-                z.latency.median_us,
-                s.latency.median_us,
-                "us",
-            ),
-            ("latency p99", z.latency.p99_us, s.latency.p99_us, "us"),
-            ("latency max", z.latency.max_us, s.latency.max_us, "us"),
-            (
-                "read-all median",
-                z.read_latency.median_us,
-                s.read_latency.median_us,
-                "us",
-            ),
-            (
-                "read-all p99",
-                z.read_latency.p99_us,
-                s.read_latency.p99_us,
-                "us",
-            ),
-            ("throughput", z.throughput_fps, s.throughput_fps, "fps"),
-            ("dropped frames", z.dropped as f64, s.dropped as f64, ""),
-        ];
-        for (i, (name, zv, sv, unit)) in rows.iter().enumerate() {
-            let pace = if i == 0 { case.pace.as_str() } else { "" };
-            let ratio = match i {
-                0 => format!("{:.1}x", case.latency_ratio_median),
-                1 => format!("{:.1}x", case.latency_ratio_p99),
-                _ => String::new(),
-            };
-            let _ = writeln!(
-                out,
-                "{pace:<9} {:<22} {:>14} {:>16} {ratio:>8}",
-                format!("{name} {unit}").trim_end(),
-                format!("{zv:.1}"),
-                format!("{sv:.1}"),
-            );
-        }
-    }
-    let _ = writeln!(
-        out,
-        "ratio = socket / zero-copy. latency: publish stamp to frame usable by the receiver; \
-         read-all: to every pixel checksummed."
-    );
-    let met = if r.latency_ratio_median >= 10.0 {
-        "met"
-    } else {
-        "MISSED"
-    };
-    let _ = writeln!(
-        out,
-        "target: zero-copy median latency >= 10x lower than the socket ({}): {met} ({:.1}x)",
-        r.paced.pace, r.latency_ratio_median
-    );
-    out
-}

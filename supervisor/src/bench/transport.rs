@@ -6,15 +6,24 @@
 //! receives, reads every pixel into a checksum, and reports the latencies it saw. Latency is
 //! the receiver's CLOCK_MONOTONIC when the frame is usable minus the `Published` stamp the
 //! sender put in the frame; "read" latency also covers checksumming all 1.5 MB.
+//!
+//! Each transport is measured with two ways of waiting, the same for both: blocking in the
+//! transport (iceoryx2's event listener; the socket read), and `shm_types::wait`'s
+//! spin-then-block (block until just before the next frame is due, spin on a readiness
+//! check, block again), which a consumer of a periodic stream can use to avoid paying the
+//! receiver's wake-up. The headline ratio uses spin-then-block on both sides.
 
 use super::frames::{self, OwnedFrame, TestImages, WIRE_MAX_BYTES, WireFrame};
 use super::stats::{self, Summary};
 use super::{BenchError, PeerChild, io_err, ipc_err};
 use control_proc::timing::sleep_until;
+use iceoryx2::prelude::FileDescriptorBased;
 use serde::{Deserialize, Serialize};
 use shm_types::topics::Frames;
+use shm_types::wait::{WaitPolicy, Waiter};
 use shm_types::{Bus, RgbdFrame, Stage, monotonic_ns};
 use std::io::{Read, Write};
+use std::os::fd::AsRawFd;
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -24,13 +33,52 @@ const WARMUP_FRAMES: u64 = 5;
 /// A receiver that sees no frame for this long gives up (the sender died).
 const RECEIVE_TIMEOUT: Duration = Duration::from_secs(10);
 
-/// Which transport a peer receives on.
+/// Which transport a peer receives on, and how it waits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum PeerMode {
     /// iceoryx2 publish-subscribe on the `Frames` topic, woken by its event service.
     Shm,
-    /// A Unix domain stream socket carrying length-prefixed bincode frames.
+    /// A Unix domain stream socket carrying length-prefixed bincode frames, blocking reads.
     Socket,
+    /// `Shm`, waiting with [`WaitPolicy::LOW_LATENCY`].
+    ShmSpin,
+    /// `Socket`, waiting with [`WaitPolicy::LOW_LATENCY`] (also inside a frame's reads).
+    SocketSpin,
+}
+
+impl PeerMode {
+    /// The mode for a transport and a wait policy.
+    pub fn of(shm: bool, policy: WaitPolicy) -> Self {
+        match (shm, policy) {
+            (true, WaitPolicy::Block) => Self::Shm,
+            (false, WaitPolicy::Block) => Self::Socket,
+            (true, _) => Self::ShmSpin,
+            (false, _) => Self::SocketSpin,
+        }
+    }
+
+    /// Zero-copy (or the socket).
+    pub fn is_shm(self) -> bool {
+        matches!(self, Self::Shm | Self::ShmSpin)
+    }
+
+    /// How the receiver waits.
+    pub fn policy(self) -> WaitPolicy {
+        match self {
+            Self::Shm | Self::Socket => WaitPolicy::Block,
+            Self::ShmSpin | Self::SocketSpin => WaitPolicy::LOW_LATENCY,
+        }
+    }
+
+    /// The `--mode` value.
+    pub fn arg(self) -> &'static str {
+        match self {
+            Self::Shm => "shm",
+            Self::Socket => "socket",
+            Self::ShmSpin => "shm-spin",
+            Self::SocketSpin => "socket-spin",
+        }
+    }
 }
 
 /// What a receiving peer reports back (one JSON line on its stdout).
@@ -48,6 +96,12 @@ pub struct PeerReport {
     pub first_ns: u64,
     /// See `first_ns`.
     pub last_ns: u64,
+    /// Time spent spinning while waiting, ns (the CPU the wait policy costs).
+    pub spun_ns: u64,
+    /// Frame waits that ended while spinning, and all frame waits.
+    pub caught_spinning: u64,
+    /// See `caught_spinning`.
+    pub waits: u64,
 }
 
 /// The figures of one transport in one case.
@@ -68,13 +122,15 @@ pub struct SideReport {
     /// Measured frames sent but never received (zero-copy drops the oldest when the
     /// receiver falls behind; the socket blocks the sender instead).
     pub dropped: u64,
+    /// Share of the receiver's wall time spent spinning, percent of one core.
+    pub spin_cpu_percent: f64,
+    /// Share of frame waits that ended while spinning (no wake-up paid), percent.
+    pub caught_spinning_percent: f64,
 }
 
-/// Both transports under one pacing.
+/// Both transports under one pacing and one wait policy.
 #[derive(Debug, Clone, Serialize)]
-pub struct CaseReport {
-    /// "30 Hz" or "flat out".
-    pub pace: String,
+pub struct PolicyReport {
     /// iceoryx2 zero-copy.
     pub zero_copy: SideReport,
     /// Unix socket + bincode.
@@ -83,6 +139,25 @@ pub struct CaseReport {
     pub latency_ratio_median: f64,
     /// Socket p99 latency / zero-copy p99 latency.
     pub latency_ratio_p99: f64,
+}
+
+/// Both transports under one pacing.
+#[derive(Debug, Clone, Serialize)]
+pub struct CaseReport {
+    /// "30 Hz" or "flat out".
+    pub pace: String,
+    /// The headline's wait policy (both sides).
+    pub wait: String,
+    /// iceoryx2 zero-copy, headline policy.
+    pub zero_copy: SideReport,
+    /// Unix socket + bincode, headline policy.
+    pub socket: SideReport,
+    /// Socket median latency / zero-copy median latency, headline policy.
+    pub latency_ratio_median: f64,
+    /// Socket p99 latency / zero-copy p99 latency, headline policy.
+    pub latency_ratio_p99: f64,
+    /// Both transports blocking in the transport (no spinning), measured in the same run.
+    pub blocking: PolicyReport,
 }
 
 /// The whole benchmark, as printed and as written by `--json`.
@@ -102,10 +177,12 @@ pub struct TransportReport {
     pub paced: CaseReport,
     /// Sent back to back.
     pub flat_out: CaseReport,
-    /// The headline: paced socket median / paced zero-copy median.
+    /// The headline: paced socket median / paced zero-copy median (spin-then-block).
     pub latency_ratio_median: f64,
-    /// Flat-out socket median / flat-out zero-copy median.
+    /// Flat-out socket median / flat-out zero-copy median (spin-then-block).
     pub latency_ratio_median_flat_out: f64,
+    /// Paced, both blocking in the transport.
+    pub latency_ratio_median_blocking: f64,
 }
 
 /// Runs all four measurements and returns the report.
@@ -133,6 +210,7 @@ pub fn run(frames: u64, rate_hz: f64) -> Result<TransportReport, BenchError> {
         load_average,
         latency_ratio_median: paced.latency_ratio_median,
         latency_ratio_median_flat_out: flat_out.latency_ratio_median,
+        latency_ratio_median_blocking: paced.blocking.latency_ratio_median,
         paced,
         flat_out,
     })
@@ -144,17 +222,38 @@ fn case(
     period: Option<u64>,
     images: &TestImages,
 ) -> Result<CaseReport, BenchError> {
-    let zero_copy = send_shm(frames, period, images)?;
-    let socket = send_socket(frames, period, images)?;
+    // Interleaved, so a change in the machine's load hits both policies alike.
+    let blocking = policy_case(pace, WaitPolicy::Block, frames, period, images)?;
+    let spin = policy_case(pace, WaitPolicy::LOW_LATENCY, frames, period, images)?;
+    Ok(CaseReport {
+        pace: pace.to_string(),
+        wait: WaitPolicy::LOW_LATENCY.name().to_string(),
+        zero_copy: spin.zero_copy,
+        socket: spin.socket,
+        latency_ratio_median: spin.latency_ratio_median,
+        latency_ratio_p99: spin.latency_ratio_p99,
+        blocking,
+    })
+}
+
+fn policy_case(
+    pace: &str,
+    policy: WaitPolicy,
+    frames: u64,
+    period: Option<u64>,
+    images: &TestImages,
+) -> Result<PolicyReport, BenchError> {
+    let zero_copy = send_shm(PeerMode::of(true, policy), frames, period, images)?;
+    let socket = send_socket(PeerMode::of(false, policy), frames, period, images)?;
     let ratio = |num: f64, den: f64, what: &str| {
         stats::ratio(num, den).ok_or_else(|| {
             BenchError::Invalid(format!(
-                "{pace}: {what} ratio of {num} / {den} is not finite"
+                "{pace}, {}: {what} ratio of {num} / {den} is not finite",
+                policy.name()
             ))
         })
     };
-    Ok(CaseReport {
-        pace: pace.to_string(),
+    Ok(PolicyReport {
         latency_ratio_median: ratio(
             socket.latency.median_us,
             zero_copy.latency.median_us,
@@ -164,6 +263,106 @@ fn case(
         zero_copy,
         socket,
     })
+}
+
+/// The printable table: per pace, both wait policies side by side.
+pub fn table(r: &TransportReport) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "frame transport: {}x{} RGB-D ({:.2} MB of pixels), {} measured frames per run, \
+         two processes; load average {:.2} at start",
+        r.width,
+        r.height,
+        r.frame_bytes as f64 / 1e6,
+        r.frames,
+        r.load_average
+    );
+    let _ = writeln!(
+        out,
+        "{:<9} {:<16} {:<22} {:>12} {:>16} {:>8}",
+        "PACE", "WAIT", "FIGURE", "ZERO-COPY", "SOCKET+BINCODE", "RATIO"
+    );
+    for case in [&r.paced, &r.flat_out] {
+        let headline = PolicyReport {
+            zero_copy: case.zero_copy.clone(),
+            socket: case.socket.clone(),
+            latency_ratio_median: case.latency_ratio_median,
+            latency_ratio_p99: case.latency_ratio_p99,
+        };
+        for (k, (wait, p)) in [(case.wait.as_str(), &headline), ("block", &case.blocking)]
+            .into_iter()
+            .enumerate()
+        {
+            let (z, s) = (&p.zero_copy, &p.socket);
+            let rows: [(&str, f64, f64); 9] = [
+                (
+                    "latency median us",
+                    z.latency.median_us,
+                    s.latency.median_us,
+                ),
+                ("latency p99 us", z.latency.p99_us, s.latency.p99_us),
+                ("latency max us", z.latency.max_us, s.latency.max_us),
+                (
+                    "read-all median us",
+                    z.read_latency.median_us,
+                    s.read_latency.median_us,
+                ),
+                (
+                    "read-all p99 us",
+                    z.read_latency.p99_us,
+                    s.read_latency.p99_us,
+                ),
+                ("throughput fps", z.throughput_fps, s.throughput_fps),
+                ("dropped frames", z.dropped as f64, s.dropped as f64),
+                ("spinning % core", z.spin_cpu_percent, s.spin_cpu_percent),
+                (
+                    "caught spinning %",
+                    z.caught_spinning_percent,
+                    s.caught_spinning_percent,
+                ),
+            ];
+            for (i, (name, zv, sv)) in rows.iter().enumerate() {
+                let pace = if i == 0 && k == 0 {
+                    case.pace.as_str()
+                } else {
+                    ""
+                };
+                let wait = if i == 0 { wait } else { "" };
+                let ratio = match i {
+                    0 => format!("{:.1}x", p.latency_ratio_median),
+                    1 => format!("{:.1}x", p.latency_ratio_p99),
+                    _ => String::new(),
+                };
+                let _ = writeln!(
+                    out,
+                    "{pace:<9} {wait:<16} {name:<22} {:>12} {:>16} {ratio:>8}",
+                    format!("{zv:.1}"),
+                    format!("{sv:.1}"),
+                );
+            }
+        }
+    }
+    let _ = writeln!(
+        out,
+        "ratio = socket / zero-copy. latency: publish stamp to frame usable by the receiver; \
+         read-all: to every pixel checksummed.\nwait: block = in the transport (event \
+         listener / socket read); spin-then-block = shm_types::wait (sleep until 0.5 ms before \
+         the next frame is due, spin up to 2 ms on a readiness check, then block), both sides alike."
+    );
+    let met = if r.latency_ratio_median >= 10.0 {
+        "met"
+    } else {
+        "MISSED"
+    };
+    let _ = writeln!(
+        out,
+        "target: zero-copy median latency >= 10x lower than the socket ({}, {}): {met} ({:.1}x; \
+         {:.1}x when both block)",
+        r.paced.pace, r.paced.wait, r.latency_ratio_median, r.latency_ratio_median_blocking
+    );
+    out
 }
 
 /// Sequence number of the `i`-th frame sent: warm-up frames are 0, measured ones 1..=frames.
@@ -199,18 +398,20 @@ fn send_all(
 }
 
 fn send_shm(
+    mode: PeerMode,
     frames: u64,
     period: Option<u64>,
     images: &TestImages,
 ) -> Result<SideReport, BenchError> {
     let ns = format!("bench_{}", std::process::id());
-    let report = measure_shm(&ns, frames, period, images);
+    let report = measure_shm(mode, &ns, frames, period, images);
     // Every port and the peer are gone now, on success or error: the files can go.
     shm_types::bus::remove_namespace_files(&ns);
     report
 }
 
 fn measure_shm(
+    mode: PeerMode,
     ns: &str,
     frames: u64,
     period: Option<u64>,
@@ -219,7 +420,7 @@ fn measure_shm(
     let bus = Bus::with_namespace("bench_sender", ns, false)?;
     let publisher = bus.publisher::<Frames>()?;
     let notifier = bus.notifier::<Frames>()?;
-    let mut peer = PeerChild::transport(PeerMode::Shm, ns, None, frames)?;
+    let mut peer = PeerChild::transport(mode, ns, None, frames)?;
     peer.expect_line("ready")?;
     let sent_fps = send_all(frames, period, |seq| {
         let mut sample = publisher
@@ -246,6 +447,7 @@ fn socket_path() -> PathBuf {
 }
 
 fn send_socket(
+    mode: PeerMode,
     frames: u64,
     period: Option<u64>,
     images: &TestImages,
@@ -254,7 +456,7 @@ fn send_socket(
     let _ = std::fs::remove_file(&path);
     let listener =
         UnixListener::bind(&path).map_err(io_err(format!("binding socket {}", path.display())))?;
-    let mut peer = PeerChild::transport(PeerMode::Socket, "", Some(&path), frames)?;
+    let mut peer = PeerChild::transport(mode, "", Some(&path), frames)?;
     let accepted = accept(&listener, &mut peer);
     let _ = std::fs::remove_file(&path);
     let mut stream = accepted?;
@@ -315,11 +517,8 @@ fn side(report: PeerReport, frames: u64, sent_fps: f64) -> Result<SideReport, Be
     let none = || BenchError::Peer("the receiver got no measured frame".into());
     let latency = stats::summarize(&report.latency_ns).ok_or_else(none)?;
     let read_latency = stats::summarize(&report.read_latency_ns).ok_or_else(none)?;
-    let fps = stats::rate_hz(
-        report.received,
-        report.last_ns.saturating_sub(report.first_ns),
-    )
-    .unwrap_or(0.0);
+    let span_ns = report.last_ns.saturating_sub(report.first_ns);
+    let fps = stats::rate_hz(report.received, span_ns).unwrap_or(0.0);
     Ok(SideReport {
         latency,
         read_latency,
@@ -328,6 +527,8 @@ fn side(report: PeerReport, frames: u64, sent_fps: f64) -> Result<SideReport, Be
         sent_fps,
         received: report.received,
         dropped: frames.saturating_sub(report.received),
+        spin_cpu_percent: 100.0 * report.spun_ns as f64 / span_ns.max(1) as f64,
+        caught_spinning_percent: 100.0 * report.caught_spinning as f64 / report.waits.max(1) as f64,
     })
 }
 
@@ -382,11 +583,12 @@ pub fn peer(
     socket: Option<&Path>,
     frames: u64,
 ) -> Result<(), BenchError> {
-    let report = match (mode, bus, socket) {
-        (PeerMode::Shm, Some(ns), _) => receive_shm(ns, frames)?,
-        (PeerMode::Socket, _, Some(path)) => receive_socket(path, frames)?,
-        (PeerMode::Shm, None, _) => return Err(BenchError::Invalid("shm peer needs --bus".into())),
-        (PeerMode::Socket, _, None) => {
+    let waiter = Waiter::new(mode.policy());
+    let report = match (mode.is_shm(), bus, socket) {
+        (true, Some(ns), _) => receive_shm(ns, frames, waiter)?,
+        (false, _, Some(path)) => receive_socket(path, frames, waiter)?,
+        (true, None, _) => return Err(BenchError::Invalid("shm peer needs --bus".into())),
+        (false, _, None) => {
             return Err(BenchError::Invalid("socket peer needs --socket".into()));
         }
     };
@@ -401,7 +603,7 @@ fn say(line: &str) -> Result<(), BenchError> {
         .map_err(io_err("writing to the sender"))
 }
 
-fn receive_shm(ns: &str, frames: u64) -> Result<PeerReport, BenchError> {
+fn receive_shm(ns: &str, frames: u64, mut waiter: Waiter) -> Result<PeerReport, BenchError> {
     let bus = Bus::with_namespace("bench_receiver", ns, false)?;
     let subscriber = bus.subscriber::<Frames>()?;
     let listener = bus.listener::<Frames>()?;
@@ -411,11 +613,39 @@ fn receive_shm(ns: &str, frames: u64) -> Result<PeerReport, BenchError> {
     let mut rec = Recorder::new(frames);
     let mut last_frame = Instant::now();
     while !rec.done {
-        listener
-            .timed_wait(|_| {}, Duration::from_millis(100))
-            .map_err(ipc_err("waiting for a frame"))?;
+        let spins = waiter.policy() != WaitPolicy::Block;
+        waiter.wait(
+            Duration::from_millis(100),
+            || {
+                subscriber
+                    .has_samples()
+                    .map_err(ipc_err("checking for a frame"))
+            },
+            |d| {
+                if !spins {
+                    // As the pipeline's consumers wait today.
+                    return listener
+                        .timed_wait(|_| {}, d)
+                        .map(drop)
+                        .map_err(ipc_err("waiting for a frame"));
+                }
+                // timed_wait's timeout is a socket option (SO_RCVTIMEO, counted in kernel
+                // ticks of several ms): too coarse to wake just before a frame is due.
+                // ppoll on the listener's descriptor has a precise timeout.
+                // SAFETY: the descriptor lives as long as `listener`; it is only polled.
+                let fd = unsafe { listener.file_descriptor().native_handle() };
+                if poll_readable(fd, d.as_nanos() as i64)? {
+                    // Consume the notifications, or the descriptor stays readable.
+                    listener
+                        .try_wait(|_| {})
+                        .map_err(ipc_err("taking the notifications"))?;
+                }
+                Ok(())
+            },
+        )?;
         while let Some(sample) = subscriber.receive().map_err(ipc_err("receiving"))? {
             let now = monotonic_ns();
+            waiter.arrived(now);
             let f = sample.payload();
             let published = f.trace.at(Stage::Published).unwrap_or(now);
             rec.record(
@@ -427,6 +657,9 @@ fn receive_shm(ns: &str, frames: u64) -> Result<PeerReport, BenchError> {
             );
             last_frame = Instant::now();
         }
+        rec.report.spun_ns = waiter.spun_ns;
+        rec.report.caught_spinning = waiter.caught_spinning;
+        rec.report.waits = waiter.caught_spinning + waiter.caught_otherwise;
         if last_frame.elapsed() > RECEIVE_TIMEOUT {
             return Err(BenchError::Peer(format!(
                 "no frame for {} s after {} of {frames}",
@@ -438,20 +671,34 @@ fn receive_shm(ns: &str, frames: u64) -> Result<PeerReport, BenchError> {
     Ok(rec.report)
 }
 
-fn receive_socket(path: &Path, frames: u64) -> Result<PeerReport, BenchError> {
+fn receive_socket(path: &Path, frames: u64, mut waiter: Waiter) -> Result<PeerReport, BenchError> {
     let mut stream =
         UnixStream::connect(path).map_err(io_err(format!("connecting to {}", path.display())))?;
+    // Non-blocking reads: every wait goes through the waiter, as on the zero-copy side.
     stream
-        .set_read_timeout(Some(RECEIVE_TIMEOUT))
-        .map_err(io_err("setting the read timeout"))?;
+        .set_nonblocking(true)
+        .map_err(io_err("setting the socket non-blocking"))?;
     say("ready")?;
     let mut rec = Recorder::new(frames);
     let mut buf = vec![0u8; WIRE_MAX_BYTES];
+    // Inside a frame the reader blocks while the sender writes, as a blocking read would:
+    // spinning there would take the core the sender needs (zero-copy has no such wait).
+    let mut inside = Waiter::new(WaitPolicy::Block);
     while !rec.done {
         let mut len = [0u8; 4];
-        stream
-            .read_exact(&mut len)
-            .map_err(io_err("reading a frame length"))?;
+        if !waiter.wait(
+            RECEIVE_TIMEOUT,
+            || readable(&stream, 0),
+            |d| readable(&stream, d.as_nanos() as i64).map(drop),
+        )? {
+            return Err(BenchError::Peer(format!(
+                "no frame for {} s after {} of {frames}",
+                RECEIVE_TIMEOUT.as_secs(),
+                rec.report.received
+            )));
+        }
+        waiter.arrived(monotonic_ns());
+        read_full(&mut stream, &mut len, &mut inside)?;
         let len = u32::from_le_bytes(len) as usize;
         if len > buf.len() {
             return Err(BenchError::Invalid(format!(
@@ -459,9 +706,7 @@ fn receive_socket(path: &Path, frames: u64) -> Result<PeerReport, BenchError> {
                 buf.len()
             )));
         }
-        stream
-            .read_exact(&mut buf[..len])
-            .map_err(io_err("reading a frame"))?;
+        read_full(&mut stream, &mut buf[..len], &mut inside)?;
         let (wire, _): (WireFrame, usize) =
             bincode::serde::borrow_decode_from_slice(&buf[..len], frames::wire_config())
                 .map_err(|e| BenchError::Invalid(format!("decoding a frame: {e}")))?;
@@ -471,8 +716,75 @@ fn receive_socket(path: &Path, frames: u64) -> Result<PeerReport, BenchError> {
             t => t,
         };
         rec.record(wire.seq, published, now, wire.rgb, wire.depth);
+        rec.report.spun_ns = waiter.spun_ns + inside.spun_ns;
+        rec.report.caught_spinning = waiter.caught_spinning;
+        rec.report.waits = waiter.caught_spinning + waiter.caught_otherwise;
     }
     Ok(rec.report)
+}
+
+/// Whether `stream` has bytes to read, waiting up to `timeout_ns` (0: just look).
+fn readable(stream: &UnixStream, timeout_ns: i64) -> Result<bool, BenchError> {
+    poll_readable(stream.as_raw_fd(), timeout_ns)
+}
+
+/// Whether descriptor `fd` is readable, waiting up to `timeout_ns` (0: just look).
+fn poll_readable(fd: i32, timeout_ns: i64) -> Result<bool, BenchError> {
+    let mut fd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout_ns / 1_000_000_000,
+        tv_nsec: timeout_ns % 1_000_000_000,
+    };
+    // SAFETY: one valid pollfd and a valid timespec for the duration of the call.
+    let n = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+    if n < 0 {
+        let e = std::io::Error::last_os_error();
+        if e.kind() == std::io::ErrorKind::Interrupted {
+            return Ok(false);
+        }
+        return Err(io_err("polling the socket")(e));
+    }
+    Ok(n > 0)
+}
+
+/// Fills `buf` from the non-blocking `stream`, waiting through `waiter` whenever the
+/// sender has not written the next bytes yet.
+fn read_full(
+    stream: &mut UnixStream,
+    buf: &mut [u8],
+    waiter: &mut Waiter,
+) -> Result<(), BenchError> {
+    let mut got = 0;
+    while got < buf.len() {
+        match stream.read(&mut buf[got..]) {
+            Ok(0) => {
+                return Err(BenchError::Peer(
+                    "the sender closed the socket mid-frame".into(),
+                ));
+            }
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                let came = waiter.wait(
+                    RECEIVE_TIMEOUT,
+                    || readable(stream, 0),
+                    |d| readable(stream, d.as_nanos() as i64).map(drop),
+                )?;
+                if !came {
+                    return Err(BenchError::Peer(format!(
+                        "no byte for {} s inside a frame",
+                        RECEIVE_TIMEOUT.as_secs()
+                    )));
+                }
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(io_err("reading a frame")(e)),
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -1,0 +1,295 @@
+//! Waiting for periodic data with low wake-up latency: block until shortly before the next
+//! arrival is due, then spin on a cheap readiness check, then block again.
+//!
+//! Waking a blocked receiver (iceoryx2's event service is a Unix datagram socket; a socket
+//! read is the same kind of wake-up) costs tens of microseconds, most of a zero-copy frame's
+//! latency. A consumer of a periodic stream (camera frames at 30 Hz) knows roughly when the
+//! next sample is due: [`Waiter`] learns the period from the arrivals it is told about and
+//! spins only in a short window around the due time, so it pays the wake-up only when a
+//! sample is early or late, for a few percent of one core. Transport-agnostic: the caller
+//! passes `ready` (e.g. `Subscriber::has_samples`) and `block` (e.g. `Listener::timed_wait`).
+
+use crate::time::monotonic_ns;
+use std::time::Duration;
+
+/// How a [`Waiter`] waits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WaitPolicy {
+    /// Block until the transport wakes us (no spinning).
+    Block,
+    /// Block until `guard` before the next arrival is due, then spin until it comes or
+    /// `spin` has passed, then block. Without a known period, spin `spin` first. Streams
+    /// faster than one sample per [`MIN_SPIN_PERIOD_FACTOR`] `x (guard + spin)` only block:
+    /// their receiver is rarely idle long, and spinning on a small machine would take the
+    /// core the sender needs.
+    SpinThenBlock {
+        /// Spin window opened this long before the due time.
+        guard: Duration,
+        /// Longest spin per wait.
+        spin: Duration,
+    },
+}
+
+impl WaitPolicy {
+    /// The policy the benchmarks measure: a 0.5 ms window, at most 2 ms of spinning per
+    /// wait (about 1.5-6 % of a core at 30 Hz).
+    pub const LOW_LATENCY: WaitPolicy = WaitPolicy::SpinThenBlock {
+        guard: Duration::from_micros(500),
+        spin: Duration::from_millis(2),
+    };
+
+    /// Its name in tables and JSON.
+    pub fn name(&self) -> &'static str {
+        match self {
+            WaitPolicy::Block => "block",
+            WaitPolicy::SpinThenBlock { .. } => "spin-then-block",
+        }
+    }
+}
+
+/// See [`WaitPolicy::SpinThenBlock`].
+pub const MIN_SPIN_PERIOD_FACTOR: u64 = 4;
+
+/// Inter-arrival gaps remembered for the period estimate.
+const GAPS: usize = 8;
+
+/// What to do next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Step {
+    /// Block until this time (ns) unless woken earlier.
+    BlockUntil(u64),
+    /// Spin until this time (ns).
+    SpinUntil(u64),
+}
+
+/// A waiter for one periodic stream (see the module doc).
+#[derive(Debug, Clone)]
+pub struct Waiter {
+    policy: WaitPolicy,
+    last_arrival_ns: Option<u64>,
+    gaps: [u64; GAPS],
+    filled: usize,
+    next_gap: usize,
+    /// Spin time spent, ns (its CPU cost).
+    pub spun_ns: u64,
+    /// Waits that ended while spinning (the wake-up saved).
+    pub caught_spinning: u64,
+    /// Waits that ended otherwise (ready at once, or after blocking).
+    pub caught_otherwise: u64,
+}
+
+impl Waiter {
+    /// A waiter with no arrivals seen yet.
+    pub fn new(policy: WaitPolicy) -> Self {
+        Self {
+            policy,
+            last_arrival_ns: None,
+            gaps: [0; GAPS],
+            filled: 0,
+            next_gap: 0,
+            spun_ns: 0,
+            caught_spinning: 0,
+            caught_otherwise: 0,
+        }
+    }
+
+    /// The policy.
+    pub fn policy(&self) -> WaitPolicy {
+        self.policy
+    }
+
+    /// Books an arrival at `now_ns` (call it for each sample taken, so the period is learnt).
+    pub fn arrived(&mut self, now_ns: u64) {
+        if let Some(last) = self.last_arrival_ns
+            && now_ns > last
+        {
+            self.gaps[self.next_gap] = now_ns - last;
+            self.next_gap = (self.next_gap + 1) % GAPS;
+            self.filled = (self.filled + 1).min(GAPS);
+        }
+        self.last_arrival_ns = Some(now_ns);
+    }
+
+    /// The period estimate: the median of the recent gaps (a dropped or stalled sample does
+    /// not move it).
+    pub fn period_ns(&self) -> Option<u64> {
+        if self.filled == 0 {
+            return None;
+        }
+        let mut g = self.gaps[..self.filled].to_vec();
+        g.sort_unstable();
+        Some(g[g.len() / 2])
+    }
+
+    /// The next step at `now`, before `deadline` (ns).
+    fn step(&self, now: u64, deadline: u64, spin_started: Option<u64>) -> Step {
+        let WaitPolicy::SpinThenBlock { guard, spin } = self.policy else {
+            return Step::BlockUntil(deadline);
+        };
+        let (guard, spin) = (guard.as_nanos() as u64, spin.as_nanos() as u64);
+        if let Some(started) = spin_started {
+            // One spin window per wait: after it, only the transport's wake-up is left.
+            let end = started + spin;
+            return if now < end {
+                Step::SpinUntil(end.min(deadline))
+            } else {
+                Step::BlockUntil(deadline)
+            };
+        }
+        let wake = match (self.last_arrival_ns, self.period_ns()) {
+            (_, Some(period)) if period < MIN_SPIN_PERIOD_FACTOR * (guard + spin) => {
+                return Step::BlockUntil(deadline);
+            }
+            (Some(last), Some(period)) => (last + period).saturating_sub(guard),
+            _ => now,
+        };
+        if now < wake {
+            Step::BlockUntil(wake.min(deadline))
+        } else {
+            Step::SpinUntil((now + spin).min(deadline))
+        }
+    }
+
+    /// Waits until `ready()` says true (returns true) or `timeout` passes (false). `block(d)`
+    /// must return when woken by the transport or after `d`, whichever is first; spurious
+    /// or stale wake-ups are fine (readiness is re-checked).
+    pub fn wait<E>(
+        &mut self,
+        timeout: Duration,
+        mut ready: impl FnMut() -> Result<bool, E>,
+        mut block: impl FnMut(Duration) -> Result<(), E>,
+    ) -> Result<bool, E> {
+        let start = monotonic_ns();
+        let deadline = start + timeout.as_nanos() as u64;
+        let mut spin_from = None;
+        let mut spin_over = false;
+        loop {
+            let spun = |waiter: &mut Self, from: Option<u64>, over: bool| {
+                if let (Some(s), false) = (from, over) {
+                    waiter.spun_ns += monotonic_ns().saturating_sub(s);
+                }
+            };
+            if ready()? {
+                spun(self, spin_from, spin_over);
+                if spin_from.is_some() && !spin_over {
+                    self.caught_spinning += 1;
+                } else {
+                    self.caught_otherwise += 1;
+                }
+                return Ok(true);
+            }
+            let now = monotonic_ns();
+            if now >= deadline {
+                spun(self, spin_from, spin_over);
+                return Ok(false);
+            }
+            match self.step(now, deadline, spin_from) {
+                Step::BlockUntil(until) => {
+                    // After a spin window only the transport's wake-up is left.
+                    spun(self, spin_from, spin_over);
+                    spin_over |= spin_from.is_some();
+                    block(Duration::from_nanos(until.saturating_sub(now).max(1)))?;
+                }
+                Step::SpinUntil(_) => {
+                    spin_from.get_or_insert(now);
+                    std::hint::spin_loop();
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::Cell;
+
+    const POLICY: WaitPolicy = WaitPolicy::SpinThenBlock {
+        guard: Duration::from_micros(500),
+        spin: Duration::from_millis(2),
+    };
+
+    #[test]
+    fn period_is_the_median_gap_and_ignores_one_stall() {
+        let mut w = Waiter::new(POLICY);
+        assert_eq!(w.period_ns(), None);
+        for t in [0, 10, 20, 30, 100, 110] {
+            w.arrived(t * 1_000_000);
+        }
+        assert_eq!(w.period_ns(), Some(10_000_000));
+    }
+
+    #[test]
+    fn blocks_until_the_guard_then_spins_then_blocks() {
+        let mut w = Waiter::new(POLICY);
+        w.arrived(0);
+        w.arrived(10_000_000);
+        let deadline = 100_000_000;
+        // Well before the next sample (due at 20 ms): sleep until 0.5 ms before it.
+        assert_eq!(
+            w.step(12_000_000, deadline, None),
+            Step::BlockUntil(19_500_000)
+        );
+        // In the window: spin for at most 2 ms from the start of spinning.
+        assert_eq!(
+            w.step(19_600_000, deadline, None),
+            Step::SpinUntil(21_600_000)
+        );
+        assert_eq!(
+            w.step(20_000_000, deadline, Some(19_600_000)),
+            Step::SpinUntil(21_600_000)
+        );
+        // Late sample: the window is over, block until the deadline.
+        assert_eq!(
+            w.step(21_700_000, deadline, Some(19_600_000)),
+            Step::BlockUntil(deadline)
+        );
+        // No period known yet: spin first (a brief spin before blocking).
+        let fresh = Waiter::new(POLICY);
+        assert_eq!(fresh.step(5, deadline, None), Step::SpinUntil(2_000_005));
+        // A fast stream (1 ms period) only blocks.
+        let mut fast = Waiter::new(POLICY);
+        (0..4).for_each(|i| fast.arrived(i * 1_000_000));
+        assert_eq!(
+            fast.step(3_900_000, deadline, None),
+            Step::BlockUntil(deadline)
+        );
+        // Blocking policy never spins.
+        let block = Waiter::new(WaitPolicy::Block);
+        assert_eq!(block.step(5, deadline, None), Step::BlockUntil(deadline));
+    }
+
+    #[test]
+    fn wait_returns_on_readiness_and_times_out_without_it() {
+        let mut w = Waiter::new(WaitPolicy::Block);
+        let polls = Cell::new(0);
+        let got = w.wait(
+            Duration::from_secs(1),
+            || {
+                polls.set(polls.get() + 1);
+                Ok::<_, ()>(polls.get() >= 3)
+            },
+            |_| Ok(()),
+        );
+        assert_eq!(got, Ok(true));
+        assert_eq!(polls.get(), 3, "re-checks after each (spurious) wake-up");
+        let mut spinning = Waiter::new(POLICY);
+        let blocked = Cell::new(Duration::ZERO);
+        let got = spinning.wait(
+            Duration::from_millis(5),
+            || Ok::<_, ()>(false),
+            |d| {
+                blocked.set(blocked.get() + d);
+                std::thread::sleep(d);
+                Ok(())
+            },
+        );
+        assert_eq!(got, Ok(false));
+        assert!(
+            spinning.spun_ns >= 1_900_000 && spinning.spun_ns < 4_000_000,
+            "one 2 ms spin window, then blocking: {}",
+            spinning.spun_ns
+        );
+        assert!(blocked.get() > Duration::from_millis(2));
+    }
+}
