@@ -103,7 +103,7 @@ struct ProfileArgs {
     /// Seconds of control timing from heartbeats alone, before the recorder attaches.
     #[arg(long, default_value_t = 3.0)]
     baseline: f64,
-    /// Task whose demo the workload servoes to (recorded by the sim teacher if missing).
+    /// Task whose demo the workload servos to (recorded by the sim teacher if missing).
     #[arg(long, default_value = "grasp")]
     task: String,
     /// Demo store folder (default: `[memory] dir` of the config).

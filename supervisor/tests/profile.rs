@@ -283,6 +283,8 @@ fn bad_arguments_are_clear_errors_before_anything_starts() {
         (vec!["--duration", "0"], "--duration"),
         (vec!["--duration", "5", "--dof", "5"], "--dof"),
         (vec!["--baseline=-1"], "--baseline"),
+        (vec!["--max-shift-cm=-2"], "--max-shift-cm"),
+        (vec!["--max-yaw-deg", "NaN"], "--max-yaw-deg"),
     ] {
         let out = Command::new(SUPERVISOR)
             .arg("profile")

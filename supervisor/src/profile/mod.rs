@@ -137,6 +137,17 @@ fn check(opts: &ProfileOptions) -> Result<()> {
     if opts.baseline > Duration::from_secs(600) {
         bail!("--baseline {:?}: at most 600 seconds", opts.baseline);
     }
+    let w = &opts.workload;
+    // The displacement ranges are sampled as -x..=x: a negative or NaN x is no range.
+    if !(w.max_shift_m.is_finite() && (0.0..=0.5).contains(&w.max_shift_m)) {
+        bail!(
+            "--max-shift-cm {}: must be between 0 and 50",
+            w.max_shift_m * 100.0
+        );
+    }
+    if !(w.max_yaw_deg.is_finite() && (0.0..=180.0).contains(&w.max_yaw_deg)) {
+        bail!("--max-yaw-deg {}: must be between 0 and 180", w.max_yaw_deg);
+    }
     if !(opts.workload.dof == 4 || opts.workload.dof == 6) {
         bail!("--dof {}: must be 4 or 6", opts.workload.dof);
     }
