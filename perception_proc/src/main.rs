@@ -10,7 +10,8 @@ use clap::{Parser, Subcommand};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use perception_proc::config::PerceptionConfig;
-use perception_proc::pipeline::Perception;
+use perception_proc::model::ModelError;
+use perception_proc::pipeline::{Perception, PerceptionError};
 use perception_proc::worker::{self, Event, FrameResult, Health, Job, LiveFrame};
 use perception_proc::{bench, model, visualize};
 use shm_types::bus::Ipc;
@@ -21,6 +22,7 @@ use shm_types::{
 };
 use std::collections::VecDeque;
 use std::path::PathBuf;
+use std::process::ExitCode;
 use std::sync::mpsc::RecvTimeoutError;
 use std::time::{Duration, Instant};
 
@@ -70,7 +72,18 @@ const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
 /// 15 frames, far beyond scheduling hiccups on a loaded machine.
 const FRAME_STALL: Duration = Duration::from_millis(500);
 
-fn main() -> Result<()> {
+fn main() -> ExitCode {
+    match run_cli() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // One line with the cause chain: a backtrace helps nobody fixing a config or cache.
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run_cli() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -139,6 +152,7 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
     status.beat(&ports, ProcessState::Starting, "loading model");
 
     let mut perception = Perception::new(config.dino(), config.align())
+        .map_err(with_fix)
         .with_context(|| format!("perception `{name}` with config `{}`", path.display()))?;
     perception.refine = config.refinement();
     let tag = perception.model_tag();
@@ -230,6 +244,22 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
     drop(jobs);
     let _ = worker.join();
     Ok(())
+}
+
+/// Adds what to do to the one failure whose message comes from ONNX Runtime alone: a model
+/// file it cannot parse is a damaged cache, and preparing it again is the fix.
+fn with_fix(e: PerceptionError) -> anyhow::Error {
+    match &e {
+        PerceptionError::Model(ModelError::Ort { context, .. })
+            if context.starts_with("loading") =>
+        {
+            anyhow!(
+                "{e}. Fix: the cached model file is damaged or not an ONNX model; delete it and \
+                 its .sha256 beside it, and the next start prepares it again"
+            )
+        }
+        _ => e.into(),
+    }
 }
 
 /// The job a command asks for: `None` to ignore, `Err` for shutdown.

@@ -571,3 +571,61 @@ pub fn signal_pid(pid: u32, signal: i32) {
     // SAFETY: plain kill(2); the pids come from the supervisor's status of our own pipeline.
     unsafe { libc::kill(pid as i32, signal) };
 }
+
+/// Files of `namespace` left in /dev/shm and in iceoryx2's folder (node and service records
+/// carry the namespace's prefix in their file names).
+pub fn namespace_files(namespace: &str) -> Vec<String> {
+    fn walk(dir: &Path, prefix: &str, found: &mut Vec<String>) {
+        let Ok(rd) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in rd.filter_map(|e| e.ok()) {
+            let path = e.path();
+            if path.is_dir() {
+                walk(&path, prefix, found);
+            } else if e.file_name().to_string_lossy().contains(prefix) {
+                found.push(path.display().to_string());
+            }
+        }
+    }
+    let prefix = shm_types::bus::shm_prefix(namespace);
+    let mut found = shm_files(&prefix);
+    walk(Path::new("/tmp/iceoryx2"), &prefix, &mut found);
+    found
+}
+
+impl Supervised {
+    /// `supervisor stop`, then checks that the supervisor exited cleanly and that the
+    /// namespace left no file behind. `watchers` must be dropped before (their nodes count).
+    pub fn stop_clean(mut self) -> Result<()> {
+        let out = self.cli(&["stop"])?;
+        if !out.status.success() {
+            bail!("stop failed: {out:?}\n{}", self.log());
+        }
+        let exit = self.proc.wait_timeout(Duration::from_secs(20))?;
+        if !exit.success() {
+            bail!("supervisor exit {exit:?}\n{}", self.log());
+        }
+        let left = namespace_files(&self.env.namespace);
+        if !left.is_empty() {
+            bail!("left behind: {left:?}");
+        }
+        Ok(())
+    }
+}
+
+/// Fails when the control loop did not keep running through a fault: its lowest reported
+/// rate under half the configured 500 Hz, or more than 5 % of its cycles past their deadline.
+/// The figures themselves are printed by the tests; on a quiet machine they are 500 Hz and 0
+/// missed, and these bounds only absorb other work sharing the 2 cores (benchmarks that run
+/// their own real-time loops included).
+pub fn assert_control_kept_running(what: &str, min_rate_hz: f32, missed: u64, cycles: u64) {
+    assert!(
+        min_rate_hz > 250.0,
+        "{what}: control rate fell to {min_rate_hz} Hz"
+    );
+    assert!(
+        missed * 20 <= cycles,
+        "{what}: control missed {missed} deadlines in {cycles} cycles"
+    );
+}

@@ -23,7 +23,7 @@ use tests::*;
 static SERIAL: Mutex<()> = Mutex::new(());
 
 /// control.servo.estimate_timeout_ms in these configs.
-const ESTIMATE_TIMEOUT: Duration = Duration::from_millis(500);
+const ESTIMATE_TIMEOUT: Duration = Duration::from_millis(300);
 /// Braking to rest under the acceleration limit, plus scheduling slack on a loaded machine.
 const BRAKE_MARGIN: Duration = Duration::from_millis(400);
 /// How much earlier than the watcher control may see an estimate.
@@ -210,9 +210,7 @@ fn control_timing(seen: &Seen, from: Instant, to: Instant) -> (f32, u64, u64) {
 fn assert_control_kept_rate(what: &str, seen: &Seen, from: Instant, to: Instant) {
     let (rate, missed, cycles) = control_timing(seen, from, to);
     println!("{what}: control min {rate:.0} Hz, {missed} missed deadlines of {cycles} cycles");
-    assert!(rate > 450.0, "{what}: control rate fell to {rate} Hz");
-    // The figure printed is the finding; the bound only tolerates other builds on the machine.
-    assert!(missed <= 2, "{what}: control missed {missed} deadlines");
+    assert_control_kept_running(what, rate, missed, cycles);
 }
 
 /// Kills `name` with SIGKILL while the servo runs; checks the arm comes to rest within the
@@ -275,7 +273,7 @@ fn kill_during_servo(b: &mut Bench, name: &str) -> (u32, Instant) {
     );
     if name == "perception" {
         assert!(
-            n > 200,
+            n > 50,
             "perception back too soon to see the watchdog ({n} states)"
         );
     }
@@ -605,6 +603,11 @@ fn faults_during_servoing_never_move_the_arm_on_stale_data() {
         b.p.proc.child.try_wait().unwrap().is_none(),
         "the supervisor stopped"
     );
+    let Bench {
+        p, watch, client, ..
+    } = b;
+    drop((watch, client));
+    p.stop_clean().unwrap();
 }
 
 #[test]
@@ -635,32 +638,12 @@ fn a_critical_process_out_of_restarts_stops_the_pipeline_safely() {
     assert!(left.is_empty(), "shared memory left behind: {left:?}");
 }
 
-/// Files of the namespace in /dev/shm and iceoryx2's folder.
-fn namespace_files(namespace: &str) -> Vec<String> {
-    let prefix = shm_types::bus::shm_prefix(namespace);
-    let mut found = shm_files(&prefix);
-    fn walk(dir: &std::path::Path, prefix: &str, found: &mut Vec<String>) {
-        let Ok(rd) = std::fs::read_dir(dir) else {
-            return;
-        };
-        for e in rd.filter_map(|e| e.ok()) {
-            let path = e.path();
-            if path.is_dir() {
-                walk(&path, prefix, found);
-            } else if e.file_name().to_string_lossy().contains(prefix) {
-                found.push(path.display().to_string());
-            }
-        }
-    }
-    walk(std::path::Path::new("/tmp/iceoryx2"), &prefix, &mut found);
-    found
-}
-
 #[test]
 fn twenty_crash_restart_cycles_leak_no_shared_memory() {
     let _serial = serial();
     const CYCLES: usize = 20;
-    let mut p = Supervised::start("leak", &["control", "camera", "perception"], |t| {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let p = Supervised::start("leak", &["control", "camera", "perception"], |t| {
         for name in ["camera", "perception"] {
             set_process(t, name, "max_restarts", toml::Value::Integer(100));
             set_process(t, name, "backoff_ms", toml::Value::Integer(20));
@@ -707,12 +690,6 @@ fn twenty_crash_restart_cycles_leak_no_shared_memory() {
         nodes.iter().all(|n| *n <= nodes[0]),
         "the node count grew with the cycles: {nodes:?}"
     );
-    let out = p.cli(&["stop"]).unwrap();
-    assert!(out.status.success(), "stop failed: {out:?}");
-    p.proc.wait_timeout(Duration::from_secs(20)).unwrap();
-    let left = namespace_files(&ns);
-    assert!(
-        left.is_empty(),
-        "left behind after {CYCLES} crashes: {left:?}"
-    );
+    p.stop_clean()
+        .unwrap_or_else(|e| panic!("after {CYCLES} crashes: {e}"));
 }

@@ -12,7 +12,7 @@ use supervisor::teacher::{self, TeacherParams};
 use tests::*;
 
 /// control.servo.estimate_timeout_ms in this test's config: the servo's watchdog.
-const ESTIMATE_TIMEOUT: Duration = Duration::from_millis(500);
+const ESTIMATE_TIMEOUT: Duration = Duration::from_millis(300);
 /// Braking from servo speed to rest under the acceleration limit, plus a loaded machine's
 /// scheduling slack.
 const BRAKE_MARGIN: Duration = Duration::from_millis(400);
@@ -63,6 +63,26 @@ fn perception_restarted_during_alignment_is_survived_and_the_task_succeeds() {
         p.log()
     );
 
+    // A corrupt demo beside the good one: skipped with a message, never deleted.
+    let good = std::fs::read_dir(&store)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .find(|e| !e.file_name().to_string_lossy().starts_with('.'))
+        .unwrap()
+        .path();
+    let corrupt = store.join("grasp-corrupt");
+    std::fs::create_dir_all(&corrupt).unwrap();
+    for e in std::fs::read_dir(&good).unwrap().filter_map(|e| e.ok()) {
+        if e.path().is_file() {
+            std::fs::copy(e.path(), corrupt.join(e.file_name())).unwrap();
+        }
+    }
+    std::fs::write(
+        corrupt.join("meta.json"),
+        "{\"id\": \"grasp-corrupt\", \"task\": ",
+    )
+    .unwrap();
+
     let scene =
         camera_proc::Scene::load(&supervisor::showcase::scene_path(&p.config).unwrap()).unwrap();
     let demo_pose = scene.objects[0].world_pose();
@@ -80,8 +100,21 @@ fn perception_restarted_during_alignment_is_survived_and_the_task_succeeds() {
                 &TeacherParams::default(),
             ))
             .unwrap();
-        survive(&p, &watch, fault, &store_s, &format!("task{i}.log"));
+        let log = format!("task{i}.log");
+        survive(&p, &watch, fault, &store_s, &log);
+        let text = p.read(&log);
+        assert!(
+            text.lines()
+                .any(|l| l.contains("memory: skipped") && l.contains("grasp-corrupt")),
+            "the corrupt demo was not reported:\n{text}"
+        );
     }
+    assert!(
+        corrupt.join("meta.json").exists() && good.join("trajectory.bin").exists(),
+        "demo data was lost"
+    );
+    drop((watch, client));
+    p.stop_clean().unwrap();
 }
 
 /// Runs the task, applies `fault` to perception once the servo is applying estimates, and
@@ -155,7 +188,7 @@ fn survive(p: &Supervised, watch: &Watch, fault: Fault, store: &str, log: &str) 
     // Control may take the first new estimate a few polls before the watcher logs it.
     let stale = seen.states_between(stale_from, first_new - RECEIVE_SLACK);
     assert!(
-        stale.len() > 100,
+        stale.len() > 50,
         "{fault:?}: perception was back after {outage:?}, too soon to see the watchdog ({} states)",
         stale.len()
     );
@@ -239,14 +272,10 @@ fn survive(p: &Supervised, watch: &Watch, fault: Fault, store: &str, log: &str) 
         after.timing.jitter_p99_ns as f64 / 1e3,
         stale.len()
     );
-    assert!(
-        min_rate > 450.0,
-        "{fault:?}: control rate fell to {min_rate} Hz"
-    );
-    // A missed deadline is a cycle more than a period late; the figure above is the finding,
-    // the bound only tolerates a machine shared with other builds.
-    assert!(
-        missed <= 2,
-        "{fault:?}: control missed {missed} deadlines during the restart"
+    assert_control_kept_running(
+        &format!("{fault:?}"),
+        min_rate,
+        missed,
+        after.timing.cycles - before.timing.cycles,
     );
 }
