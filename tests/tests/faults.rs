@@ -364,8 +364,8 @@ fn stall_camera(b: &mut Bench) {
         let publisher = bus.publisher::<Frames>().unwrap();
         let notify = bus.notifier::<Frames>().unwrap();
         let injected_from = Instant::now();
-        let mut seq = INJECTED_SEQ;
         for i in 0..60 {
+            let seq = INJECTED_SEQ + i;
             let f = if i < 30 {
                 spoiled(&last_frame, seq, |f| f.depth_scale = f64::NAN)
             } else {
@@ -375,7 +375,6 @@ fn stall_camera(b: &mut Bench) {
             };
             send_frame(&publisher, &f);
             let _ = notify.notify();
-            seq += 1;
             std::thread::sleep(Duration::from_millis(33));
         }
         let seen = b

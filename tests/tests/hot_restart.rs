@@ -171,9 +171,8 @@ fn survive(p: &Supervised, watch: &Watch, fault: Fault, store: &str, log: &str) 
     let last_old = seen
         .estimates
         .iter()
-        .filter(|e| e.at < new_first)
+        .rfind(|e| e.at < new_first)
         .map(|e| e.at)
-        .next_back()
         .expect("estimates before the restart");
     let first_new = seen
         .estimates
@@ -241,8 +240,7 @@ fn survive(p: &Supervised, watch: &Watch, fault: Fault, store: &str, log: &str) 
     let control: Vec<_> = seen.beats_of("control").collect();
     let before = control
         .iter()
-        .filter(|b| b.at < fault_at)
-        .next_back()
+        .rfind(|b| b.at < fault_at)
         .expect("a control heartbeat before the fault");
     let during: Vec<_> = control
         .iter()
