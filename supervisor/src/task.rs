@@ -481,3 +481,133 @@ impl GoalKeeper {
         self.last_valid = Some(Instant::now());
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shm_types::topics::Commands;
+    use shm_types::{Bus, FixedStr};
+
+    fn beat(pid: u32) -> Heartbeat {
+        Heartbeat {
+            process: FixedStr::new(PERCEPTION),
+            pid,
+            ..Heartbeat::default()
+        }
+    }
+
+    fn estimate(goal_id: u64, status: EstimateStatus) -> AlignmentEstimate {
+        let mut e = AlignmentEstimate {
+            goal_id,
+            status,
+            ..AlignmentEstimate::default()
+        };
+        e.trace.stamp(Stage::Captured);
+        e
+    }
+
+    /// The SetGoal commands for `goal` that reached the fake perception so far.
+    fn goals_received(
+        commands: &iceoryx2::port::subscriber::Subscriber<Ipc, SupervisorCommand, ()>,
+        goal: u64,
+    ) -> usize {
+        let mut n = 0;
+        while let Some(c) = commands.receive().unwrap() {
+            n += usize::from(
+                c.kind == CommandKind::SetGoal && c.arg == goal && c.is_for(PERCEPTION),
+            );
+        }
+        n
+    }
+
+    #[test]
+    fn a_restarted_perception_gets_the_goal_again_and_its_return_is_timed() {
+        let ns = format!("keeper{}", std::process::id());
+        let client = PipelineClient::connect(&ns, "task").unwrap();
+        let fake = Bus::with_namespace("fake-perception", &ns, false).unwrap();
+        let beats = fake.publisher::<Heartbeats>().unwrap();
+        let estimates = fake.publisher::<Alignments>().unwrap();
+        let commands = fake.subscriber::<Commands>().unwrap();
+        let mut set_goal = SupervisorCommand::new(PERCEPTION, CommandKind::SetGoal);
+        set_goal.arg = 42;
+        let mut keeper = GoalKeeper::new(&client, set_goal).unwrap();
+        let mut lines = Vec::new();
+        let tick = |k: &mut GoalKeeper, lines: &mut Vec<String>| {
+            k.tick(&client, &mut |m| lines.push(m.to_string())).unwrap()
+        };
+        // Subscribers connect on their first receive.
+        assert_eq!(goals_received(&commands, 42), 0);
+        tick(&mut keeper, &mut lines);
+        keeper.send(&client).unwrap();
+        assert_eq!(goals_received(&commands, 42), 1);
+
+        // The first run aligns: nothing to do.
+        beats.send_copy(beat(100)).unwrap();
+        estimates
+            .send_copy(estimate(42, EstimateStatus::Valid))
+            .unwrap();
+        tick(&mut keeper, &mut lines);
+        assert_eq!(goals_received(&commands, 42), 0);
+
+        // A new pid: the goal goes out again at once, and once more per spacing until the
+        // new run aligns; its first valid estimate ends the outage.
+        std::thread::sleep(Duration::from_millis(50));
+        beats.send_copy(beat(101)).unwrap();
+        tick(&mut keeper, &mut lines);
+        assert_eq!(goals_received(&commands, 42), 1);
+        tick(&mut keeper, &mut lines);
+        assert_eq!(goals_received(&commands, 42), 0, "re-sends are spaced");
+        estimates
+            .send_copy(estimate(42, EstimateStatus::Valid))
+            .unwrap();
+        tick(&mut keeper, &mut lines);
+        assert_eq!(keeper.recoveries.len(), 1);
+        assert!(keeper.recoveries[0] >= Duration::from_millis(50));
+        assert!(
+            lines.iter().any(|l| l.contains("perception back after")),
+            "{lines:?}"
+        );
+
+        // NoGoal for a frame taken well after the goal was sent: perception lost it.
+        std::thread::sleep(GoalKeeper::GOAL_GRACE + GoalKeeper::RESEND_EVERY);
+        estimates
+            .send_copy(estimate(0, EstimateStatus::NoGoal))
+            .unwrap();
+        tick(&mut keeper, &mut lines);
+        assert_eq!(goals_received(&commands, 42), 1);
+        // Estimates for another goal do not end it; this goal's do.
+        estimates
+            .send_copy(estimate(7, EstimateStatus::Valid))
+            .unwrap();
+        tick(&mut keeper, &mut lines);
+        assert_eq!(keeper.recoveries.len(), 1);
+        estimates
+            .send_copy(estimate(42, EstimateStatus::Valid))
+            .unwrap();
+        tick(&mut keeper, &mut lines);
+        assert_eq!(keeper.recoveries.len(), 2);
+    }
+
+    #[test]
+    fn no_goal_estimates_that_may_predate_the_goal_are_not_a_loss() {
+        let ns = format!("keeperb{}", std::process::id());
+        let client = PipelineClient::connect(&ns, "task").unwrap();
+        let fake = Bus::with_namespace("fake-perception", &ns, false).unwrap();
+        let estimates = fake.publisher::<Alignments>().unwrap();
+        let commands = fake.subscriber::<Commands>().unwrap();
+        let mut set_goal = SupervisorCommand::new(PERCEPTION, CommandKind::SetGoal);
+        set_goal.arg = 9;
+        let mut keeper = GoalKeeper::new(&client, set_goal).unwrap();
+        assert_eq!(goals_received(&commands, 9), 0);
+        keeper.tick(&client, &mut |_| {}).unwrap();
+        keeper.send(&client).unwrap();
+        assert_eq!(goals_received(&commands, 9), 1);
+        // Perception still working through frames from before the goal arrived.
+        estimates
+            .send_copy(estimate(0, EstimateStatus::NoGoal))
+            .unwrap();
+        std::thread::sleep(GoalKeeper::RESEND_EVERY);
+        keeper.tick(&client, &mut |_| {}).unwrap();
+        assert_eq!(goals_received(&commands, 9), 0);
+    }
+}
