@@ -6,7 +6,8 @@
 //! latency. A consumer of a periodic stream (camera frames at 30 Hz) knows roughly when the
 //! next sample is due: [`Waiter`] learns the period from the arrivals it is told about and
 //! spins only in a short window around the due time, so it pays the wake-up only when a
-//! sample is early or late, for a few percent of one core. Transport-agnostic: the caller
+//! sample is early or late (`WaitPolicy::LOW_LATENCY`: 6-12 % of a core at 30 Hz; streams
+//! faster than about 40 Hz only block). Transport-agnostic: the caller
 //! passes `ready` (e.g. `Subscriber::has_samples`) and `block` (e.g. `Listener::timed_wait`).
 
 use crate::time::monotonic_ns;
@@ -31,11 +32,14 @@ pub enum WaitPolicy {
 }
 
 impl WaitPolicy {
-    /// The policy the benchmarks measure: a 0.5 ms window, at most 2 ms of spinning per
-    /// wait (about 1.5-6 % of a core at 30 Hz).
+    /// The policy the benchmarks measure: the window opens 2 ms before the due time and
+    /// spins at most 4 ms (6-12 % of a core at 30 Hz). The window is wide because on a
+    /// loaded 2-core machine the early wake-up itself is delayed by the scheduler: with
+    /// 0.5 ms only 12-21 % of frames were caught spinning at load 6-8, with 2 ms 65 % at
+    /// load 4.4.
     pub const LOW_LATENCY: WaitPolicy = WaitPolicy::SpinThenBlock {
-        guard: Duration::from_micros(500),
-        spin: Duration::from_millis(2),
+        guard: Duration::from_millis(2),
+        spin: Duration::from_millis(4),
     };
 
     /// Its name in tables and JSON.
@@ -68,6 +72,10 @@ pub struct Waiter {
     policy: WaitPolicy,
     last_arrival_ns: Option<u64>,
     gaps: [u64; GAPS],
+    /// Recent arrivals (the last `filled + 1`), for the schedule's phase.
+    arrivals: [u64; GAPS + 1],
+    next_arrival: usize,
+    seen: usize,
     filled: usize,
     next_gap: usize,
     /// Spin time spent, ns (its CPU cost).
@@ -85,6 +93,9 @@ impl Waiter {
             policy,
             last_arrival_ns: None,
             gaps: [0; GAPS],
+            arrivals: [0; GAPS + 1],
+            next_arrival: 0,
+            seen: 0,
             filled: 0,
             next_gap: 0,
             spun_ns: 0,
@@ -108,6 +119,26 @@ impl Waiter {
             self.filled = (self.filled + 1).min(GAPS);
         }
         self.last_arrival_ns = Some(now_ns);
+        self.arrivals[self.next_arrival] = now_ns;
+        self.next_arrival = (self.next_arrival + 1) % self.arrivals.len();
+        self.seen = (self.seen + 1).min(self.arrivals.len());
+    }
+
+    /// When the next sample is due: arrivals are a regular schedule plus delays (the
+    /// sender's and our own wake-ups), so the least delayed recent arrival, carried forward
+    /// by whole periods, marks the schedule; a late last arrival does not push it back.
+    pub fn next_due_ns(&self) -> Option<u64> {
+        let (last, period) = (self.last_arrival_ns?, self.period_ns()?.max(1));
+        let due = self.arrivals[..self.seen]
+            .iter()
+            .map(|&a| {
+                let periods = ((last - a) as f64 / period as f64).round() as u64 + 1;
+                a + periods * period
+            })
+            .min()
+            .unwrap_or(last + period);
+        // Never before the last arrival: a schedule that drifted early is no schedule.
+        Some(due.max(last + 1))
     }
 
     /// The period estimate: the median of the recent gaps (a dropped or stalled sample does
@@ -136,11 +167,11 @@ impl Waiter {
                 Step::BlockUntil(deadline)
             };
         }
-        let wake = match (self.last_arrival_ns, self.period_ns()) {
+        let wake = match (self.next_due_ns(), self.period_ns()) {
             (_, Some(period)) if period < MIN_SPIN_PERIOD_FACTOR * (guard + spin) => {
                 return Step::BlockUntil(deadline);
             }
-            (Some(last), Some(period)) => (last + period).saturating_sub(guard),
+            (Some(due), _) => due.saturating_sub(guard),
             _ => now,
         };
         if now < wake {
@@ -217,6 +248,21 @@ mod tests {
             w.arrived(t * 1_000_000);
         }
         assert_eq!(w.period_ns(), Some(10_000_000));
+    }
+
+    #[test]
+    fn a_late_arrival_does_not_push_the_schedule_back() {
+        let mut w = Waiter::new(POLICY);
+        // 10 ms schedule; the sample at 50 ms came 3 ms late.
+        for t in [0, 10, 20, 30, 40, 53] {
+            w.arrived(t * 1_000_000);
+        }
+        assert_eq!(w.next_due_ns(), Some(60_000_000));
+        // A dropped sample (none at 70 ms) keeps the phase.
+        w.arrived(60_000_000);
+        w.arrived(80_000_000);
+        assert_eq!(w.period_ns(), Some(10_000_000));
+        assert_eq!(w.next_due_ns(), Some(90_000_000));
     }
 
     #[test]

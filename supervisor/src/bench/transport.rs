@@ -348,8 +348,8 @@ pub fn table(r: &TransportReport) -> String {
         out,
         "ratio = socket / zero-copy. latency: publish stamp to frame usable by the receiver; \
          read-all: to every pixel checksummed.\nwait: block = in the transport (event \
-         listener / socket read); spin-then-block = shm_types::wait (sleep until 0.5 ms before \
-         the next frame is due, spin up to 2 ms on a readiness check, then block), both sides alike."
+         listener / socket read); spin-then-block = shm_types::wait (sleep until 2 ms before \
+         the next frame is due, spin up to 4 ms on a readiness check, then block), both sides alike."
     );
     let met = if r.latency_ratio_median >= 10.0 {
         "met"
