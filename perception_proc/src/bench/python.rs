@@ -35,8 +35,10 @@ const WARMUP: usize = 2;
 /// Estimates of the two sides agree when they differ by less than this at the object
 /// centre (half a patch footprint at the bench's 0.43 m: the coarse step's resolution)...
 pub const AGREE_MM: f64 = 10.0;
-/// ... and by less than this in rotation.
-pub const AGREE_DEG: f64 = 2.0;
+/// ... and by less than this in rotation: with more best buddies than K the two sides'
+/// k-means and RANSAC draw different random samples (seen: up to 1.9 deg at 448, where the
+/// coarse step itself is 7-24 deg off the truth).
+pub const AGREE_DEG: f64 = 3.0;
 
 /// Live motions of the object (x, y metres, yaw degrees): each is one live frame, cycled.
 /// All move it by more than the refinement threshold, so both sides run the coarse step.
@@ -58,8 +60,28 @@ pub fn requirements() -> [&'static str; 2] {
 pub struct SideTiming {
     /// Per stage (see [`STAGES`]), ms.
     pub stages: BTreeMap<&'static str, Spread>,
+    /// Everything but the model run (total - inference per frame), ms: the code that
+    /// differs between the sides (the inference engine is the same library).
+    pub outside_inference: Spread,
     /// Frames measured.
     pub frames: usize,
+}
+
+impl SideTiming {
+    /// From per-frame `[preprocess, inference, matching, fit, total]` samples.
+    fn of(samples: &[[f64; 5]]) -> Self {
+        let mut timing = SideTiming {
+            frames: samples.len(),
+            ..Default::default()
+        };
+        for (k, st) in STAGES.iter().enumerate() {
+            let v: Vec<f64> = samples.iter().map(|s| s[k]).collect();
+            timing.stages.insert(st, Spread::of(&v));
+        }
+        let rest: Vec<f64> = samples.iter().map(|s| s[4] - s[1]).collect();
+        timing.outside_inference = Spread::of(&rest);
+        timing
+    }
 }
 
 /// How the two estimates of one live frame compare.
@@ -104,6 +126,11 @@ impl SizeComparison {
     pub fn ratio(&self) -> f64 {
         self.python.stages["total"].median / self.rust.stages["total"].median
     }
+
+    /// The same for everything but the model run.
+    pub fn ratio_outside_inference(&self) -> f64 {
+        self.python.outside_inference.median / self.rust.outside_inference.median
+    }
 }
 
 /// Result of [`bench_vs_python`].
@@ -143,8 +170,12 @@ impl VsPythonReport {
             }
             let _ = writeln!(
                 s,
-                "{size:>5} ratio python / rust (median total): {:.2}x (target: >= 1)",
-                c.ratio()
+                "{size:>5} ratio python / rust (median total): {:.2}x (target: >= 1); outside \
+                 the model run: {:.1} vs {:.1} ms, {:.2}x",
+                c.ratio(),
+                c.python.outside_inference.median,
+                c.rust.outside_inference.median,
+                c.ratio_outside_inference()
             );
             for (i, k) in c.checks.iter().enumerate() {
                 let pair = |e: Option<(f64, f64)>| {
@@ -188,6 +219,10 @@ impl VsPythonReport {
                 m.insert(format!("{st}_ms_p90"), json!(v.p90));
             }
             m.insert("frames".into(), json!(t.frames));
+            m.insert(
+                "outside_inference_ms_median".into(),
+                json!(t.outside_inference.median),
+            );
             Value::Object(m)
         };
         let sizes: serde_json::Map<String, Value> = self
@@ -206,6 +241,7 @@ impl VsPythonReport {
                     .collect();
                 let value = json!({"rust": side(&c.rust), "python": side(&c.python),
                                    "ratio_vs_python": c.ratio(), "frames_checked": checks,
+                                   "ratio_vs_python_outside_inference": c.ratio_outside_inference(),
                                    "all_agree": c.checks.iter().all(FrameCheck::agrees)});
                 (size.to_string(), value)
             })
@@ -339,14 +375,7 @@ fn time_rust(
             });
         }
     }
-    let mut timing = SideTiming {
-        frames: samples.len(),
-        ..Default::default()
-    };
-    for (k, st) in STAGES.iter().enumerate() {
-        let v: Vec<f64> = samples.iter().map(|s| s[k]).collect();
-        timing.stages.insert(st, Spread::of(&v));
-    }
+    let timing = SideTiming::of(&samples);
     // Warm-up covers every frame whenever n_frames + WARMUP >= the frame count.
     let estimates = estimates
         .into_iter()
@@ -362,20 +391,25 @@ fn time_rust(
 }
 
 fn python_timing(py: &Value) -> Result<SideTiming, BenchError> {
-    let mut timing = SideTiming::default();
-    for st in STAGES {
-        let values: Vec<f64> = py["samples_ms"][st]
+    let column = |st: &str| -> Result<Vec<f64>, BenchError> {
+        Ok(py["samples_ms"][st]
             .as_array()
             .ok_or_else(|| {
                 BenchError::Python(format!("the reference's output has no `{st}` times"))
             })?
             .iter()
             .filter_map(Value::as_f64)
-            .collect();
-        timing.frames = values.len();
-        timing.stages.insert(st, Spread::of(&values));
-    }
-    Ok(timing)
+            .collect())
+    };
+    let columns = STAGES
+        .iter()
+        .map(|st| column(st))
+        .collect::<Result<Vec<_>, _>>()?;
+    let n = columns.iter().map(Vec::len).min().unwrap_or(0);
+    let samples: Vec<[f64; 5]> = (0..n)
+        .map(|i| std::array::from_fn(|k| columns[k][i]))
+        .collect();
+    Ok(SideTiming::of(&samples))
 }
 
 fn matrix_of(v: &Value) -> Option<Isometry3<f64>> {
