@@ -4,8 +4,11 @@
 //! - [`transport`]: iceoryx2 zero-copy vs a Unix socket with bincode, two real processes.
 //! - [`jitter`]: control loop period error with perception idle vs flat out.
 //! - `perception`, `alignment`: perception_proc's per-frame timing and single-shot accuracy.
+//! - [`closed_loop`]: `alignment --closed-loop`, convergence and its honesty per refinement
+//!   stage, servoing in simulated time.
 //! - [`crate::tabletop`]: the paper's tabletop protocol, DINOBot vs VINN.
 
+pub mod closed_loop;
 pub mod frames;
 pub mod jitter;
 pub mod stats;
@@ -168,6 +171,18 @@ pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
             print_out(&jitter::table(&report))?;
             write_json(json.as_deref(), &report)
         }
+        BenchCommand::Perception(perception_proc::bench::BenchKind::Alignment {
+            closed_loop: true,
+            trials,
+            json,
+            closed,
+            ..
+        }) => {
+            let report =
+                closed_loop::run(config, &closed_loop::Options::from_args(trials, &closed))?;
+            print_out(&report.table())?;
+            write_json(json.as_deref(), &report)
+        }
         BenchCommand::Perception(kind) => {
             perception_proc::bench::run(&perception_config(config)?, &kind)
                 .map_err(|e| BenchError::Peer(e.to_string()))
@@ -315,4 +330,3 @@ impl Drop for PeerChild {
         }
     }
 }
-

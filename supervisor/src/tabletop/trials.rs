@@ -654,7 +654,7 @@ fn mean_action(samples: &[control_proc::TrajectorySample]) -> ([f64; 6], f32) {
 }
 
 /// The estimate perception would publish for this result (as perception_proc does).
-fn estimate(
+pub(crate) fn estimate(
     alignment: &Result<
         perception_proc::align::Alignment,
         perception_proc::pipeline::PerceptionError,

@@ -1,0 +1,535 @@
+//! Figures of the closed-loop bench: per variant and case, the table and the JSON.
+
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt::Write;
+
+/// Tight tolerance (same-object target): millimetres, degrees.
+pub const TIGHT: (f64, f64) = (5.0, 2.0);
+/// Loose tolerance (the task's, and the same-class target): millimetres, degrees.
+pub const LOOSE: (f64, f64) = (10.0, 5.0);
+
+/// Which demo is the goal.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Case {
+    /// The object's own demo.
+    #[default]
+    SameObject,
+    /// The demo of the other object of its class.
+    SameClass,
+}
+
+impl Case {
+    /// The name in tables and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::SameObject => "same_object",
+            Self::SameClass => "same_class",
+        }
+    }
+
+    /// The tolerance its target is stated in, (mm, degrees).
+    pub fn tolerance(self) -> (f64, f64) {
+        match self {
+            Self::SameObject => TIGHT,
+            Self::SameClass => LOOSE,
+        }
+    }
+}
+
+/// One servo run.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TrialRecord {
+    /// Variant name.
+    pub variant: String,
+    /// Goal case.
+    pub case: Case,
+    /// Trial index within its object and case.
+    pub trial: usize,
+    /// Live object.
+    pub object: String,
+    /// Goal demo's object.
+    pub goal: String,
+    /// True error at the start, mm / degrees.
+    pub start_error_mm: f64,
+    /// See `start_error_mm`.
+    pub start_error_deg: f64,
+    /// The controller ended the servo as converged.
+    pub claimed_convergence: bool,
+    /// How the servo job ended.
+    pub outcome: String,
+    /// Final true translation error, mm.
+    pub translation_mm: f64,
+    /// Final true rotation error (yaw: the tool stays vertical in 4-DOF), degrees.
+    pub yaw_deg: f64,
+    /// Estimates the controller applied.
+    pub steps: u32,
+    /// Simulated servo time, seconds.
+    pub servo_s: f64,
+    /// CPU seconds spent in perception (all threads).
+    pub perception_cpu_s: f64,
+    /// Wall seconds spent in perception.
+    pub perception_wall_s: f64,
+    /// Valid estimates by stage (0 coarse .. 3 photometric).
+    pub estimates_per_stage: [u32; 4],
+    /// After a claim: whether one more frame from the settled arm passes the same
+    /// convergence test (None without a claim). A controller that converges only on two
+    /// agreeing estimates, the second from the settled arm, would keep servoing otherwise.
+    pub confirmed: Option<bool>,
+    /// Frames without a valid estimate, by the status perception gave.
+    pub invalid_estimates: BTreeMap<String, u32>,
+    /// The last valid estimate (the one convergence was claimed on when it was): stage,
+    /// confidence and the remaining motion it estimated (mm, degrees).
+    pub last_stage: Option<u32>,
+    /// See `last_stage`.
+    pub last_confidence: Option<f32>,
+    /// See `last_stage`.
+    pub last_estimate_mm: Option<f64>,
+    /// See `last_stage`.
+    pub last_estimate_deg: Option<f64>,
+}
+
+impl TrialRecord {
+    fn within(&self, (mm, deg): (f64, f64)) -> bool {
+        self.translation_mm < mm && self.yaw_deg < deg
+    }
+
+    /// Converged and within the tolerance.
+    pub fn success(&self, tol: (f64, f64)) -> bool {
+        self.claimed_convergence && self.within(tol)
+    }
+
+    /// Claimed convergence while the true error is outside the tolerance.
+    pub fn false_convergence(&self, tol: (f64, f64)) -> bool {
+        self.claimed_convergence && !self.within(tol)
+    }
+}
+
+/// Median and 90th percentile (None for no values).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Spread {
+    /// Median.
+    pub median: f64,
+    /// 90th percentile (nearest rank).
+    pub p90: f64,
+}
+
+impl Spread {
+    /// Of the finite values.
+    pub fn of(values: impl Iterator<Item = f64>) -> Option<Self> {
+        let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        Some(Self {
+            median: at(0.5),
+            p90: at(0.9),
+        })
+    }
+}
+
+/// A false convergence, for the report.
+#[derive(Debug, Clone, Serialize)]
+pub struct FalseConvergence {
+    /// Live object.
+    pub object: String,
+    /// Trial index.
+    pub trial: usize,
+    /// True error, mm / degrees.
+    pub translation_mm: f64,
+    /// See `translation_mm`.
+    pub yaw_deg: f64,
+    /// The stage, confidence and estimated remaining motion convergence was claimed on.
+    pub stage: Option<u32>,
+    /// See `stage`.
+    pub confidence: Option<f32>,
+    /// See `stage`.
+    pub estimate_mm: Option<f64>,
+    /// See `stage`.
+    pub estimate_deg: Option<f64>,
+    /// Whether a confirming frame from the settled arm also passed.
+    pub confirmed: Option<bool>,
+}
+
+/// Figures of one variant and case.
+#[derive(Debug, Clone, Serialize)]
+pub struct CaseStats {
+    /// Trials run.
+    pub trials: usize,
+    /// Share converged within 5 mm and 2°.
+    pub success_5mm_2deg: f64,
+    /// Share converged within 1 cm and 5°.
+    pub success_1cm_5deg: f64,
+    /// Share of trials that claimed convergence.
+    pub claimed_convergence: f64,
+    /// Claimed convergence with the true error outside the case's target tolerance
+    /// (same object: 5 mm / 2°; same class: 1 cm / 5°), count.
+    pub false_convergence: usize,
+    /// Claimed convergence outside 5 mm / 2°, count.
+    pub false_convergence_5mm_2deg: usize,
+    /// Claimed convergence outside 1 cm / 5°, count.
+    pub false_convergence_1cm_5deg: usize,
+    /// Claims a confirming frame from the settled arm also passes (see
+    /// [`TrialRecord::confirmed`]), count.
+    pub confirmed_claims: usize,
+    /// False convergences (case tolerance) the confirming frame also passes: what a
+    /// confirming controller would still claim, count.
+    pub false_convergence_confirmed: usize,
+    /// Final true translation error, mm (all trials).
+    pub translation_mm: Option<Spread>,
+    /// Final true yaw error, degrees (all trials).
+    pub yaw_deg: Option<Spread>,
+    /// Estimates applied until convergence (converged trials).
+    pub steps_to_converge_median: Option<f64>,
+    /// Simulated seconds until convergence (converged trials).
+    pub time_to_converge_s_median: Option<f64>,
+    /// CPU seconds of perception per trial (all threads).
+    pub perception_cpu_s_per_trial: Option<Spread>,
+    /// Wall seconds of perception per trial.
+    pub perception_wall_s_per_trial: Option<Spread>,
+    /// Each false convergence (case tolerance), with what it was claimed on.
+    pub false_convergences: Vec<FalseConvergence>,
+}
+
+impl CaseStats {
+    /// Of the trials of one case.
+    pub fn of(trials: &[&TrialRecord], case: Case) -> Self {
+        let n = trials.len();
+        let share = |f: &dyn Fn(&TrialRecord) -> bool| {
+            if n == 0 {
+                f64::NAN
+            } else {
+                trials.iter().filter(|t| f(t)).count() as f64 / n as f64
+            }
+        };
+        let count = |tol| trials.iter().filter(|t| t.false_convergence(tol)).count();
+        let converged: Vec<&&TrialRecord> =
+            trials.iter().filter(|t| t.claimed_convergence).collect();
+        Self {
+            trials: n,
+            success_5mm_2deg: share(&|t| t.success(TIGHT)),
+            success_1cm_5deg: share(&|t| t.success(LOOSE)),
+            claimed_convergence: share(&|t| t.claimed_convergence),
+            false_convergence: count(case.tolerance()),
+            false_convergence_5mm_2deg: count(TIGHT),
+            false_convergence_1cm_5deg: count(LOOSE),
+            confirmed_claims: trials.iter().filter(|t| t.confirmed == Some(true)).count(),
+            false_convergence_confirmed: trials
+                .iter()
+                .filter(|t| t.false_convergence(case.tolerance()) && t.confirmed == Some(true))
+                .count(),
+            translation_mm: Spread::of(trials.iter().map(|t| t.translation_mm)),
+            yaw_deg: Spread::of(trials.iter().map(|t| t.yaw_deg)),
+            steps_to_converge_median: Spread::of(converged.iter().map(|t| f64::from(t.steps)))
+                .map(|s| s.median),
+            time_to_converge_s_median: Spread::of(converged.iter().map(|t| t.servo_s))
+                .map(|s| s.median),
+            perception_cpu_s_per_trial: Spread::of(trials.iter().map(|t| t.perception_cpu_s)),
+            perception_wall_s_per_trial: Spread::of(trials.iter().map(|t| t.perception_wall_s)),
+            false_convergences: trials
+                .iter()
+                .filter(|t| t.false_convergence(case.tolerance()))
+                .map(|t| FalseConvergence {
+                    object: t.object.clone(),
+                    trial: t.trial,
+                    translation_mm: t.translation_mm,
+                    yaw_deg: t.yaw_deg,
+                    stage: t.last_stage,
+                    confidence: t.last_confidence,
+                    estimate_mm: t.last_estimate_mm,
+                    estimate_deg: t.last_estimate_deg,
+                    confirmed: t.confirmed,
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Figures of one variant.
+#[derive(Debug, Clone, Serialize)]
+pub struct VariantReport {
+    /// Highest stage perception ran.
+    pub max_stage: u8,
+    /// Lowest stage the controller converged on.
+    pub converge_min_stage: u32,
+    /// Goal = the object's own demo.
+    pub same_object: CaseStats,
+    /// Goal = the other object of the class.
+    pub same_class: CaseStats,
+}
+
+/// How the bench ran.
+#[derive(Debug, Clone, Serialize)]
+pub struct Settings {
+    /// Bench object file.
+    pub objects_file: String,
+    /// Objects used (pairs of a class).
+    pub objects: Vec<String>,
+    /// Trials per object and case.
+    pub trials: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Model input side.
+    pub input_size: usize,
+    /// ONNX Runtime threads.
+    pub threads: usize,
+    /// Largest start offset along x and y, mm.
+    pub max_offset_mm: f64,
+    /// Largest start yaw, degrees.
+    pub max_yaw_deg: f64,
+    /// The controller's convergence thresholds on an estimate's step, mm / degrees.
+    pub converge_mm: f64,
+    /// See `converge_mm`.
+    pub converge_deg: f64,
+}
+
+/// The whole report: `{"<variant>": {"same_object": {...}, "same_class": {...}}, ...}`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// Per variant, by name.
+    #[serde(flatten)]
+    pub variants: BTreeMap<String, VariantReport>,
+    /// Variant names in table order.
+    pub variant_order: Vec<String>,
+    /// How it ran.
+    pub settings: Settings,
+    /// Wall time of the whole bench, seconds.
+    pub wall_s: f64,
+    /// 1-minute load average at the start.
+    pub load_average: f64,
+    /// Every trial.
+    pub trials: Vec<TrialRecord>,
+}
+
+impl Report {
+    /// Groups `records` per variant (`names`, with their (max stage, converge stage)) and case.
+    pub fn new(
+        names: &[&str],
+        plans: &[(u8, u32)],
+        records: Vec<TrialRecord>,
+        settings: Settings,
+        wall_s: f64,
+        load_average: f64,
+    ) -> Self {
+        let mut variants = BTreeMap::new();
+        for (name, &(max_stage, converge_min_stage)) in names.iter().zip(plans) {
+            let of = |case: Case| {
+                let t: Vec<&TrialRecord> = records
+                    .iter()
+                    .filter(|r| r.variant == *name && r.case == case)
+                    .collect();
+                CaseStats::of(&t, case)
+            };
+            variants.insert(
+                name.to_string(),
+                VariantReport {
+                    max_stage,
+                    converge_min_stage,
+                    same_object: of(Case::SameObject),
+                    same_class: of(Case::SameClass),
+                },
+            );
+        }
+        Self {
+            variants,
+            variant_order: names.iter().map(|n| n.to_string()).collect(),
+            settings,
+            wall_s,
+            load_average,
+            trials: records,
+        }
+    }
+
+    /// The terminal table, targets beside the final pipeline's figures.
+    pub fn table(&self) -> String {
+        let s = &self.settings;
+        let mut out = format!(
+            "closed-loop alignment, 4-DOF, simulated: {} trials per object and case, objects {}, \
+             starts within ±{:.0} mm and ±{:.0}°, input {}, {} ORT threads; wall {:.0} s, \
+             load average {:.2} at start\n",
+            s.trials,
+            s.objects.join(", "),
+            s.max_offset_mm,
+            s.max_yaw_deg,
+            s.input_size,
+            s.threads,
+            self.wall_s,
+            self.load_average
+        );
+        let _ = writeln!(
+            out,
+            "{:<12} {:<12} {:>6} {:>7} {:>7} {:>7} {:>11} {:>11} {:>6} {:>6} {:>11}",
+            "VARIANT",
+            "CASE",
+            "CONV",
+            "5mm/2°",
+            "1cm/5°",
+            "FALSE",
+            "mm med/p90",
+            "° med/p90",
+            "STEPS",
+            "SIM s",
+            "CPU s/trial"
+        );
+        for name in &self.variant_order {
+            let Some(v) = self.variants.get(name) else {
+                continue;
+            };
+            for (case, c) in [
+                (Case::SameObject, &v.same_object),
+                (Case::SameClass, &v.same_class),
+            ] {
+                let _ = writeln!(
+                    out,
+                    "{:<12} {:<12} {:>6} {:>7} {:>7} {:>7} {:>11} {:>11} {:>6} {:>6} {:>11}",
+                    format!("{name} ({})", v.max_stage),
+                    case.name(),
+                    pct(c.claimed_convergence),
+                    pct(c.success_5mm_2deg),
+                    pct(c.success_1cm_5deg),
+                    format!("{}/{}", c.false_convergence, c.false_convergence_confirmed),
+                    spread(c.translation_mm, 1),
+                    spread(c.yaw_deg, 1),
+                    opt(c.steps_to_converge_median, 0),
+                    opt(c.time_to_converge_s_median, 1),
+                    opt(c.perception_cpu_s_per_trial.map(|s| s.median), 2),
+                );
+            }
+        }
+        let _ = writeln!(
+            out,
+            "CONV: servo claimed convergence; 5mm/2°, 1cm/5°: converged within; FALSE: claimed \
+             outside the case's target tolerance (same object 5 mm/2°, same class 1 cm/5°) / \
+             of those, how many a confirming frame from the settled arm also passed; \
+             errors from ground truth; CPU s: perception, all threads, median per trial."
+        );
+        self.false_lines(&mut out);
+        self.targets(&mut out);
+        out
+    }
+
+    fn false_lines(&self, out: &mut String) {
+        for name in &self.variant_order {
+            let Some(v) = self.variants.get(name) else {
+                continue;
+            };
+            for (case, c) in [
+                (Case::SameObject, &v.same_object),
+                (Case::SameClass, &v.same_class),
+            ] {
+                for f in &c.false_convergences {
+                    let _ = writeln!(
+                        out,
+                        "false convergence: {name} {} {} #{}: true {:.1} mm {:.1}°, claimed on \
+                         stage {} confidence {} estimating {} mm {}°; confirming frame {}",
+                        case.name(),
+                        f.object,
+                        f.trial,
+                        f.translation_mm,
+                        f.yaw_deg,
+                        f.stage.map_or("-".into(), |s| s.to_string()),
+                        f.confidence.map_or("-".into(), |c| format!("{c:.2}")),
+                        opt(f.estimate_mm, 1),
+                        opt(f.estimate_deg, 2),
+                        match f.confirmed {
+                            Some(true) => "agreed",
+                            Some(false) => "disagreed",
+                            None => "-",
+                        },
+                    );
+                }
+            }
+        }
+    }
+
+    fn targets(&self, out: &mut String) {
+        let Some(f) = self.variants.get("final") else {
+            return;
+        };
+        let mark = |ok: bool| if ok { "met" } else { "MISSED" };
+        let (so, sc) = (&f.same_object, &f.same_class);
+        let cpu = so
+            .perception_cpu_s_per_trial
+            .into_iter()
+            .chain(sc.perception_cpu_s_per_trial)
+            .map(|s| s.median)
+            .fold(0.0, f64::max);
+        let _ = writeln!(
+            out,
+            "targets (final): same object >= 95% within 5 mm/2°: {} ({}); same class >= 80% \
+             within 1 cm/5°: {} ({}); false convergence 0: {} ({}); perception <= 2 s per \
+             trial: {} ({cpu:.2} s CPU median)",
+            mark(so.success_5mm_2deg >= 0.95),
+            pct(so.success_5mm_2deg),
+            mark(sc.success_1cm_5deg >= 0.80),
+            pct(sc.success_1cm_5deg),
+            mark(so.false_convergence + sc.false_convergence == 0),
+            so.false_convergence + sc.false_convergence,
+            mark(cpu <= 2.0),
+        );
+    }
+}
+
+fn pct(v: f64) -> String {
+    if v.is_finite() {
+        format!("{:.0}%", v * 100.0)
+    } else {
+        "-".into()
+    }
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".into(), |v| format!("{v:.digits$}"))
+}
+
+fn spread(s: Option<Spread>, digits: usize) -> String {
+    s.map_or("-".into(), |s| {
+        format!("{:.digits$}/{:.digits$}", s.median, s.p90)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(claimed: bool, mm: f64, deg: f64) -> TrialRecord {
+        TrialRecord {
+            variant: "final".into(),
+            claimed_convergence: claimed,
+            translation_mm: mm,
+            yaw_deg: deg,
+            ..TrialRecord::default()
+        }
+    }
+
+    #[test]
+    fn success_needs_convergence_and_false_convergence_needs_a_claim() {
+        let near_unclaimed = rec(false, 1.0, 0.5);
+        assert!(!near_unclaimed.success(TIGHT));
+        assert!(!near_unclaimed.false_convergence(TIGHT));
+        let far_claimed = rec(true, 7.0, 1.0);
+        assert!(far_claimed.false_convergence(TIGHT));
+        assert!(!far_claimed.false_convergence(LOOSE));
+        assert!(far_claimed.success(LOOSE));
+        let trials = [&near_unclaimed, &far_claimed];
+        let s = CaseStats::of(&trials, Case::SameObject);
+        assert_eq!(s.false_convergence, 1);
+        assert_eq!(s.false_convergence_1cm_5deg, 0);
+        assert_eq!(s.success_1cm_5deg, 0.5);
+        assert_eq!(s.claimed_convergence, 0.5);
+        assert_eq!(s.false_convergences.len(), 1);
+        // The same trials judged as the other-object case: 7 mm is inside its 1 cm.
+        assert_eq!(CaseStats::of(&trials, Case::SameClass).false_convergence, 0);
+    }
+
+    #[test]
+    fn spread_is_nearest_rank_and_empty_is_none() {
+        let s = Spread::of((1..=10).map(f64::from)).unwrap();
+        assert_eq!((s.median, s.p90), (6.0, 9.0));
+        assert!(Spread::of(std::iter::empty()).is_none());
+        assert!(Spread::of([f64::NAN].into_iter()).is_none());
+    }
+}
