@@ -102,6 +102,8 @@ pub struct PeerReport {
     pub caught_spinning: u64,
     /// See `caught_spinning`.
     pub waits: u64,
+    /// Publish-to-usable latency of the measured frames whose wait ended while spinning, ns.
+    pub caught_latency_ns: Vec<u64>,
 }
 
 /// The figures of one transport in one case.
@@ -126,6 +128,8 @@ pub struct SideReport {
     pub spin_cpu_percent: f64,
     /// Share of frame waits that ended while spinning (no wake-up paid), percent.
     pub caught_spinning_percent: f64,
+    /// Median latency of the frames caught spinning, us (None: none was).
+    pub caught_latency_median_us: Option<f64>,
 }
 
 /// Both transports under one pacing and one wait policy.
@@ -296,7 +300,8 @@ pub fn table(r: &TransportReport) -> String {
             .enumerate()
         {
             let (z, s) = (&p.zero_copy, &p.socket);
-            let rows: [(&str, f64, f64); 9] = [
+            let caught = |v: Option<f64>| v.unwrap_or(f64::NAN);
+            let rows: [(&str, f64, f64); 10] = [
                 (
                     "latency median us",
                     z.latency.median_us,
@@ -321,6 +326,11 @@ pub fn table(r: &TransportReport) -> String {
                     "caught spinning %",
                     z.caught_spinning_percent,
                     s.caught_spinning_percent,
+                ),
+                (
+                    "caught: median us",
+                    caught(z.caught_latency_median_us),
+                    caught(s.caught_latency_median_us),
                 ),
             ];
             for (i, (name, zv, sv)) in rows.iter().enumerate() {
@@ -529,11 +539,14 @@ fn side(report: PeerReport, frames: u64, sent_fps: f64) -> Result<SideReport, Be
         dropped: frames.saturating_sub(report.received),
         spin_cpu_percent: 100.0 * report.spun_ns as f64 / span_ns.max(1) as f64,
         caught_spinning_percent: 100.0 * report.caught_spinning as f64 / report.waits.max(1) as f64,
+        caught_latency_median_us: stats::summarize(&report.caught_latency_ns).map(|s| s.median_us),
     })
 }
 
 /// Books received frames against what was sent.
 struct Recorder {
+    /// Whether the wait for the frames being booked ended while spinning.
+    caught: bool,
     images: TestImages,
     frames: u64,
     report: PeerReport,
@@ -543,6 +556,7 @@ struct Recorder {
 impl Recorder {
     fn new(frames: u64) -> Self {
         Self {
+            caught: false,
             images: TestImages::new(),
             frames,
             report: PeerReport {
@@ -567,6 +581,10 @@ impl Recorder {
         }
         r.received += 1;
         r.latency_ns.push(now_ns.saturating_sub(published_ns));
+        if self.caught {
+            r.caught_latency_ns
+                .push(now_ns.saturating_sub(published_ns));
+        }
         r.read_latency_ns.push(read_ns.saturating_sub(published_ns));
         if r.first_ns == 0 {
             r.first_ns = now_ns;
@@ -614,6 +632,7 @@ fn receive_shm(ns: &str, frames: u64, mut waiter: Waiter) -> Result<PeerReport, 
     let mut last_frame = Instant::now();
     while !rec.done {
         let spins = waiter.policy() != WaitPolicy::Block;
+        let caught_before = waiter.caught_spinning;
         waiter.wait(
             Duration::from_millis(100),
             || {
@@ -643,6 +662,7 @@ fn receive_shm(ns: &str, frames: u64, mut waiter: Waiter) -> Result<PeerReport, 
                 Ok(())
             },
         )?;
+        rec.caught = waiter.caught_spinning > caught_before;
         while let Some(sample) = subscriber.receive().map_err(ipc_err("receiving"))? {
             let now = monotonic_ns();
             waiter.arrived(now);
@@ -686,6 +706,7 @@ fn receive_socket(path: &Path, frames: u64, mut waiter: Waiter) -> Result<PeerRe
     let mut inside = Waiter::new(WaitPolicy::Block);
     while !rec.done {
         let mut len = [0u8; 4];
+        let caught_before = waiter.caught_spinning;
         if !waiter.wait(
             RECEIVE_TIMEOUT,
             || readable(&stream, 0),
@@ -698,6 +719,7 @@ fn receive_socket(path: &Path, frames: u64, mut waiter: Waiter) -> Result<PeerRe
             )));
         }
         waiter.arrived(monotonic_ns());
+        rec.caught = waiter.caught_spinning > caught_before;
         read_full(&mut stream, &mut len, &mut inside)?;
         let len = u32::from_le_bytes(len) as usize;
         if len > buf.len() {
