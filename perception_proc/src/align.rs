@@ -369,6 +369,66 @@ pub struct Alignment {
     pub dense: Option<crate::dense::DenseFit>,
     /// The photometric refinement's result (stage 3: the same object, pixel-aligned).
     pub photometric: Option<crate::photometric::PhotoFit>,
+    /// The object-level correction applied after the refinement (see [`with_shape`]).
+    pub shape: Option<ShapeCue>,
+}
+
+/// What the object-level cue changed in a refined estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShapeCue {
+    /// How far the centroids moved the estimate's object centre, metres.
+    pub shift_m: f64,
+    /// The yaw correction from the major axes, degrees (None: not used).
+    pub axis_turn_deg: Option<f64>,
+}
+
+/// Both outlines must be at least this elongated for their major axes to fix the yaw.
+pub const SHAPE_MIN_ELONGATION: f64 = 1.2;
+/// The axes may correct DINO's yaw by at most this (degrees): a larger disagreement is a
+/// wrong axis (a near-round outline) or a wrong match, and neither is trusted.
+pub const SHAPE_MAX_AXIS_TURN_DEG: f64 = 12.0;
+
+/// An estimate `delta` (`P_live = delta * P_bottleneck`) corrected by the objects' outlines:
+/// the yaw snapped to the major axes when both are elongated and agree with `delta` to
+/// [`SHAPE_MAX_AXIS_TURN_DEG`], then the translation that maps the bottleneck centroid onto
+/// the live one. Patch matches on another object of the class land on parts that look alike,
+/// not on the same spots, so their 3D fit wanders by millimetres to centimetres; the centroid
+/// of all object points does not.
+pub fn with_shape(
+    delta: &Isometry3<f64>,
+    bottleneck: &geometry::Shape,
+    live: &geometry::Shape,
+    vertical: &Unit<Vector3<f64>>,
+) -> (Isometry3<f64>, ShapeCue) {
+    let mut rotation = delta.rotation;
+    let mut axis_turn_deg = None;
+    let v = vertical.into_inner();
+    if bottleneck.elongation >= SHAPE_MIN_ELONGATION && live.elongation >= SHAPE_MIN_ELONGATION {
+        let predicted = rotation * bottleneck.axis.into_inner();
+        let (p, l) = (predicted - v * v.dot(&predicted), live.axis.into_inner());
+        // Signed angle about the vertical, folded to (-90°, 90°]: an axis has no direction.
+        let mut turn = v.dot(&p.cross(&l)).atan2(p.dot(&l));
+        let half_turn = std::f64::consts::PI;
+        if turn > half_turn / 2.0 {
+            turn -= half_turn;
+        } else if turn <= -half_turn / 2.0 {
+            turn += half_turn;
+        }
+        if turn.abs().to_degrees() <= SHAPE_MAX_AXIS_TURN_DEG {
+            rotation = nalgebra::UnitQuaternion::from_axis_angle(vertical, turn) * rotation;
+            axis_turn_deg = Some(turn.to_degrees());
+        }
+    }
+    let translation = live.centroid.coords - rotation * bottleneck.centroid.coords;
+    let corrected = Isometry3::from_parts(translation.into(), rotation);
+    let shift_m = (corrected * bottleneck.centroid - delta * bottleneck.centroid).norm();
+    (
+        corrected,
+        ShapeCue {
+            shift_m,
+            axis_turn_deg,
+        },
+    )
 }
 
 /// Inliers at which a fit's support counts as full: fewer scale the confidence down, since
@@ -534,6 +594,7 @@ pub fn fit(
         stage: 0,
         dense: None,
         photometric: None,
+        shape: None,
     })
 }
 
@@ -581,6 +642,45 @@ fn refined_point(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn shape(centroid: Point3<f64>, axis_deg: f64, elongation: f64) -> geometry::Shape {
+        let a = axis_deg.to_radians();
+        geometry::Shape {
+            centroid,
+            axis: Unit::new_normalize(Vector3::new(a.cos(), a.sin(), 0.0)),
+            elongation,
+            pixels: 1000,
+            touches_border: false,
+        }
+    }
+
+    /// A DINO yaw 3° short of the outlines' is snapped to them, the translation maps the
+    /// centroids; a round outline or a far-off axis leaves the yaw alone.
+    #[test]
+    fn shape_cue_fixes_translation_and_the_yaw_of_elongated_objects() {
+        let vertical = Vector3::z_axis();
+        let b = shape(Point3::new(0.01, -0.02, 0.3), 10.0, 1.5);
+        let l = shape(Point3::new(0.03, 0.01, 0.3), 10.0 + 8.0 + 180.0, 1.5);
+        let delta = Isometry3::new(
+            Vector3::new(0.01, 0.0, 0.0),
+            Vector3::z() * 5f64.to_radians(),
+        );
+        let (t, cue) = with_shape(&delta, &b, &l, &vertical);
+        assert!((t.rotation.angle().to_degrees() - 8.0).abs() < 1e-9);
+        assert!((cue.axis_turn_deg.unwrap() - 3.0).abs() < 1e-9);
+        assert!((t * b.centroid - l.centroid).norm() < 1e-12);
+        assert!(cue.shift_m > 0.005);
+        let round = shape(l.centroid, 40.0, 1.05);
+        let (t, cue) = with_shape(&delta, &b, &round, &vertical);
+        assert_eq!(cue.axis_turn_deg, None);
+        assert!((t.rotation.angle().to_degrees() - 5.0).abs() < 1e-9);
+        assert!((t * b.centroid - l.centroid).norm() < 1e-12);
+        let far = shape(l.centroid, 10.0 + 5.0 + 30.0, 1.5);
+        assert_eq!(
+            with_shape(&delta, &b, &far, &vertical).1.axis_turn_deg,
+            None
+        );
+    }
 
     #[test]
     fn parabola_peak_points_to_the_larger_neighbour() {

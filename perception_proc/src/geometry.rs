@@ -208,6 +208,100 @@ impl Plane {
     }
 }
 
+/// The object's outline in 3D, from depth alone: the points standing above the support
+/// plane inside a frame region. Object-level cues the patch matches lack: the centroid fixes
+/// translation to well below a patch, the major axis fixes the yaw of elongated objects.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Shape {
+    /// Mean of the object points, camera frame.
+    pub centroid: Point3<f64>,
+    /// Major axis of the points across `vertical` (unit, sign arbitrary), camera frame.
+    pub axis: Unit<Vector3<f64>>,
+    /// Ratio of the principal spreads across `vertical` (1: round, no axis to speak of).
+    pub elongation: f64,
+    /// Object pixels sampled.
+    pub pixels: usize,
+    /// Whether object pixels lie on the region's border (the object may be cut off there).
+    pub touches_border: bool,
+}
+
+/// Pixel stride of the shape sampling (every 2nd pixel of every 2nd row).
+const SHAPE_STRIDE: usize = 2;
+
+/// The [`Shape`] of the points more than `min_height` above `plane` in the frame rectangle
+/// `[x0, x1) x [y0, y1)` (clipped to the image), the axis taken across `vertical`. None with
+/// fewer than `min_pixels` such pixels.
+pub fn shape_in(
+    view: &RgbdView<'_>,
+    plane: &Plane,
+    vertical: &Unit<Vector3<f64>>,
+    region: (f64, f64, f64, f64),
+    min_height: f64,
+    min_pixels: usize,
+) -> Option<Shape> {
+    let clip = |v: f64, hi: usize| (v.max(0.0) as usize).min(hi);
+    let (x0, x1) = (
+        clip(region.0, view.width),
+        clip(region.1.ceil(), view.width),
+    );
+    let (y0, y1) = (
+        clip(region.2, view.height),
+        clip(region.3.ceil(), view.height),
+    );
+    if x1 <= x0 + 2 * SHAPE_STRIDE || y1 <= y0 + 2 * SHAPE_STRIDE {
+        return None;
+    }
+    let mut points = Vec::new();
+    let mut touches_border = false;
+    for y in (y0..y1).step_by(SHAPE_STRIDE) {
+        for x in (x0..x1).step_by(SHAPE_STRIDE) {
+            let d = view.depth[y * view.width + x];
+            if d == 0 {
+                continue;
+            }
+            let p = view
+                .intrinsics
+                .unproject(x as f64, y as f64, f64::from(d) * view.depth_scale);
+            if plane.height(&p) > min_height {
+                points.push(p);
+                let edge = |v: usize, lo: usize, hi: usize| {
+                    v < lo + SHAPE_STRIDE || v + SHAPE_STRIDE >= hi
+                };
+                touches_border |= edge(x, x0, x1) || edge(y, y0, y1);
+            }
+        }
+    }
+    if points.len() < min_pixels.max(3) {
+        return None;
+    }
+    let n = points.len() as f64;
+    let centroid = Point3::from(points.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n);
+    // A basis across the vertical: the camera's x made horizontal, and its perpendicular.
+    let e1 = Unit::try_new(Vector3::x() - vertical.into_inner() * vertical.x, 1e-6)?;
+    let e2 = vertical.cross(&e1);
+    let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+    for p in &points {
+        let q = p - centroid;
+        let (a, b) = (q.dot(&e1), q.dot(&e2));
+        sxx += a * a;
+        syy += b * b;
+        sxy += a * b;
+    }
+    let (sxx, syy, sxy) = (sxx / n, syy / n, sxy / n);
+    let angle = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let half = (sxx + syy) / 2.0;
+    let spread = (half * half - (sxx * syy - sxy * sxy)).max(0.0).sqrt();
+    let elongation = ((half + spread) / (half - spread).max(1e-12)).sqrt();
+    let axis = Unit::new_normalize(e1.into_inner() * angle.cos() + e2 * angle.sin());
+    Some(Shape {
+        centroid,
+        axis,
+        elongation,
+        pixels: points.len(),
+        touches_border,
+    })
+}
+
 /// The dominant plane of `points` by RANSAC (`threshold` metres), refined by least squares on
 /// its inliers. None when no plane holds at least `min_fraction` of the points.
 pub fn dominant_plane(
@@ -283,6 +377,67 @@ fn refine_plane(points: &[&Point3<f64>]) -> Option<Plane> {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    /// A top-down 200x160 view of a table at 0.5 m with a 60x20-pixel bar 3 cm above it,
+    /// centred at `(cu, cv)` and turned by `angle` (radians, image x towards image y).
+    fn bar_view(cu: f64, cv: f64, angle: f64) -> (Vec<u8>, Vec<u16>) {
+        let (w, h) = (200usize, 160usize);
+        let mut depth = vec![500u16; w * h];
+        let (s, c) = angle.sin_cos();
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as f64 - cu, y as f64 - cv);
+                let (a, b) = (c * dx + s * dy, -s * dx + c * dy);
+                if a.abs() < 30.0 && b.abs() < 10.0 {
+                    depth[y * w + x] = 470;
+                }
+            }
+        }
+        (vec![0; w * h * 3], depth)
+    }
+
+    fn shape_of(depth: &[u16], rgb: &[u8], region: (f64, f64, f64, f64)) -> Option<Shape> {
+        let view = RgbdView {
+            width: 200,
+            height: 160,
+            rgb,
+            depth,
+            depth_scale: 0.001,
+            intrinsics: Intrinsics {
+                fx: 500.0,
+                fy: 500.0,
+                cx: 100.0,
+                cy: 80.0,
+            },
+        };
+        let plane = Plane {
+            normal: -Vector3::z_axis(),
+            d: 0.5,
+        };
+        shape_in(&view, &plane, &-Vector3::z_axis(), region, 0.01, 50)
+    }
+
+    #[test]
+    fn shape_gives_the_outline_centroid_and_axis() {
+        let (rgb, depth) = bar_view(90.0, 70.0, 0.5);
+        let s = shape_of(&depth, &rgb, (0.0, 200.0, 0.0, 160.0)).unwrap();
+        // Centre pixel (90, 70) at 0.47 m.
+        let want = Point3::new(-10.0 * 0.47 / 500.0, -10.0 * 0.47 / 500.0, 0.47);
+        assert!((s.centroid - want).norm() < 2e-4, "{:?}", s.centroid);
+        assert!(s.elongation > 2.5, "{}", s.elongation);
+        let turned = s.axis.y.atan2(s.axis.x);
+        let off = (turned - 0.5 + std::f64::consts::FRAC_PI_2).rem_euclid(std::f64::consts::PI)
+            - std::f64::consts::FRAC_PI_2;
+        assert!(off.abs() < 0.03, "axis at {turned} rad");
+        assert!(!s.touches_border);
+        // A region that cuts the bar says so; one without it finds nothing.
+        assert!(
+            shape_of(&depth, &rgb, (0.0, 95.0, 0.0, 160.0))
+                .unwrap()
+                .touches_border
+        );
+        assert_eq!(shape_of(&depth, &rgb, (150.0, 200.0, 0.0, 40.0)), None);
+    }
 
     fn k() -> Intrinsics {
         Intrinsics {

@@ -160,6 +160,10 @@ pub struct Perception {
     pub config: AlignConfig,
     /// Refinement stages and gates.
     pub refine: RefineConfig,
+    /// Correct refined estimates that are not pixel-aligned (stage < 3) by the objects'
+    /// outlines from depth (`align::with_shape`): centroid for translation, major axis for
+    /// the yaw of elongated objects.
+    pub shape_cue: bool,
 }
 
 impl Perception {
@@ -169,6 +173,7 @@ impl Perception {
             dino: Dino::new(options)?,
             config,
             refine: RefineConfig::default(),
+            shape_cue: true,
         })
     }
 
@@ -346,7 +351,10 @@ impl Perception {
         }
         let t = Instant::now();
         match self.refine(bottleneck, fine, &view, live, world_from_camera, timing) {
-            Ok(a) => {
+            Ok(mut a) => {
+                if self.shape_cue && a.stage < 3 && self.config.dof == Dof::Four {
+                    shape_correct(&mut a, bottleneck, fine, &view, live, &self.config);
+                }
                 timing.refine_ms = ms(t);
                 Ok(a)
             }
@@ -436,6 +444,52 @@ impl Perception {
             Err(e) => tracing::debug!("photometric refinement not used: {e}"),
         }
         Ok(a)
+    }
+}
+
+/// Region around the bottleneck crop whose depth outlines the object: the crop grown by
+/// this factor, so that the refinement's residual motion keeps the object inside.
+const SHAPE_REGION: f64 = 1.6;
+/// Object pixels (sampled) an outline needs to be trusted.
+const SHAPE_MIN_PIXELS: usize = 200;
+
+/// Applies the object-level cue to a refined estimate when both views outline the object
+/// whole (inside the region around the bottleneck crop) above their support planes.
+fn shape_correct(
+    a: &mut Alignment,
+    bottleneck: &Bottleneck,
+    fine: &PreparedView,
+    live_view: &PreparedView,
+    live: &RgbdView<'_>,
+    cfg: &AlignConfig,
+) {
+    let (Some(bplane), Some(lplane)) = (fine.plane, live_view.plane) else {
+        return;
+    };
+    let map = fine.features.map;
+    let half = map.scale * map.size as f64 * SHAPE_REGION / 2.0;
+    let (cx, cy) = (
+        map.x0 + map.scale * map.size as f64 / 2.0,
+        map.y0 + map.scale * map.size as f64 / 2.0,
+    );
+    let region = (cx - half, cx + half, cy - half, cy + half);
+    let outline = |view: &RgbdView<'_>, plane, vertical| {
+        crate::geometry::shape_in(
+            view,
+            plane,
+            vertical,
+            region,
+            cfg.min_height_m,
+            SHAPE_MIN_PIXELS,
+        )
+        .filter(|s| !s.touches_border)
+    };
+    let b = outline(&view_of(&bottleneck.image), &bplane, &fine.vertical);
+    let l = outline(live, &lplane, &live_view.vertical);
+    if let (Some(b), Some(l)) = (b, l) {
+        let (delta, cue) = align::with_shape(&a.camera_delta, &b, &l, &live_view.vertical);
+        a.camera_delta = delta;
+        a.shape = Some(cue);
     }
 }
 

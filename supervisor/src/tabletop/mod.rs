@@ -22,6 +22,7 @@
 //! VINN acts frame by frame.
 
 pub mod cli;
+pub mod frame;
 pub mod objects;
 pub mod report;
 pub mod trials;

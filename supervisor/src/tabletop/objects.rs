@@ -29,6 +29,11 @@ pub struct BenchObject {
     pub height: f64,
     /// `train` or `unseen`.
     pub role: Role,
+    /// Which way the drawn object's own up points, degrees counter-clockwise from the
+    /// image's up (a pear drawn leaning left: positive); 0 for an upright drawing. With the
+    /// footprint's centroid it defines the object's frame, the ground truth (`frame`).
+    #[serde(default)]
+    pub upright_deg: f64,
 }
 
 impl BenchObject {
@@ -84,6 +89,12 @@ impl BenchObjects {
                 return Err(bad(format!(
                     "object[{i}].height must be in (0, 0.2] m, got {}",
                     o.height
+                )));
+            }
+            if !(o.upright_deg.is_finite() && o.upright_deg.abs() <= 180.0) {
+                return Err(bad(format!(
+                    "object[{i}].upright_deg must be in [-180, 180] degrees, got {}",
+                    o.upright_deg
                 )));
             }
             if o.class.trim().is_empty() {

@@ -1,5 +1,6 @@
 //! Demonstrations and trials of both methods, over the in-process [`World`].
 
+use super::frame;
 use super::objects::{BenchObject, BenchObjects, Role};
 use super::report::{self, Method, Report, Settings, Trial};
 use super::vinn::{self, Vinn};
@@ -35,6 +36,9 @@ struct DinoDemo {
     class: String,
     bottleneck: Bottleneck,
     object_pose: Isometry3<f64>,
+    /// The drawn object's own frame at the demo (`frame`): the ground truth's reference.
+    frame: Isometry3<f64>,
+    /// The demo's grasp relative to `frame`.
     grasp_relative: Isometry3<f64>,
 }
 
@@ -235,23 +239,12 @@ fn tool_down(yaw: f64) -> UnitQuaternion<f64> {
 impl Bench<'_> {
     /// A scene with the base scene's table, camera and arm and only bench object `i`.
     fn world_for(&self, i: usize) -> Result<World, TabletopError> {
-        let o = &self.objects[i];
-        let mut table = self.base_scene.clone();
-        let mut obj = toml::Table::new();
-        obj.insert("class".into(), o.class.clone().into());
-        obj.insert("image".into(), o.image.clone().into());
-        obj.insert("width".into(), o.width.into());
-        obj.insert("height".into(), o.height.into());
-        let mut pose = toml::Table::new();
-        for key in ["x", "y", "yaw_deg"] {
-            pose.insert(key.into(), 0.0.into());
-        }
-        obj.insert("pose".into(), pose.into());
-        table.insert("object".into(), toml::Value::Array(vec![obj.into()]));
-        let text = toml::to_string(&table)
-            .map_err(|e| TabletopError::Invalid(format!("writing the bench scene: {e}")))?;
-        let scene = Scene::from_toml(&text, &self.scene_path)?;
-        World::new(scene, &self.control.arm, &self.control.control)
+        object_world(
+            &self.base_scene,
+            &self.scene_path,
+            &self.control,
+            &self.objects[i],
+        )
     }
 
     /// Object position uniform in the area around the table centre, yaw uniform in range
@@ -278,6 +271,11 @@ impl Bench<'_> {
         Ok(world.scene.objects[0].world_pose())
     }
 
+    /// The drawn object's frame of bench object `i` where `world` has it now.
+    fn frame_of(&self, world: &World, i: usize) -> Isometry3<f64> {
+        frame::object_frame(&world.scene.objects[0], self.objects[i].upright_deg)
+    }
+
     fn perceive_cls(&mut self, image: &RgbdImage) -> Option<Vec<f32>> {
         let out = self
             .perception
@@ -302,7 +300,8 @@ impl Bench<'_> {
         })?;
         let mut motion = Motion::default();
         let state = self.teach(world, &object_pose, &mut motion)?;
-        let grasp_relative = teacher::grasp_relative_pose(&object_pose, motion.ee_at_close)
+        let frame = self.frame_of(world, i);
+        let grasp_relative = teacher::grasp_relative_pose(&frame, motion.ee_at_close)
             .filter(|_| state == JobState::Done)
             .ok_or_else(|| {
                 TabletopError::Invalid(format!(
@@ -326,6 +325,7 @@ impl Bench<'_> {
             class: o.class.clone(),
             bottleneck,
             object_pose,
+            frame,
             grasp_relative,
         })
     }
@@ -372,7 +372,8 @@ impl Bench<'_> {
         pose: (f64, f64, f64),
         demos: &[DinoDemo],
     ) -> Result<Trial, TabletopError> {
-        let object_pose = Self::place(world, pose)?;
+        Self::place(world, pose)?;
+        let live_frame = self.frame_of(world, i);
         let mut trial = Trial::pending(Method::Dinobot, i);
         if self.coarse_start(world)?.is_none() {
             trial.outcome = "object not located in the overview".into();
@@ -421,9 +422,9 @@ impl Bench<'_> {
         let servo_state = world.job().state;
         trial.iterations = world.job().steps;
         trial.servo_time_s = (world.now_ns() - servo_start) as f64 * 1e-9;
-        let want_bottleneck = object_pose
-            * (demo.object_pose.inverse()
-                * teacher::bottleneck_pose(&demo.object_pose, &self.params));
+        // Where the demo's bottleneck is relative to the drawn object, on the live object.
+        let want_bottleneck = live_frame
+            * (demo.frame.inverse() * teacher::bottleneck_pose(&demo.object_pose, &self.params));
         let (t_err, r_err) = teacher::pose_difference(&want_bottleneck, &world.ee_pose());
         trial.align_error_mm = Some(t_err * 1e3);
         trial.align_error_deg = Some(r_err.to_degrees());
@@ -436,23 +437,39 @@ impl Bench<'_> {
         let mut motion = Motion::default();
         let replay = world.replay(&demo.demo.trajectory_path(), Some(&mut motion))?;
         trial.outcome = format!("replay {replay:?}");
-        self.judge(&mut trial, &object_pose, motion.ee_at_close, replay, demos);
+        self.judge(
+            &mut trial,
+            &live_frame,
+            motion.ee_at_close,
+            replay,
+            demos,
+            Some(demo.object),
+        );
         Ok(trial)
     }
 
-    /// Success from ground truth: the tool pose relative to the object when the gripper
-    /// closed, against the demo grasp of the object's class.
+    /// Success from ground truth: the tool pose relative to the drawn object's frame when
+    /// the gripper closed, against a demo grasp of the object's class (see [`reference_demo`]).
     fn judge(
         &self,
         trial: &mut Trial,
-        object_pose: &Isometry3<f64>,
+        live_frame: &Isometry3<f64>,
         ee_at_close: Option<Isometry3<f64>>,
         state: JobState,
         demos: &[DinoDemo],
+        retrieved: Option<usize>,
     ) {
         let class = &self.objects[trial.object].class;
-        if let Some(want) = demos.iter().find(|d| &d.class == class) {
-            judge_trial(trial, &want.grasp_relative, object_pose, ee_at_close, state);
+        let classes: Vec<(usize, &str)> =
+            demos.iter().map(|d| (d.object, d.class.as_str())).collect();
+        if let Some(k) = reference_demo(&classes, trial.object, class, retrieved) {
+            judge_trial(
+                trial,
+                &demos[k].grasp_relative,
+                live_frame,
+                ee_at_close,
+                state,
+            );
         }
     }
 
@@ -526,7 +543,8 @@ impl Bench<'_> {
         memory: &Vinn,
         demos: &[DinoDemo],
     ) -> Result<Trial, TabletopError> {
-        let object_pose = Self::place(world, pose)?;
+        Self::place(world, pose)?;
+        let live_frame = self.frame_of(world, i);
         let mut trial = Trial::pending(Method::Vinn, i);
         if self.coarse_start(world)?.is_none() {
             trial.outcome = "object not located in the overview".into();
@@ -568,10 +586,11 @@ impl Bench<'_> {
         trial.outcome = "policy ran its horizon".into();
         self.judge(
             &mut trial,
-            &object_pose,
+            &live_frame,
             motion.ee_at_close,
             JobState::Done,
             demos,
+            None,
         );
         Ok(trial)
     }
@@ -582,6 +601,49 @@ impl Bench<'_> {
         let script = teacher::script(Skill::Grasp, 0.03, &self.params);
         script.duration() + 2.0
     }
+}
+
+/// A world with `base_scene`'s table, camera and arm (from the file `scene_path`) and only
+/// object `o`, at the table centre.
+pub fn object_world(
+    base_scene: &toml::Table,
+    scene_path: &Path,
+    control: &ControlSettings,
+    o: &BenchObject,
+) -> Result<World, TabletopError> {
+    let mut table = base_scene.clone();
+    let mut obj = toml::Table::new();
+    obj.insert("class".into(), o.class.clone().into());
+    obj.insert("image".into(), o.image.clone().into());
+    obj.insert("width".into(), o.width.into());
+    obj.insert("height".into(), o.height.into());
+    let mut pose = toml::Table::new();
+    for key in ["x", "y", "yaw_deg"] {
+        pose.insert(key.into(), 0.0.into());
+    }
+    obj.insert("pose".into(), pose.into());
+    table.insert("object".into(), toml::Value::Array(vec![obj.into()]));
+    let text = toml::to_string(&table)
+        .map_err(|e| TabletopError::Invalid(format!("writing the bench scene: {e}")))?;
+    let scene = Scene::from_toml(&text, scene_path)?;
+    World::new(scene, &control.arm, &control.control)
+}
+
+/// Index of the demo (in `demos`: each demo's object index and class) whose grasp judges a
+/// trial on `object` of `class`: a training object's own demo; else the retrieved demo
+/// (`retrieved`: its object index) when it is of the class (demos of one class grasp their
+/// objects alike, but not to the millimetre: each drawing's centroid sits differently under
+/// the teacher's card-centred grasp); else the class's first demo.
+pub fn reference_demo(
+    demos: &[(usize, &str)],
+    object: usize,
+    class: &str,
+    retrieved: Option<usize>,
+) -> Option<usize> {
+    let by_object = |o: usize| demos.iter().position(|d| d.0 == o && d.1 == class);
+    by_object(object)
+        .or_else(|| retrieved.and_then(by_object))
+        .or_else(|| demos.iter().position(|d| d.1 == class))
 }
 
 /// Plays the teacher's grasp script from where the arm is, recording what the arm did into
@@ -803,6 +865,106 @@ mod tests {
         let mut never = empty_trial();
         judge_trial(&mut never, &want, &demo_pose, None, JobState::Done);
         assert!(!never.success && never.outcome.contains("never closed"));
+    }
+
+    /// Diagnosis (`cargo test -p supervisor --release bias_at_truth -- --ignored
+    /// --nocapture`): with the live object's frame exactly where the demo object's was and the
+    /// arm at the demo's bottleneck pose, the alignment should report no motion; what it
+    /// reports instead, per highest stage, is the bias the closed loop settles on.
+    #[test]
+    #[ignore]
+    fn bias_at_truth() {
+        let config = repo().join("dinobot.toml");
+        let scene_path = showcase::scene_path(&config).unwrap();
+        let base: toml::Table =
+            toml::from_str(&std::fs::read_to_string(&scene_path).unwrap()).unwrap();
+        let control = control_proc::config::load(&config).unwrap();
+        let pcfg = perception_proc::config::PerceptionConfig::load(&config).unwrap();
+        let mut perception = Perception::new(pcfg.dino(), pcfg.align()).unwrap();
+        let objects = BenchObjects::load(&repo().join("bench/tabletop_objects.toml"))
+            .unwrap()
+            .objects;
+        let params = TeacherParams::default();
+        let only = std::env::var("BIAS_ONLY").ok();
+        for (ti, t) in objects.iter().enumerate() {
+            if t.role != Role::Train {
+                continue;
+            }
+            let mut wt = object_world(&base, &scene_path, &control, t).unwrap();
+            let card_t = Bench::place(&mut wt, (0.0, 0.0, 0.0)).unwrap();
+            let frame_t = frame::object_frame(&wt.scene.objects[0], t.upright_deg);
+            let cam_pose = teacher::bottleneck_pose(&card_t, &params);
+            wt.reset_arm(&cam_pose).unwrap();
+            let b = perception
+                .bottleneck_from_image(wt.capture().unwrap())
+                .unwrap();
+            for (ui, u) in objects.iter().enumerate() {
+                if u.class != t.class || ui == ti {
+                    continue;
+                }
+                if only.as_deref().is_some_and(|n| !u.name().contains(n)) {
+                    continue;
+                }
+                let mut wu = object_world(&base, &scene_path, &control, u).unwrap();
+                Bench::place(&mut wu, (0.0, 0.0, 0.0)).unwrap();
+                let offset = frame::object_frame(&wu.scene.objects[0], u.upright_deg);
+                for turn in [0.0f64, 10.0, -10.0, 20.0] {
+                    let spun =
+                        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.to_radians());
+                    let want = Isometry3::from_parts(frame_t.translation, spun * frame_t.rotation);
+                    let card = want * offset.inverse();
+                    let yaw = card.rotation.euler_angles().2.to_degrees();
+                    Bench::place(&mut wu, (card.translation.x, card.translation.y, yaw)).unwrap();
+                    wu.reset_arm(&cam_pose).unwrap();
+                    let live = wu.capture().unwrap();
+                    let wfc = live.world_from_camera.unwrap();
+                    let centre = wfc.inverse() * nalgebra::Point3::from(frame_t.translation.vector);
+                    let vertical = wfc.rotation.inverse() * Vector3::z();
+                    let mut line = format!("{} -> {} turned {turn}:", u.name(), t.name());
+                    for (stage, shape) in [(0u8, false), (1, false), (2, false), (3, true)] {
+                        perception.refine.max_stage = stage;
+                        perception.shape_cue = shape;
+                        let out = perception.step(Some(&b), &view_of(&live), Some(&wfc));
+                        match out.alignment {
+                            Ok(a) => {
+                                let moved = (a.camera_delta * centre - centre).norm() * 1e3;
+                                let turned = a
+                                    .camera_delta
+                                    .rotation
+                                    .scaled_axis()
+                                    .dot(&vertical)
+                                    .to_degrees();
+                                line += &format!(
+                                    "  s{stage}{}->{} {moved:.1}mm {turned:.1}deg",
+                                    if shape { "+shape" } else { "" },
+                                    a.stage
+                                );
+                                if let Some(c) = a.shape {
+                                    line += &format!(" [axis {:?}]", c.axis_turn_deg);
+                                }
+                            }
+                            Err(e) => line += &format!("  s{stage} err {e}"),
+                        }
+                    }
+                    perception.refine.max_stage = 3;
+                    perception.shape_cue = true;
+                    eprintln!("{line}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn trials_are_judged_against_the_right_demo() {
+        let demos = [(0, "apple"), (1, "apple"), (3, "pear")];
+        // A training object: its own demo, whatever was retrieved.
+        assert_eq!(reference_demo(&demos, 1, "apple", Some(0)), Some(1));
+        // Unseen: the retrieved demo when it is of the class ...
+        assert_eq!(reference_demo(&demos, 2, "apple", Some(1)), Some(1));
+        // ... else (wrong class retrieved, or VINN) the class's first.
+        assert_eq!(reference_demo(&demos, 5, "pear", Some(0)), Some(2));
+        assert_eq!(reference_demo(&demos, 2, "apple", None), Some(0));
+        assert_eq!(reference_demo(&demos, 7, "mug", None), None);
     }
 
     #[test]
