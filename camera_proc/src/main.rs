@@ -40,7 +40,7 @@ fn main() -> Result<()> {
     let bus = Bus::new(&args.name, true)?;
     // iceoryx2 installs its SIGINT/SIGTERM handler on the first wait: do one now, so a stop
     // request during the slow part of start-up (scene textures) still ends us cleanly.
-    if bus.node().wait(Duration::ZERO).is_err() {
+    if !bus.sleep(Duration::ZERO) {
         return Ok(());
     }
     let mut source = config.build_source()?;
@@ -90,11 +90,7 @@ fn main() -> Result<()> {
             next_beat = next_deadline(next_beat, HEARTBEAT_PERIOD, now);
         }
         let wake = next_frame.min(next_beat);
-        if bus
-            .node()
-            .wait(wake.saturating_duration_since(Instant::now()))
-            .is_err()
-        {
+        if !bus.sleep(wake.saturating_duration_since(Instant::now())) {
             tracing::info!("termination signal received");
             break;
         }

@@ -16,8 +16,8 @@ use iceoryx2_bb_posix::signal::SignalHandler;
 use nalgebra::Vector6;
 use shm_types::topics::{Alignments, Commands, Heartbeats, RobotStates, TwistCommands};
 use shm_types::{
-    AlignmentEstimate, Bus, BusError, FixedStr, Heartbeat, Pose, ProcessState, RobotState, Stage,
-    SupervisorCommand, Trace, TwistCommand, bus::Ipc, monotonic_ns,
+    AlignmentEstimate, Bus, BusError, ControlMode, FixedStr, Heartbeat, Pose, ProcessState,
+    RobotState, Stage, SupervisorCommand, Trace, TwistCommand, bus::Ipc, monotonic_ns,
 };
 use std::fmt::Write as _;
 
@@ -310,13 +310,11 @@ impl<R: Robot> ControlLoop<R> {
 
     fn heartbeat_if_due(&mut self, now: u64) {
         if now >= self.next_heartbeat_ns {
-            let state = if self.controller.stopping() {
-                ProcessState::Stopping
-            } else if self.robot_fault || self.ipc_fault {
-                ProcessState::Degraded
-            } else {
-                ProcessState::Running
-            };
+            let state = health(
+                self.controller.stopping(),
+                self.robot_fault || self.ipc_fault,
+                self.controller.mode(),
+            );
             self.publish_heartbeat(now, state);
             self.next_heartbeat_ns = now + self.heartbeat_period_ns;
         }
@@ -387,9 +385,42 @@ impl<R: Robot> ControlLoop<R> {
     }
 }
 
+/// The heartbeat's state: a loop held at rest by its watchdog is not doing its job, so the
+/// supervisor and operators see `Degraded` (the detail line starts with the mode) rather than a
+/// healthy `Running` while the arm waits on stale inputs.
+fn health(stopping: bool, faulted: bool, mode: ControlMode) -> ProcessState {
+    if stopping {
+        ProcessState::Stopping
+    } else if faulted || mode == ControlMode::WatchdogStop {
+        ProcessState::Degraded
+    } else {
+        ProcessState::Running
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_watchdog_stop_reports_degraded() {
+        assert_eq!(
+            health(false, false, ControlMode::WatchdogStop),
+            ProcessState::Degraded
+        );
+        assert_eq!(
+            health(false, false, ControlMode::Servo),
+            ProcessState::Running
+        );
+        assert_eq!(
+            health(false, true, ControlMode::Idle),
+            ProcessState::Degraded
+        );
+        assert_eq!(
+            health(true, true, ControlMode::WatchdogStop),
+            ProcessState::Stopping
+        );
+    }
 
     fn received(seq: u64, at_ns: u64) -> Trace {
         let mut t = Trace::new(seq);

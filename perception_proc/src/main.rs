@@ -174,7 +174,7 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
     let mut next_beat = Instant::now();
     let frame_timeout = Duration::from_millis(config.frame_timeout_ms.max(1));
     'main: loop {
-        if bus.node().wait(Duration::ZERO).is_err() {
+        if !bus.sleep(Duration::ZERO) {
             tracing::info!("termination signal received");
             break;
         }

@@ -1,7 +1,7 @@
 //! The one gateway to iceoryx2: a node plus the namespace every service name lives under.
 
 use crate::topics::{MAX_NODES, Topic};
-use iceoryx2::node::NodeView;
+use iceoryx2::node::{NodeView, NodeWaitFailure};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -97,6 +97,20 @@ impl Bus {
     /// The underlying node (for `wait` and clean-up).
     pub fn node(&self) -> &Node<Ipc> {
         &self.node
+    }
+
+    /// Sleeps up to `timeout` on the node; `false` when the process was asked to stop
+    /// (SIGTERM, or SIGINT). A different signal that cuts the sleep short is not a stop
+    /// request: iceoryx2 reports every interrupted sleep as `Interrupt`, so without this check
+    /// a SIGCONT after a SIGSTOP (an operator pausing a process) would end it.
+    pub fn sleep(&self, timeout: std::time::Duration) -> bool {
+        match self.node.wait(timeout) {
+            Ok(()) => true,
+            Err(NodeWaitFailure::TerminationRequest) => false,
+            Err(NodeWaitFailure::Interrupt) => {
+                !iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+            }
+        }
     }
 
     /// The namespace all services live under.

@@ -432,6 +432,15 @@ fn stall_camera(b: &mut Bench) {
             "control should stay in watchdog stop on the injected frames: {modes:?}"
         );
         println!("stalled camera: arm at rest in all {n} stale states");
+        let held = seen.beats_of("control").find(|h| {
+            h.at > check_from
+                && h.state == ProcessState::Degraded
+                && h.detail.contains("WatchdogStop")
+        });
+        assert!(
+            held.is_some(),
+            "control did not report Degraded while its watchdog held the arm"
+        );
     }));
     signal_pid(camera, libc::SIGCONT);
     let continued_at = Instant::now();
