@@ -118,6 +118,8 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
     let t0 = Instant::now();
     let load_average = crate::bench::load_average();
     check(opts)?;
+    // Bad flags and files fail before the model loads.
+    let objects = pick_objects(&opts.objects, &opts.classes)?;
     let control = control_proc::config::load(config_path)?;
     let pcfg = perception_proc::config::PerceptionConfig::load(config_path)?;
     if pcfg.dof != 4 {
@@ -134,7 +136,6 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
         max_stage: perception.refine.max_stage,
         converge_min_stage: control.control.servo.converge_min_stage,
     };
-    let objects = pick_objects(&opts.objects, &opts.classes)?;
     let base = base_scene(config_path)?;
     let params = TeacherParams::default();
     let total = (opts.variants.len() * objects.len() * 2 * opts.trials) as u64;
