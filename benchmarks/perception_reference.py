@@ -33,6 +33,10 @@ thread, sequential execution. numpy's BLAS is held to one thread, as the Rust ma
 (ndarray without BLAS) is single-threaded; on 2 cores, BLAS threads also compete with
 ONNX Runtime's (see the shared ENVIRONMENT notes).
 
+Timing: after the warm-up frames the script prints `ready`, then runs `rounds` shares of
+the frames, each after a line on stdin, printing `done` after each: the Rust side runs its
+share in between, so both sample the same machine load.
+
 Usage: perception_reference.py FRAMES_DIR OUT_JSON
 """
 
@@ -512,13 +516,27 @@ def main(folder, out_path):
     bottleneck = prepare_view(f, depth, pose, cfg, rng)
     lives = [load_frame(folder, m["stem"], m) for m in spec["live"]]
     results, samples = [None] * len(lives), []
-    for i in range(spec["frames"] + spec["warmup"]):
-        k = i % len(lives)
-        out, times = step(session, size, bottleneck, *lives[k], cfg, rng)
-        if i >= spec["warmup"]:
-            samples.append(times)
-        if results[k] is None:
-            results[k] = out
+
+    def run(first, count, timed):
+        for i in range(first, first + count):
+            k = i % len(lives)
+            out, times = step(session, size, bottleneck, *lives[k], cfg, rng)
+            if timed:
+                samples.append(times)
+            if results[k] is None:
+                results[k] = out
+
+    warmup, frames, rounds = spec["warmup"], spec["frames"], spec["rounds"]
+    run(0, warmup, False)
+    # Rounds alternate with the Rust side's (one line on stdin each), so a change in the
+    # machine's load hits both sides alike.
+    print("ready", flush=True)
+    for r in range(rounds):
+        if not sys.stdin.readline():
+            sys.exit("the Rust side went away")
+        first, last = frames * r // rounds, frames * (r + 1) // rounds
+        run(warmup + first, last - first, True)
+        print("done", flush=True)
     report = {
         "onnxruntime": ort.__version__,
         "numpy": np.__version__,

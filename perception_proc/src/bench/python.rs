@@ -32,6 +32,9 @@ pub const NUMPY: &str = "numpy==2.3.5";
 const PYTHON_ENV: &str = "DINOBOT_PYTHON";
 /// Warm-up frames per side, not timed.
 const WARMUP: usize = 2;
+/// The timed frames run in this many alternating shares per side (Rust, Python, Rust...),
+/// so a change in the machine's load hits both alike.
+const ROUNDS: usize = 4;
 /// Estimates of the two sides agree when they differ by less than this at the object
 /// centre (half a patch footprint at the bench's 0.43 m: the coarse step's resolution)...
 pub const AGREE_MM: f64 = 10.0;
@@ -294,9 +297,13 @@ pub fn bench_vs_python(
             n_frames,
             &align,
         )?;
-        let (rust, estimates) = time_rust(&mut p, &trials, n_frames)?;
         let out = folder.path().join(format!("python-{size}.json"));
-        let py = run_python(&python, folder.path(), &out)?;
+        let mut rust = RustSide::new(&mut p, &trials)?;
+        let py = run_python(&python, folder.path(), &out, |r| {
+            let (first, last) = (n_frames * r / ROUNDS, n_frames * (r + 1) / ROUNDS);
+            rust.run(WARMUP + first, last - first, true);
+        })?;
+        let (rust, estimates) = rust.finish();
         report.python_versions = format!(
             "python {}, numpy {}, onnxruntime {}",
             py["python"].as_str().unwrap_or("?"),
@@ -340,54 +347,75 @@ struct RustEstimate {
     cls: Vec<f32>,
 }
 
-fn time_rust(
-    p: &mut Perception,
-    trials: &[Trial],
-    n_frames: usize,
-) -> Result<(SideTiming, Vec<RustEstimate>), BenchError> {
-    let bottleneck = p.bottleneck_from_image(trials[0].bottleneck.clone())?;
-    let mut estimates: Vec<Option<RustEstimate>> = trials.iter().map(|_| None).collect();
-    let mut samples: Vec<[f64; 5]> = Vec::new();
-    for i in 0..n_frames + WARMUP {
-        let k = i % trials.len();
-        let trial = &trials[k];
-        let out = p.step(
-            Some(&bottleneck),
-            &view_of(&trial.live),
-            trial.live.world_from_camera.as_ref(),
-        );
-        let t = out.timing;
-        if i >= WARMUP {
-            samples.push([
-                t.preprocess_ms,
-                t.inference_ms,
-                t.matching_ms,
-                t.fit_ms,
-                t.total_ms,
-            ]);
-        }
-        if estimates[k].is_none() {
-            let a = out.alignment.as_ref().ok();
-            estimates[k] = Some(RustEstimate {
-                camera_delta: a.map(|a| a.camera_delta),
-                candidates: a.map(|a| a.candidates),
-                cls: out.cls.unwrap_or_default(),
-            });
+/// The Rust side: the same frames in the same order, timed in shares.
+struct RustSide<'a> {
+    p: &'a mut Perception,
+    trials: &'a [Trial],
+    bottleneck: crate::pipeline::Bottleneck,
+    estimates: Vec<Option<RustEstimate>>,
+    samples: Vec<[f64; 5]>,
+}
+
+impl<'a> RustSide<'a> {
+    /// Prepares the bottleneck and runs the warm-up frames.
+    fn new(p: &'a mut Perception, trials: &'a [Trial]) -> Result<Self, BenchError> {
+        let bottleneck = p.bottleneck_from_image(trials[0].bottleneck.clone())?;
+        let mut side = Self {
+            p,
+            trials,
+            bottleneck,
+            estimates: trials.iter().map(|_| None).collect(),
+            samples: Vec::new(),
+        };
+        side.run(0, WARMUP, false);
+        Ok(side)
+    }
+
+    /// Frames `first..first + count` (frame `i` shows live view `i % trials`).
+    fn run(&mut self, first: usize, count: usize, timed: bool) {
+        for i in first..first + count {
+            let k = i % self.trials.len();
+            let trial = &self.trials[k];
+            let out = self.p.step(
+                Some(&self.bottleneck),
+                &view_of(&trial.live),
+                trial.live.world_from_camera.as_ref(),
+            );
+            let t = out.timing;
+            if timed {
+                self.samples.push([
+                    t.preprocess_ms,
+                    t.inference_ms,
+                    t.matching_ms,
+                    t.fit_ms,
+                    t.total_ms,
+                ]);
+            }
+            if self.estimates[k].is_none() {
+                let a = out.alignment.as_ref().ok();
+                self.estimates[k] = Some(RustEstimate {
+                    camera_delta: a.map(|a| a.camera_delta),
+                    candidates: a.map(|a| a.candidates),
+                    cls: out.cls.unwrap_or_default(),
+                });
+            }
         }
     }
-    let timing = SideTiming::of(&samples);
-    // Warm-up covers every frame whenever n_frames + WARMUP >= the frame count.
-    let estimates = estimates
-        .into_iter()
-        .map(|e| {
-            e.unwrap_or(RustEstimate {
-                camera_delta: None,
-                candidates: None,
-                cls: Vec::new(),
+
+    fn finish(self) -> (SideTiming, Vec<RustEstimate>) {
+        let estimates = self
+            .estimates
+            .into_iter()
+            .map(|e| {
+                e.unwrap_or(RustEstimate {
+                    camera_delta: None,
+                    candidates: None,
+                    cls: Vec::new(),
+                })
             })
-        })
-        .collect();
-    Ok((timing, estimates))
+            .collect();
+        (SideTiming::of(&self.samples), estimates)
+    }
 }
 
 fn python_timing(py: &Value) -> Result<SideTiming, BenchError> {
@@ -590,7 +618,7 @@ fn write_frames(
         .collect::<Result<Vec<_>, _>>()?;
     let spec = json!({
         "model": model, "input_size": size, "threads": threads.max(1),
-        "frames": n_frames, "warmup": WARMUP,
+        "frames": n_frames, "warmup": WARMUP, "rounds": ROUNDS,
         "bottleneck": bottleneck, "live": live,
         "align": serde_json::to_value(align).expect("AlignConfig serialises"),
     });
@@ -677,7 +705,15 @@ fn check_command(
     }
 }
 
-fn run_python(python: &Path, frames: &Path, out: &Path) -> Result<Value, BenchError> {
+/// Runs the reference on `frames`, calling `between(r)` before each of its [`ROUNDS`]
+/// shares (after its warm-up), and returns its JSON report.
+fn run_python(
+    python: &Path,
+    frames: &Path,
+    out: &Path,
+    mut between: impl FnMut(usize),
+) -> Result<Value, BenchError> {
+    use std::io::{BufRead, BufReader, Write};
     let script = Path::new(SCRIPT);
     if !script.is_file() {
         return Err(BenchError::Python(format!(
@@ -685,26 +721,51 @@ fn run_python(python: &Path, frames: &Path, out: &Path) -> Result<Value, BenchEr
             script.display()
         )));
     }
-    let status = Command::new(python)
+    let what = format!("`{} {}`", python.display(), script.display());
+    let mut child = Command::new(python)
         .arg(script)
         .arg(frames)
         .arg(out)
-        .status();
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .map_err(|e| BenchError::Python(format!("cannot start {what}: {e}")))?;
+    let mut stdin = child.stdin.take().expect("stdin is piped");
+    let mut lines = BufReader::new(child.stdout.take().expect("stdout is piped")).lines();
+    let mut expect = |word: &str| -> Result<(), BenchError> {
+        match lines.next() {
+            Some(Ok(line)) if line.trim() == word => Ok(()),
+            other => Err(BenchError::Python(format!(
+                "{what} said {other:?} where `{word}` was expected; its message is above"
+            ))),
+        }
+    };
+    let mut rounds = || -> Result<(), BenchError> {
+        expect("ready")?;
+        for r in 0..ROUNDS {
+            between(r);
+            writeln!(stdin, "go")
+                .and_then(|()| stdin.flush())
+                .map_err(|e| BenchError::Python(format!("{what} stopped reading: {e}")))?;
+            expect("done")?;
+        }
+        Ok(())
+    };
+    let outcome = rounds();
+    if outcome.is_err() {
+        // It failed or hangs: do not wait on it.
+        let _ = child.kill();
+    }
+    let status = child.wait();
+    outcome?;
     match status {
         Ok(s) if s.success() => {}
         Ok(s) => {
             return Err(BenchError::Python(format!(
-                "`{} {}` failed ({s}); its message is above",
-                python.display(),
-                script.display()
+                "{what} failed ({s}); its message is above"
             )));
         }
-        Err(e) => {
-            return Err(BenchError::Python(format!(
-                "cannot start `{}`: {e}",
-                python.display()
-            )));
-        }
+        Err(e) => return Err(BenchError::Python(format!("waiting for {what}: {e}"))),
     }
     let text = std::fs::read_to_string(out).map_err(|e| {
         BenchError::Python(format!(
