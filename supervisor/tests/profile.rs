@@ -182,9 +182,8 @@ fn a_short_profile_reports_every_stage_with_plots_and_leaves_no_shared_memory() 
             "stage {key}: percentiles out of order: {s}"
         );
     }
-    // A span covers the spans inside it: end to end is no shorter than perception's work.
-    let p50 = |k: &str| num(stages.iter().find(|s| s["key"] == k).unwrap(), "p50_ms");
-    assert!(p50("end_to_end") >= p50("perception_processing"));
+    // Spans nest per sample (checked above as `out_of_order`); their percentiles need not,
+    // since end to end counts only the frames control used and processing counts every frame.
 
     let frames = &report["frames"];
     let (camera, processed) = (
