@@ -285,10 +285,36 @@ pub struct ServoConfig {
     /// patch matching, whose dead zone reads small motions as zero; 1+: refined). Coarse
     /// estimates still move the arm.
     pub converge_min_stage: u32,
+    /// Only estimates at least this confident may declare convergence. Measured in
+    /// `supervisor bench alignment --closed-loop`: every wrong claim came from a dense-stage
+    /// estimate settled in a local minimum on another object of the class (confidence
+    /// 0.56-0.60), every right same-object claim from the photometric stage (>= 0.98); below
+    /// the gate the servo keeps correcting and ends as a failure at rest, never as a claim.
+    pub converge_min_confidence: f32,
     /// Failed when not converged after this long, seconds.
     pub timeout_s: f64,
     /// Failed when not converged after this many estimates.
     pub max_steps: u32,
+}
+
+impl ServoConfig {
+    /// Whether an accepted estimate ends the servo: refined enough, confident enough, and
+    /// asking for a move (`step_m`, `step_rad`, of the end effector) and leaving a fit
+    /// residual under the thresholds. The one definition the controller and the benches use.
+    pub fn claims_convergence(
+        &self,
+        stage: u32,
+        confidence: f32,
+        step_m: f64,
+        step_rad: f64,
+        residual_m: f64,
+    ) -> bool {
+        stage >= self.converge_min_stage
+            && confidence >= self.converge_min_confidence
+            && step_m * 1e3 < self.converge_mm
+            && step_rad.to_degrees() < self.converge_deg
+            && residual_m * 1e3 < self.converge_residual_mm
+    }
 }
 
 impl Default for ServoConfig {
@@ -305,6 +331,7 @@ impl Default for ServoConfig {
             max_correction_m: 0.3,
             min_confidence: 0.0,
             converge_min_stage: 1,
+            converge_min_confidence: 0.9,
             timeout_s: 30.0,
             max_steps: 300,
         }

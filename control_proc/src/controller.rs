@@ -435,10 +435,13 @@ impl Controller {
         if est.trace.at(Stage::ControlReceived).is_none() {
             self.estimate_trace.stamps_ns[Stage::ControlReceived as usize] = now_ns;
         }
-        job.converging = est.stage >= servo.converge_min_stage
-            && step_m * 1e3 < servo.converge_mm
-            && step_rad.to_degrees() < servo.converge_deg
-            && (est.residual_m as f64) * 1e3 < servo.converge_residual_mm;
+        job.converging = servo.claims_convergence(
+            est.stage,
+            est.confidence,
+            step_m,
+            step_rad,
+            est.residual_m as f64,
+        );
         job.watchdog.feed(produced_at(
             &est.trace,
             [Stage::ResultPublished, Stage::Processed],

@@ -273,8 +273,9 @@ fn four_dof_servo_corrects_position_and_yaw_only() {
     assert!((yaw - 15.0).abs() < 2.0, "yaw {yaw}");
 }
 
-#[test]
-fn coarse_estimates_move_the_arm_but_never_converge() {
+/// Servos on estimates that are right but spoiled by `spoil` into ones that must not end
+/// the servo: the arm still reaches the goal, the job fails at rest instead of converging.
+fn moves_but_never_converges(spoil: fn(&mut AlignmentEstimate), what: &str) {
     let cfg = ControlConfig {
         servo: config::ServoConfig {
             timeout_s: 4.0,
@@ -287,10 +288,8 @@ fn coarse_estimates_move_the_arm_but_never_converge() {
     rig.command(CommandKind::StartServo, 11, 4, Pose::IDENTITY);
     for i in 0..(6.0 / DT) as usize {
         if i % 50 == 0 {
-            // Patch-level matching: its dead zone reads a small residual as zero, so even a
-            // perfect-looking coarse estimate must not end the servo.
             let mut est = rig.estimate(11, &goal);
-            est.stage = 0;
+            spoil(&mut est);
             rig.ctl.handle_estimate(&est, rig.now);
         }
         rig.step();
@@ -301,14 +300,33 @@ fn coarse_estimates_move_the_arm_but_never_converge() {
     let cam = rig.camera();
     assert!(
         (cam.translation.vector - goal.translation.vector).norm() < 0.003,
-        "coarse estimates still servo"
+        "{what} estimates still servo"
     );
     assert_eq!(
         rig.ctl.job().state,
         JobState::Failed,
-        "stage 0 claimed convergence"
+        "{what} estimates claimed convergence"
     );
     assert_eq!(rig.arm.twist(), Vector6::zeros());
+}
+
+#[test]
+fn coarse_estimates_move_the_arm_but_never_converge() {
+    // Patch-level matching: its dead zone reads a small residual as zero, so even a
+    // perfect-looking coarse estimate must not end the servo.
+    moves_but_never_converges(|e| e.stage = 0, "coarse");
+}
+
+#[test]
+fn unsure_estimates_move_the_arm_but_never_converge() {
+    // A refined fit settled in a local minimum on another object looks like this.
+    moves_but_never_converges(
+        |e| {
+            e.stage = 2;
+            e.confidence = 0.6;
+        },
+        "low-confidence",
+    );
 }
 
 #[test]

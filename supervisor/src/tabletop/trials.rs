@@ -740,9 +740,7 @@ pub(crate) fn estimate(
             est.inliers = a.inliers as u32;
             est.pairs = a.pairs.len() as u32;
             est.confidence = a.confidence();
-            // Only refined stages may declare convergence in the controller.
-            est.stage = a.stage;
-            // Only refined estimates may end the servo (control.servo.converge_min_stage).
+            // Only refined, confident estimates may end the servo (control.servo.converge_*).
             est.stage = a.stage;
         }
         Err(e) => {

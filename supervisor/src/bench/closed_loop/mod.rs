@@ -495,10 +495,7 @@ fn confirm(
     );
     let captured_ee = world_from_camera * ee_from_camera.inverse();
     let (m, rad) = laws::correction_size(&(captured_ee.inverse() * target));
-    Ok(a.stage >= servo.converge_min_stage
-        && m * 1e3 < servo.converge_mm
-        && rad.to_degrees() < servo.converge_deg
-        && a.residual_m * 1e3 < servo.converge_residual_mm)
+    Ok(servo.claims_convergence(a.stage, a.confidence(), m, rad, a.residual_m))
 }
 
 /// CPU seconds this process has used, all threads (ONNX Runtime's included).
