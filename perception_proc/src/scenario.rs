@@ -21,7 +21,7 @@ pub const OBJECTS: &[(&str, &str, &str, f64)] = &[
     (
         "mug",
         "food/beverages/mug.png",
-        "food/beverages/mug_toh_yen_cheng_01.png",
+        "food/beverages/kubek_herbaty_-_mug_of__01.png",
         0.12,
     ),
     (
