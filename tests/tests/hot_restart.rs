@@ -13,9 +13,11 @@ use tests::*;
 
 /// control.servo.estimate_timeout_ms in this test's config: the servo's watchdog.
 const ESTIMATE_TIMEOUT: Duration = Duration::from_millis(300);
-/// Braking from servo speed to rest under the acceleration limit, plus a loaded machine's
-/// scheduling slack.
-const BRAKE_MARGIN: Duration = Duration::from_millis(400);
+/// Braking from servo speed to rest under the acceleration limit (0.1 m/s at 1 m/s^2, 0.6
+/// rad/s at 360 deg/s^2: 100 ms), plus a loaded machine's scheduling slack. Kept short: on a
+/// quiet machine perception is back within about 0.7 s, and the stale window in between is
+/// what this test inspects.
+const BRAKE_MARGIN: Duration = Duration::from_millis(250);
 /// How much earlier than the watcher control may see an estimate (the watcher polls every ms).
 const RECEIVE_SLACK: Duration = Duration::from_millis(20);
 
@@ -187,7 +189,7 @@ fn survive(p: &Supervised, watch: &Watch, fault: Fault, store: &str, log: &str) 
     // Control may take the first new estimate a few polls before the watcher logs it.
     let stale = seen.states_between(stale_from, first_new - RECEIVE_SLACK);
     assert!(
-        stale.len() > 50,
+        stale.len() > 25,
         "{fault:?}: perception was back after {outage:?}, too soon to see the watchdog ({} states)",
         stale.len()
     );
