@@ -629,3 +629,20 @@ pub fn assert_control_kept_running(what: &str, min_rate_hz: f32, missed: u64, cy
         "{what}: control missed {missed} deadlines in {cycles} cycles"
     );
 }
+
+/// Sets the servo's watchdog (`control.servo.estimate_timeout_ms`) and time limit
+/// (`timeout_s`) in a pipeline config, for tests that break perception mid-servo.
+pub fn set_servo_timeouts(t: &mut toml::Table, estimate_timeout: Duration, timeout_s: f64) {
+    let servo = t["control"]
+        .as_table_mut()
+        .expect("a [control] table")
+        .entry("servo")
+        .or_insert(toml::Value::Table(Default::default()))
+        .as_table_mut()
+        .expect("[control.servo] is a table");
+    servo.insert(
+        "estimate_timeout_ms".into(),
+        toml::Value::Integer(estimate_timeout.as_millis() as i64),
+    );
+    servo.insert("timeout_s".into(), toml::Value::Float(timeout_s));
+}

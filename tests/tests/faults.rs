@@ -36,18 +36,7 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 }
 
 fn servo_config(t: &mut toml::Table) {
-    let servo = t["control"]
-        .as_table_mut()
-        .unwrap()
-        .entry("servo")
-        .or_insert(toml::Value::Table(Default::default()))
-        .as_table_mut()
-        .unwrap();
-    servo.insert(
-        "estimate_timeout_ms".into(),
-        toml::Value::Integer(ESTIMATE_TIMEOUT.as_millis() as i64),
-    );
-    servo.insert("timeout_s".into(), toml::Value::Float(120.0));
+    set_servo_timeouts(t, ESTIMATE_TIMEOUT, 120.0);
 }
 
 fn set_process(t: &mut toml::Table, name: &str, key: &str, value: toml::Value) {

@@ -32,19 +32,8 @@ enum Fault {
 #[test]
 fn perception_restarted_during_alignment_is_survived_and_the_task_succeeds() {
     let p = Supervised::start("hot", &["control", "camera", "perception"], |t| {
-        let servo = t["control"]
-            .as_table_mut()
-            .unwrap()
-            .entry("servo")
-            .or_insert(toml::Value::Table(Default::default()))
-            .as_table_mut()
-            .unwrap();
-        servo.insert(
-            "estimate_timeout_ms".into(),
-            toml::Value::Integer(ESTIMATE_TIMEOUT.as_millis() as i64),
-        );
         // Room for a model reload in the middle of the servo.
-        servo.insert("timeout_s".into(), toml::Value::Float(60.0));
+        set_servo_timeouts(t, ESTIMATE_TIMEOUT, 60.0);
     })
     .unwrap();
     p.wait_up(

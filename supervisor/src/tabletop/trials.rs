@@ -611,6 +611,17 @@ pub fn object_world(
     control: &ControlSettings,
     o: &BenchObject,
 ) -> Result<World, TabletopError> {
+    let scene = object_scene(base_scene, scene_path, o)?;
+    World::new(scene, &control.arm, &control.control)
+}
+
+/// The base scene (its table, camera and arm) with `o` as its only object, at the table
+/// centre; relative paths resolve against `scene_path`.
+pub(crate) fn object_scene(
+    base_scene: &toml::Table,
+    scene_path: &Path,
+    o: &BenchObject,
+) -> Result<Scene, TabletopError> {
     let mut table = base_scene.clone();
     let mut obj = toml::Table::new();
     obj.insert("class".into(), o.class.clone().into());
@@ -625,8 +636,7 @@ pub fn object_world(
     table.insert("object".into(), toml::Value::Array(vec![obj.into()]));
     let text = toml::to_string(&table)
         .map_err(|e| TabletopError::Invalid(format!("writing the bench scene: {e}")))?;
-    let scene = Scene::from_toml(&text, scene_path)?;
-    World::new(scene, &control.arm, &control.control)
+    Ok(Scene::from_toml(&text, scene_path)?)
 }
 
 /// Index of the demo (in `demos`: each demo's object index and class) whose grasp judges a

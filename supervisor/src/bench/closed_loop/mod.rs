@@ -313,21 +313,7 @@ fn base_scene(config_path: &Path) -> Result<(toml::Table, PathBuf), TabletopErro
 
 /// The base scene with `o` as its only object, at the table centre.
 fn scene_with(base: &(toml::Table, PathBuf), o: &BenchObject) -> Result<Scene, TabletopError> {
-    let mut table = base.0.clone();
-    let mut obj = toml::Table::new();
-    obj.insert("class".into(), o.class.clone().into());
-    obj.insert("image".into(), o.image.clone().into());
-    obj.insert("width".into(), o.width.into());
-    obj.insert("height".into(), o.height.into());
-    let mut pose = toml::Table::new();
-    for key in ["x", "y", "yaw_deg"] {
-        pose.insert(key.into(), 0.0.into());
-    }
-    obj.insert("pose".into(), pose.into());
-    table.insert("object".into(), toml::Value::Array(vec![obj.into()]));
-    let text = toml::to_string(&table)
-        .map_err(|e| TabletopError::Invalid(format!("writing the bench scene: {e}")))?;
-    Ok(Scene::from_toml(&text, &base.1)?)
+    crate::tabletop::trials::object_scene(&base.0, &base.1, o)
 }
 
 /// The object's scene and its demo: the bottleneck view above it at the table centre.
