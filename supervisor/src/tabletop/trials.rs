@@ -217,7 +217,8 @@ fn check_options(o: &Options) -> Result<(), TabletopError> {
     Ok(())
 }
 
-fn progress_bar(show: bool, total: u64) -> ProgressBar {
+/// The benches' progress bar (hidden when `show` is false).
+pub(crate) fn progress_bar(show: bool, total: u64) -> ProgressBar {
     if !show {
         return ProgressBar::hidden();
     }
@@ -801,17 +802,8 @@ mod tests {
 
     fn empty_trial() -> Trial {
         Trial {
-            method: Method::Dinobot,
-            object: 0,
             success: true,
-            grasp_error_mm: None,
-            grasp_error_deg: None,
-            align_error_mm: None,
-            align_error_deg: None,
-            iterations: 0,
-            servo_time_s: 0.0,
-            retrieval_correct: None,
-            outcome: String::new(),
+            ..Trial::pending(Method::Dinobot, 0)
         }
     }
 

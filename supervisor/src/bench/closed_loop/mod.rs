@@ -19,13 +19,13 @@ pub mod report;
 
 use crate::tabletop::frame;
 use crate::tabletop::trials::estimate;
+use crate::tabletop::trials::progress_bar;
 use crate::tabletop::world::World;
 use crate::tabletop::{BenchObject, BenchObjects, TabletopError};
 use crate::teacher::{self, TeacherParams};
 use camera_proc::Scene;
 use control_proc::Settings as ControlSettings;
 use control_proc::laws;
-use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use perception_proc::bench::ClosedLoopVariant;
 use perception_proc::pipeline::{Bottleneck, Perception, RefineConfig, view_of};
@@ -496,19 +496,6 @@ fn process_cpu_s() -> f64 {
         return f64::NAN;
     }
     ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
-}
-
-fn progress_bar(show: bool, total: u64) -> ProgressBar {
-    if !show {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(total);
-    if let Ok(style) =
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} eta {eta} {msg}")
-    {
-        bar.set_style(style.progress_chars("=> "));
-    }
-    bar
 }
 
 #[cfg(test)]
