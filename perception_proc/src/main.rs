@@ -7,6 +7,7 @@
 
 use anyhow::{Context, Result, anyhow};
 use clap::{Parser, Subcommand};
+use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use perception_proc::config::PerceptionConfig;
@@ -225,9 +226,13 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
                 }
             }
         } else {
-            frames_ready
-                .timed_wait(|_| {}, wait)
-                .map_err(|e| anyhow!("frames listener: {e:?}"))?;
+            match frames_ready.timed_wait(|_| {}, wait) {
+                Ok(_) => {}
+                // Any handled signal (a SIGCONT after a SIGSTOP) cuts the wait short; the
+                // loop's `bus.sleep` check tells a real stop request apart, as for the camera.
+                Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(anyhow!("frames listener: {e:?}")),
+            }
         }
         while let Ok(event) = events.try_recv() {
             busy &= !handle_event(
