@@ -265,6 +265,14 @@ pub struct ServoConfig {
     pub gain_linear: f64,
     /// Proportional gain on rotation error, 1/s.
     pub gain_angular: f64,
+    /// Gain on position error while the latest estimate is refined and confident enough to
+    /// converge on (`converge_min_stage`, `converge_min_confidence`), 1/s. Its target is
+    /// fixed in the world (the capture-time pose times the correction), so a gain that
+    /// closes the step within one perception period cannot chase its own latency: a
+    /// near-deadbeat step leaves the next frame to confirm instead of to correct again.
+    pub gain_refined_linear: f64,
+    /// Gain on rotation error while the latest estimate is refined and confident, 1/s.
+    pub gain_refined_angular: f64,
     /// Speed cap, m/s.
     pub max_linear_speed: f64,
     /// Angular speed cap, rad/s.
@@ -298,6 +306,12 @@ pub struct ServoConfig {
 }
 
 impl ServoConfig {
+    /// Whether an estimate is refined and confident enough to converge on (and so to be
+    /// servoed on with the refined gains), whatever motion it asks for.
+    pub fn may_converge_on(&self, stage: u32, confidence: f32) -> bool {
+        stage >= self.converge_min_stage && confidence >= self.converge_min_confidence
+    }
+
     /// Whether an accepted estimate ends the servo: refined enough, confident enough, and
     /// asking for a move (`step_m`, `step_rad`, of the end effector) and leaving a fit
     /// residual under the thresholds. The one definition the controller and the benches use.
@@ -309,8 +323,7 @@ impl ServoConfig {
         step_rad: f64,
         residual_m: f64,
     ) -> bool {
-        stage >= self.converge_min_stage
-            && confidence >= self.converge_min_confidence
+        self.may_converge_on(stage, confidence)
             && step_m * 1e3 < self.converge_mm
             && step_rad.to_degrees() < self.converge_deg
             && residual_m * 1e3 < self.converge_residual_mm
@@ -322,6 +335,8 @@ impl Default for ServoConfig {
         Self {
             gain_linear: 1.5,
             gain_angular: 1.5,
+            gain_refined_linear: 8.0,
+            gain_refined_angular: 8.0,
             max_linear_speed: 0.1,
             max_angular_speed: 0.6,
             estimate_timeout_ms: 500,
@@ -455,6 +470,14 @@ impl ControlConfig {
             ("control.goto.timeout_s", self.goto.timeout_s),
             ("control.servo.gain_linear", self.servo.gain_linear),
             ("control.servo.gain_angular", self.servo.gain_angular),
+            (
+                "control.servo.gain_refined_linear",
+                self.servo.gain_refined_linear,
+            ),
+            (
+                "control.servo.gain_refined_angular",
+                self.servo.gain_refined_angular,
+            ),
             (
                 "control.servo.max_linear_speed",
                 self.servo.max_linear_speed,

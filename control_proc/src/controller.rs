@@ -55,6 +55,8 @@ struct ServoJob {
     watchdog: Watchdog,
     last_seq: u64,
     converging: bool,
+    /// The target came from an estimate that may converge: servo on it with the refined law.
+    refined: bool,
 }
 
 #[derive(Debug)]
@@ -84,6 +86,7 @@ pub struct Controller {
     ee_from_camera: Isometry3<f64>,
     goto_law: PoseLaw,
     servo_law: PoseLaw,
+    servo_refined_law: PoseLaw,
     limiter: TwistLimiter,
     job: Job,
     status: JobStatus,
@@ -152,11 +155,20 @@ impl Controller {
             (cfg.servo.max_linear_speed, cfg.servo.max_angular_speed),
             &limits,
         );
+        let servo_refined_law = PoseLaw::new(
+            (
+                cfg.servo.gain_refined_linear,
+                cfg.servo.gain_refined_angular,
+            ),
+            (cfg.servo.max_linear_speed, cfg.servo.max_angular_speed),
+            &limits,
+        );
         Ok(Self {
             cfg: cfg.clone(),
             ee_from_camera,
             goto_law,
             servo_law,
+            servo_refined_law,
             limiter: TwistLimiter::new(limits),
             job: Job::Idle,
             status: JobStatus::default(),
@@ -329,6 +341,7 @@ impl Controller {
                     watchdog,
                     last_seq: 0,
                     converging: false,
+                    refined: false,
                 };
                 self.start_job(Job::Servo(job), cmd.arg, cmd.kind);
             }
@@ -435,6 +448,7 @@ impl Controller {
         if est.trace.at(Stage::ControlReceived).is_none() {
             self.estimate_trace.stamps_ns[Stage::ControlReceived as usize] = now_ns;
         }
+        job.refined = servo.may_converge_on(est.stage, est.confidence);
         job.converging = servo.claims_convergence(
             est.stage,
             est.confidence,
@@ -572,6 +586,11 @@ impl Controller {
                 let elapsed = now_ns.saturating_sub(job.started_ns) as f64 * 1e-9;
                 let converged = job.converging && is_settled(reading);
                 let target = job.target;
+                let law = if job.refined {
+                    &self.servo_refined_law
+                } else {
+                    &self.servo_law
+                };
                 self.watch(f, "alignment estimates", timeout_ns);
                 if converged {
                     // Stopping here is this estimate's doing too.
@@ -597,7 +616,7 @@ impl Controller {
                     (true, Some(target)) => {
                         self.mode = ControlMode::Servo;
                         self.used_trace = self.estimate_trace;
-                        self.servo_law.twist(&current, &target)
+                        law.twist(&current, &target)
                     }
                     (true, None) => {
                         self.mode = ControlMode::Servo;

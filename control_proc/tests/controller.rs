@@ -329,6 +329,35 @@ fn unsure_estimates_move_the_arm_but_never_converge() {
     );
 }
 
+/// Where the arm is (mm from the goal camera) after one estimate of the goal 12 mm and 4°
+/// away and 0.4 s of servoing on it (one perception period on this CPU, loaded).
+fn after_one_estimate(stage: u32, confidence: f32) -> f64 {
+    let mut rig = Rig::new();
+    let goal = rig.camera() * pose_from_xyz_rpy_deg([0.01, -0.006, 0.003], [0.0, 0.0, 4.0]);
+    rig.command(CommandKind::StartServo, 8, 4, Pose::IDENTITY);
+    let mut est = rig.estimate(8, &goal);
+    est.stage = stage;
+    est.confidence = confidence;
+    rig.ctl.handle_estimate(&est, rig.now);
+    rig.run_until(0.4, |_| false);
+    (rig.camera().translation.vector - goal.translation.vector).norm() * 1e3
+}
+
+#[test]
+fn a_refined_confident_estimate_is_closed_within_one_perception_period() {
+    // Its target is fixed in the world, so the refined law may close it at once and leave
+    // the next frame to confirm; coarse and unsure estimates keep the gentle law.
+    let refined = after_one_estimate(3, 0.98);
+    assert!(refined < 1.0, "refined: {refined:.2} mm left");
+    for (stage, confidence) in [(0, 0.98), (2, 0.6)] {
+        let gentle = after_one_estimate(stage, confidence);
+        assert!(
+            gentle > 3.0,
+            "stage {stage} confidence {confidence}: {gentle:.2} mm left"
+        );
+    }
+}
+
 #[test]
 fn servo_holds_on_stale_estimates_and_ignores_other_goals() {
     let mut rig = Rig::new();
