@@ -97,7 +97,9 @@ pub fn run(settings: &Settings, seconds: f64) -> anyhow::Result<BenchReport> {
             cfg.heartbeat_hz,
             rt.tag(),
         );
-        measure(&mut control, settings, seconds, rt.to_string())?
+        control.spin_before_deadline(cfg.spin_us * 1_000);
+        let treatment = format!("{rt}, spin {} us", cfg.spin_us);
+        measure(&mut control, settings, seconds, treatment)?
     };
     shm_types::bus::remove_namespace_files(&namespace);
     Ok(report)

@@ -369,6 +369,9 @@ pub struct ControlConfig {
     pub lock_memory: bool,
     /// Pin the loop thread to this CPU core.
     pub cpu: Option<usize>,
+    /// Wake this long before each deadline and spin to it, us (0 = sleep only): it takes
+    /// the timer's wake-up latency out of the period error for about that much CPU per cycle.
+    pub spin_us: u64,
     /// Heartbeat rate, Hz.
     pub heartbeat_hz: f64,
     /// Largest replay trajectory, samples (buffers are preallocated to this).
@@ -390,6 +393,7 @@ impl Default for ControlConfig {
             sched_fifo_priority: 50,
             lock_memory: true,
             cpu: None,
+            spin_us: 200,
             heartbeat_hz: 10.0,
             replay_max_samples: 120_000,
             stop_timeout_s: 3.0,
@@ -439,6 +443,17 @@ impl ControlConfig {
                 format!(
                     "must be 0 (off) or 1..=99, got {}",
                     self.sched_fifo_priority
+                ),
+            ));
+        }
+        if self.spin_us * 2_000 > self.period_ns() {
+            return Err(invalid(
+                "control.spin_us",
+                format!(
+                    "must be at most half the period ({} us at rate_hz {}), got {}",
+                    self.period_ns() / 2_000,
+                    self.rate_hz,
+                    self.spin_us
                 ),
             ));
         }
@@ -655,6 +670,15 @@ limits = { linear_mps = 0.5, angular_dps = 120.0, linear_accel_mps2 = 2.0 }
                 .to_string()
                 .contains("rate_hz")
         );
+        // At 1 kHz a 600 us spin would leave too little of the cycle; 500 us is the limit.
+        let spin = |spin_us| ControlConfig {
+            rate_hz: 1000.0,
+            spin_us,
+            ..ControlConfig::default()
+        };
+        let err = spin(600).validate(Path::new("d.toml")).unwrap_err();
+        assert!(err.to_string().contains("control.spin_us"), "{err}");
+        assert!(spin(500).validate(Path::new("d.toml")).is_ok());
     }
 
     #[test]

@@ -107,9 +107,15 @@ fn run_process(config_path: PathBuf, name: &str, goal: Option<&str>) -> anyhow::
     // Helper threads exist now and keep the normal policy; only this thread goes real-time.
     let rt = realtime::apply(cfg.sched_fifo_priority, cfg.lock_memory, cfg.cpu);
     if rt.any_refused() {
-        tracing::warn!("loop thread: {rt}");
+        tracing::warn!(
+            "loop thread: {rt}; spins {} us before each deadline",
+            cfg.spin_us
+        );
     } else {
-        tracing::info!("loop thread: {rt}");
+        tracing::info!(
+            "loop thread: {rt}; spins {} us before each deadline",
+            cfg.spin_us
+        );
     }
     let mut control = ControlLoop::new(
         name,
@@ -120,6 +126,7 @@ fn run_process(config_path: PathBuf, name: &str, goal: Option<&str>) -> anyhow::
         cfg.heartbeat_hz,
         rt.tag(),
     );
+    control.spin_before_deadline(cfg.spin_us * 1_000);
     if let Some(g) = goal {
         control.controller().go_to(g, 0, monotonic_ns());
     }

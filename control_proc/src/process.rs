@@ -176,10 +176,15 @@ impl<R: Robot> ControlLoop<R> {
         &self.robot
     }
 
+    /// Wakes `spin_ns` before each deadline and spins to it (see [`Metronome::with_spin`]).
+    pub fn spin_before_deadline(&mut self, spin_ns: u64) {
+        self.metronome = self.metronome.clone().with_spin(spin_ns);
+    }
+
     /// Restarts the schedule from now (after set-up work that took a while).
     pub fn restart_schedule(&mut self) {
-        let period = self.metronome.period_ns();
-        self.metronome = Metronome::starting_at(period, monotonic_ns() + period);
+        let (period, spin) = (self.metronome.period_ns(), self.metronome.spin_ns());
+        self.metronome = Metronome::starting_at(period, monotonic_ns() + period).with_spin(spin);
         self.last_cycle_ns = None;
     }
 
@@ -355,12 +360,13 @@ impl<R: Robot> ControlLoop<R> {
         let mut detail = StackText::new();
         let _ = write!(
             detail,
-            "{:?} job {} {:?} steps {} | {} | p99 {} us, {} missed",
+            "{:?} job {} {:?} steps {} | {} spin {} us | p99 {} us, {} missed",
             self.controller.mode(),
             job.id,
             job.state,
             job.steps,
             self.rt_tag,
+            self.metronome.spin_ns() / 1000,
             timing.jitter_p99_ns / 1000,
             timing.missed_deadlines
         );

@@ -1,5 +1,12 @@
-//! Keeping time: sleeping to absolute deadlines on CLOCK_MONOTONIC (so the loop never drifts)
-//! and recording how late each cycle started into a preallocated histogram.
+//! Keeping time: sleeping to absolute deadlines on CLOCK_MONOTONIC (so the loop never drifts),
+//! optionally waking a little early and spinning to the deadline, and recording how late each
+//! cycle started into a preallocated histogram.
+//!
+//! Why the spin: on this project's machines (2-vCPU VMs) a timer wake-up lands 40-60 us after
+//! its deadline at the median and 90-300 us at p99, most of it the hypervisor waking an idle
+//! vCPU; spinning the last 200 us cuts the period error to under a microsecond for about 10 %
+//! of one core at 500 Hz. Stalls of whole host ticks (about 4 ms, the vCPU not running at all)
+//! are beyond any guest-side remedy.
 
 use hdrhistogram::Histogram;
 use shm_types::{LoopTiming, monotonic_ns};
@@ -27,6 +34,7 @@ impl CycleStart {
 pub struct Metronome {
     period_ns: u64,
     next_ns: u64,
+    spin_ns: u64,
 }
 
 fn timespec(ns: u64) -> libc::timespec {
@@ -56,6 +64,17 @@ pub fn sleep_until(deadline_ns: u64) {
     }
 }
 
+/// Busy-waits until CLOCK_MONOTONIC reaches `deadline_ns`; returns the time it saw then.
+pub fn spin_until(deadline_ns: u64) -> u64 {
+    loop {
+        let now = monotonic_ns();
+        if now >= deadline_ns {
+            return now;
+        }
+        std::hint::spin_loop();
+    }
+}
+
 impl Metronome {
     /// A metronome whose first tick is one period from now.
     pub fn new(period_ns: u64) -> Self {
@@ -67,7 +86,20 @@ impl Metronome {
         Self {
             period_ns: period_ns.max(1),
             next_ns: first_ns,
+            spin_ns: 0,
         }
+    }
+
+    /// The same schedule, waking `spin_ns` before each deadline and spinning to it (at most
+    /// half a period: the rest of the cycle must stay for the work and the other processes).
+    pub fn with_spin(mut self, spin_ns: u64) -> Self {
+        self.spin_ns = spin_ns.min(self.period_ns / 2);
+        self
+    }
+
+    /// Spin before each deadline, ns.
+    pub fn spin_ns(&self) -> u64 {
+        self.spin_ns
     }
 
     /// The period, ns.
@@ -75,10 +107,16 @@ impl Metronome {
         self.period_ns
     }
 
-    /// Sleeps to the next deadline and says how late the wake-up was.
+    /// Sleeps (and spins, see [`Metronome::with_spin`]) to the next deadline and says how
+    /// late the cycle started.
     pub fn wait(&mut self) -> CycleStart {
-        sleep_until(self.next_ns);
-        self.started(monotonic_ns())
+        if self.spin_ns > 0 {
+            sleep_until(self.next_ns - self.spin_ns.min(self.next_ns));
+            self.started(spin_until(self.next_ns))
+        } else {
+            sleep_until(self.next_ns);
+            self.started(monotonic_ns())
+        }
     }
 
     /// Books a cycle that started at `now_ns` against the schedule and advances it. A cycle
@@ -236,6 +274,27 @@ mod tests {
         assert_eq!((b.ideal_ns, b.skipped), (11_000, 2));
         let c = m.started(14_010);
         assert_eq!(c.ideal_ns, 14_000);
+    }
+
+    #[test]
+    fn spinning_keeps_the_grid_and_never_starts_early() {
+        let period = 1_000_000;
+        let mut m = Metronome::new(period).with_spin(200_000);
+        assert_eq!(m.spin_ns(), 200_000);
+        let first = m.wait();
+        let mut skipped = first.skipped;
+        for _ in 0..20 {
+            let c = m.wait();
+            assert!(c.actual_ns >= c.ideal_ns, "started before the deadline");
+            skipped += c.skipped;
+        }
+        let last = m.wait();
+        assert_eq!(last.ideal_ns - first.ideal_ns, (21 + skipped) * period);
+        // The spin never takes more than half a period.
+        assert_eq!(
+            Metronome::new(period).with_spin(period).spin_ns(),
+            period / 2
+        );
     }
 
     #[test]

@@ -10,8 +10,27 @@
 //! faster than about 40 Hz only block). Transport-agnostic: the caller
 //! passes `ready` (e.g. `Subscriber::has_samples`) and `block` (e.g. `Listener::timed_wait`).
 
+use crate::bus::Ipc;
 use crate::time::monotonic_ns;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::{FileDescriptorBased, IceoryxSend, ZeroCopySend};
+use std::fmt::Debug;
 use std::time::Duration;
+
+/// Why waiting for samples failed.
+#[derive(Debug, thiserror::Error)]
+pub enum WaitError {
+    /// The subscriber could not check its connections.
+    #[error("checking the subscriber for samples failed: {0}")]
+    Samples(String),
+    /// The event listener failed.
+    #[error("waiting on the event listener failed: {0}")]
+    Listener(String),
+    /// ppoll on the listener's descriptor failed.
+    #[error("polling the event listener failed: {0}")]
+    Poll(std::io::Error),
+}
 
 /// How a [`Waiter`] waits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -230,6 +249,79 @@ impl Waiter {
     }
 }
 
+impl Waiter {
+    /// Waits until `subscriber` holds a sample (true) or `timeout` passes (false), woken by
+    /// `listener`, the same topic's event service (see `Bus::listener`). Call
+    /// [`Waiter::arrived`] for each sample then taken. A signal cuts the wait short, as a
+    /// spurious wake-up would (the caller's loop decides what a signal means).
+    pub fn wait_for_samples<T: IceoryxSend + Debug + ?Sized, H: Debug + ZeroCopySend>(
+        &mut self,
+        subscriber: &Subscriber<Ipc, T, H>,
+        listener: &Listener<Ipc>,
+        timeout: Duration,
+    ) -> Result<bool, WaitError> {
+        let precise = self.policy != WaitPolicy::Block;
+        self.wait(
+            timeout,
+            || {
+                subscriber
+                    .has_samples()
+                    .map_err(|e| WaitError::Samples(format!("{e:?}")))
+            },
+            |d| {
+                if precise {
+                    block_precisely(listener, d)
+                } else {
+                    block_in_listener(listener, d)
+                }
+            },
+        )
+    }
+}
+
+/// Blocks in the listener (a socket read): the cheapest wake-up, but its timeout is a socket
+/// option counted in kernel ticks (4 ms here), too coarse to wake just before a sample is due.
+fn block_in_listener(listener: &Listener<Ipc>, d: Duration) -> Result<(), WaitError> {
+    match listener.timed_wait(|_| {}, d) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(WaitError::Listener(format!("{e:?}"))),
+    }
+}
+
+/// Blocks in ppoll on the listener's descriptor, whose timeout is precise, then takes the
+/// notifications (or the descriptor stays readable).
+fn block_precisely(listener: &Listener<Ipc>, d: Duration) -> Result<(), WaitError> {
+    // SAFETY: the descriptor lives as long as `listener`; it is only polled.
+    let fd = unsafe { listener.file_descriptor().native_handle() };
+    let mut pfd = libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ns = d.as_nanos().min(i64::MAX as u128) as i64;
+    let ts = libc::timespec {
+        tv_sec: (ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: one valid pollfd and a valid timespec for the duration of the call.
+    let n = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+    if n < 0 {
+        let e = std::io::Error::last_os_error();
+        return if e.kind() == std::io::ErrorKind::Interrupted {
+            Ok(())
+        } else {
+            Err(WaitError::Poll(e))
+        };
+    }
+    if n > 0 {
+        match listener.try_wait(|_| {}) {
+            Ok(_) | Err(ListenerWaitError::InterruptSignal) => {}
+            Err(e) => return Err(WaitError::Listener(format!("{e:?}"))),
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -239,6 +331,51 @@ mod tests {
         guard: Duration::from_micros(500),
         spin: Duration::from_millis(2),
     };
+
+    /// A sample sent `after` by another process-like party (its own node, its own thread).
+    fn send_heartbeat_later(ns: String, after: Duration) -> std::thread::JoinHandle<()> {
+        std::thread::spawn(move || {
+            let bus = crate::Bus::with_namespace("wait_sender", &ns, false).unwrap();
+            let publisher = bus.publisher::<crate::topics::Heartbeats>().unwrap();
+            let notifier = bus.notifier::<crate::topics::Heartbeats>().unwrap();
+            std::thread::sleep(after);
+            publisher.send_copy(crate::Heartbeat::default()).unwrap();
+            notifier.notify().unwrap();
+            // Stay until the receiver has seen it (the sample lives in the sender's memory).
+            std::thread::sleep(Duration::from_millis(300));
+        })
+    }
+
+    #[test]
+    fn waits_for_samples_on_a_real_bus_with_either_policy() {
+        let ns = format!("wait_test_{}", std::process::id());
+        let bus = crate::Bus::with_namespace("wait_receiver", &ns, false).unwrap();
+        let subscriber = bus.subscriber::<crate::topics::Heartbeats>().unwrap();
+        let listener = bus.listener::<crate::topics::Heartbeats>().unwrap();
+        for policy in [WaitPolicy::Block, POLICY] {
+            let mut w = Waiter::new(policy);
+            let t0 = std::time::Instant::now();
+            let got = w.wait_for_samples(&subscriber, &listener, Duration::from_millis(20));
+            assert!(!got.unwrap(), "{policy:?}: nothing was sent");
+            assert!(
+                t0.elapsed() >= Duration::from_millis(20),
+                "{policy:?}: timed out early"
+            );
+
+            let sender = send_heartbeat_later(ns.clone(), Duration::from_millis(30));
+            let t0 = std::time::Instant::now();
+            let got = w.wait_for_samples(&subscriber, &listener, Duration::from_secs(5));
+            assert!(got.unwrap(), "{policy:?}: the sample came");
+            assert!(
+                t0.elapsed() < Duration::from_secs(2),
+                "{policy:?}: woken by it"
+            );
+            assert!(subscriber.receive().unwrap().is_some());
+            sender.join().unwrap();
+        }
+        drop((subscriber, listener, bus));
+        crate::bus::remove_namespace_files(&ns);
+    }
 
     #[test]
     fn period_is_the_median_gap_and_ignores_one_stall() {

@@ -22,6 +22,10 @@ use std::collections::HashMap;
 use std::process::Child;
 use std::time::{Duration, Instant};
 
+/// Floor of the p99s in `p99_ratio_floored`, us: 0.5 % of a 2 ms period, the size of one
+/// interrupt or a few cache misses on the loop's core.
+pub const RATIO_FLOOR_US: f64 = 10.0;
+
 /// How often heartbeats are drained while waiting.
 const POLL: Duration = Duration::from_millis(20);
 
@@ -67,6 +71,10 @@ pub struct JitterReport {
     pub loaded: PhaseReport,
     /// Loaded p99 period error / idle p99 period error.
     pub p99_ratio: f64,
+    /// The same ratio with both p99s raised to at least [`RATIO_FLOOR_US`]: with control's
+    /// spin before each deadline both are often under a microsecond, and a ratio of two such
+    /// figures is noise.
+    pub p99_ratio_floored: f64,
     /// Missed deadlines in the loaded phase.
     pub missed_deadlines_loaded: u64,
     /// Missed deadlines in the idle phase.
@@ -360,17 +368,24 @@ impl Bench {
                 loaded.p99_us, idle.p99_us
             ))
         })?;
+        let p99_ratio_floored = floored_ratio(loaded.p99_us, idle.p99_us);
         Ok(JitterReport {
             period_us,
             load_average,
             load,
             p99_ratio,
+            p99_ratio_floored,
             missed_deadlines_loaded: loaded.missed_deadlines,
             missed_deadlines_idle: idle.missed_deadlines,
             idle,
             loaded,
         })
     }
+}
+
+/// `loaded / idle` with both raised to at least [`RATIO_FLOOR_US`].
+pub fn floored_ratio(loaded_us: f64, idle_us: f64) -> f64 {
+    loaded_us.max(RATIO_FLOOR_US) / idle_us.max(RATIO_FLOOR_US)
 }
 
 /// Control's period from its own config, for the table (its heartbeats carry it too).
@@ -444,8 +459,9 @@ pub fn table(r: &JitterReport) -> String {
     let _ = writeln!(out, "control reports: {}", r.loaded.control_detail);
     let _ = writeln!(
         out,
-        "p99 ratio (loaded / idle): {:.2}x; missed deadlines loaded: {}",
-        r.p99_ratio, r.missed_deadlines_loaded
+        "p99 ratio (loaded / idle): {:.2}x ({:.2}x with both p99s at least {RATIO_FLOOR_US} us); \
+         missed deadlines loaded: {}, idle: {}",
+        r.p99_ratio, r.p99_ratio_floored, r.missed_deadlines_loaded, r.missed_deadlines_idle
     );
     let met = r.p99_ratio <= 1.5 && r.missed_deadlines_loaded == 0;
     let _ = writeln!(
@@ -509,15 +525,26 @@ mod tests {
             idle: phase("idle", 40.0, 0),
             loaded: phase("loaded", 100.0, 3),
             p99_ratio: 2.5,
+            p99_ratio_floored: 2.5,
             missed_deadlines_loaded: 3,
             missed_deadlines_idle: 0,
         };
         let v = serde_json::to_value(&r).unwrap();
         assert_eq!(v["p99_ratio"], 2.5);
+        assert_eq!(v["p99_ratio_floored"], 2.5);
         assert_eq!(v["missed_deadlines_loaded"], 3);
         assert_eq!(v["loaded"]["p99_us"], 100.0);
         let text = table(&r);
         assert!(text.contains("2.50x") && text.contains("MISSED"), "{text}");
+    }
+
+    #[test]
+    fn floored_ratio_ignores_sub_floor_noise_only() {
+        // 0.4 vs 3.6 us (a spinning loop, idle and loaded) is no degradation...
+        assert_eq!(floored_ratio(3.6, 0.4), 1.0);
+        // ...but 45 us against 0.4 us is, measured from the floor.
+        assert_eq!(floored_ratio(45.0, 0.4), 4.5);
+        assert_eq!(floored_ratio(150.0, 100.0), 1.5);
     }
 
     #[test]

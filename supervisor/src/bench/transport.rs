@@ -11,13 +11,13 @@
 //! transport (iceoryx2's event listener; the socket read), and `shm_types::wait`'s
 //! spin-then-block (block until just before the next frame is due, spin on a readiness
 //! check, block again), which a consumer of a periodic stream can use to avoid paying the
-//! receiver's wake-up. The headline ratio uses spin-then-block on both sides.
+//! receiver's wake-up. The zero-copy receiver waits with `Waiter::wait_for_samples`, the
+//! call a pipeline consumer makes. The headline ratio uses spin-then-block on both sides.
 
 use super::frames::{self, OwnedFrame, TestImages, WIRE_MAX_BYTES, WireFrame};
 use super::stats::{self, Summary};
 use super::{BenchError, PeerChild, io_err, ipc_err};
 use control_proc::timing::sleep_until;
-use iceoryx2::prelude::FileDescriptorBased;
 use serde::{Deserialize, Serialize};
 use shm_types::topics::Frames;
 use shm_types::wait::{WaitPolicy, Waiter};
@@ -384,12 +384,56 @@ fn seq_of(i: u64) -> u64 {
     }
 }
 
+/// SCHED_FIFO priority of the paced sender: it stands for a camera driver, which sends on
+/// the sensor's clock; on a loaded machine a normal-priority sender wakes milliseconds late,
+/// off the schedule a spin-then-block receiver predicts, and that is no property of either
+/// transport.
+const SENDER_FIFO_PRIORITY: i32 = 20;
+
+/// Puts the calling thread on SCHED_FIFO (its children start on the normal scheduler) until
+/// dropped; a refusal (no privilege) leaves it as it was.
+struct PacedSender {
+    fifo: bool,
+}
+
+impl PacedSender {
+    fn start() -> Self {
+        let param = libc::sched_param {
+            sched_priority: SENDER_FIFO_PRIORITY,
+        };
+        // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
+        let rc = unsafe {
+            libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
+        };
+        if rc != 0 {
+            tracing::warn!(
+                "paced sender stays on the normal scheduler ({}); on a loaded machine it \
+                 sends off its schedule",
+                std::io::Error::last_os_error()
+            );
+        }
+        Self { fifo: rc == 0 }
+    }
+}
+
+impl Drop for PacedSender {
+    fn drop(&mut self) {
+        if self.fifo {
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: as in `start`.
+            unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+        }
+    }
+}
+
 /// Sends every frame, paced or not, calling `send(seq)`; returns the measured send rate.
+/// Paced frames leave on a real-time schedule (see [`PacedSender`]).
 fn send_all(
     frames: u64,
     period: Option<u64>,
     mut send: impl FnMut(u64) -> Result<(), BenchError>,
 ) -> Result<f64, BenchError> {
+    let _realtime = period.map(|_| PacedSender::start());
     let mut deadline = monotonic_ns();
     let mut first = 0;
     for i in 0..WARMUP_FRAMES + frames {
@@ -631,37 +675,12 @@ fn receive_shm(ns: &str, frames: u64, mut waiter: Waiter) -> Result<PeerReport, 
     let mut rec = Recorder::new(frames);
     let mut last_frame = Instant::now();
     while !rec.done {
-        let spins = waiter.policy() != WaitPolicy::Block;
         let caught_before = waiter.caught_spinning;
-        waiter.wait(
-            Duration::from_millis(100),
-            || {
-                subscriber
-                    .has_samples()
-                    .map_err(ipc_err("checking for a frame"))
-            },
-            |d| {
-                if !spins {
-                    // As the pipeline's consumers wait today.
-                    return listener
-                        .timed_wait(|_| {}, d)
-                        .map(drop)
-                        .map_err(ipc_err("waiting for a frame"));
-                }
-                // timed_wait's timeout is a socket option (SO_RCVTIMEO, counted in kernel
-                // ticks of several ms): too coarse to wake just before a frame is due.
-                // ppoll on the listener's descriptor has a precise timeout.
-                // SAFETY: the descriptor lives as long as `listener`; it is only polled.
-                let fd = unsafe { listener.file_descriptor().native_handle() };
-                if poll_readable(fd, d.as_nanos() as i64)? {
-                    // Consume the notifications, or the descriptor stays readable.
-                    listener
-                        .try_wait(|_| {})
-                        .map_err(ipc_err("taking the notifications"))?;
-                }
-                Ok(())
-            },
-        )?;
+        // The pipeline's own wait (perception takes camera frames this way): blocking in
+        // the listener, or spin-then-block with ppoll's precise timeouts.
+        waiter
+            .wait_for_samples(&subscriber, &listener, Duration::from_millis(100))
+            .map_err(|e| BenchError::Peer(format!("waiting for a frame: {e}")))?;
         rec.caught = waiter.caught_spinning > caught_before;
         while let Some(sample) = subscriber.receive().map_err(ipc_err("receiving"))? {
             let now = monotonic_ns();
