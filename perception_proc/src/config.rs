@@ -4,6 +4,8 @@
 //! [perception]
 //! input_size = 224              # model input side: 224, 336, 448 (multiple of 14)
 //! threads = 2                   # ONNX Runtime intra-op threads
+//! cpu_affinity = []             # CPUs the whole process may run on ([] = any); at most
+//!                               # `threads` of them busy, so give it threads = its CPU count
 //! provider = "cpu"              # "cpu" | "cuda" | "tensorrt" (GPU build of ONNX Runtime)
 //! block = 9                     # descriptor block (key facet), 0..11
 //! # ort_library = "/path/libonnxruntime.so.1.32.0"   # else $ORT_DYLIB_PATH, else fetched
@@ -70,6 +72,9 @@ pub enum ConfigError {
     },
 }
 
+/// CPU numbers a `cpu_affinity` may name (the kernel's CPU_SETSIZE).
+pub const MAX_CPUS: usize = 1024;
+
 /// The one table of the config file this process owns; the others are other processes'.
 #[derive(Deserialize)]
 struct PerceptionSection {
@@ -84,6 +89,8 @@ pub struct PerceptionConfig {
     pub input_size: usize,
     /// Intra-op threads.
     pub threads: usize,
+    /// CPUs the process (and so ONNX Runtime's threads) may run on; empty = any.
+    pub cpu_affinity: Vec<usize>,
     /// Execution provider.
     pub provider: Provider,
     /// Descriptor block.
@@ -146,6 +153,7 @@ impl Default for PerceptionConfig {
         Self {
             input_size: d.input_size,
             threads: d.threads,
+            cpu_affinity: Vec::new(),
             provider: d.provider,
             block: d.block,
             ort_library: None,
@@ -222,6 +230,7 @@ impl PerceptionConfig {
         if !(1..=64).contains(&self.threads) {
             return bad("threads", format!("must be 1..=64, got {}", self.threads));
         }
+        self.validate_affinity(path)?;
         if self.block >= crate::graph_edit::BLOCKS {
             return bad("block", format!("must be 0..=11, got {}", self.block));
         }
@@ -255,6 +264,32 @@ impl PerceptionConfig {
                 "min_height_m",
                 format!("must be >= 0, got {}", self.min_height_m),
             );
+        }
+        Ok(())
+    }
+
+    fn validate_affinity(&self, path: &Path) -> Result<(), ConfigError> {
+        let bad = |problem: String| {
+            Err(ConfigError::Invalid {
+                path: path.to_path_buf(),
+                field: "cpu_affinity",
+                problem,
+            })
+        };
+        // Whether the CPUs exist is for the process to find out when it applies them.
+        if let Some(c) = self.cpu_affinity.iter().find(|&&c| c >= MAX_CPUS) {
+            return bad(format!(
+                "names CPU {c}; CPU numbers go up to {}",
+                MAX_CPUS - 1
+            ));
+        }
+        let set = self.cpu_affinity.len();
+        if set > 0 && self.threads > set {
+            return bad(format!(
+                "has {set} CPU(s) for {} ONNX Runtime threads; they would take turns on one \
+                 core. Set perception.threads = {set}, or list more CPUs",
+                self.threads
+            ));
         }
         Ok(())
     }
@@ -404,6 +439,8 @@ mod tests {
             ("dof = 5", "dof"),
             ("pairs = 1", "pairs"),
             ("threads = 0", "threads"),
+            ("cpu_affinity = [1]\nthreads = 2", "perception.threads = 1"),
+            ("cpu_affinity = [4096]\nthreads = 1", "cpu_affinity"),
             ("typo_key = 1", "typo_key"),
             ("provider = \"tpu\"", "tpu"),
             ("max_stage = 4", "max_stage"),
