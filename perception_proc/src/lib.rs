@@ -22,6 +22,7 @@ pub mod geometry;
 pub mod graph_edit;
 pub mod matching;
 pub mod model;
+pub mod object_crop;
 pub mod photometric;
 pub mod pipeline;
 pub mod preprocess;

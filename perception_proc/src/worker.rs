@@ -6,10 +6,11 @@
 //! feature cache, so a restart at any moment cannot corrupt state.
 
 use crate::align::Alignment;
+use crate::object_crop::{self, Fallback};
 use crate::pipeline::{Bottleneck, Perception, StepTiming, view_of};
 use camera_proc::RgbdImage;
 use nalgebra::Isometry3;
-use shm_types::{EstimateStatus, Trace};
+use shm_types::{EmbeddingKind, EstimateStatus, Trace};
 use std::path::PathBuf;
 use std::sync::mpsc::{self, Receiver, Sender};
 use std::thread::JoinHandle;
@@ -51,8 +52,11 @@ pub struct FrameResult {
     pub goal_id: u64,
     /// World-from-camera of the live frame.
     pub world_from_camera: Isometry3<f64>,
-    /// CLS embedding.
+    /// Retrieval embedding: without a goal [`object_crop::DEFAULT_KIND`] (or its fallback),
+    /// with one the whole frame's CLS (the forward pass the alignment needs anyway).
     pub cls: Option<Vec<f32>>,
+    /// What `cls` embeds.
+    pub kind: EmbeddingKind,
     /// The alignment, or the status and reason why none.
     pub alignment: Result<Alignment, (EstimateStatus, String)>,
     /// Stage timings.
@@ -84,6 +88,7 @@ pub fn spawn(
         .name("perception-worker".into())
         .spawn(move || {
             let mut goal: Option<(u64, Bottleneck)> = None;
+            let mut fallback = None;
             // Ends when the main thread drops its sender, or stops listening.
             while let Ok(job) = job_rx.recv() {
                 let event = match job {
@@ -109,7 +114,11 @@ pub fn spawn(
                         if !delay.is_zero() {
                             std::thread::sleep(delay);
                         }
-                        Event::Frame(Box::new(process(&mut perception, goal.as_ref(), *frame)))
+                        let r = match &goal {
+                            Some(g) => process(&mut perception, g, *frame),
+                            None => embed_only(&mut perception, *frame, &mut fallback),
+                        };
+                        Event::Frame(Box::new(r))
                     }
                 };
                 if event_tx.send(event).is_err() {
@@ -121,35 +130,105 @@ pub fn spawn(
     (job_tx, event_rx, handle)
 }
 
-fn process(
-    perception: &mut Perception,
-    goal: Option<&(u64, Bottleneck)>,
-    frame: LiveFrame,
-) -> FrameResult {
+/// A frame with a goal: the forward pass, the alignment, and the whole frame's CLS.
+fn process(perception: &mut Perception, goal: &(u64, Bottleneck), frame: LiveFrame) -> FrameResult {
     let out = perception.step(
-        goal.map(|(_, b)| b),
+        Some(&goal.1),
         &view_of(&frame.image),
         Some(&frame.world_from_camera),
     );
     let mut trace = frame.trace;
     trace.stamp(shm_types::Stage::Processed);
-    let alignment = match (goal, out.alignment) {
-        // A failed forward pass is reported as such, goal or not: it makes the process Degraded.
-        (_, Err(e)) if e.status() == EstimateStatus::InferenceFailed => {
-            Err((e.status(), e.to_string()))
-        }
-        (None, _) => Err((EstimateStatus::NoGoal, "no goal set".to_string())),
-        (Some(_), Ok(a)) => Ok(a),
-        (Some(_), Err(e)) => Err((e.status(), e.to_string())),
-    };
     FrameResult {
         trace,
-        goal_id: goal.map_or(0, |(id, _)| *id),
+        goal_id: goal.0,
         world_from_camera: frame.world_from_camera,
         cls: out.cls,
-        alignment,
+        kind: EmbeddingKind::Whole,
+        alignment: out.alignment.map_err(|e| (e.status(), e.to_string())),
         timing: out.timing,
     }
+}
+
+/// A frame without a goal: only the retrieval embedding. A view without an object crop
+/// (no depth, nothing above the table, object filling the view) is embedded whole; the
+/// change is logged once each way, not every frame.
+fn embed_only(
+    perception: &mut Perception,
+    frame: LiveFrame,
+    fallback: &mut Option<Fallback>,
+) -> FrameResult {
+    let t0 = Instant::now();
+    let view = view_of(&frame.image);
+    let mut timing = StepTiming::default();
+    let mut trace = frame.trace;
+    let mut result = |cls, kind, alignment, timing: StepTiming| {
+        trace.stamp(shm_types::Stage::Processed);
+        FrameResult {
+            trace,
+            goal_id: 0,
+            world_from_camera: frame.world_from_camera,
+            cls,
+            kind,
+            alignment,
+            timing,
+        }
+    };
+    let (features, ft) = match perception.features(&view) {
+        Ok(f) => f,
+        Err(e) => {
+            // A failed forward pass is reported as such: it makes the process Degraded.
+            timing.total_ms = ms_since(t0);
+            return result(
+                None,
+                EmbeddingKind::Whole,
+                Err((e.status(), e.to_string())),
+                timing,
+            );
+        }
+    };
+    timing.preprocess_ms = ft.preprocess_ms;
+    timing.inference_ms = ft.inference_ms;
+    let wfc = Some(&frame.world_from_camera);
+    let kind = object_crop::DEFAULT_KIND;
+    let embedded = object_crop::embed(perception, &features, &view, wfc, kind);
+    timing.total_ms = ms_since(t0);
+    let no_goal = Err((EstimateStatus::NoGoal, "no goal set".to_string()));
+    match embedded {
+        Ok(e) => {
+            note_fallback(fallback, e.fallback, kind);
+            result(Some(e.values), e.kind, no_goal, timing)
+        }
+        Err(e) if e.status() == EstimateStatus::InferenceFailed => result(
+            None,
+            EmbeddingKind::Whole,
+            Err((e.status(), e.to_string())),
+            timing,
+        ),
+        Err(e) => {
+            // A view the crop cannot use (malformed depth) still has its whole-frame CLS.
+            tracing::debug!("retrieval crop failed, embedding the whole frame: {e}");
+            result(Some(features.cls), EmbeddingKind::Whole, no_goal, timing)
+        }
+    }
+}
+
+fn note_fallback(last: &mut Option<Fallback>, now: Option<Fallback>, kind: EmbeddingKind) {
+    if *last == now {
+        return;
+    }
+    match now {
+        Some(why) => tracing::warn!(
+            "retrieval embedding: {why}, publishing the whole frame's CLS instead of `{}`",
+            kind.name()
+        ),
+        None => tracing::info!("retrieval embedding: `{}` again", kind.name()),
+    }
+    *last = now;
+}
+
+fn ms_since(t0: Instant) -> f64 {
+    t0.elapsed().as_secs_f64() * 1e3
 }
 
 /// Whether perception can do its job, for the heartbeat: Degraded while frames have stopped
@@ -209,6 +288,7 @@ mod tests {
             goal_id: 0,
             world_from_camera: Isometry3::identity(),
             cls: None,
+            kind: EmbeddingKind::Whole,
             alignment,
             timing: StepTiming::default(),
         }

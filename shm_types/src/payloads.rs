@@ -256,7 +256,9 @@ pub struct Embedding {
     pub model_tag: u64,
     /// Used length of `values`.
     pub dim: u32,
-    /// L2-normalised CLS embedding.
+    /// What was embedded: embeddings of different kinds must never be compared either.
+    pub kind: EmbeddingKind,
+    /// L2-normalised embedding.
     pub values: [f32; EMBEDDING_MAX_DIM],
 }
 
@@ -266,7 +268,37 @@ impl Default for Embedding {
             trace: Trace::default(),
             model_tag: 0,
             dim: 0,
+            kind: EmbeddingKind::default(),
             values: [0.0; EMBEDDING_MAX_DIM],
+        }
+    }
+}
+
+/// What a retrieval [`Embedding`] embeds (perception_proc::object_crop computes each).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, ZeroCopySend)]
+pub enum EmbeddingKind {
+    /// The CLS token of the whole (centre-square) frame.
+    #[default]
+    Whole = 0,
+    /// The CLS token of a square crop around the object (depth above the support plane),
+    /// re-imaged at the model's input size.
+    ObjectCrop = 1,
+    /// The mean of the object's patch descriptors in that crop (the patches above the
+    /// support plane), L2-normalised.
+    ObjectPatches = 2,
+}
+
+impl EmbeddingKind {
+    /// Every kind.
+    pub const ALL: [EmbeddingKind; 3] = [Self::Whole, Self::ObjectCrop, Self::ObjectPatches];
+
+    /// A short stable name (file names, logs, JSON).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Whole => "whole",
+            Self::ObjectCrop => "crop",
+            Self::ObjectPatches => "crop-patches",
         }
     }
 }

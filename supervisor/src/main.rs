@@ -385,6 +385,7 @@ mod demos {
         let ns = namespace_for_client(config, ns)?;
         let mut client = PipelineClient::connect(&ns, "task")?;
         let align = AlignOptions { dof: args.dof };
+        let mut embedder = supervisor::retrieval::Embedder::new(config);
         for stage in tasks.split(',').map(str::trim).filter(|s| !s.is_empty()) {
             let report = task::run_stage(
                 &mut client,
@@ -392,6 +393,7 @@ mod demos {
                 stage,
                 &align,
                 &Timeouts::default(),
+                &mut embedder,
                 &mut |m| println!("{m}"),
             )?;
             if !report.completed() {

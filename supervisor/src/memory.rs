@@ -6,7 +6,9 @@
 //! - `bottleneck.rgb.png`, `bottleneck.depth.png`, `bottleneck.json`: the bottleneck
 //!   observation in `camera_proc`'s RGB-D file format
 //! - `trajectory.bin`: `control_proc`'s trajectory file (bincode)
-//! - `embedding-<model tag>.f32`: the bottleneck's CLS embedding, keyed by the model
+//! - `embedding-<model tag>-<kind>.f32`: the bottleneck's retrieval embeddings, keyed by the
+//!   model and the embedding kind (`whole`, `crop`, ...; a demo from before kinds has only
+//!   `embedding-<model tag>.f32`, its whole-frame CLS)
 //!
 //! A demo is written into `<root>/.incoming-<pid>-<id>` and renamed into place only when
 //! complete, so a crash mid-write leaves a hidden folder that loading ignores and the next
@@ -15,6 +17,7 @@
 use camera_proc::rgbd_files::{RgbdImage, load_rgbd, save_rgbd};
 use control_proc::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
+use shm_types::EmbeddingKind;
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -358,31 +361,48 @@ impl Demo {
         })
     }
 
-    fn embedding_path(&self, model_tag: u64) -> PathBuf {
-        self.dir.join(format!("embedding-{model_tag:016x}.f32"))
+    fn embedding_path(&self, model_tag: u64, kind: EmbeddingKind) -> PathBuf {
+        self.dir
+            .join(format!("embedding-{model_tag:016x}-{}.f32", kind.name()))
     }
 
-    /// The cached CLS embedding for the model with `model_tag`, if computed before.
-    pub fn cached_embedding(&self, model_tag: u64) -> Option<Vec<f32>> {
-        let bytes = fs::read(self.embedding_path(model_tag)).ok()?;
-        if bytes.is_empty() || bytes.len() % 4 != 0 {
-            return None;
-        }
-        let values: Vec<f32> = bytes
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        values.iter().all(|v| v.is_finite()).then_some(values)
+    /// The cached `kind` embedding for the model with `model_tag`, if computed before. A
+    /// demo from before embeddings had kinds keeps its whole-frame CLS in
+    /// `embedding-<tag>.f32`; that file still answers for [`EmbeddingKind::Whole`].
+    pub fn cached_embedding(&self, model_tag: u64, kind: EmbeddingKind) -> Option<Vec<f32>> {
+        read_embedding(&self.embedding_path(model_tag, kind)).or_else(|| {
+            (kind == EmbeddingKind::Whole)
+                .then(|| read_embedding(&self.dir.join(format!("embedding-{model_tag:016x}.f32"))))
+                .flatten()
+        })
     }
 
-    /// Caches the CLS embedding for the model with `model_tag` (atomically).
-    pub fn cache_embedding(&self, model_tag: u64, values: &[f32]) -> Result<(), MemoryError> {
+    /// Caches the `kind` embedding for the model with `model_tag` (atomically).
+    pub fn cache_embedding(
+        &self,
+        model_tag: u64,
+        kind: EmbeddingKind,
+        values: &[f32],
+    ) -> Result<(), MemoryError> {
         let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let path = self.embedding_path(model_tag);
+        let path = self.embedding_path(model_tag, kind);
         let tmp = path.with_extension(format!("tmp{}", std::process::id()));
         write_synced(&tmp, &bytes)?;
         fs::rename(&tmp, &path).map_err(io("move into place", &path))
     }
+}
+
+/// Little-endian f32s; None for a missing, empty, ragged or non-finite file.
+fn read_embedding(path: &Path) -> Option<Vec<f32>> {
+    let bytes = fs::read(path).ok()?;
+    if bytes.is_empty() || bytes.len() % 4 != 0 {
+        return None;
+    }
+    let values: Vec<f32> = bytes
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    values.iter().all(|v| v.is_finite()).then_some(values)
 }
 
 fn write_synced(path: &Path, bytes: &[u8]) -> Result<(), MemoryError> {
@@ -522,14 +542,54 @@ mod tests {
     }
 
     #[test]
-    fn embeddings_are_cached_per_model() {
+    fn embeddings_are_cached_per_model_and_kind() {
         let tmp = tempfile::tempdir().unwrap();
         let store = DemoStore::open(tmp.path()).unwrap();
         let demo = save(&store, "grasp");
-        assert!(demo.cached_embedding(1).is_none());
-        demo.cache_embedding(1, &[0.5, -0.25]).unwrap();
-        assert_eq!(demo.cached_embedding(1).unwrap(), vec![0.5, -0.25]);
-        assert!(demo.cached_embedding(2).is_none());
+        let (whole, crop) = (EmbeddingKind::Whole, EmbeddingKind::ObjectCrop);
+        assert!(demo.cached_embedding(1, crop).is_none());
+        demo.cache_embedding(1, crop, &[0.5, -0.25]).unwrap();
+        assert_eq!(demo.cached_embedding(1, crop).unwrap(), vec![0.5, -0.25]);
+        assert!(demo.cached_embedding(2, crop).is_none());
+        assert!(demo.cached_embedding(1, whole).is_none());
+        assert!(
+            demo.cached_embedding(1, EmbeddingKind::ObjectPatches)
+                .is_none()
+        );
+    }
+
+    #[test]
+    fn a_demo_from_before_kinds_keeps_its_whole_frame_embedding() {
+        let tmp = tempfile::tempdir().unwrap();
+        let store = DemoStore::open(tmp.path()).unwrap();
+        let demo = save(&store, "grasp");
+        let legacy: Vec<u8> = [0.25f32, 0.75]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        fs::write(demo.dir.join("embedding-00000000000000ab.f32"), legacy).unwrap();
+        let loaded = store.get(&demo.meta.id).unwrap();
+        assert_eq!(
+            loaded.cached_embedding(0xab, EmbeddingKind::Whole).unwrap(),
+            vec![0.25, 0.75]
+        );
+        // It is not a crop embedding: that one is computed (from the bottleneck) and cached.
+        assert!(
+            loaded
+                .cached_embedding(0xab, EmbeddingKind::ObjectCrop)
+                .is_none()
+        );
+        // A damaged cache file reads as missing, never as values.
+        fs::write(
+            loaded.dir.join("embedding-00000000000000ab-crop.f32"),
+            b"abc",
+        )
+        .unwrap();
+        assert!(
+            loaded
+                .cached_embedding(0xab, EmbeddingKind::ObjectCrop)
+                .is_none()
+        );
     }
 
     #[test]

@@ -102,6 +102,7 @@ pub fn run(config: Config, namespace: String, opts: &ShowcaseOptions) -> Result<
         .context("installing the Ctrl-C handler")?;
     // iceoryx2 ports are single-threaded: the supervisor is built on its own thread.
     let (ns, flag) = (namespace.clone(), stop.clone());
+    let mut embedder = crate::retrieval::Embedder::new(&config.path);
     let pipeline = std::thread::spawn(move || Supervisor::new(config, ns, flag)?.run());
     let result = (|| {
         let mut client = PipelineClient::connect(&namespace, "demo")?;
@@ -110,7 +111,7 @@ pub fn run(config: Config, namespace: String, opts: &ShowcaseOptions) -> Result<
         );
         wait_for_pipeline(&mut client, &pipeline, &stop)?;
         say("pipeline up");
-        teach_and_repeat(&mut client, &store, object, opts, &say)
+        teach_and_repeat(&mut client, &store, object, opts, &mut embedder, &say)
     })();
     stop.store(true, Ordering::SeqCst);
     let stopped = pipeline
@@ -156,6 +157,7 @@ fn teach_and_repeat(
     store: &DemoStore,
     object: &camera_proc::scene::SceneObject,
     opts: &ShowcaseOptions,
+    embedder: &mut crate::retrieval::Embedder,
     say: &dyn Fn(&str),
 ) -> Result<bool> {
     let params = TeacherParams::default();
@@ -201,9 +203,15 @@ fn teach_and_repeat(
     ));
 
     let align = AlignOptions { dof: opts.dof };
-    let stage = task::run_stage(client, store, &opts.task, &align, &timeouts, &mut |m| {
-        say(m)
-    })?;
+    let stage = task::run_stage(
+        client,
+        store,
+        &opts.task,
+        &align,
+        &timeouts,
+        embedder,
+        &mut |m| say(m),
+    )?;
     let want_bottleneck =
         moved * (demo_pose.inverse() * teacher::bottleneck_pose(&demo_pose, &params));
     let (align_t, align_r) = teacher::pose_difference(&want_bottleneck, &stage.ee_aligned);

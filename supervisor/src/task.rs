@@ -3,7 +3,7 @@
 
 use crate::client::PipelineClient;
 use crate::memory::{Demo, DemoStore, NewDemo};
-use crate::retrieval::{self, Ranked};
+use crate::retrieval::{self, Embedder, Ranked, RetrievalError};
 use crate::teacher::{self, Skill, TeacherParams};
 use anyhow::{Context, Result, bail};
 use control_proc::trajectory::{Trajectory, TrajectorySample};
@@ -169,7 +169,7 @@ pub fn record_sim_demo(
         trajectory: &recording.trajectory,
         control_rate_hz: params.rate_hz,
     })?;
-    demo.cache_embedding(embedding.model_tag, embedding.as_slice())?;
+    demo.cache_embedding(embedding.model_tag, embedding.kind, embedding.as_slice())?;
     Ok(RecordedDemo {
         demo,
         grasp_relative: teacher::grasp_relative_pose(&object.pose, recording.ee_at_close),
@@ -217,16 +217,18 @@ pub struct AlignOptions {
 }
 
 /// Runs retrieve, align and replay for `task` on what the camera sees now, calling
-/// `progress` with a line at each milestone.
+/// `progress` with a line at each milestone. `embedder` embeds demos that lack the live
+/// embedding's kind (it opens a model only then).
 pub fn run_stage(
     client: &mut PipelineClient,
     store: &DemoStore,
     task: &str,
     align: &AlignOptions,
     timeouts: &Timeouts,
+    embedder: &mut Embedder,
     progress: &mut dyn FnMut(&str),
 ) -> Result<StageReport> {
-    let (retrieved, runner_up) = retrieve(client, store, task, timeouts, progress)?;
+    let (retrieved, runner_up) = retrieve(client, store, task, timeouts, embedder, progress)?;
     let goal = client.job_id();
     let mut set_goal = SupervisorCommand::new(PERCEPTION, CommandKind::SetGoal);
     set_goal.arg = goal;
@@ -298,6 +300,7 @@ fn retrieve(
     store: &DemoStore,
     task: &str,
     timeouts: &Timeouts,
+    embedder: &mut Embedder,
     progress: &mut dyn FnMut(&str),
 ) -> Result<(Ranked, Option<Ranked>)> {
     let (demos, skipped) = store.for_task(task)?;
@@ -316,27 +319,45 @@ fn retrieve(
     }
     client.wait_at_rest(Duration::from_secs(10))?;
     let live = client.embedding_after(shm_types::monotonic_ns(), timeouts.perception)?;
-    let with_embeddings: Vec<(Demo, Vec<f32>)> = demos
-        .into_iter()
-        .filter_map(|d| match d.cached_embedding(live.model_tag) {
-            Some(e) => Some((d, e)),
-            None => {
-                progress(&format!(
-                    "memory: {} has no embedding for model {:016x}; re-record it",
-                    d.meta.id, live.model_tag
-                ));
-                None
+    if live.kind != retrieval::DEFAULT_KIND {
+        progress(&format!(
+            "retrieve: perception sent a `{}` embedding (no object crop in view), ranking by it",
+            live.kind.name()
+        ));
+    }
+    let mut with_embeddings: Vec<(Demo, Vec<f32>)> = Vec::new();
+    for d in demos {
+        match retrieval::demo_embedding(&d, live.model_tag, live.kind, embedder) {
+            Ok((e, computed)) => {
+                if computed {
+                    progress(&format!(
+                        "memory: {} embedded (`{}`) from its bottleneck and cached",
+                        d.meta.id,
+                        live.kind.name()
+                    ));
+                }
+                with_embeddings.push((d, e));
             }
-        })
-        .collect();
+            // A model mismatch or a broken model holds for every demo: say it once.
+            Err(
+                e @ (RetrievalError::OtherModel { .. }
+                | RetrievalError::Perception(_)
+                | RetrievalError::Config(_)),
+            ) => {
+                return Err(e.into());
+            }
+            Err(e) => progress(&format!("memory: skipped {}: {e}", d.meta.id)),
+        }
+    }
     let mut ranked = retrieval::rank(live.as_slice(), with_embeddings).into_iter();
     let best = ranked
         .next()
-        .with_context(|| format!("no demonstration of `{task}` has an embedding for this model"))?;
+        .with_context(|| format!("no demonstration of `{task}` has a usable bottleneck"))?;
     let runner_up = ranked.next();
     progress(&format!(
-        "retrieve: `{}` (cosine {:.3}){}",
+        "retrieve: `{}` ({} cosine {:.3}){}",
         best.demo.meta.id,
+        live.kind.name(),
         best.score,
         runner_up
             .as_ref()

@@ -58,6 +58,9 @@ pub enum BenchCommand {
     /// The DINOBot paper's tabletop protocol in simulation: DINOBot (one demo per training
     /// object) and VINN (several) on training and unseen objects, success from ground truth.
     Tabletop(crate::tabletop::cli::TabletopArgs),
+    /// Retrieval accuracy per embedding (whole frame, object crop, ...) on the tabletop
+    /// protocol's trial start frames: per object, per group, margins; no servoing.
+    Retrieval(crate::tabletop::retrieval_accuracy::RetrievalArgs),
     /// The receiving end of `bench transport` (started by it; not for people).
     #[command(hide = true)]
     TransportPeer {
@@ -190,6 +193,12 @@ pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
         BenchCommand::Tabletop(args) => {
             let report = crate::tabletop::run(config, &args.options())?;
             print_out(&crate::tabletop::report::table(&report))?;
+            write_json(args.json.as_deref(), &report)
+        }
+        BenchCommand::Retrieval(args) => {
+            use crate::tabletop::retrieval_accuracy as retrieval;
+            let report = retrieval::run(config, &args.options())?;
+            print_out(&retrieval::table(&report))?;
             write_json(args.json.as_deref(), &report)
         }
         BenchCommand::TransportPeer {

@@ -108,7 +108,10 @@ pub fn prepare(
         let live = client.embedding_after(shm_types::monotonic_ns(), timeouts.perception)?;
         let usable: Vec<(Demo, Vec<f32>)> = demos
             .into_iter()
-            .filter_map(|d| d.cached_embedding(live.model_tag).map(|e| (d, e)))
+            .filter_map(|d| {
+                d.cached_embedding(live.model_tag, live.kind)
+                    .map(|e| (d, e))
+            })
             .collect();
         if let Some(best) = retrieval::rank(live.as_slice(), usable).into_iter().next() {
             say(&format!(

@@ -25,6 +25,7 @@ pub mod cli;
 pub mod frame;
 pub mod objects;
 pub mod report;
+pub mod retrieval_accuracy;
 pub mod trials;
 pub mod vinn;
 pub mod world;

@@ -7,15 +7,17 @@ use super::vinn::{self, Vinn};
 use super::world::{self, Motion, World};
 use super::{Options, TabletopError};
 use crate::memory::{Demo, DemoStore, NewDemo};
+use crate::retrieval;
 use crate::showcase::{self, GRASP_TOLERANCE};
 use crate::teacher::{self, Skill, TeacherParams};
 use camera_proc::{RgbdImage, Scene};
 use control_proc::Settings as ControlSettings;
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use perception_proc::object_crop::Embedded;
 use perception_proc::pipeline::{Bottleneck, Perception, view_of};
 use rand::{Rng, SeedableRng, rngs::StdRng};
-use shm_types::{AlignmentEstimate, EstimateStatus, JobState, Pose};
+use shm_types::{AlignmentEstimate, EmbeddingKind, EstimateStatus, JobState, Pose};
 use std::path::Path;
 use std::time::Instant;
 
@@ -251,17 +253,7 @@ impl Bench<'_> {
     /// Object position uniform in the area around the table centre, yaw uniform in range
     /// around the demo's (0).
     fn sample_pose(&self, rng: &mut StdRng) -> (f64, f64, f64) {
-        let h = self.opts.area_m / 2.0;
-        let y = self.opts.max_yaw_deg;
-        (
-            rng.random_range(-h..=h),
-            rng.random_range(-h..=h),
-            if y > 0.0 {
-                rng.random_range(-y..=y)
-            } else {
-                0.0
-            },
-        )
+        sample_pose(rng, self.opts)
     }
 
     fn place(
@@ -277,11 +269,21 @@ impl Bench<'_> {
         frame::object_frame(&world.scene.objects[0], self.objects[i].upright_deg)
     }
 
-    fn perceive_cls(&mut self, image: &RgbdImage) -> Option<Vec<f32>> {
-        let out = self
-            .perception
-            .step(None, &view_of(image), image.world_from_camera.as_ref());
-        out.cls
+    /// The retrieval embedding both methods use ([`retrieval::DEFAULT_KIND`], as
+    /// `supervisor task` ranks by); None when the model failed on the image.
+    fn perceive_embedding(&mut self, image: &RgbdImage) -> Option<Embedded> {
+        retrieval::embed_image(&mut self.perception, image, retrieval::DEFAULT_KIND).ok()
+    }
+
+    /// `demo`'s bottleneck embedding of `kind`: cached, or computed from its bottleneck.
+    fn demo_embedding(&mut self, demo: &DinoDemo, kind: EmbeddingKind) -> Option<Vec<f32>> {
+        let tag = self.perception.model_tag();
+        if let Some(e) = demo.demo.cached_embedding(tag, kind) {
+            return Some(e);
+        }
+        let e = retrieval::embed_image(&mut self.perception, &demo.bottleneck.image, kind).ok()?;
+        demo.demo.cache_embedding(tag, kind, &e.values).ok()?;
+        Some(e.values)
     }
 
     /// The teacher's demo at the area centre, yaw 0: bottleneck image, features, the
@@ -296,7 +298,7 @@ impl Bench<'_> {
         let bottleneck_pose = teacher::bottleneck_pose(&object_pose, &self.params);
         world.reset_arm(&bottleneck_pose)?;
         let image = world.capture()?;
-        let cls = self.perceive_cls(&image).ok_or_else(|| {
+        let embedded = self.perceive_embedding(&image).ok_or_else(|| {
             TabletopError::Invalid("the model gave no embedding for a bottleneck".into())
         })?;
         let mut motion = Motion::default();
@@ -318,7 +320,7 @@ impl Bench<'_> {
             trajectory: &world::trajectory(&motion),
             control_rate_hz: self.control.control.rate_hz,
         })?;
-        demo.cache_embedding(self.perception.model_tag(), &cls)?;
+        demo.cache_embedding(self.perception.model_tag(), embedded.kind, &embedded.values)?;
         let bottleneck = self.perception.bottleneck_from_image(image)?;
         Ok(DinoDemo {
             demo,
@@ -343,27 +345,7 @@ impl Bench<'_> {
     /// The trial start: overview above the area centre, coarse localisation from depth, move
     /// to the demo's start height over the object with the demo's tool yaw.
     fn coarse_start(&self, world: &mut World) -> Result<Option<Isometry3<f64>>, TabletopError> {
-        let rot = tool_down(0.0);
-        let cam_offset = rot * world.ee_from_camera().translation.vector;
-        let overview = Isometry3::from_parts(
-            Translation3::new(
-                -cam_offset.x,
-                -cam_offset.y,
-                OVERVIEW_CAMERA_HEIGHT_M - cam_offset.z,
-            ),
-            rot,
-        );
-        world.reset_arm(&overview)?;
-        let image = world.capture()?;
-        let Some((x, y)) = locate(&image) else {
-            return Ok(None);
-        };
-        let start =
-            Isometry3::from_parts(Translation3::new(x, y, self.params.bottleneck_height), rot);
-        if world.go_to(start, None) != JobState::Done {
-            return Ok(None);
-        }
-        Ok(Some(start))
+        coarse_start(world, &self.params)
     }
 
     fn dinobot_trial(
@@ -382,16 +364,15 @@ impl Bench<'_> {
         }
         // Retrieval: the live view against every training demo's bottleneck embedding.
         let live = world.capture()?;
-        let Some(cls) = self.perceive_cls(&live) else {
+        let Some(embedded) = self.perceive_embedding(&live) else {
             trial.outcome = "no embedding for the live view".into();
             return Ok(trial);
         };
-        let tag = self.perception.model_tag();
         let candidates: Vec<(Demo, Vec<f32>)> = demos
             .iter()
-            .filter_map(|d| Some((d.demo.clone(), d.demo.cached_embedding(tag)?)))
+            .filter_map(|d| Some((d.demo.clone(), self.demo_embedding(d, embedded.kind)?)))
             .collect();
-        let ranked = crate::retrieval::rank(&cls, candidates);
+        let ranked = retrieval::rank(&embedded.values, candidates);
         let Some(best) = ranked.first() else {
             trial.outcome = "no demo with an embedding".into();
             return Ok(trial);
@@ -514,12 +495,13 @@ impl Bench<'_> {
                     let frames: Vec<_> = frames.into_iter().filter(|f| f.1 < cut).collect();
                     for (k, (image, at)) in frames.iter().enumerate() {
                         let end = frames.get(k + 1).map_or(motion.samples.len(), |f| f.1);
-                        let Some(embedding) = self.perceive_cls(image) else {
+                        let Some(embedded) = self.perceive_embedding(image) else {
                             continue;
                         };
                         let (twist, gripper) = mean_action(&motion.samples[(*at).min(end)..end]);
                         memory.push(vinn::Frame {
-                            embedding,
+                            embedding: embedded.values,
+                            kind: embedded.kind,
                             twist,
                             gripper,
                         });
@@ -563,7 +545,7 @@ impl Bench<'_> {
             let query_at = world.now_ns();
             let image = world.capture()?;
             let t = Instant::now();
-            let cls = self.perceive_cls(&image);
+            let live = self.perceive_embedding(&image);
             let took_ns = (t.elapsed().as_secs_f64() * 1e9) as u64;
             trial.iterations += 1;
             // The previous action is held (streamed) while perception works on this frame.
@@ -571,7 +553,7 @@ impl Bench<'_> {
                 world.send_twist(&action.0, action.1);
                 world.tick(Some(&mut motion));
             }
-            action = match cls.and_then(|c| memory.act(&c, self.opts.vinn_k)) {
+            action = match live.and_then(|e| memory.act(&e.values, e.kind, self.opts.vinn_k)) {
                 Some(a) => (a.twist, a.gripper),
                 // Unsure: zero velocity, gripper as it was.
                 None => ([0.0; 6], action.1),
@@ -602,6 +584,51 @@ impl Bench<'_> {
         let script = teacher::script(Skill::Grasp, 0.03, &self.params);
         script.duration() + 2.0
     }
+}
+
+/// Object position uniform in the area around the table centre, yaw uniform in range
+/// around the demo's (0).
+pub(crate) fn sample_pose(rng: &mut StdRng, opts: &Options) -> (f64, f64, f64) {
+    let h = opts.area_m / 2.0;
+    let y = opts.max_yaw_deg;
+    (
+        rng.random_range(-h..=h),
+        rng.random_range(-h..=h),
+        if y > 0.0 {
+            rng.random_range(-y..=y)
+        } else {
+            0.0
+        },
+    )
+}
+
+/// The trial start: overview above the area centre, coarse localisation from depth, move
+/// to the demo's start height over the object with the demo's tool yaw. None when the
+/// object is not located or the arm does not get there.
+pub(crate) fn coarse_start(
+    world: &mut World,
+    params: &TeacherParams,
+) -> Result<Option<Isometry3<f64>>, TabletopError> {
+    let rot = tool_down(0.0);
+    let cam_offset = rot * world.ee_from_camera().translation.vector;
+    let overview = Isometry3::from_parts(
+        Translation3::new(
+            -cam_offset.x,
+            -cam_offset.y,
+            OVERVIEW_CAMERA_HEIGHT_M - cam_offset.z,
+        ),
+        rot,
+    );
+    world.reset_arm(&overview)?;
+    let image = world.capture()?;
+    let Some((x, y)) = locate(&image) else {
+        return Ok(None);
+    };
+    let start = Isometry3::from_parts(Translation3::new(x, y, params.bottleneck_height), rot);
+    if world.go_to(start, None) != JobState::Done {
+        return Ok(None);
+    }
+    Ok(Some(start))
 }
 
 /// A world with `base_scene`'s table, camera and arm (from the file `scene_path`) and only

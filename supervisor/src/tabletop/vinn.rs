@@ -1,5 +1,8 @@
 //! VINN (Pari et al., "The Surprising Effectiveness of Representation Learning for Visual
-//! Imitation"), the paper's nearest-neighbour baseline, with DINO CLS embeddings.
+//! Imitation"), the paper's nearest-neighbour baseline, on the same DINO image embedding
+//! DINOBot retrieves by (`retrieval::DEFAULT_KIND`: the object crop's CLS), so the two are
+//! compared on one representation. Frames only meet frames of the same embedding kind (a
+//! view without an object crop is embedded whole, in the demos and live alike).
 //!
 //! Memory: every demonstration's wrist frames, embedded along its trajectory at a fixed
 //! interval; each frame keeps the *action* taken at that moment. The action is the
@@ -17,11 +20,15 @@
 //! (VINN's kernel), holding the action until the next query. VINN looks at frames, not at
 //! time: it has no notion of where in a demo it is.
 
+use shm_types::EmbeddingKind;
+
 /// One remembered frame.
 #[derive(Debug, Clone)]
 pub struct Frame {
-    /// L2-normalised CLS embedding.
+    /// L2-normalised embedding.
     pub embedding: Vec<f32>,
+    /// What it embeds.
+    pub kind: EmbeddingKind,
     /// EE twist the demonstrator executed after this frame.
     pub twist: [f64; 6],
     /// Gripper command after this frame (0 open, 1 closed).
@@ -87,16 +94,17 @@ impl Vinn {
         self.frames.is_empty()
     }
 
-    /// The action for a live embedding from its `k` nearest frames; `None` when the memory
-    /// is empty, `k` is 0 or the embedding does not fit (the arm then gets zero velocity).
-    pub fn act(&self, live: &[f32], k: usize) -> Option<Action> {
+    /// The action for a live embedding of `kind` from its `k` nearest frames of that kind;
+    /// `None` when there are none, `k` is 0 or the embedding does not fit (the arm then gets
+    /// zero velocity).
+    pub fn act(&self, live: &[f32], kind: EmbeddingKind, k: usize) -> Option<Action> {
         if k == 0 || live.iter().any(|v| !v.is_finite()) {
             return None;
         }
         let mut near: Vec<(f64, &Frame)> = self
             .frames
             .iter()
-            .filter(|f| f.embedding.len() == live.len())
+            .filter(|f| f.kind == kind && f.embedding.len() == live.len())
             .map(|f| (distance(live, &f.embedding), f))
             .collect();
         if near.is_empty() {
@@ -128,9 +136,12 @@ impl Vinn {
 mod tests {
     use super::*;
 
+    const CROP: EmbeddingKind = EmbeddingKind::ObjectCrop;
+
     fn frame(e: [f32; 2], vx: f64, g: f32) -> Frame {
         Frame {
             embedding: e.to_vec(),
+            kind: CROP,
             twist: [vx, 0.0, 0.0, 0.0, 0.0, 0.0],
             gripper: g,
         }
@@ -144,11 +155,11 @@ mod tests {
         v.push(frame([-1.0, 0.0], 100.0, 1.0));
         let live = [1.0f32, 0.0];
         // k = 1: the nearest alone.
-        let a = v.act(&live, 1).unwrap();
+        let a = v.act(&live, CROP, 1).unwrap();
         assert_eq!(a.twist[0], 1.0);
         assert_eq!(a.nearest, 0.0);
         // k = 2: distances 0 and sqrt(2); weights 1 and exp(-sqrt 2).
-        let a = v.act(&live, 2).unwrap();
+        let a = v.act(&live, CROP, 2).unwrap();
         let w = (-(2f64).sqrt()).exp();
         let want = (1.0 + 3.0 * w) / (1.0 + w);
         assert!(
@@ -158,7 +169,7 @@ mod tests {
         );
         assert!((f64::from(a.gripper) - w / (1.0 + w)).abs() < 1e-6);
         // The far frame only enters at k = 3, with weight exp(-2).
-        let a3 = v.act(&live, 3).unwrap();
+        let a3 = v.act(&live, CROP, 3).unwrap();
         let w2 = (-2f64).exp();
         let want3 = (1.0 + 3.0 * w + 100.0 * w2) / (1.0 + w + w2);
         assert!(
@@ -167,23 +178,26 @@ mod tests {
             a3.twist[0]
         );
         // k larger than the memory is the whole memory.
-        assert_eq!(v.act(&live, 50), v.act(&live, 3));
+        assert_eq!(v.act(&live, CROP, 50), v.act(&live, CROP, 3));
     }
 
     #[test]
     fn no_action_without_a_usable_neighbour() {
         let mut v = Vinn::new();
-        assert_eq!(v.act(&[1.0, 0.0], 3), None);
+        assert_eq!(v.act(&[1.0, 0.0], CROP, 3), None);
         assert!(v.push(frame([1.0, 0.0], 1.0, 0.0)));
         assert!(!v.push(Frame {
             embedding: vec![1.0, 0.0, 0.0],
+            kind: CROP,
             twist: [0.0; 6],
             gripper: 0.0
         }));
         assert!(!v.push(frame([f32::NAN, 0.0], 1.0, 0.0)));
         assert_eq!(v.len(), 1);
-        assert_eq!(v.act(&[1.0, 0.0, 0.0], 3), None);
-        assert_eq!(v.act(&[f32::NAN, 0.0], 3), None);
-        assert_eq!(v.act(&[1.0, 0.0], 0), None);
+        assert_eq!(v.act(&[1.0, 0.0, 0.0], CROP, 3), None);
+        assert_eq!(v.act(&[f32::NAN, 0.0], CROP, 3), None);
+        assert_eq!(v.act(&[1.0, 0.0], CROP, 0), None);
+        // A whole-frame embedding never meets crop embeddings.
+        assert_eq!(v.act(&[1.0, 0.0], EmbeddingKind::Whole, 3), None);
     }
 }

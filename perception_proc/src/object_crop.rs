@@ -1,0 +1,251 @@
+//! Retrieval embeddings that look at the object, not the table: the whole frame's CLS is
+//! dominated by the table texture, which differs with every placement, so retrieval embeds
+//! a square crop around the object (depth above the support plane: the same object window
+//! the alignment's refinement images) re-imaged at the model's input size: its CLS
+//! ([`EmbeddingKind::ObjectCrop`]) or, the default, the mean of the crop's object patch
+//! descriptors ([`EmbeddingKind::ObjectPatches`]), which leaves out the table the crop
+//! still shows around the object (`supervisor bench retrieval`: 179/180 right over two
+//! seeds of the 9-object tabletop set, against 158/180 for the whole frame's CLS).
+//!
+//! Without depth or without a foreground (or when the object fills the view, where the crop
+//! is the frame) the embedding falls back to the whole frame's CLS, and says so: its
+//! [`EmbeddingKind`] is then `Whole`, so it is only ever compared with whole-frame embeddings.
+
+use crate::align::{self, AlignConfig, AlignError, PreparedView};
+use crate::geometry::{Plane, RgbdView};
+use crate::model::{Features, normalise};
+use crate::pipeline::{CROP_MARGIN, Perception, PerceptionError};
+use crate::preprocess::CropMap;
+use nalgebra::Isometry3;
+use shm_types::EmbeddingKind;
+
+/// The retrieval embedding perception publishes and demos are ranked by (measured by
+/// `supervisor bench retrieval`).
+pub const DEFAULT_KIND: EmbeddingKind = EmbeddingKind::ObjectPatches;
+
+/// Grey painted over the non-object pixels of a masked crop: the model's mean colour
+/// (ImageNet's), which normalises to zero input.
+const MASK_GREY: [u8; 3] = [124, 116, 104];
+
+/// Why an embedding fell back to the whole frame's CLS.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fallback {
+    /// No depth reading under any patch.
+    NoDepth,
+    /// Nothing stands above the support plane.
+    NoForeground,
+    /// The object's window is (nearly) the whole view: the crop would add nothing.
+    FillsView,
+}
+
+impl std::fmt::Display for Fallback {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Fallback::NoDepth => "no depth in the frame",
+            Fallback::NoForeground => "nothing above the support plane",
+            Fallback::FillsView => "the object fills the view",
+        })
+    }
+}
+
+/// A retrieval embedding and what it is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Embedded {
+    /// L2-normalised values.
+    pub values: Vec<f32>,
+    /// What they embed (`Whole` after a fallback).
+    pub kind: EmbeddingKind,
+    /// Why the asked-for kind was not possible.
+    pub fallback: Option<Fallback>,
+}
+
+impl Embedded {
+    fn whole(features: &Features, fallback: Option<Fallback>) -> Self {
+        Self {
+            values: features.cls.clone(),
+            kind: EmbeddingKind::Whole,
+            fallback,
+        }
+    }
+}
+
+/// The object in a view: its window and the support plane it stands on.
+#[derive(Debug, Clone)]
+pub struct ObjectWindow {
+    /// The square crop around the object, at the model's input size.
+    pub map: CropMap,
+    /// The support plane found in the whole frame (None: the object fills the view).
+    pub plane: Option<Plane>,
+    /// The whole frame's foreground patches.
+    pub mask: Vec<bool>,
+}
+
+/// The alignment's foreground settings, without the log-binned descriptors only matching
+/// reads (retrieval never matches).
+fn foreground_config(perception: &Perception) -> AlignConfig {
+    AlignConfig {
+        log_binned: false,
+        ..perception.config.clone()
+    }
+}
+
+/// The object's window in a view whose whole-frame `features` are computed: the alignment's
+/// foreground and [`align::object_window`] with its margin.
+pub fn find_window(
+    perception: &Perception,
+    features: &Features,
+    rgbd: &RgbdView<'_>,
+    world_from_camera: Option<&Isometry3<f64>>,
+) -> Result<Result<ObjectWindow, Fallback>, PerceptionError> {
+    let view = match align::prepare_view(
+        features.clone(),
+        rgbd,
+        world_from_camera,
+        &foreground_config(perception),
+        "retrieval",
+    ) {
+        Ok(v) => v,
+        Err(AlignError::NoDepth(_)) => return Ok(Err(Fallback::NoDepth)),
+        Err(AlignError::NoForeground(_)) => return Ok(Err(Fallback::NoForeground)),
+        Err(e) => return Err(e.into()),
+    };
+    Ok(window_of(&view, rgbd, features.map.size))
+}
+
+fn window_of(
+    view: &PreparedView,
+    rgbd: &RgbdView<'_>,
+    size: usize,
+) -> Result<ObjectWindow, Fallback> {
+    // As the alignment's crop: never finer than one frame pixel per model pixel.
+    let min_side = size as f64;
+    align::object_window(view, rgbd.width, rgbd.height, CROP_MARGIN, min_side)
+        .map(|map| ObjectWindow {
+            map,
+            plane: view.plane,
+            mask: view.mask.clone(),
+        })
+        .ok_or(Fallback::FillsView)
+}
+
+/// The `kind` embedding of a view whose whole-frame `features` are computed (one more
+/// forward pass for the crop kinds). Falls back to the whole frame's CLS as the module
+/// docs say; errors only for a malformed view or a failed forward pass.
+pub fn embed(
+    perception: &mut Perception,
+    features: &Features,
+    rgbd: &RgbdView<'_>,
+    world_from_camera: Option<&Isometry3<f64>>,
+    kind: EmbeddingKind,
+) -> Result<Embedded, PerceptionError> {
+    if kind == EmbeddingKind::Whole {
+        return Ok(Embedded::whole(features, None));
+    }
+    let window = match find_window(perception, features, rgbd, world_from_camera)? {
+        Ok(w) => w,
+        Err(why) => return Ok(Embedded::whole(features, Some(why))),
+    };
+    let crop = crop_features(perception, rgbd, &window)?;
+    let values = match kind {
+        EmbeddingKind::ObjectPatches => {
+            match foreground_mean(perception, &crop, rgbd, world_from_camera, &window) {
+                Some(v) => v,
+                None => return Ok(Embedded::whole(features, Some(Fallback::NoForeground))),
+            }
+        }
+        _ => crop.cls,
+    };
+    Ok(Embedded {
+        values,
+        kind,
+        fallback: None,
+    })
+}
+
+/// Features of the object's window, re-imaged at the model's input size.
+pub fn crop_features(
+    perception: &mut Perception,
+    rgbd: &RgbdView<'_>,
+    window: &ObjectWindow,
+) -> Result<Features, PerceptionError> {
+    let (f, _) = perception
+        .dino()
+        .features_in(rgbd.rgb, rgbd.width, rgbd.height, window.map)?;
+    Ok(f)
+}
+
+/// CLS of the object's window with every pixel that is not the object (no depth, or not
+/// above the support plane by the foreground height) painted [`MASK_GREY`].
+pub fn masked_crop_cls(
+    perception: &mut Perception,
+    rgbd: &RgbdView<'_>,
+    window: &ObjectWindow,
+) -> Result<Vec<f32>, PerceptionError> {
+    let min_height = perception.config.min_height_m;
+    let rgb = masked_rgb(rgbd, window, min_height);
+    let (f, _) = perception
+        .dino()
+        .features_in(&rgb, rgbd.width, rgbd.height, window.map)?;
+    Ok(f.cls)
+}
+
+/// The frame's RGB with the window's background painted grey (outside the window is left
+/// as it is: the model does not see it).
+fn masked_rgb(rgbd: &RgbdView<'_>, window: &ObjectWindow, min_height: f64) -> Vec<u8> {
+    let mut rgb = rgbd.rgb.to_vec();
+    let side = window.map.side();
+    let (x0, y0) = (window.map.x0 as usize, window.map.y0 as usize);
+    for v in y0..(y0 + side).min(rgbd.height) {
+        for u in x0..(x0 + side).min(rgbd.width) {
+            let object = rgbd
+                .point_near(u as f64, v as f64, 0)
+                .is_some_and(|p| window.plane.is_none_or(|pl| pl.height(&p) > min_height));
+            if !object {
+                let i = (v * rgbd.width + u) * 3;
+                rgb[i..i + 3].copy_from_slice(&MASK_GREY);
+            }
+        }
+    }
+    rgb
+}
+
+/// Mean of the crop's foreground patch descriptors (the crop's own depth foreground on the
+/// whole frame's plane), L2-normalised; None without a foreground patch in the crop.
+pub fn foreground_mean(
+    perception: &Perception,
+    crop: &Features,
+    rgbd: &RgbdView<'_>,
+    world_from_camera: Option<&Isometry3<f64>>,
+    window: &ObjectWindow,
+) -> Option<Vec<f32>> {
+    let view = align::prepare_view_on(
+        crop.clone(),
+        rgbd,
+        world_from_camera,
+        window.plane,
+        &foreground_config(perception),
+        "retrieval crop",
+    )
+    .ok()?;
+    mean_descriptor(crop, &view.mask)
+}
+
+/// Mean of `features`' patch descriptors where `mask` holds, L2-normalised; None when the
+/// mask selects nothing.
+pub fn mean_descriptor(features: &Features, mask: &[bool]) -> Option<Vec<f32>> {
+    let mut mean = vec![0f32; features.dim];
+    for i in (0..features.patches()).filter(|&i| mask.get(i) == Some(&true)) {
+        for (m, d) in mean.iter_mut().zip(features.descriptor(i)) {
+            *m += d;
+        }
+    }
+    normalise(&mut mean);
+    mean.iter().any(|v| *v != 0.0).then_some(mean)
+}
+
+/// `a + b`, L2-normalised (a fused embedding of two normalised ones).
+pub fn fused(a: &[f32], b: &[f32]) -> Vec<f32> {
+    let mut v: Vec<f32> = a.iter().zip(b).map(|(x, y)| x + y).collect();
+    normalise(&mut v);
+    v
+}

@@ -1,0 +1,451 @@
+//! `supervisor bench retrieval`: retrieval accuracy per embedding on the tabletop trials'
+//! start frames. The same scenes, poses (same seed, same draw order) and trial start as
+//! `bench tabletop`; each training object's demo bottleneck is embedded every way, each
+//! trial's live start frame too, and every embedding ranks the demos by cosine: right when
+//! the best demo's class is the live object's. No servoing: only retrieval is measured.
+//!
+//! Embeddings ([`Variant`]): the whole frame's CLS (what retrieval used first), the CLS of
+//! the object's crop (`object_crop`, the alignment's object window re-imaged), the crop with
+//! its background painted grey, the crop's and the whole frame's CLS fused, and the mean of
+//! the crop's foreground patch descriptors.
+
+use super::objects::{BenchObjects, Role};
+use super::trials::{coarse_start, object_world, progress_bar, sample_pose};
+use super::world::World;
+use super::{Options, TabletopError};
+use crate::retrieval::cosine;
+use crate::showcase;
+use crate::teacher::{self, TeacherParams};
+use camera_proc::RgbdImage;
+use perception_proc::object_crop::{self, Fallback};
+use perception_proc::pipeline::{Perception, view_of};
+use rand::{SeedableRng, rngs::StdRng};
+use serde::Serialize;
+use shm_types::EmbeddingKind;
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Flags of `bench retrieval`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RetrievalArgs {
+    /// Bench object file (as `bench tabletop`'s).
+    #[arg(long, default_value = "bench/tabletop_objects.toml")]
+    pub objects: PathBuf,
+    /// Trials per object.
+    #[arg(long, default_value_t = 10)]
+    pub trials: usize,
+    /// Seed of the object poses (the same poses as `bench tabletop --seed S`).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Only the first N objects of the file.
+    #[arg(long)]
+    pub max_objects: Option<usize>,
+    /// Side of the square placement area, cm.
+    #[arg(long, default_value_t = 40.0)]
+    pub area_cm: f64,
+    /// Largest yaw away from the demo's, degrees.
+    #[arg(long, default_value_t = 45.0)]
+    pub max_yaw_deg: f64,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Also write the figures as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+impl RetrievalArgs {
+    /// The tabletop options with these poses.
+    pub fn options(&self) -> Options {
+        Options {
+            objects: self.objects.clone(),
+            trials: self.trials,
+            seed: self.seed,
+            area_m: self.area_cm / 100.0,
+            max_yaw_deg: self.max_yaw_deg,
+            max_objects: self.max_objects,
+            progress: !self.quiet,
+            vinn: false,
+            ..Options::default()
+        }
+    }
+}
+
+/// One way to embed a view for retrieval.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    /// CLS of the whole (centre-square) frame.
+    Whole,
+    /// CLS of the object's crop re-imaged at the input size.
+    Crop,
+    /// CLS of the crop with the non-object pixels painted grey.
+    MaskedCrop,
+    /// Crop CLS + whole CLS, normalised.
+    CropPlusWhole,
+    /// Mean of the crop's foreground patch descriptors, normalised.
+    ForegroundMean,
+    /// Mean of the whole frame's foreground patch descriptors (no second pass).
+    WholeForegroundMean,
+    /// Crop foreground mean + crop CLS, normalised.
+    ForegroundMeanPlusCrop,
+}
+
+impl Variant {
+    /// Every variant, in table order.
+    pub const ALL: [Variant; 7] = [
+        Variant::Whole,
+        Variant::Crop,
+        Variant::MaskedCrop,
+        Variant::CropPlusWhole,
+        Variant::ForegroundMean,
+        Variant::WholeForegroundMean,
+        Variant::ForegroundMeanPlusCrop,
+    ];
+
+    /// The column of the embedding retrieval uses by default.
+    pub fn of_default() -> Variant {
+        match crate::retrieval::DEFAULT_KIND {
+            EmbeddingKind::Whole => Variant::Whole,
+            EmbeddingKind::ObjectCrop => Variant::Crop,
+            EmbeddingKind::ObjectPatches => Variant::ForegroundMean,
+        }
+    }
+
+    /// Column name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Whole => "whole",
+            Variant::Crop => "crop",
+            Variant::MaskedCrop => "masked crop",
+            Variant::CropPlusWhole => "crop+whole",
+            Variant::ForegroundMean => "crop fg mean",
+            Variant::WholeForegroundMean => "whole fg mean",
+            Variant::ForegroundMeanPlusCrop => "fg mean+crop",
+        }
+    }
+}
+
+/// A view embedded every way (`Variant::ALL` order) and whether it fell back to the whole
+/// frame (then every variant is the whole frame's CLS).
+struct Views {
+    values: Vec<Vec<f32>>,
+    fallback: Option<Fallback>,
+}
+
+/// One object's figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct ObjectRow {
+    /// Object name (its image).
+    pub object: String,
+    /// Class.
+    pub class: String,
+    /// Train or unseen.
+    pub role: Role,
+    /// Trials run (started: the object was located).
+    pub trials: usize,
+    /// Right retrievals per variant (`Variant::ALL` order).
+    pub correct: Vec<usize>,
+    /// Trials whose live view had no object crop (embedded whole by every variant).
+    pub fallbacks: usize,
+    /// Trials whose object was not located in the overview (not counted).
+    pub not_started: usize,
+}
+
+/// Accuracy of one variant.
+#[derive(Debug, Clone, Serialize)]
+pub struct VariantFigures {
+    /// The variant.
+    pub variant: Variant,
+    /// Over every trial.
+    pub overall: f64,
+    /// Over the training objects' trials.
+    pub train: f64,
+    /// Over the unseen objects' trials.
+    pub unseen: f64,
+    /// Median over trials of (best same-class cosine - best other-class cosine): how far
+    /// retrieval is from a wrong answer.
+    pub margin_median: Option<f64>,
+}
+
+/// The figures of a run.
+#[derive(Debug, Clone, Serialize)]
+pub struct RetrievalReport {
+    /// Per object.
+    pub objects: Vec<ObjectRow>,
+    /// Per variant.
+    pub variants: Vec<VariantFigures>,
+    /// Trials per object asked for.
+    pub trials: usize,
+    /// Seed.
+    pub seed: u64,
+    /// Model input size.
+    pub input_size: usize,
+    /// Median forward-pass-and-embed time of one view, every variant, ms.
+    pub embed_ms_median: Option<f64>,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// 1-minute load average at the start (other work on the machine).
+    pub load_average: f64,
+}
+
+/// Runs the retrieval bench.
+pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, TabletopError> {
+    let t0 = Instant::now();
+    let load_average = crate::bench::load_average();
+    if opts.trials == 0 {
+        return Err(TabletopError::Invalid("--trials must be at least 1".into()));
+    }
+    let mut objects = BenchObjects::load(&opts.objects)?.objects;
+    if let Some(n) = opts.max_objects {
+        objects.truncate(n);
+    }
+    if !objects.iter().any(|o| o.role == Role::Train) {
+        return Err(TabletopError::Invalid(
+            "the objects kept (--max-objects) include no training object".into(),
+        ));
+    }
+    let scene_path =
+        showcase::scene_path(config_path).map_err(|e| TabletopError::Invalid(format!("{e:#}")))?;
+    let text = std::fs::read_to_string(&scene_path).map_err(|e| {
+        TabletopError::Invalid(format!("reading the scene {}: {e}", scene_path.display()))
+    })?;
+    let base: toml::Table = toml::from_str(&text).map_err(|e| {
+        TabletopError::Invalid(format!("parsing the scene {}: {e}", scene_path.display()))
+    })?;
+    let control = control_proc::config::load(config_path)?;
+    let pcfg = perception_proc::config::PerceptionConfig::load(config_path)?;
+    let mut perception = Perception::new(pcfg.dino(), pcfg.align())?;
+    let params = TeacherParams::default();
+    let train = objects.iter().filter(|o| o.role == Role::Train).count();
+    let bar = progress_bar(opts.progress, (train + objects.len() * opts.trials) as u64);
+    let mut worlds = objects
+        .iter()
+        .map(|o| object_world(&base, &scene_path, &control, o))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut embed_ms = Vec::new();
+
+    let mut demos: Vec<(String, Views)> = Vec::new();
+    for (o, world) in objects.iter().zip(&mut worlds) {
+        if o.role != Role::Train {
+            continue;
+        }
+        bar.set_message(format!("demo bottleneck: {}", o.name()));
+        let image = bottleneck_image(world, &params)?;
+        let views = timed(&mut embed_ms, || embed_all(&mut perception, &image))?;
+        if let Some(why) = views.fallback {
+            return Err(TabletopError::Invalid(format!(
+                "the demo bottleneck of {} has no object crop: {why}",
+                o.name()
+            )));
+        }
+        demos.push((o.class.clone(), views));
+        bar.inc(1);
+    }
+    // The same draws in the same order as `bench tabletop`: the same trial poses.
+    let mut rng = StdRng::seed_from_u64(opts.seed);
+    let poses: Vec<Vec<(f64, f64, f64)>> = objects
+        .iter()
+        .map(|_| {
+            (0..opts.trials)
+                .map(|_| sample_pose(&mut rng, opts))
+                .collect()
+        })
+        .collect();
+    let mut rows = Vec::new();
+    let mut margins: Vec<Vec<f64>> = vec![Vec::new(); Variant::ALL.len()];
+    for ((o, world), poses) in objects.iter().zip(&mut worlds).zip(&poses) {
+        let mut row = ObjectRow {
+            object: o.name(),
+            class: o.class.clone(),
+            role: o.role,
+            trials: 0,
+            correct: vec![0; Variant::ALL.len()],
+            fallbacks: 0,
+            not_started: 0,
+        };
+        for (n, &(x, y, yaw)) in poses.iter().enumerate() {
+            bar.set_message(format!("trial {}/{} on {}", n + 1, opts.trials, o.name()));
+            world.scene.set_object_pose(0, x, y, yaw.to_radians())?;
+            if coarse_start(world, &params)?.is_none() {
+                row.not_started += 1;
+                bar.inc(1);
+                continue;
+            }
+            let live = world.capture()?;
+            let views = timed(&mut embed_ms, || embed_all(&mut perception, &live))?;
+            row.trials += 1;
+            row.fallbacks += usize::from(views.fallback.is_some());
+            for (v, values) in views.values.iter().enumerate() {
+                let (right, margin) = judge(values, v, &o.class, &demos);
+                row.correct[v] += usize::from(right);
+                margins[v].extend(margin);
+            }
+            bar.inc(1);
+        }
+        rows.push(row);
+    }
+    bar.finish_and_clear();
+    let variants = Variant::ALL
+        .iter()
+        .enumerate()
+        .map(|(v, &variant)| VariantFigures {
+            variant,
+            overall: accuracy(&rows, v, |_| true),
+            train: accuracy(&rows, v, |r| r.role == Role::Train),
+            unseen: accuracy(&rows, v, |r| r.role == Role::Unseen),
+            margin_median: super::report::median(margins[v].iter().copied()),
+        })
+        .collect();
+    Ok(RetrievalReport {
+        objects: rows,
+        variants,
+        trials: opts.trials,
+        seed: opts.seed,
+        input_size: pcfg.input_size,
+        embed_ms_median: super::report::median(embed_ms),
+        wall_s: t0.elapsed().as_secs_f64(),
+        load_average,
+    })
+}
+
+/// The demo's bottleneck view of the world's object placed at the table centre, yaw 0 (as
+/// `bench tabletop` records its demos).
+fn bottleneck_image(world: &mut World, params: &TeacherParams) -> Result<RgbdImage, TabletopError> {
+    world.scene.set_object_pose(0, 0.0, 0.0, 0.0)?;
+    let pose = world.scene.objects[0].world_pose();
+    world.reset_arm(&teacher::bottleneck_pose(&pose, params))?;
+    world.capture()
+}
+
+fn timed<T>(times: &mut Vec<f64>, f: impl FnOnce() -> T) -> T {
+    let t = Instant::now();
+    let out = f();
+    times.push(t.elapsed().as_secs_f64() * 1e3);
+    out
+}
+
+/// Every variant's embedding of `image` (three forward passes: whole, crop, masked crop).
+fn embed_all(perception: &mut Perception, image: &RgbdImage) -> Result<Views, TabletopError> {
+    let view = view_of(image);
+    let wfc = image.world_from_camera;
+    let (features, _) = perception.features(&view)?;
+    let whole = features.cls.clone();
+    let window = match object_crop::find_window(perception, &features, &view, wfc.as_ref())? {
+        Ok(w) => w,
+        Err(why) => {
+            return Ok(Views {
+                values: vec![whole; Variant::ALL.len()],
+                fallback: Some(why),
+            });
+        }
+    };
+    let crop = object_crop::crop_features(perception, &view, &window)?;
+    let masked = object_crop::masked_crop_cls(perception, &view, &window)?;
+    let fg = object_crop::foreground_mean(perception, &crop, &view, wfc.as_ref(), &window)
+        .unwrap_or_else(|| crop.cls.clone());
+    let fused = object_crop::fused(&crop.cls, &whole);
+    let whole_fg =
+        object_crop::mean_descriptor(&features, &window.mask).unwrap_or_else(|| whole.clone());
+    let fg_crop = object_crop::fused(&fg, &crop.cls);
+    Ok(Views {
+        values: vec![whole, crop.cls, masked, fused, fg, whole_fg, fg_crop],
+        fallback: None,
+    })
+}
+
+/// Whether the best demo by variant `v` is of `class`, and the margin (best same-class
+/// cosine minus best other-class cosine; None when either is missing).
+fn judge(live: &[f32], v: usize, class: &str, demos: &[(String, Views)]) -> (bool, Option<f64>) {
+    let best = |same: bool| {
+        demos
+            .iter()
+            .filter(|(c, _)| (c == class) == same)
+            .map(|(_, d)| f64::from(cosine(live, &d.values[v])))
+            .max_by(f64::total_cmp)
+    };
+    let (same, other) = (best(true), best(false));
+    let right = match (same, other) {
+        (Some(s), Some(o)) => s > o,
+        (Some(_), None) => true,
+        _ => false,
+    };
+    (right, same.zip(other).map(|(s, o)| s - o))
+}
+
+fn accuracy(rows: &[ObjectRow], v: usize, keep: impl Fn(&ObjectRow) -> bool) -> f64 {
+    let (right, n) = rows
+        .iter()
+        .filter(|r| keep(r))
+        .fold((0, 0), |(a, b), r| (a + r.correct[v], b + r.trials));
+    if n == 0 { 0.0 } else { right as f64 / n as f64 }
+}
+
+/// The printed table: accuracy per object and variant, then per group, margins and the
+/// error ratios against the whole-frame CLS.
+pub fn table(r: &RetrievalReport) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "retrieval accuracy on the tabletop trials' start frames ({} trials per object, seed {}, {} px input)",
+        r.trials, r.seed, r.input_size
+    );
+    let _ = write!(s, "{:<28} {:<6} {:<6}", "object", "class", "role");
+    for v in Variant::ALL {
+        let _ = write!(s, " {:>12}", v.name());
+    }
+    let _ = writeln!(s, "  fallback");
+    for o in &r.objects {
+        let role = match o.role {
+            Role::Train => "train",
+            Role::Unseen => "unseen",
+        };
+        let _ = write!(s, "{:<28} {:<6} {:<6}", o.object, o.class, role);
+        for c in &o.correct {
+            let _ = write!(s, " {:>12}", format!("{c}/{}", o.trials));
+        }
+        let _ = write!(s, "  {}", o.fallbacks);
+        if o.not_started > 0 {
+            let _ = write!(s, " ({} not located)", o.not_started);
+        }
+        let _ = writeln!(s);
+    }
+    let line = |s: &mut String, name: &str, f: &dyn Fn(&VariantFigures) -> String| {
+        let _ = write!(s, "{name:<42}");
+        for v in &r.variants {
+            let _ = write!(s, " {:>12}", f(v));
+        }
+        let _ = writeln!(s);
+    };
+    line(&mut s, "accuracy, all", &|v| format!("{:.3}", v.overall));
+    line(&mut s, "accuracy, train", &|v| format!("{:.3}", v.train));
+    line(&mut s, "accuracy, unseen", &|v| format!("{:.3}", v.unseen));
+    line(&mut s, "median margin (same - other class)", &|v| {
+        v.margin_median.map_or("-".into(), |m| format!("{m:+.3}"))
+    });
+    let whole_err = 1.0 - r.variants[0].overall;
+    line(&mut s, "errors vs whole (ratio)", &|v| {
+        let err = 1.0 - v.overall;
+        if err <= 0.0 {
+            "0 errors".into()
+        } else {
+            format!("{:.2}x", err / whole_err.max(f64::EPSILON))
+        }
+    });
+    let _ = writeln!(
+        s,
+        "retrieval by default (supervisor task, bench tabletop's DINOBot and VINN): `{}` = {}",
+        crate::retrieval::DEFAULT_KIND.name(),
+        Variant::of_default().name()
+    );
+    let _ = writeln!(
+        s,
+        "embedding every variant of one view: {} ms median; {:.0} s wall, load average {:.1} \
+         at the start",
+        r.embed_ms_median.map_or("-".into(), |m| format!("{m:.0}")),
+        r.wall_s,
+        r.load_average
+    );
+    s
+}
