@@ -211,9 +211,9 @@ mod tests {
         assert_eq!(cosine(&[f32::NAN, 1.0], &[1.0, 1.0]), 0.0);
     }
 
-    /// The real model on a small fixed set: one demo per class (apple, pear, mug; demo
-    /// bottlenecks as the tabletop bench records them) and the class's unseen object moved
-    /// and turned in the live view, the arm where a trial starts. The default embedding
+    /// The real model on a small fixed set: the tabletop bench's training demos (two per
+    /// class: apple, pear, mug; bottlenecks as the bench records them) and each class's
+    /// unseen object moved and turned in the live view, the arm where a trial starts. The default embedding
     /// ranks the same-class demo first for each; the demos were stored without it (as a
     /// demo from before embedding kinds), so it is computed from the bottleneck and cached.
     #[test]
@@ -229,12 +229,6 @@ mod tests {
         let objects = BenchObjects::load(&repo.join("bench/tabletop_objects.toml"))
             .unwrap()
             .objects;
-        let first_of = |class: &str, role: Role| {
-            objects
-                .iter()
-                .find(|o| o.class == class && o.role == role)
-                .unwrap()
-        };
         let params = TeacherParams::default();
         let store_dir = tempfile::tempdir().unwrap();
         let store = crate::memory::DemoStore::open(store_dir.path()).unwrap();
@@ -245,9 +239,7 @@ mod tests {
                 gripper: 0.0,
             }],
         };
-        let classes = ["apple", "pear", "mug"];
-        for class in classes {
-            let o = first_of(class, Role::Train);
+        for o in objects.iter().filter(|o| o.role == Role::Train) {
             let mut world = trials::object_world(&base, &scene_path, &control, o).unwrap();
             let pose = world.scene.objects[0].world_pose();
             world
@@ -257,7 +249,7 @@ mod tests {
             store
                 .save(&crate::memory::NewDemo {
                     task: "grasp",
-                    object_class: Some(class),
+                    object_class: Some(&o.class),
                     bottleneck: &image,
                     trajectory: &trajectory,
                     control_rate_hz: 500.0,
@@ -268,8 +260,8 @@ mod tests {
         let mut embedder = Embedder::with(Perception::new(pcfg.dino(), pcfg.align()).unwrap());
         let tag = embedder.perception().unwrap().model_tag();
         let (demos, _) = store.for_task("grasp").unwrap();
-        for class in classes {
-            let o = first_of(class, Role::Unseen);
+        assert_eq!(demos.len(), 6);
+        for o in objects.iter().filter(|o| o.role == Role::Unseen) {
             let mut world = trials::object_world(&base, &scene_path, &control, o).unwrap();
             world.scene.set_object_pose(0, 0.07, -0.05, 0.5).unwrap();
             trials::coarse_start(&mut world, &params).unwrap().unwrap();
@@ -288,7 +280,7 @@ mod tests {
             let got = ranked[0].demo.meta.object_class.as_deref();
             assert_eq!(
                 got,
-                Some(class),
+                Some(o.class.as_str()),
                 "{} retrieved {got:?}: {:?}",
                 o.name(),
                 ranked.iter().map(|r| r.score).collect::<Vec<_>>()
