@@ -384,56 +384,15 @@ fn seq_of(i: u64) -> u64 {
     }
 }
 
-/// SCHED_FIFO priority of the paced sender: it stands for a camera driver, which sends on
-/// the sensor's clock; on a loaded machine a normal-priority sender wakes milliseconds late,
-/// off the schedule a spin-then-block receiver predicts, and that is no property of either
-/// transport.
-const SENDER_FIFO_PRIORITY: i32 = 20;
-
-/// Puts the calling thread on SCHED_FIFO (its children start on the normal scheduler) until
-/// dropped; a refusal (no privilege) leaves it as it was.
-struct PacedSender {
-    fifo: bool,
-}
-
-impl PacedSender {
-    fn start() -> Self {
-        let param = libc::sched_param {
-            sched_priority: SENDER_FIFO_PRIORITY,
-        };
-        // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
-        let rc = unsafe {
-            libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param)
-        };
-        if rc != 0 {
-            tracing::warn!(
-                "paced sender stays on the normal scheduler ({}); on a loaded machine it \
-                 sends off its schedule",
-                std::io::Error::last_os_error()
-            );
-        }
-        Self { fifo: rc == 0 }
-    }
-}
-
-impl Drop for PacedSender {
-    fn drop(&mut self) {
-        if self.fifo {
-            let param = libc::sched_param { sched_priority: 0 };
-            // SAFETY: as in `start`.
-            unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
-        }
-    }
-}
-
 /// Sends every frame, paced or not, calling `send(seq)`; returns the measured send rate.
-/// Paced frames leave on a real-time schedule (see [`PacedSender`]).
+/// The sender stays on the normal scheduler: on SCHED_FIFO it kept to its schedule better
+/// (frames caught spinning 40-60 % -> 48-64 % at load 5-8) but preempted the receiver
+/// spinning on its core, and the frames caught cost 48-52 us instead of 7-8.
 fn send_all(
     frames: u64,
     period: Option<u64>,
     mut send: impl FnMut(u64) -> Result<(), BenchError>,
 ) -> Result<f64, BenchError> {
-    let _realtime = period.map(|_| PacedSender::start());
     let mut deadline = monotonic_ns();
     let mut first = 0;
     for i in 0..WARMUP_FRAMES + frames {
