@@ -299,6 +299,13 @@ pub struct ServoConfig {
     /// 0.56-0.60), every right same-object claim from the photometric stage (>= 0.98); below
     /// the gate the servo keeps correcting and ends as a failure at rest, never as a claim.
     pub converge_min_confidence: f32,
+    /// A confident refined estimate asking for less than this move (millimetres)...
+    pub converge_from_mm: f64,
+    /// ...and this turn (degrees) ends the servo once the arm rests within `converge_mm` /
+    /// `converge_deg` of its target: that estimate's remaining motion is then below those
+    /// thresholds, with no frame from the stopped arm to wait for. Equal to `converge_mm` /
+    /// `converge_deg`, every claim rests on an estimate asking for less than those.
+    pub converge_from_deg: f64,
     /// Failed when not converged after this long, seconds.
     pub timeout_s: f64,
     /// Failed when not converged after this many estimates.
@@ -315,6 +322,29 @@ impl ServoConfig {
     /// Whether an accepted estimate ends the servo: refined enough, confident enough, and
     /// asking for a move (`step_m`, `step_rad`, of the end effector) and leaving a fit
     /// residual under the thresholds. The one definition the controller and the benches use.
+    /// Whether an accepted estimate ends the servo once the arm rests at its target (see
+    /// [`Self::at_target`]): as [`Self::claims_convergence`], with the move it may ask for
+    /// widened to `converge_from_mm` / `converge_from_deg`.
+    pub fn claims_convergence_at_target(
+        &self,
+        stage: u32,
+        confidence: f32,
+        step_m: f64,
+        step_rad: f64,
+        residual_m: f64,
+    ) -> bool {
+        self.may_converge_on(stage, confidence)
+            && step_m * 1e3 < self.converge_from_mm.max(self.converge_mm)
+            && step_rad.to_degrees() < self.converge_from_deg.max(self.converge_deg)
+            && residual_m * 1e3 < self.converge_residual_mm
+    }
+
+    /// Whether the arm at `current` is within `converge_mm` / `converge_deg` of `target`.
+    pub fn at_target(&self, current: &Isometry3<f64>, target: &Isometry3<f64>) -> bool {
+        let (lin, ang) = crate::geometry::pose_error(current, target);
+        lin.norm() * 1e3 < self.converge_mm && ang.norm().to_degrees() < self.converge_deg
+    }
+
     pub fn claims_convergence(
         &self,
         stage: u32,
@@ -347,6 +377,8 @@ impl Default for ServoConfig {
             min_confidence: 0.0,
             converge_min_stage: 1,
             converge_min_confidence: 0.9,
+            converge_from_mm: 3.0,
+            converge_from_deg: 2.0,
             timeout_s: 30.0,
             max_steps: 300,
         }
@@ -503,6 +535,14 @@ impl ControlConfig {
             ),
             ("control.servo.converge_mm", self.servo.converge_mm),
             ("control.servo.converge_deg", self.servo.converge_deg),
+            (
+                "control.servo.converge_from_mm",
+                self.servo.converge_from_mm,
+            ),
+            (
+                "control.servo.converge_from_deg",
+                self.servo.converge_from_deg,
+            ),
             (
                 "control.servo.converge_residual_mm",
                 self.servo.converge_residual_mm,

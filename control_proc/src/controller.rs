@@ -57,6 +57,8 @@ struct ServoJob {
     converging: bool,
     /// The target came from an estimate that may converge: servo on it with the refined law.
     refined: bool,
+    /// The target came from an estimate that ends the servo once the arm rests at it.
+    ends_at_target: bool,
 }
 
 #[derive(Debug)]
@@ -342,6 +344,7 @@ impl Controller {
                     last_seq: 0,
                     converging: false,
                     refined: false,
+                    ends_at_target: false,
                 };
                 self.start_job(Job::Servo(job), cmd.arg, cmd.kind);
             }
@@ -449,6 +452,13 @@ impl Controller {
             self.estimate_trace.stamps_ns[Stage::ControlReceived as usize] = now_ns;
         }
         job.refined = servo.may_converge_on(est.stage, est.confidence);
+        job.ends_at_target = servo.claims_convergence_at_target(
+            est.stage,
+            est.confidence,
+            step_m,
+            step_rad,
+            est.residual_m as f64,
+        );
         job.converging = servo.claims_convergence(
             est.stage,
             est.confidence,
@@ -584,8 +594,10 @@ impl Controller {
                 let f = job.watchdog.check(now_ns);
                 let timeout_ns = job.watchdog.timeout_ns();
                 let elapsed = now_ns.saturating_sub(job.started_ns) as f64 * 1e-9;
-                let converged = job.converging && is_settled(reading);
                 let target = job.target;
+                let arrived = job.ends_at_target
+                    && target.is_some_and(|t| self.cfg.servo.at_target(&current, &t));
+                let converged = (job.converging || arrived) && is_settled(reading);
                 let law = if job.refined {
                     &self.servo_refined_law
                 } else {

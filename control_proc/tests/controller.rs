@@ -358,6 +358,54 @@ fn a_refined_confident_estimate_is_closed_within_one_perception_period() {
     }
 }
 
+/// How a servo ends on one refined estimate of a camera goal 5 mm and 3° away (the end
+/// effector's step is 8 mm: the camera sits 6 cm off its axis), and no more.
+fn one_estimate_8mm_away(servo: config::ServoConfig) -> (JobState, f64) {
+    let mut rig = Rig::with_config(ControlConfig {
+        servo,
+        ..Default::default()
+    });
+    let goal = rig.camera() * pose_from_xyz_rpy_deg([0.004, 0.003, 0.0], [0.0, 0.0, 3.0]);
+    rig.command(CommandKind::StartServo, 4, 4, Pose::IDENTITY);
+    let mut est = rig.estimate(4, &goal);
+    est.stage = 3;
+    est.confidence = 0.98;
+    rig.ctl.handle_estimate(&est, rig.now);
+    rig.run_until(1.0, |r| r.ctl.job().state != JobState::Running);
+    let left = (rig.camera().translation.vector - goal.translation.vector).norm() * 1e3;
+    (rig.ctl.job().state, left)
+}
+
+#[test]
+fn an_estimate_from_near_its_target_ends_the_servo_once_the_arm_rests_there() {
+    let near = config::ServoConfig {
+        converge_from_mm: 10.0,
+        converge_from_deg: 5.0,
+        ..Default::default()
+    };
+    let (state, left) = one_estimate_8mm_away(near);
+    assert_eq!(state, JobState::Done);
+    assert!(left < 0.5, "{left:.2} mm left");
+    // By default the estimate must ask for less than converge_mm: 8 mm needs another frame.
+    let (state, _) = one_estimate_8mm_away(config::ServoConfig::default());
+    assert_eq!(state, JobState::Running);
+    // Coarse or unsure estimates never end it, however near.
+    for (stage, confidence) in [(0, 0.98), (2, 0.6)] {
+        let mut rig = Rig::with_config(ControlConfig {
+            servo: near,
+            ..Default::default()
+        });
+        let goal = rig.camera() * Isometry3::translation(0.004, 0.0, 0.0);
+        rig.command(CommandKind::StartServo, 4, 4, Pose::IDENTITY);
+        let mut est = rig.estimate(4, &goal);
+        est.stage = stage;
+        est.confidence = confidence;
+        rig.ctl.handle_estimate(&est, rig.now);
+        rig.run_until(1.0, |_| false);
+        assert_eq!(rig.ctl.job().state, JobState::Running, "stage {stage}");
+    }
+}
+
 #[test]
 fn servo_holds_on_stale_estimates_and_ignores_other_goals() {
     let mut rig = Rig::new();

@@ -413,6 +413,8 @@ fn trial(
         let took = t.elapsed().as_secs_f64();
         rec.perception_cpu_s += process_cpu_s() - cpu0;
         rec.perception_wall_s += took;
+        rec.perception_frames += 1;
+        rec.stage_ms.add(&out.timing);
         world.advance(took, None);
         if world.job().state != JobState::Running {
             // Ended while this frame was being perceived: the claim was made on earlier ones.

@@ -71,6 +71,11 @@ pub struct TrialRecord {
     pub perception_cpu_s: f64,
     /// Wall seconds spent in perception.
     pub perception_wall_s: f64,
+    /// Frames perceived (the applied estimates, the invalid ones and the frame the claim
+    /// landed during).
+    pub perception_frames: u32,
+    /// Perception's stage timings summed over the trial's frames (see [`StageMs`]).
+    pub stage_ms: StageMs,
     /// Valid estimates by stage (0 coarse .. 3 photometric).
     pub estimates_per_stage: [u32; 4],
     /// After a claim: whether one more frame from the settled arm passes the same
@@ -88,6 +93,63 @@ pub struct TrialRecord {
     pub last_estimate_mm: Option<f64>,
     /// See `last_stage`.
     pub last_estimate_deg: Option<f64>,
+}
+
+/// Perception time by stage, milliseconds (summed over frames, or per frame).
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+pub struct StageMs {
+    /// Frames that imaged the whole view (the coarse stage ran).
+    pub whole_frames: u32,
+    /// Frames that ran the refinement (crop forward pass and later stages).
+    pub refined_frames: u32,
+    /// Model runs of every pass (preprocessing included).
+    pub model_ms: f64,
+    /// Coarse matching (lifting, foreground, best buddies).
+    pub matching_ms: f64,
+    /// Coarse RANSAC fit.
+    pub fit_ms: f64,
+    /// Refinement: crop pass, its matching and fit, dense, photometric, shape cue.
+    pub refine_ms: f64,
+    /// Whole steps.
+    pub total_ms: f64,
+}
+
+impl StageMs {
+    /// Adds one step's timings.
+    pub fn add(&mut self, t: &perception_proc::pipeline::StepTiming) {
+        self.whole_frames += u32::from(t.matching_ms > 0.0);
+        self.refined_frames += u32::from(t.refine_ms > 0.0);
+        self.model_ms += t.preprocess_ms + t.inference_ms;
+        self.matching_ms += t.matching_ms;
+        self.fit_ms += t.fit_ms;
+        self.refine_ms += t.refine_ms;
+        self.total_ms += t.total_ms;
+    }
+
+    /// Sum of `all`, with the times divided by `frames` (per-frame means).
+    fn per_frame<'a>(all: impl Iterator<Item = &'a StageMs>, frames: u32) -> Self {
+        let mut s = all.fold(Self::default(), |mut a, b| {
+            a.whole_frames += b.whole_frames;
+            a.refined_frames += b.refined_frames;
+            a.model_ms += b.model_ms;
+            a.matching_ms += b.matching_ms;
+            a.fit_ms += b.fit_ms;
+            a.refine_ms += b.refine_ms;
+            a.total_ms += b.total_ms;
+            a
+        });
+        let n = f64::from(frames.max(1));
+        for v in [
+            &mut s.model_ms,
+            &mut s.matching_ms,
+            &mut s.fit_ms,
+            &mut s.refine_ms,
+            &mut s.total_ms,
+        ] {
+            *v /= n;
+        }
+        s
+    }
 }
 
 impl TrialRecord {
@@ -190,6 +252,11 @@ pub struct CaseStats {
     pub perception_cpu_s_per_trial: Option<Spread>,
     /// Wall seconds of perception per trial.
     pub perception_wall_s_per_trial: Option<Spread>,
+    /// Frames perceived per trial.
+    pub frames_per_trial: Option<Spread>,
+    /// Where a frame's time goes: frame counts summed over the trials, times per frame
+    /// (means over every frame of the case).
+    pub stage_ms_per_frame: StageMs,
     /// Each false convergence (case tolerance), with what it was claimed on.
     pub false_convergences: Vec<FalseConvergence>,
 }
@@ -229,6 +296,11 @@ impl CaseStats {
                 .map(|s| s.median),
             perception_cpu_s_per_trial: Spread::of(trials.iter().map(|t| t.perception_cpu_s)),
             perception_wall_s_per_trial: Spread::of(trials.iter().map(|t| t.perception_wall_s)),
+            frames_per_trial: Spread::of(trials.iter().map(|t| f64::from(t.perception_frames))),
+            stage_ms_per_frame: StageMs::per_frame(
+                trials.iter().map(|t| &t.stage_ms),
+                trials.iter().map(|t| t.perception_frames).sum(),
+            ),
             false_convergences: trials
                 .iter()
                 .filter(|t| t.false_convergence(case.tolerance()))
@@ -406,9 +478,44 @@ impl Report {
              of those, how many a confirming frame from the settled arm also passed; \
              errors from ground truth; CPU s: perception, all threads, median per trial."
         );
+        self.time_lines(&mut out);
         self.false_lines(&mut out);
         self.targets(&mut out);
         out
+    }
+
+    /// Where perception's time per trial goes: frames, and each frame's stages.
+    fn time_lines(&self, out: &mut String) {
+        for name in &self.variant_order {
+            let Some(v) = self.variants.get(name) else {
+                continue;
+            };
+            for (case, c) in [
+                (Case::SameObject, &v.same_object),
+                (Case::SameClass, &v.same_class),
+            ] {
+                let t = &c.stage_ms_per_frame;
+                let median = |s: Option<Spread>, d| opt(s.map(|s| s.median), d);
+                let _ = writeln!(
+                    out,
+                    "time: {name} {}: {} frames, {} CPU s, {} wall s per trial (medians); per \
+                     frame {:.0} ms wall: model {:.0}, coarse matching {:.0}, coarse fit {:.0}, \
+                     refinement {:.0} (crop pass included); whole-frame passes on {} frames, \
+                     refinement on {}",
+                    case.name(),
+                    median(c.frames_per_trial, 0),
+                    median(c.perception_cpu_s_per_trial, 2),
+                    median(c.perception_wall_s_per_trial, 2),
+                    t.total_ms,
+                    t.model_ms,
+                    t.matching_ms,
+                    t.fit_ms,
+                    t.refine_ms,
+                    t.whole_frames,
+                    t.refined_frames,
+                );
+            }
+        }
     }
 
     fn false_lines(&self, out: &mut String) {
