@@ -184,6 +184,11 @@ pub struct RetrievalReport {
     pub input_size: usize,
     /// Median forward-pass-and-embed time of one view, every variant, ms.
     pub embed_ms_median: Option<f64>,
+    /// Median time of one live view's default retrieval embedding alone, ms (what
+    /// perception spends per frame without a goal).
+    pub default_ms_median: Option<f64>,
+    /// Median time of one live view's whole-frame CLS alone, ms.
+    pub whole_ms_median: Option<f64>,
     /// Wall time, s.
     pub wall_s: f64,
     /// 1-minute load average at the start (other work on the machine).
@@ -225,6 +230,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         .map(|o| object_world(&base, &scene_path, &control, o))
         .collect::<Result<Vec<_>, _>>()?;
     let mut embed_ms = Vec::new();
+    let (mut default_ms, mut whole_ms) = (Vec::new(), Vec::new());
 
     let mut demos: Vec<(String, Views)> = Vec::new();
     for (o, world) in objects.iter().zip(&mut worlds) {
@@ -275,6 +281,15 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             }
             let live = world.capture()?;
             let views = timed(&mut embed_ms, || embed_all(&mut perception, &live))?;
+            for (kind, times) in [
+                (crate::retrieval::DEFAULT_KIND, &mut default_ms),
+                (EmbeddingKind::Whole, &mut whole_ms),
+            ] {
+                timed(times, || {
+                    crate::retrieval::embed_image(&mut perception, &live, kind)
+                })
+                .map_err(|e| TabletopError::Invalid(e.to_string()))?;
+            }
             row.trials += 1;
             row.fallbacks += usize::from(views.fallback.is_some());
             for (v, values) in views.values.iter().enumerate() {
@@ -305,6 +320,8 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         seed: opts.seed,
         input_size: pcfg.input_size,
         embed_ms_median: super::report::median(embed_ms),
+        default_ms_median: super::report::median(default_ms),
+        whole_ms_median: super::report::median(whole_ms),
         wall_s: t0.elapsed().as_secs_f64(),
         load_average,
     })
@@ -438,6 +455,13 @@ pub fn table(r: &RetrievalReport) -> String {
         "retrieval by default (supervisor task, bench tabletop's DINOBot and VINN): `{}` = {}",
         crate::retrieval::DEFAULT_KIND.name(),
         Variant::of_default().name()
+    );
+    let ms = |m: Option<f64>| m.map_or("-".into(), |m| format!("{m:.0} ms"));
+    let _ = writeln!(
+        s,
+        "one live view, median: default embedding {}, whole-frame CLS {}",
+        ms(r.default_ms_median),
+        ms(r.whole_ms_median)
     );
     let _ = writeln!(
         s,
