@@ -730,6 +730,17 @@ limits = { linear_mps = 0.5, angular_dps = 120.0, linear_accel_mps2 = 2.0 }
     }
 
     #[test]
+    fn the_repository_config_loads_with_its_servo_keys() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../dinobot.toml");
+        let s = load(&path).unwrap();
+        let servo = &s.control.servo;
+        // An estimate may end the servo from at least as far as the at-rest rule asks.
+        assert!(servo.converge_from_mm >= servo.converge_mm);
+        assert!(servo.converge_from_deg >= servo.converge_deg);
+        assert!(servo.max_linear_speed <= s.arm.limits().linear_speed);
+    }
+
+    #[test]
     fn missing_scene_key_says_how_to_fix() {
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("d.toml"), "[control]\n").unwrap();
