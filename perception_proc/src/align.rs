@@ -380,6 +380,8 @@ pub struct ShapeCue {
     pub shift_m: f64,
     /// The yaw correction from the major axes, degrees (None: not used).
     pub axis_turn_deg: Option<f64>,
+    /// The less elongated outline's ratio of principal spreads (1: round).
+    pub elongation: f64,
 }
 
 /// Both outlines must be at least this elongated for their major axes to fix the yaw.
@@ -427,9 +429,17 @@ pub fn with_shape(
         ShapeCue {
             shift_m,
             axis_turn_deg,
+            elongation: bottleneck.elongation.min(live.elongation),
         },
     )
 }
+
+/// Elongation at which an outline's major axis fixes the yaw for certain: the snap starts at
+/// [`SHAPE_MIN_ELONGATION`] and confidence in it ramps up to full here.
+pub const SHAPE_SURE_ELONGATION: f64 = 1.25;
+/// The dense fit's yaw and the axes' agree for certain within this (degrees); confidence
+/// falls to zero at twice it.
+pub const SHAPE_AGREE_DEG: f64 = 2.0;
 
 /// Inliers at which a fit's support counts as full: fewer scale the confidence down, since
 /// a handful of consistent pairs can agree by chance on a coarse grid.
@@ -439,7 +449,8 @@ impl Alignment {
     /// Confidence in [0, 1]. Matching stages: the inlier fraction, scaled down when fewer
     /// than [`FULL_SUPPORT_INLIERS`] pairs support the fit; the dense stage caps it by the
     /// share of samples that agree at its solution; the photometric stage (accepted only
-    /// when pixels agree) reports the aligned intensities' correlation.
+    /// when pixels agree) reports the aligned intensities' correlation; a dense estimate
+    /// whose yaw the outlines' axes fixed, how well elongated outlines fix it.
     pub fn confidence(&self) -> f32 {
         if self.pairs.is_empty() {
             return 0.0;
@@ -449,6 +460,20 @@ impl Alignment {
         let matched = fraction * support;
         if let Some(p) = &self.photometric {
             return p.zncc.clamp(0.0, 1.0) as f32;
+        }
+        if let (Some(_), Some(cue)) = (&self.dense, &self.shape)
+            && let Some(turn) = cue.axis_turn_deg
+        {
+            // Another object of the class: its patches match parts that look alike, not the
+            // same spots, so the matching figures say little. The pose comes from depth
+            // instead: the centroids (the object's frame) and the outlines' major axes (its
+            // yaw), with the dense fit choosing the axis's direction. How sure that yaw is
+            // depends on how elongated the outlines are (a round one fixes none: no claim)
+            // and on the dense fit's own yaw agreeing with the axes.
+            let span = SHAPE_SURE_ELONGATION - SHAPE_MIN_ELONGATION;
+            let axis = (cue.elongation - SHAPE_MIN_ELONGATION) / span;
+            let agree = 1.0 - (turn.abs() - SHAPE_AGREE_DEG) / SHAPE_AGREE_DEG;
+            return axis.min(agree).clamp(0.0, 1.0) as f32;
         }
         match &self.dense {
             Some(d) => matched.min(d.agreement as f32),
@@ -679,6 +704,69 @@ mod tests {
         assert_eq!(
             with_shape(&delta, &b, &far, &vertical).1.axis_turn_deg,
             None
+        );
+    }
+
+    /// A dense estimate on another object: only an outline axis that fixed the yaw makes it
+    /// sure, by how elongated the outlines are; round outlines leave the matching figures.
+    #[test]
+    fn confidence_of_a_shape_fixed_estimate_follows_elongation() {
+        let pair = FitPair {
+            pair: PatchPair {
+                a: 0,
+                b: 0,
+                similarity: 0.9,
+                saliency: 0.5,
+            },
+            bottleneck: Point3::origin(),
+            live: Point3::origin(),
+            inlier: true,
+        };
+        let mut pairs = vec![pair; 24];
+        pairs[12..].iter_mut().for_each(|p| p.inlier = false);
+        let dense = crate::dense::DenseFit {
+            camera_delta: Isometry3::identity(),
+            warp: (0.0, 0.0, 0.0),
+            samples: 40,
+            agreement: 0.8,
+            min_eigen: 0.1,
+            residual_m: 0.001,
+            iterations: 5,
+        };
+        let mut a = Alignment {
+            camera_delta: Isometry3::identity(),
+            residual_m: 0.001,
+            inliers: 12,
+            candidates: 30,
+            pairs,
+            threshold_m: 0.02,
+            stage: 2,
+            dense: Some(dense),
+            photometric: None,
+            shape: None,
+        };
+        assert!(
+            (a.confidence() - 0.5).abs() < 1e-6,
+            "inlier fraction, capped"
+        );
+        let cue = |axis: Option<f64>, elongation| ShapeCue {
+            shift_m: 0.004,
+            axis_turn_deg: axis,
+            elongation,
+        };
+        a.shape = Some(cue(None, 1.05));
+        assert!(
+            (a.confidence() - 0.5).abs() < 1e-6,
+            "a round outline fixes no yaw"
+        );
+        a.shape = Some(cue(Some(2.0), 1.40));
+        assert_eq!(a.confidence(), 1.0);
+        a.shape = Some(cue(Some(2.0), 1.22));
+        assert!((a.confidence() - 0.4).abs() < 1e-3, "{}", a.confidence());
+        a.shape = Some(cue(Some(-3.0), 1.40));
+        assert!(
+            (a.confidence() - 0.5).abs() < 1e-3,
+            "the axes and DINO disagree by 3°"
         );
     }
 
