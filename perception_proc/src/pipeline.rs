@@ -11,7 +11,7 @@
 use crate::align::{self, AlignConfig, AlignError, Alignment, PreparedView};
 use crate::dense::{self, DenseParams};
 use crate::fetch;
-use crate::geometry::RgbdView;
+use crate::geometry::{Plane, RgbdView, Shape};
 use crate::model::{Dino, DinoOptions, FeatureTiming, Features, ModelError};
 use crate::photometric::{self, PhotoParams};
 use crate::preprocess::CropMap;
@@ -104,6 +104,8 @@ pub struct Bottleneck {
     /// The crop around the object re-imaged at the full input size (its features cached like
     /// the full frame's); None when refinement is off or the object fills the view.
     pub fine: Option<PreparedView>,
+    /// The object's outline from depth around the crop (None without a crop or a plane).
+    pub outline: Option<Shape>,
     /// The image it came from.
     pub image: RgbdImage,
 }
@@ -164,6 +166,8 @@ pub struct Perception {
     /// outlines from depth (`align::with_shape`): centroid for translation, major axis for
     /// the yaw of elongated objects.
     pub shape_cue: bool,
+    /// What the last refined estimate leaves for the next frame to image only the crop.
+    follow: Option<CropFollow>,
 }
 
 impl Perception {
@@ -174,6 +178,7 @@ impl Perception {
             config,
             refine: RefineConfig::default(),
             shape_cue: true,
+            follow: None,
         })
     }
 
@@ -250,7 +255,16 @@ impl Perception {
             }
             _ => None,
         };
-        Ok(Bottleneck { view, fine, image })
+        let outline = fine.as_ref().and_then(|f| {
+            let plane = f.plane?;
+            outline_near(&rgbd, &plane, f, self.config.min_height_m)
+        });
+        Ok(Bottleneck {
+            view,
+            fine,
+            outline,
+            image,
+        })
     }
 
     fn crop_window(&self, view: &PreparedView, rgbd: &RgbdView<'_>) -> Option<CropMap> {
@@ -296,6 +310,17 @@ impl Perception {
     ) -> StepOutput {
         let t0 = Instant::now();
         let mut timing = StepTiming::default();
+        if let Some(b) = bottleneck
+            && let Some(a) = self.follow_crop(b, live, world_from_camera, &mut timing)
+        {
+            timing.total_ms = ms(t0);
+            // No whole-frame pass, so no embedding of the view (the crop's would not rank demos).
+            return StepOutput {
+                cls: None,
+                alignment: Ok(a),
+                timing,
+            };
+        }
         let (features, ft) = match self.features(live) {
             Ok(v) => v,
             Err(e) => {
@@ -307,15 +332,23 @@ impl Perception {
                 };
             }
         };
-        timing.preprocess_ms = ft.preprocess_ms;
-        timing.inference_ms = ft.inference_ms;
+        // Added to: a crop-only attempt that failed may have run the model already.
+        timing.preprocess_ms += ft.preprocess_ms;
+        timing.inference_ms += ft.inference_ms;
         let cls = Some(features.cls.clone());
+        let whole = bottleneck.and(world_from_camera).map(|_| features.clone());
         let alignment = match bottleneck {
             None => Err(PerceptionError::Bottleneck {
                 dir: PathBuf::new(),
                 reason: "no goal set".into(),
             }),
             Some(b) => self.align_features(b, features, live, world_from_camera, &mut timing),
+        };
+        self.follow = match (bottleneck, whole, world_from_camera, &alignment) {
+            (Some(b), Some(whole), Some(seen_from), Ok(a)) => {
+                CropFollow::after_whole_frame(b, whole, live, seen_from, a, &self.config)
+            }
+            _ => None,
         };
         timing.total_ms = ms(t0);
         StepOutput {
@@ -352,9 +385,7 @@ impl Perception {
         let t = Instant::now();
         match self.refine(bottleneck, fine, &view, live, world_from_camera, timing) {
             Ok(mut a) => {
-                if self.shape_cue && a.stage < 3 && self.config.dof == Dof::Four {
-                    shape_correct(&mut a, bottleneck, fine, &view, live, &self.config);
-                }
+                self.correct_refined(&mut a, bottleneck, fine, &view, live);
                 timing.refine_ms = ms(t);
                 Ok(a)
             }
@@ -453,19 +484,14 @@ const SHAPE_REGION: f64 = 1.6;
 /// Object pixels (sampled) an outline needs to be trusted.
 const SHAPE_MIN_PIXELS: usize = 200;
 
-/// Applies the object-level cue to a refined estimate when both views outline the object
-/// whole (inside the region around the bottleneck crop) above their support planes.
-fn shape_correct(
-    a: &mut Alignment,
-    bottleneck: &Bottleneck,
+/// The object's outline above `plane` in the region around crop `fine`'s window, when it
+/// lies whole inside it.
+fn outline_near(
+    view: &RgbdView<'_>,
+    plane: &crate::geometry::Plane,
     fine: &PreparedView,
-    live_view: &PreparedView,
-    live: &RgbdView<'_>,
-    cfg: &AlignConfig,
-) {
-    let (Some(bplane), Some(lplane)) = (fine.plane, live_view.plane) else {
-        return;
-    };
+    min_height: f64,
+) -> Option<Shape> {
     let map = fine.features.map;
     let half = map.scale * map.size as f64 * SHAPE_REGION / 2.0;
     let (cx, cy) = (
@@ -473,24 +499,23 @@ fn shape_correct(
         map.y0 + map.scale * map.size as f64 / 2.0,
     );
     let region = (cx - half, cx + half, cy - half, cy + half);
-    let outline = |view: &RgbdView<'_>, plane, vertical| {
-        crate::geometry::shape_in(
-            view,
-            plane,
-            vertical,
-            region,
-            cfg.min_height_m,
-            SHAPE_MIN_PIXELS,
-        )
-        .filter(|s| !s.touches_border)
-    };
-    let b = outline(&view_of(&bottleneck.image), &bplane, &fine.vertical);
-    let l = outline(live, &lplane, &live_view.vertical);
-    if let (Some(b), Some(l)) = (b, l) {
-        let (delta, cue) = align::with_shape(&a.camera_delta, &b, &l, &live_view.vertical);
-        a.camera_delta = delta;
-        a.shape = Some(cue);
-    }
+    crate::geometry::shape_in(
+        view,
+        plane,
+        &fine.vertical,
+        region,
+        min_height,
+        SHAPE_MIN_PIXELS,
+    )
+    .filter(|s| !s.touches_border)
+}
+
+/// Applies the object-level cue (`align::with_shape`) to a refined estimate, from both
+/// views' outlines.
+fn shape_correct(a: &mut Alignment, b: &Shape, l: &Shape, live_view: &PreparedView) {
+    let (delta, cue) = align::with_shape(&a.camera_delta, b, l, &live_view.vertical);
+    a.camera_delta = delta;
+    a.shape = Some(cue);
 }
 
 fn ms(t: Instant) -> f64 {
@@ -547,9 +572,178 @@ fn decode_features(bytes: &[u8], map: CropMap) -> Option<Features> {
     })
 }
 
+/// Frames in a row that may image only the crop before a whole frame is imaged again: the
+/// support plane is carried along by the camera's motion meanwhile, and a whole frame
+/// re-finds it (and its coarse estimate rechecks that the object is where the crop looks).
+pub const CROP_FOLLOW_FRAMES: u32 = 4;
+
+/// After a refined estimate the arm is close, so the next frame may skip the whole-frame
+/// pass and image only the bottleneck crop's window (the refinement's own view): one model
+/// run less per step. Whole frames resume when that fails or after [`CROP_FOLLOW_FRAMES`].
+#[derive(Debug, Clone)]
+struct CropFollow {
+    /// The goal it follows: its crop's CLS (the same cached features give the same values).
+    goal_cls: Vec<f32>,
+    /// The last whole-frame live view, whose support plane the crop stage reuses...
+    whole: PreparedView,
+    /// ...and the camera pose it was seen from (world from camera).
+    whole_from: Isometry3<f64>,
+    /// The last refined estimate...
+    last: Alignment,
+    /// ...and the camera pose of its frame.
+    last_from: Isometry3<f64>,
+    /// Crop-only frames since the last whole frame.
+    frames: u32,
+}
+
+impl CropFollow {
+    /// What a whole frame leaves when its estimate `a` is refined: the live view prepared from
+    /// the frame's `features` (for its support plane), the estimate and the camera pose.
+    fn after_whole_frame(
+        bottleneck: &Bottleneck,
+        features: Features,
+        live: &RgbdView<'_>,
+        seen_from: &Isometry3<f64>,
+        a: &Alignment,
+        cfg: &AlignConfig,
+    ) -> Option<Self> {
+        let fine = bottleneck.fine.as_ref().filter(|_| a.stage >= 1)?;
+        let whole = align::prepare_view(features, live, Some(seen_from), cfg, "live").ok()?;
+        whole.plane?;
+        Some(Self {
+            goal_cls: fine.features.cls.clone(),
+            whole,
+            whole_from: *seen_from,
+            last: a.clone(),
+            last_from: *seen_from,
+            frames: 0,
+        })
+    }
+
+    /// The remaining motion the last estimate predicts for a camera now at `now` (object
+    /// centre metres, radians), as [`Alignment::motion_size`] measures it.
+    fn predicted_motion(&self, now: &Isometry3<f64>) -> (f64, f64) {
+        let mut predicted = self.last.clone();
+        predicted.camera_delta = now.inverse() * self.last_from * self.last.camera_delta;
+        predicted.motion_size()
+    }
+
+    /// The last whole-frame view as seen from a camera now at `now`: its support plane and
+    /// the vertical carried into this camera's frame.
+    fn whole_view_from(&self, now: &Isometry3<f64>) -> PreparedView {
+        let mut view = self.whole.clone();
+        let now_from_then = now.inverse() * self.whole_from;
+        view.plane = view.plane.map(|p| carry_plane(&p, &now_from_then));
+        view.vertical = now.rotation.inverse() * nalgebra::Vector3::z_axis();
+        view
+    }
+}
+
+/// `plane` of one camera frame in another, `now_from_then` mapping the first's points
+/// into the second's.
+fn carry_plane(plane: &Plane, now_from_then: &Isometry3<f64>) -> Plane {
+    // n.p + d = 0 in the old frame and p_old = R^T (p_now - t).
+    let normal = now_from_then.rotation * plane.normal;
+    let d = plane.d - normal.dot(&now_from_then.translation.vector);
+    Plane { normal, d }
+}
+
+impl Perception {
+    /// A step on the crop alone, when the last estimate was refined for this goal, predicts
+    /// a motion inside the refinement gate and the crop stage succeeds; None otherwise (the
+    /// caller images the whole frame).
+    fn follow_crop(
+        &mut self,
+        bottleneck: &Bottleneck,
+        live: &RgbdView<'_>,
+        world_from_camera: Option<&Isometry3<f64>>,
+        timing: &mut StepTiming,
+    ) -> Option<Alignment> {
+        let follow = self.follow.take()?;
+        let now = world_from_camera?;
+        let fine = bottleneck.fine.as_ref()?;
+        let (moved_m, turned_rad) = follow.predicted_motion(now);
+        let usable = self.config.refine
+            && self.refine.max_stage >= 1
+            && follow.frames < CROP_FOLLOW_FRAMES
+            && follow.goal_cls == fine.features.cls
+            && moved_m < self.refine.below_m
+            && turned_rad.to_degrees() < self.refine.below_deg;
+        if !usable {
+            return None;
+        }
+        let t = Instant::now();
+        let whole = follow.whole_view_from(now);
+        let mut a = match self.refine(bottleneck, fine, &whole, live, Some(now), timing) {
+            Ok(a) => a,
+            Err(e) => {
+                timing.refine_ms = ms(t);
+                tracing::debug!("crop-only step failed, imaging the whole frame: {e}");
+                return None;
+            }
+        };
+        self.correct_refined(&mut a, bottleneck, fine, &whole, live);
+        timing.refine_ms = ms(t);
+        self.follow = Some(CropFollow {
+            last: a.clone(),
+            last_from: *now,
+            frames: follow.frames + 1,
+            ..follow
+        });
+        Some(a)
+    }
+
+    /// The corrections after the refinement of a crop: the outlines' shape cue.
+    fn correct_refined(
+        &mut self,
+        a: &mut Alignment,
+        bottleneck: &Bottleneck,
+        fine: &PreparedView,
+        view: &PreparedView,
+        live: &RgbdView<'_>,
+    ) {
+        let four = self.config.dof == Dof::Four;
+        let outlines = match (&bottleneck.outline, view.plane) {
+            (Some(b), Some(plane)) if four && a.photometric.is_none() => {
+                outline_near(live, &plane, fine, self.config.min_height_m).map(|l| (*b, l))
+            }
+            _ => None,
+        };
+        if let Some((b, l)) = outlines.as_ref().filter(|_| self.shape_cue) {
+            shape_correct(a, b, l, view);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_carried_plane_keeps_the_heights_of_world_points() {
+        use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
+        // A table 0.45 m below a camera looking down, seen again after a move and a turn.
+        let looking_down = |x: f64, y: f64, z: f64, yaw: f64| {
+            Isometry3::from_parts(
+                Translation3::new(x, y, z),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+                    * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+            )
+        };
+        let then = looking_down(0.0, 0.0, 0.45, 0.0);
+        let now = looking_down(0.03, -0.02, 0.40, 0.3);
+        let table = Plane {
+            normal: -Vector3::z_axis(),
+            d: 0.45,
+        };
+        let carried = carry_plane(&table, &(now.inverse() * then));
+        for world in [Point3::new(0.1, 0.0, 0.0), Point3::new(-0.05, 0.2, 0.03)] {
+            let h_then = table.height(&(then.inverse() * world));
+            let h_now = carried.height(&(now.inverse() * world));
+            assert!((h_then - world.z).abs() < 1e-12, "{h_then}");
+            assert!((h_now - world.z).abs() < 1e-12, "{h_now}");
+        }
+    }
 
     #[test]
     fn feature_cache_round_trips_and_rejects_mismatch() {
