@@ -9,12 +9,11 @@
 //! its background painted grey, the crop's and the whole frame's CLS fused, and the mean of
 //! the crop's foreground patch descriptors.
 
-use super::objects::{BenchObjects, Role};
-use super::trials::{coarse_start, object_world, progress_bar, sample_pose};
+use super::objects::Role;
+use super::trials::{BenchSetup, coarse_start, object_world, progress_bar, sample_pose};
 use super::world::World;
 use super::{Options, TabletopError};
 use crate::retrieval::cosine;
-use crate::showcase;
 use crate::teacher::{self, TeacherParams};
 use camera_proc::RgbdImage;
 use perception_proc::object_crop::{self, Fallback};
@@ -202,26 +201,15 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
     if opts.trials == 0 {
         return Err(TabletopError::Invalid("--trials must be at least 1".into()));
     }
-    let mut objects = BenchObjects::load(&opts.objects)?.objects;
-    if let Some(n) = opts.max_objects {
-        objects.truncate(n);
-    }
-    if !objects.iter().any(|o| o.role == Role::Train) {
-        return Err(TabletopError::Invalid(
-            "the objects kept (--max-objects) include no training object".into(),
-        ));
-    }
-    let scene_path =
-        showcase::scene_path(config_path).map_err(|e| TabletopError::Invalid(format!("{e:#}")))?;
-    let text = std::fs::read_to_string(&scene_path).map_err(|e| {
-        TabletopError::Invalid(format!("reading the scene {}: {e}", scene_path.display()))
-    })?;
-    let base: toml::Table = toml::from_str(&text).map_err(|e| {
-        TabletopError::Invalid(format!("parsing the scene {}: {e}", scene_path.display()))
-    })?;
-    let control = control_proc::config::load(config_path)?;
-    let pcfg = perception_proc::config::PerceptionConfig::load(config_path)?;
-    let mut perception = Perception::new(pcfg.dino(), pcfg.align())?;
+    let BenchSetup {
+        objects,
+        scene_path,
+        base_scene: base,
+        control,
+        pcfg,
+        mut perception,
+        ..
+    } = BenchSetup::load(config_path, &opts.objects, opts.max_objects)?;
     let params = TeacherParams::default();
     let train = objects.iter().filter(|o| o.role == Role::Train).count();
     let bar = progress_bar(opts.progress, (train + objects.len() * opts.trials) as u64);

@@ -18,7 +18,7 @@ use perception_proc::object_crop::Embedded;
 use perception_proc::pipeline::{Bottleneck, Perception, view_of};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use shm_types::{AlignmentEstimate, EmbeddingKind, EstimateStatus, JobState, Pose};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The task the protocol teaches.
@@ -57,32 +57,79 @@ struct Bench<'a> {
     bar: ProgressBar,
 }
 
+/// What every tabletop bench starts from: the objects kept, the base scene, control's
+/// settings and a perception session.
+pub(crate) struct BenchSetup {
+    /// The bench object file as read.
+    pub(crate) bench_file: BenchObjects,
+    /// Its objects, the first `--max-objects` of them (at least one training object).
+    pub(crate) objects: Vec<BenchObject>,
+    /// The scene file the config names.
+    pub(crate) scene_path: PathBuf,
+    /// That scene, whose table, camera and arm every trial's world shares.
+    pub(crate) base_scene: toml::Table,
+    /// Control's settings.
+    pub(crate) control: ControlSettings,
+    /// Perception's settings...
+    pub(crate) pcfg: perception_proc::config::PerceptionConfig,
+    /// ...and a session opened with them.
+    pub(crate) perception: Perception,
+}
+
+impl BenchSetup {
+    /// Loads the objects, the scene and the settings of `config_path`, and opens the model.
+    pub(crate) fn load(
+        config_path: &Path,
+        objects_path: &Path,
+        max_objects: Option<usize>,
+    ) -> Result<Self, TabletopError> {
+        let bench_file = BenchObjects::load(objects_path)?;
+        let mut objects = bench_file.objects.clone();
+        if let Some(n) = max_objects {
+            objects.truncate(n);
+        }
+        if !objects.iter().any(|o| o.role == Role::Train) {
+            return Err(TabletopError::Invalid(
+                "the objects kept (--max-objects) include no training object".into(),
+            ));
+        }
+        let scene_path = showcase::scene_path(config_path)
+            .map_err(|e| TabletopError::Invalid(format!("{e:#}")))?;
+        let text = std::fs::read_to_string(&scene_path).map_err(|e| {
+            TabletopError::Invalid(format!("reading the scene {}: {e}", scene_path.display()))
+        })?;
+        let base_scene: toml::Table = toml::from_str(&text).map_err(|e| {
+            TabletopError::Invalid(format!("parsing the scene {}: {e}", scene_path.display()))
+        })?;
+        let control = control_proc::config::load(config_path)?;
+        let pcfg = perception_proc::config::PerceptionConfig::load(config_path)?;
+        let perception = Perception::new(pcfg.dino(), pcfg.align())?;
+        Ok(Self {
+            bench_file,
+            objects,
+            scene_path,
+            base_scene,
+            control,
+            pcfg,
+            perception,
+        })
+    }
+}
+
 /// Runs the whole protocol (demos, DINOBot trials, VINN demos and trials) and reports.
 pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> {
     let t0 = Instant::now();
     let load_average = crate::bench::load_average();
     check_options(opts)?;
-    let bench_file = BenchObjects::load(&opts.objects)?;
-    let mut objects = bench_file.objects.clone();
-    if let Some(n) = opts.max_objects {
-        objects.truncate(n);
-    }
-    if !objects.iter().any(|o| o.role == Role::Train) {
-        return Err(TabletopError::Invalid(
-            "the objects kept (--max-objects) include no training object".into(),
-        ));
-    }
-    let scene_path =
-        showcase::scene_path(config_path).map_err(|e| TabletopError::Invalid(format!("{e:#}")))?;
-    let text = std::fs::read_to_string(&scene_path).map_err(|e| {
-        TabletopError::Invalid(format!("reading the scene {}: {e}", scene_path.display()))
-    })?;
-    let base_scene: toml::Table = toml::from_str(&text).map_err(|e| {
-        TabletopError::Invalid(format!("parsing the scene {}: {e}", scene_path.display()))
-    })?;
-    let control = control_proc::config::load(config_path)?;
-    let pcfg = perception_proc::config::PerceptionConfig::load(config_path)?;
-    let perception = Perception::new(pcfg.dino(), pcfg.align())?;
+    let BenchSetup {
+        bench_file,
+        objects,
+        scene_path,
+        base_scene,
+        control,
+        pcfg,
+        perception,
+    } = BenchSetup::load(config_path, &opts.objects, opts.max_objects)?;
     let train = objects.iter().filter(|o| o.role == Role::Train).count();
     let vinn_units = if opts.vinn {
         train * opts.vinn_demos + objects.len() * opts.trials
