@@ -333,9 +333,25 @@ impl ServoConfig {
         step_rad: f64,
         residual_m: f64,
     ) -> bool {
+        let (mm, deg) = (
+            self.converge_from_mm.max(self.converge_mm),
+            self.converge_from_deg.max(self.converge_deg),
+        );
+        self.claims_within(stage, confidence, (step_m, step_rad), residual_m, (mm, deg))
+    }
+
+    /// The claim with the move it may ask for bounded by `(mm, deg)`.
+    fn claims_within(
+        &self,
+        stage: u32,
+        confidence: f32,
+        (step_m, step_rad): (f64, f64),
+        residual_m: f64,
+        (mm, deg): (f64, f64),
+    ) -> bool {
         self.may_converge_on(stage, confidence)
-            && step_m * 1e3 < self.converge_from_mm.max(self.converge_mm)
-            && step_rad.to_degrees() < self.converge_from_deg.max(self.converge_deg)
+            && step_m * 1e3 < mm
+            && step_rad.to_degrees() < deg
             && residual_m * 1e3 < self.converge_residual_mm
     }
 
@@ -353,10 +369,8 @@ impl ServoConfig {
         step_rad: f64,
         residual_m: f64,
     ) -> bool {
-        self.may_converge_on(stage, confidence)
-            && step_m * 1e3 < self.converge_mm
-            && step_rad.to_degrees() < self.converge_deg
-            && residual_m * 1e3 < self.converge_residual_mm
+        let limits = (self.converge_mm, self.converge_deg);
+        self.claims_within(stage, confidence, (step_m, step_rad), residual_m, limits)
     }
 }
 
