@@ -218,7 +218,8 @@ fn note_fallback(last: &mut Option<Fallback>, now: Option<Fallback>, kind: Embed
         return;
     }
     match now {
-        Some(why) => tracing::warn!(
+        // Normal whenever the arm is close to the object (replay, a grasp): not a warning.
+        Some(why) => tracing::info!(
             "retrieval embedding: {why}, publishing the whole frame's CLS instead of `{}`",
             kind.name()
         ),
