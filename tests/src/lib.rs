@@ -46,6 +46,18 @@ pub struct TestEnv {
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
+impl Drop for TestEnv {
+    /// Removes what the namespace left in shared memory: a test that ends without
+    /// `Supervised::stop_clean` (a kill test, a failed assertion) would otherwise leave its
+    /// dead processes' segments in /dev/shm for good. The leak checks run before this drop
+    /// (children are killed by their own drops first), so cleaning here hides nothing.
+    fn drop(&mut self) {
+        for file in namespace_files(&self.namespace) {
+            let _ = std::fs::remove_file(file);
+        }
+    }
+}
+
 impl TestEnv {
     /// A new environment with a unique namespace.
     pub fn new(label: &str) -> Self {
