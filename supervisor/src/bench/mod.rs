@@ -193,11 +193,11 @@ pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
         BenchCommand::Tabletop(args) => {
             let report = crate::tabletop::run(config, &args.options())?;
             print_out(&crate::tabletop::report::table(&report))?;
-            write_json(args.json.as_deref(), &report)
+            write_json(args.trials.json.as_deref(), &report)
         }
         BenchCommand::Retrieval(args) => {
             use crate::tabletop::retrieval_accuracy as retrieval;
-            let report = retrieval::run(config, &args.options())?;
+            let report = retrieval::run(config, &retrieval::options(&args))?;
             print_out(&retrieval::table(&report))?;
             write_json(args.json.as_deref(), &report)
         }

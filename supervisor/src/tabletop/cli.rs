@@ -3,16 +3,16 @@
 use super::Options;
 use std::path::PathBuf;
 
-/// Flags of `bench tabletop`.
+/// The flags every tabletop bench takes: which objects, how many trials, where they go.
 #[derive(Debug, Clone, clap::Args)]
-pub struct TabletopArgs {
+pub struct TrialArgs {
     /// Bench object file (TOML `[[object]]` list: class, image, width, height, role).
     #[arg(long, default_value = "bench/tabletop_objects.toml")]
     pub objects: PathBuf,
-    /// Trials per object and method.
+    /// Trials per object (and method).
     #[arg(long, default_value_t = 10)]
     pub trials: usize,
-    /// Seed of the object poses.
+    /// Seed of the object poses (the same poses in every tabletop bench).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Only the first N objects of the file.
@@ -24,6 +24,36 @@ pub struct TabletopArgs {
     /// Largest yaw away from the demo's, degrees.
     #[arg(long, default_value_t = 45.0)]
     pub max_yaw_deg: f64,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Also write the figures as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+impl TrialArgs {
+    /// The bench options these flags set (the rest at their defaults).
+    pub fn options(&self) -> Options {
+        Options {
+            objects: self.objects.clone(),
+            trials: self.trials,
+            seed: self.seed,
+            area_m: self.area_cm / 100.0,
+            max_yaw_deg: self.max_yaw_deg,
+            max_objects: self.max_objects,
+            progress: !self.quiet,
+            ..Options::default()
+        }
+    }
+}
+
+/// Flags of `bench tabletop`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TabletopArgs {
+    /// Objects, trials, poses, output.
+    #[command(flatten)]
+    pub trials: TrialArgs,
     /// Alignment degrees of freedom: 4 (x, y, z, yaw; the paper's tabletop) or 6.
     #[arg(long, default_value_t = 4)]
     pub dof: u32,
@@ -39,30 +69,18 @@ pub struct TabletopArgs {
     /// VINN's query period and demo frame interval, simulated ms.
     #[arg(long, default_value_t = 200)]
     pub vinn_period_ms: u64,
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
-    /// Also write the figures as JSON here.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
 }
 
 impl TabletopArgs {
     /// The bench options these flags ask for.
     pub fn options(&self) -> Options {
         Options {
-            objects: self.objects.clone(),
-            trials: self.trials,
-            seed: self.seed,
-            area_m: self.area_cm / 100.0,
-            max_yaw_deg: self.max_yaw_deg,
             dof: self.dof,
             vinn: !self.no_vinn,
             vinn_demos: self.vinn_demos,
             vinn_k: self.vinn_k,
             vinn_period_s: self.vinn_period_ms as f64 / 1e3,
-            max_objects: self.max_objects,
-            progress: !self.quiet,
+            ..self.trials.options()
         }
     }
 }

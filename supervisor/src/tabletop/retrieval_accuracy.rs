@@ -22,52 +22,18 @@ use rand::{SeedableRng, rngs::StdRng};
 use serde::Serialize;
 use shm_types::EmbeddingKind;
 use std::fmt::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
-/// Flags of `bench retrieval`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct RetrievalArgs {
-    /// Bench object file (as `bench tabletop`'s).
-    #[arg(long, default_value = "bench/tabletop_objects.toml")]
-    pub objects: PathBuf,
-    /// Trials per object.
-    #[arg(long, default_value_t = 10)]
-    pub trials: usize,
-    /// Seed of the object poses (the same poses as `bench tabletop --seed S`).
-    #[arg(long, default_value_t = 1)]
-    pub seed: u64,
-    /// Only the first N objects of the file.
-    #[arg(long)]
-    pub max_objects: Option<usize>,
-    /// Side of the square placement area, cm.
-    #[arg(long, default_value_t = 40.0)]
-    pub area_cm: f64,
-    /// Largest yaw away from the demo's, degrees.
-    #[arg(long, default_value_t = 45.0)]
-    pub max_yaw_deg: f64,
-    /// No progress bar.
-    #[arg(long)]
-    pub quiet: bool,
-    /// Also write the figures as JSON here.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
-}
+/// Flags of `bench retrieval`: the tabletop benches' objects, trials and poses (the same
+/// poses as `bench tabletop --seed S`).
+pub type RetrievalArgs = super::cli::TrialArgs;
 
-impl RetrievalArgs {
-    /// The tabletop options with these poses.
-    pub fn options(&self) -> Options {
-        Options {
-            objects: self.objects.clone(),
-            trials: self.trials,
-            seed: self.seed,
-            area_m: self.area_cm / 100.0,
-            max_yaw_deg: self.max_yaw_deg,
-            max_objects: self.max_objects,
-            progress: !self.quiet,
-            vinn: false,
-            ..Options::default()
-        }
+/// The tabletop options of `args`, without VINN (retrieval only).
+pub fn options(args: &RetrievalArgs) -> Options {
+    Options {
+        vinn: false,
+        ..args.options()
     }
 }
 
