@@ -484,70 +484,66 @@ impl Report {
         out
     }
 
+    /// Every (variant name, case, figures) in the report's order.
+    fn cases(&self) -> impl Iterator<Item = (&String, Case, &CaseStats)> {
+        self.variant_order.iter().flat_map(move |name| {
+            self.variants.get(name).into_iter().flat_map(move |v| {
+                [
+                    (name, Case::SameObject, &v.same_object),
+                    (name, Case::SameClass, &v.same_class),
+                ]
+            })
+        })
+    }
+
     /// Where perception's time per trial goes: frames, and each frame's stages.
     fn time_lines(&self, out: &mut String) {
-        for name in &self.variant_order {
-            let Some(v) = self.variants.get(name) else {
-                continue;
-            };
-            for (case, c) in [
-                (Case::SameObject, &v.same_object),
-                (Case::SameClass, &v.same_class),
-            ] {
-                let t = &c.stage_ms_per_frame;
-                let median = |s: Option<Spread>, d| opt(s.map(|s| s.median), d);
-                let _ = writeln!(
-                    out,
-                    "time: {name} {}: {} frames, {} CPU s, {} wall s per trial (medians); per \
+        for (name, case, c) in self.cases() {
+            let t = &c.stage_ms_per_frame;
+            let median = |s: Option<Spread>, d| opt(s.map(|s| s.median), d);
+            let _ = writeln!(
+                out,
+                "time: {name} {}: {} frames, {} CPU s, {} wall s per trial (medians); per \
                      frame {:.0} ms wall: model {:.0}, coarse matching {:.0}, coarse fit {:.0}, \
                      refinement {:.0} (crop pass included); whole-frame passes on {} frames, \
                      refinement on {}",
-                    case.name(),
-                    median(c.frames_per_trial, 0),
-                    median(c.perception_cpu_s_per_trial, 2),
-                    median(c.perception_wall_s_per_trial, 2),
-                    t.total_ms,
-                    t.model_ms,
-                    t.matching_ms,
-                    t.fit_ms,
-                    t.refine_ms,
-                    t.whole_frames,
-                    t.refined_frames,
-                );
-            }
+                case.name(),
+                median(c.frames_per_trial, 0),
+                median(c.perception_cpu_s_per_trial, 2),
+                median(c.perception_wall_s_per_trial, 2),
+                t.total_ms,
+                t.model_ms,
+                t.matching_ms,
+                t.fit_ms,
+                t.refine_ms,
+                t.whole_frames,
+                t.refined_frames,
+            );
         }
     }
 
     fn false_lines(&self, out: &mut String) {
-        for name in &self.variant_order {
-            let Some(v) = self.variants.get(name) else {
-                continue;
-            };
-            for (case, c) in [
-                (Case::SameObject, &v.same_object),
-                (Case::SameClass, &v.same_class),
-            ] {
-                for f in &c.false_convergences {
-                    let _ = writeln!(
-                        out,
-                        "false convergence: {name} {} {} #{}: true {:.1} mm {:.1}°, claimed on \
+        for (name, case, c) in self.cases() {
+            for f in &c.false_convergences {
+                let _ = writeln!(
+                    out,
+                    "false convergence: {name} {} {} #{}: true {:.1} mm {:.1}°, claimed on \
                          stage {} confidence {} estimating {} mm {}°; confirming frame {}",
-                        case.name(),
-                        f.object,
-                        f.trial,
-                        f.translation_mm,
-                        f.yaw_deg,
-                        f.stage.map_or("-".into(), |s| s.to_string()),
-                        f.confidence.map_or("-".into(), |c| format!("{c:.2}")),
-                        opt(f.estimate_mm, 1),
-                        opt(f.estimate_deg, 2),
-                        match f.confirmed {
-                            Some(true) => "agreed",
-                            Some(false) => "disagreed",
-                            None => "-",
-                        },
-                    );
-                }
+                    case.name(),
+                    f.object,
+                    f.trial,
+                    f.translation_mm,
+                    f.yaw_deg,
+                    f.stage.map_or("-".into(), |s| s.to_string()),
+                    f.confidence.map_or("-".into(), |c| format!("{c:.2}")),
+                    opt(f.estimate_mm, 1),
+                    opt(f.estimate_deg, 2),
+                    match f.confirmed {
+                        Some(true) => "agreed",
+                        Some(false) => "disagreed",
+                        None => "-",
+                    },
+                );
             }
         }
     }
