@@ -310,6 +310,13 @@ pub struct ServoConfig {
     pub timeout_s: f64,
     /// Failed when not converged after this many estimates.
     pub max_steps: u32,
+    /// Failed when the arm has rested at the estimates' target this long, seconds, with
+    /// fresh estimates arriving all along and none claiming convergence (0: never). Another
+    /// object of the class leaves every estimate at the target under
+    /// `converge_min_confidence` (0.37-0.58 measured); waiting on for `timeout_s` only spends
+    /// perception's CPU on frames of an arm at rest. Stale estimates restart the count: a
+    /// perception restart is not a stall.
+    pub stall_s: f64,
 }
 
 impl ServoConfig {
@@ -319,9 +326,6 @@ impl ServoConfig {
         stage >= self.converge_min_stage && confidence >= self.converge_min_confidence
     }
 
-    /// Whether an accepted estimate ends the servo: refined enough, confident enough, and
-    /// asking for a move (`step_m`, `step_rad`, of the end effector) and leaving a fit
-    /// residual under the thresholds. The one definition the controller and the benches use.
     /// Whether an accepted estimate ends the servo once the arm rests at its target (see
     /// [`Self::at_target`]): as [`Self::claims_convergence`], with the move it may ask for
     /// widened to `converge_from_mm` / `converge_from_deg`.
@@ -361,6 +365,9 @@ impl ServoConfig {
         lin.norm() * 1e3 < self.converge_mm && ang.norm().to_degrees() < self.converge_deg
     }
 
+    /// Whether an accepted estimate ends the servo: refined enough, confident enough, and
+    /// asking for a move (`step_m`, `step_rad`, of the end effector) and leaving a fit
+    /// residual under the thresholds. The one definition the controller and the benches use.
     pub fn claims_convergence(
         &self,
         stage: u32,
@@ -395,6 +402,7 @@ impl Default for ServoConfig {
             converge_from_deg: 2.0,
             timeout_s: 30.0,
             max_steps: 300,
+            stall_s: 4.0,
         }
     }
 }
@@ -576,6 +584,13 @@ impl ControlConfig {
                 ));
             }
         }
+        let stall_s = self.servo.stall_s;
+        if !(stall_s.is_finite() && stall_s >= 0.0) {
+            return Err(invalid(
+                "control.servo.stall_s",
+                format!("must be 0 (off) or a positive number of seconds, got {stall_s}"),
+            ));
+        }
         Ok(())
     }
 }
@@ -733,6 +748,23 @@ limits = { linear_mps = 0.5, angular_dps = 120.0, linear_accel_mps2 = 2.0 }
         let err = spin(600).validate(Path::new("d.toml")).unwrap_err();
         assert!(err.to_string().contains("control.spin_us"), "{err}");
         assert!(spin(500).validate(Path::new("d.toml")).is_ok());
+    }
+
+    #[test]
+    fn stall_s_is_zero_to_disable_never_negative_or_nan() {
+        let stall = |stall_s| ControlConfig {
+            servo: ServoConfig {
+                stall_s,
+                ..ServoConfig::default()
+            },
+            ..ControlConfig::default()
+        };
+        assert!(stall(0.0).validate(Path::new("d.toml")).is_ok());
+        assert!(stall(4.0).validate(Path::new("d.toml")).is_ok());
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            let err = stall(bad).validate(Path::new("d.toml")).unwrap_err();
+            assert!(err.to_string().contains("control.servo.stall_s"), "{err}");
+        }
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! Nothing here allocates after [`Controller::new`]: jobs hold plain values, the replay
 //! buffer comes preallocated from the loader thread, and log lines leave as `Copy` events.
 
-use crate::config::{ControlConfig, Limits};
+use crate::config::{ControlConfig, Limits, ServoConfig};
 use crate::events::{Event, EventSink};
 use crate::geometry::split;
 use crate::laws::{Dof, PoseLaw, correction_size, servo_target};
@@ -59,6 +59,43 @@ struct ServoJob {
     refined: bool,
     /// The target came from an estimate that ends the servo once the arm rests at it.
     ends_at_target: bool,
+    /// Since when the arm has rested at the target with estimates fresh, see [`Self::rested_s`].
+    rest: Option<Rest>,
+}
+
+/// The arm came to rest at `target` at `since_ns`.
+#[derive(Debug, Clone, Copy)]
+struct Rest {
+    since_ns: u64,
+    target: Isometry3<f64>,
+}
+
+impl ServoJob {
+    /// How long the arm has rested at the target, seconds, counting only while `fresh`
+    /// estimates arrive (a perception restart holds the arm without being a stall). The count
+    /// restarts when the arm moves, leaves the target, or a new target lies beyond
+    /// [`ServoConfig::at_target`] of the one it came to rest at.
+    fn rested_s(
+        &mut self,
+        servo: &ServoConfig,
+        current: &Isometry3<f64>,
+        (settled, fresh): (bool, bool),
+        now_ns: u64,
+    ) -> f64 {
+        let resting_at = self
+            .target
+            .filter(|t| settled && fresh && servo.at_target(current, t));
+        self.rest = match (self.rest, resting_at) {
+            (_, None) => None,
+            (Some(rest), Some(t)) if servo.at_target(&rest.target, &t) => Some(rest),
+            (_, Some(target)) => Some(Rest {
+                since_ns: now_ns,
+                target,
+            }),
+        };
+        self.rest
+            .map_or(0.0, |r| now_ns.saturating_sub(r.since_ns) as f64 * 1e-9)
+    }
 }
 
 #[derive(Debug)]
@@ -345,6 +382,7 @@ impl Controller {
                     converging: false,
                     refined: false,
                     ends_at_target: false,
+                    rest: None,
                 };
                 self.start_job(Job::Servo(job), cmd.arg, cmd.kind);
             }
@@ -597,7 +635,11 @@ impl Controller {
                 let target = job.target;
                 let arrived = job.ends_at_target
                     && target.is_some_and(|t| self.cfg.servo.at_target(&current, &t));
-                let converged = (job.converging || arrived) && is_settled(reading);
+                let settled = is_settled(reading);
+                let converged = (job.converging || arrived) && settled;
+                let servo = &self.cfg.servo;
+                let rested_s = job.rested_s(servo, &current, (settled, f.usable()), now_ns);
+                let stalled = servo.stall_s > 0.0 && rested_s >= servo.stall_s;
                 let law = if job.refined {
                     &self.servo_refined_law
                 } else {
@@ -621,6 +663,15 @@ impl Controller {
                     self.finish(
                         JobState::Failed,
                         "not converged within control.servo.max_steps",
+                    );
+                    return zero;
+                }
+                if stalled {
+                    self.finish(
+                        JobState::Failed,
+                        "stalled: the arm rested at the estimates' target for \
+                         control.servo.stall_s but no estimate was confident enough to claim \
+                         convergence",
                     );
                     return zero;
                 }

@@ -571,3 +571,180 @@ fn reset_arm_teleports_and_zeroes_velocity() {
             .any(|e| matches!(e, Event::Rejected { .. }))
     );
 }
+
+/// How a 4-DOF servo toward `bottleneck()` ended.
+struct Ending {
+    state: JobState,
+    /// The cycle it ended on (its index from the servo's start).
+    cycle: usize,
+    /// From the servo's start, seconds.
+    after_s: f64,
+    /// How long the arm had been still (under the controller's settled speeds), seconds.
+    still_s: f64,
+    /// Commanded on the cycle it ended.
+    twist: Vector6<f64>,
+    /// Why it failed, if it did.
+    reason: Option<&'static str>,
+}
+
+/// Servos for up to `seconds`, feeding before cycle `i` the estimate of `bottleneck()` with
+/// the `(stage, confidence)` that `feed(i, still_s)` names, if any.
+fn servo_fed_by(
+    servo: config::ServoConfig,
+    seconds: f64,
+    feed: impl FnMut(usize, f64) -> Option<(u32, f32)>,
+) -> Ending {
+    servo_toward(|_| bottleneck(), servo, seconds, feed)
+}
+
+/// [`servo_fed_by`] with the goal at `goal(s)` `s` seconds into the servo.
+fn servo_toward(
+    goal: fn(f64) -> Isometry3<f64>,
+    servo: config::ServoConfig,
+    seconds: f64,
+    mut feed: impl FnMut(usize, f64) -> Option<(u32, f32)>,
+) -> Ending {
+    let mut rig = Rig::with_config(ControlConfig {
+        servo,
+        ..Default::default()
+    });
+    rig.command(CommandKind::StartServo, 12, 4, Pose::IDENTITY);
+    let start = rig.now;
+    let mut still_since = rig.now;
+    for cycle in 0..(seconds / DT) as usize {
+        if let Some((stage, confidence)) = feed(cycle, (rig.now - still_since) as f64 * 1e-9) {
+            let mut est = rig.estimate(12, &goal((rig.now - start) as f64 * 1e-9));
+            est.stage = stage;
+            est.confidence = confidence;
+            rig.ctl.handle_estimate(&est, rig.now);
+        }
+        let twist = rig.step();
+        let (lin, ang) = speed(&rig.arm.twist());
+        if lin >= 0.002 || ang >= 0.5f64.to_radians() {
+            still_since = rig.now;
+        }
+        if rig.ctl.job().state != JobState::Running {
+            let reason = rig.events().into_iter().find_map(|e| match e {
+                Event::JobFailed { reason, .. } => Some(reason),
+                _ => None,
+            });
+            return Ending {
+                state: rig.ctl.job().state,
+                cycle,
+                after_s: (rig.now - start) as f64 * 1e-9,
+                still_s: (rig.now - still_since) as f64 * 1e-9,
+                twist,
+                reason,
+            };
+        }
+    }
+    panic!("the servo still runs after {seconds} s");
+}
+
+/// At 10 Hz, like perception on a CPU: a dense fit settled on another object of the class.
+fn unsure(cycle: usize, _still_s: f64) -> Option<(u32, f32)> {
+    cycle.is_multiple_of(50).then_some((2, 0.55))
+}
+
+#[test]
+fn a_servo_resting_at_an_unsure_target_fails_as_stalled_after_stall_s() {
+    let servo = config::ServoConfig::default();
+    let end = servo_fed_by(servo, 20.0, unsure);
+    assert_eq!(end.state, JobState::Failed);
+    let reason = end.reason.expect("a JobFailed event");
+    assert!(reason.contains("control.servo.stall_s"), "{reason}");
+    assert!(
+        (end.still_s - servo.stall_s).abs() < 0.1,
+        "ended after {:.2} s at rest, stall_s {}",
+        end.still_s,
+        servo.stall_s
+    );
+    assert!(end.after_s < servo.timeout_s / 2.0, "{:.1} s", end.after_s);
+    assert_eq!(end.twist, Vector6::zeros());
+}
+
+#[test]
+fn a_confident_estimate_still_ends_the_servo_done() {
+    // Steady confident estimates converge long before the arm could stall...
+    let end = servo_fed_by(config::ServoConfig::default(), 20.0, |cycle, _| {
+        cycle.is_multiple_of(50).then_some((3, 0.98))
+    });
+    assert_eq!(end.state, JobState::Done, "{:?}", end.reason);
+    // ...and one that arrives on the very cycle the stall would end the servo wins over it.
+    let stall = servo_fed_by(config::ServoConfig::default(), 20.0, unsure);
+    let end = servo_fed_by(config::ServoConfig::default(), 20.0, |cycle, still_s| {
+        if cycle == stall.cycle {
+            Some((3, 0.98))
+        } else {
+            unsure(cycle, still_s)
+        }
+    });
+    assert_eq!(end.state, JobState::Done, "{:?}", end.reason);
+    assert_eq!(end.cycle, stall.cycle);
+}
+
+#[test]
+fn stall_s_zero_waits_for_timeout_s() {
+    let servo = config::ServoConfig {
+        stall_s: 0.0,
+        timeout_s: 10.0,
+        ..Default::default()
+    };
+    let end = servo_fed_by(servo, 20.0, unsure);
+    assert_eq!(end.state, JobState::Failed);
+    let reason = end.reason.expect("a JobFailed event");
+    assert!(reason.contains("control.servo.timeout_s"), "{reason}");
+    assert!(end.after_s >= servo.timeout_s, "{:.2} s", end.after_s);
+    // It rested longer than the default stall_s would have allowed.
+    assert!(end.still_s > config::ServoConfig::default().stall_s);
+    assert_eq!(end.twist, Vector6::zeros());
+}
+
+#[test]
+fn a_gap_in_the_estimates_is_not_a_stall() {
+    // Perception restarting while the arm rests at the target: the stall count starts over
+    // once estimates flow again.
+    let servo = config::ServoConfig {
+        stall_s: 2.0,
+        ..Default::default()
+    };
+    let mut gap: Option<(usize, usize)> = None;
+    let end = servo_fed_by(servo, 30.0, |cycle, still_s| {
+        // 1 s at rest, then 5 s without estimates.
+        if gap.is_none() && still_s >= 1.0 {
+            gap = Some((cycle, cycle + (5.0 / DT) as usize));
+        }
+        match gap {
+            Some((from, to)) if (from..to).contains(&cycle) => None,
+            Some((_, to)) if cycle >= to => (cycle - to).is_multiple_of(50).then_some((2, 0.55)),
+            _ => unsure(cycle, still_s),
+        }
+    });
+    let (_, resumed) = gap.expect("the arm came to rest");
+    let after_resume_s = (end.cycle - resumed) as f64 * DT;
+    assert_eq!(end.state, JobState::Failed);
+    assert!(end.reason.unwrap().contains("stall_s"));
+    assert!(
+        (servo.stall_s..servo.stall_s + 0.1).contains(&after_resume_s),
+        "stalled {after_resume_s:.2} s after estimates resumed"
+    );
+}
+
+#[test]
+fn a_target_creeping_away_is_not_a_stall() {
+    // Estimates drifting 1 mm/s: the arm follows slower than it counts as moving, but each
+    // time the target has crept converge_mm from where the arm came to rest the count
+    // starts over, so only timeout_s ends the servo.
+    let servo = config::ServoConfig {
+        stall_s: 4.0,
+        timeout_s: 12.0,
+        ..Default::default()
+    };
+    let creeping = |s: f64| Isometry3::translation(0.001 * s, 0.0, 0.0) * bottleneck();
+    let end = servo_toward(creeping, servo, 20.0, unsure);
+    assert_eq!(end.state, JobState::Failed);
+    let reason = end.reason.expect("a JobFailed event");
+    assert!(reason.contains("control.servo.timeout_s"), "{reason}");
+    // The arm did count as still for longer than stall_s: only the target check saved it.
+    assert!(end.still_s > servo.stall_s, "still {:.1} s", end.still_s);
+}
