@@ -10,6 +10,7 @@
 //!   (stage 0) is small, the bottleneck's object crop is re-imaged at full input size in both
 //!   views and matched again (stage 1), refined by [`dense`] feature-metric alignment
 //!   (stage 2) and, for the same object only, by [`photometric`] alignment (stage 3).
+//! - [`window`]: the coarse pass's square, slid onto the object the depth shows.
 //! - [`mod@bench`]: `bench_perception`, `bench_alignment` (printed tables and JSON).
 //! - [`scenario`]: rendered trials with ground truth, for tests and benches.
 
@@ -29,5 +30,6 @@ pub mod preprocess;
 pub mod rigid;
 pub mod scenario;
 pub mod visualize;
+pub mod window;
 pub mod wire;
 pub mod worker;

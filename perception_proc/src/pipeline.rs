@@ -16,6 +16,7 @@ use crate::model::{Dino, DinoOptions, FeatureTiming, Features, ModelError};
 use crate::photometric::{self, PhotoParams};
 use crate::preprocess::CropMap;
 use crate::rigid::{Dof, FitError};
+use crate::window;
 use camera_proc::RgbdImage;
 use nalgebra::Isometry3;
 use shm_types::EstimateStatus;
@@ -195,12 +196,22 @@ impl Perception {
             .unwrap_or(0)
     }
 
-    /// Features of an image, with timings.
+    /// Features of an image's coarse window (the largest square, on the object when depth
+    /// shows one: [`window::coarse_window`]), with timings.
     pub fn features(
         &mut self,
         view: &RgbdView<'_>,
     ) -> Result<(Features, FeatureTiming), PerceptionError> {
-        Ok(self.dino.features(view.rgb, view.width, view.height)?)
+        let map = self.coarse_window(view);
+        Ok(self
+            .dino
+            .features_in(view.rgb, view.width, view.height, map)?)
+    }
+
+    /// The window [`Self::features`] images.
+    pub fn coarse_window(&self, view: &RgbdView<'_>) -> CropMap {
+        let size = self.dino.options().input_size;
+        window::coarse_window(view, size, self.config.min_height_m, self.config.seed)
     }
 
     /// Loads the bottleneck of demo folder `dir`, reusing its cached features (whole frame
@@ -230,7 +241,7 @@ impl Perception {
         cache: Option<&Path>,
     ) -> Result<Bottleneck, PerceptionError> {
         let rgbd = view_of(&image);
-        let map = CropMap::centred(rgbd.width, rgbd.height, self.dino.options().input_size);
+        let map = self.coarse_window(&rgbd);
         let features = self.cached_features(&rgbd, map, cache)?;
         let cfg = &self.config;
         let view = align::prepare_view(

@@ -104,6 +104,50 @@ fn same_mug_is_recovered_within_a_centimetre() {
     assert!(t < 10.0 && r < 15.0, "median {t:.1} mm, {r:.1} deg");
 }
 
+/// An object moved towards the frame's side edge lies partly outside the centred square
+/// (frame half-width 22 cm at 0.43 m, the square's 17 cm): the coarse window follows it, so
+/// it is still matched whole and recovered as closely as in the middle of the view.
+#[test]
+fn an_object_near_the_side_edge_of_the_frame_is_still_aligned() {
+    let (_, image, _, width) = scenario::OBJECTS[0];
+    let mut p = perception();
+    for (dx, yaw_deg) in [(0.15, 10.0), (-0.15, -10.0)] {
+        let t = scenario::trial(
+            image,
+            image,
+            width,
+            (0.0, 0.0, 0.0),
+            Motion {
+                dx,
+                dy: 0.02,
+                yaw_deg,
+            },
+        )
+        .unwrap();
+        let live = view_of(&t.live);
+        let window = p.coarse_window(&live);
+        let centred = perception_proc::preprocess::CropMap::centred(640, 480, 224);
+        assert_ne!(
+            window, centred,
+            "dx {dx}: the window should follow the object"
+        );
+        let b = p.bottleneck_from_image(t.bottleneck.clone()).unwrap();
+        let out = p.step(Some(&b), &live, t.live.world_from_camera.as_ref());
+        let a = out.alignment.expect("an estimate near the edge");
+        let (te, re) = scenario::errors(&a.camera_delta, &t.truth, &t.object_in_bottleneck);
+        eprintln!(
+            "dx {dx}: window x0 {}, {:.1} mm, {re:.1} deg",
+            window.x0,
+            te * 1e3
+        );
+        assert!(
+            te < 0.01 && re < 15.0,
+            "dx {dx}: {:.1} mm, {re:.1} deg",
+            te * 1e3
+        );
+    }
+}
+
 /// The convention, checked by moving the camera instead of the object: with the live camera
 /// at `C_b * D`, the bottleneck camera sits at `D⁻¹` in the live frame.
 #[test]
