@@ -98,6 +98,42 @@ impl World {
         self.ee_from_camera
     }
 
+    /// Share of object `index`'s footprint (opaque texels, sampled) that the wrist camera
+    /// sees from the arm's current pose: ground truth for "was the object in view at all",
+    /// without rendering. 0 for an unknown index.
+    pub fn object_in_view(&self, index: usize) -> f64 {
+        let Some(obj) = self.scene.objects.get(index) else {
+            return 0.0;
+        };
+        let camera_from_world = (self.arm.pose() * self.ee_from_camera).inverse();
+        let cam = &self.scene.camera;
+        let (w, h) = (obj.texture.width(), obj.texture.height());
+        // About 64 x 64 samples, whatever the image's resolution.
+        let step = (w.max(h) / 64).max(1);
+        let (mut seen, mut total) = (0usize, 0usize);
+        for ty in (0..h).step_by(step) {
+            for tx in (0..w).step_by(step) {
+                if obj.texture.alpha_at(tx, ty) <= 0.5 {
+                    continue;
+                }
+                total += 1;
+                let [x, y] = obj.texel_to_world(tx as f64 + 0.5, ty as f64 + 0.5);
+                let p = camera_from_world * nalgebra::Point3::new(x, y, obj.height);
+                let inside = cam.intrinsics.project(&p).is_some_and(|(u, v)| {
+                    // Pixel centres at integers: the image spans -0.5 .. size - 0.5.
+                    let within = |c: f64, size: u32| c >= -0.5 && c < size as f64 - 0.5;
+                    within(u, cam.width) && within(v, cam.height)
+                });
+                seen += usize::from(inside);
+            }
+        }
+        if total == 0 {
+            0.0
+        } else {
+            seen as f64 / total as f64
+        }
+    }
+
     /// The controller's job.
     pub fn job(&self) -> control_proc::JobStatus {
         self.controller.job()
@@ -330,5 +366,40 @@ impl World {
 pub fn trajectory(motion: &Motion) -> Trajectory {
     Trajectory {
         samples: motion.samples.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::teacher::{self, TeacherParams};
+    use nalgebra::{Translation3, Vector3};
+    use std::path::Path;
+
+    fn world() -> World {
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+        let scene = Scene::load(&repo.join("scenes/tabletop.toml")).unwrap();
+        let control = control_proc::config::load(&repo.join("dinobot.toml")).unwrap();
+        World::new(scene, &control.arm, &control.control).unwrap()
+    }
+
+    #[test]
+    fn the_object_is_in_view_above_it_and_out_of_view_far_from_it() {
+        let mut w = world();
+        let above =
+            teacher::bottleneck_pose(&w.scene.objects[0].world_pose(), &TeacherParams::default());
+        w.reset_arm(&above).unwrap();
+        assert_eq!(w.object_in_view(0), 1.0);
+        // The camera sits 6 cm off the tool axis, towards world -y (the tool looks down):
+        // 9 cm more that way puts the apple 15 cm off the image centre, where the view
+        // (12.5 cm each side of it, 0.32 m above the apple) cuts it.
+        let edge = Translation3::from(Vector3::new(0.0, -0.09, 0.0)) * above;
+        w.reset_arm(&edge).unwrap();
+        let part = w.object_in_view(0);
+        assert!(part > 0.05 && part < 0.95, "partly in view: {part}");
+        let far = Translation3::from(Vector3::new(0.0, 0.30, 0.0)) * above;
+        w.reset_arm(&far).unwrap();
+        assert_eq!(w.object_in_view(0), 0.0);
+        assert_eq!(w.object_in_view(7), 0.0, "no such object");
     }
 }

@@ -399,6 +399,7 @@ fn trial(
         goal: goal.name.clone(),
         start_error_mm: t0_mm * 1e3,
         start_error_deg: t0_deg.to_degrees(),
+        start_in_view: world.object_in_view(0),
         ..TrialRecord::default()
     };
     while world.job().state == JobState::Running {

@@ -8,6 +8,9 @@ use std::fmt::Write;
 pub const TIGHT: (f64, f64) = (5.0, 2.0);
 /// Loose tolerance (the task's, and the same-class target): millimetres, degrees.
 pub const LOOSE: (f64, f64) = (10.0, 5.0);
+/// Share of the object's footprint in the camera's image from which a start counts as
+/// seeing it: below half, best buddies have little to match and no stage can start.
+pub const IN_VIEW: f64 = 0.5;
 
 /// Which demo is the goal.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
@@ -55,6 +58,9 @@ pub struct TrialRecord {
     pub start_error_mm: f64,
     /// See `start_error_mm`.
     pub start_error_deg: f64,
+    /// Share of the object's footprint inside the wrist camera's image at the start (ground
+    /// truth): the camera sits 6 cm off the tool axis, so some ±10 cm starts hardly see it.
+    pub start_in_view: f64,
     /// The controller ended the servo as converged.
     pub claimed_convergence: bool,
     /// How the servo job ended.
@@ -240,6 +246,12 @@ pub struct CaseStats {
     /// False convergences (case tolerance) the confirming frame also passes: what a
     /// confirming controller would still claim, count.
     pub false_convergence_confirmed: usize,
+    /// Starts with less than [`IN_VIEW`] of the object in the camera's image, count.
+    pub starts_out_of_view: usize,
+    /// [`Self::success_5mm_2deg`] over the other starts (the object at least half in view).
+    pub success_in_view_5mm_2deg: f64,
+    /// [`Self::success_1cm_5deg`] over the other starts.
+    pub success_in_view_1cm_5deg: f64,
     /// Final true translation error, mm (all trials).
     pub translation_mm: Option<Spread>,
     /// Final true yaw error, degrees (all trials).
@@ -273,6 +285,14 @@ impl CaseStats {
             }
         };
         let count = |tol| trials.iter().filter(|t| t.false_convergence(tol)).count();
+        let in_view: Vec<&&TrialRecord> = trials
+            .iter()
+            .filter(|t| t.start_in_view >= IN_VIEW)
+            .collect();
+        let share_in_view = |tol| {
+            let ok = in_view.iter().filter(|t| t.success(tol)).count();
+            ok as f64 / in_view.len() as f64
+        };
         let converged: Vec<&&TrialRecord> =
             trials.iter().filter(|t| t.claimed_convergence).collect();
         Self {
@@ -283,6 +303,9 @@ impl CaseStats {
             false_convergence: count(case.tolerance()),
             false_convergence_5mm_2deg: count(TIGHT),
             false_convergence_1cm_5deg: count(LOOSE),
+            starts_out_of_view: n - in_view.len(),
+            success_in_view_5mm_2deg: share_in_view(TIGHT),
+            success_in_view_1cm_5deg: share_in_view(LOOSE),
             confirmed_claims: trials.iter().filter(|t| t.confirmed == Some(true)).count(),
             false_convergence_confirmed: trials
                 .iter()
@@ -479,6 +502,7 @@ impl Report {
              errors from ground truth; CPU s: perception, all threads, median per trial."
         );
         self.time_lines(&mut out);
+        self.view_lines(&mut out);
         self.false_lines(&mut out);
         self.targets(&mut out);
         out
@@ -518,6 +542,26 @@ impl Report {
                 t.refine_ms,
                 t.whole_frames,
                 t.refined_frames,
+            );
+        }
+    }
+
+    /// How many starts hardly saw the object, and the success rates without them (the
+    /// targets above still count every start).
+    fn view_lines(&self, out: &mut String) {
+        for (name, case, c) in self.cases() {
+            if c.starts_out_of_view == 0 {
+                continue;
+            }
+            let _ = writeln!(
+                out,
+                "in view: {name} {}: {} of {} starts had less than half of the object in the \
+                 camera's image; over the others {} within 5 mm/2°, {} within 1 cm/5°",
+                case.name(),
+                c.starts_out_of_view,
+                c.trials,
+                pct(c.success_in_view_5mm_2deg),
+                pct(c.success_in_view_1cm_5deg),
             );
         }
     }
@@ -626,6 +670,28 @@ mod tests {
         assert_eq!(s.false_convergences.len(), 1);
         // The same trials judged as the other-object case: 7 mm is inside its 1 cm.
         assert_eq!(CaseStats::of(&trials, Case::SameClass).false_convergence, 0);
+    }
+
+    #[test]
+    fn starts_that_hardly_see_the_object_are_counted_and_left_out_of_the_in_view_rates() {
+        let seen = |claimed, share| TrialRecord {
+            start_in_view: share,
+            ..rec(claimed, 1.0, 0.5)
+        };
+        let (a, b, c) = (seen(true, 1.0), seen(false, 0.2), seen(false, 0.8));
+        let s = CaseStats::of(&[&a, &b, &c], Case::SameObject);
+        assert_eq!(s.starts_out_of_view, 1);
+        assert!(
+            (s.success_5mm_2deg - 1.0 / 3.0).abs() < 1e-12,
+            "all starts count"
+        );
+        assert_eq!(s.success_in_view_5mm_2deg, 0.5);
+        assert_eq!(s.success_in_view_1cm_5deg, 0.5);
+        assert!(
+            CaseStats::of(&[&b], Case::SameObject)
+                .success_in_view_5mm_2deg
+                .is_nan()
+        );
     }
 
     #[test]
