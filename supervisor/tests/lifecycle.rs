@@ -135,6 +135,8 @@ impl Drop for Pipeline {
             let _ = self.child.wait();
         }
         shm_types::bus::remove_namespace_files(&self.ns);
+        // A SIGKILLed supervisor cannot remove its control socket (the next one would).
+        let _ = std::fs::remove_file(supervisor::endpoint::socket_path(&self.ns));
     }
 }
 

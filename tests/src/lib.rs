@@ -55,6 +55,8 @@ impl Drop for TestEnv {
         for file in namespace_files(&self.namespace) {
             let _ = std::fs::remove_file(file);
         }
+        // Likewise the control socket of a supervisor that was killed.
+        let _ = std::fs::remove_file(supervisor::endpoint::socket_path(&self.namespace));
     }
 }
 
