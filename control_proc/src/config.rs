@@ -317,6 +317,13 @@ pub struct ServoConfig {
     /// perception's CPU on frames of an arm at rest. Stale estimates restart the count: a
     /// perception restart is not a stall.
     pub stall_s: f64,
+    /// Failed when refined estimates (stage >= `converge_min_stage`) have kept coming for
+    /// this long, seconds, without one confident enough to converge on (0: never). A
+    /// confident one restarts the count. The stall rule needs the arm to rest on one
+    /// target; on another object of the class the unsure estimates often wander instead
+    /// (the arm hunting between 2 and 27 degrees of yaw until `timeout_s`). Every claim in
+    /// the closed-loop and tabletop benches came within 6.5 s of the servo's start.
+    pub unsure_s: f64,
 }
 
 impl ServoConfig {
@@ -403,6 +410,7 @@ impl Default for ServoConfig {
             timeout_s: 30.0,
             max_steps: 300,
             stall_s: 4.0,
+            unsure_s: 10.0,
         }
     }
 }
@@ -584,12 +592,16 @@ impl ControlConfig {
                 ));
             }
         }
-        let stall_s = self.servo.stall_s;
-        if !(stall_s.is_finite() && stall_s >= 0.0) {
-            return Err(invalid(
-                "control.servo.stall_s",
-                format!("must be 0 (off) or a positive number of seconds, got {stall_s}"),
-            ));
+        for (field, v) in [
+            ("control.servo.stall_s", self.servo.stall_s),
+            ("control.servo.unsure_s", self.servo.unsure_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(
+                    field,
+                    format!("must be 0 (off) or a positive number of seconds, got {v}"),
+                ));
+            }
         }
         Ok(())
     }
@@ -751,19 +763,23 @@ limits = { linear_mps = 0.5, angular_dps = 120.0, linear_accel_mps2 = 2.0 }
     }
 
     #[test]
-    fn stall_s_is_zero_to_disable_never_negative_or_nan() {
-        let stall = |stall_s| ControlConfig {
+    fn stall_s_and_unsure_s_are_zero_to_disable_never_negative_or_nan() {
+        let with = |stall_s, unsure_s| ControlConfig {
             servo: ServoConfig {
                 stall_s,
+                unsure_s,
                 ..ServoConfig::default()
             },
             ..ControlConfig::default()
         };
-        assert!(stall(0.0).validate(Path::new("d.toml")).is_ok());
-        assert!(stall(4.0).validate(Path::new("d.toml")).is_ok());
+        for ok in [0.0, 4.0] {
+            assert!(with(ok, ok).validate(Path::new("d.toml")).is_ok());
+        }
         for bad in [-1.0, f64::NAN, f64::INFINITY] {
-            let err = stall(bad).validate(Path::new("d.toml")).unwrap_err();
+            let err = with(bad, 1.0).validate(Path::new("d.toml")).unwrap_err();
             assert!(err.to_string().contains("control.servo.stall_s"), "{err}");
+            let err = with(1.0, bad).validate(Path::new("d.toml")).unwrap_err();
+            assert!(err.to_string().contains("control.servo.unsure_s"), "{err}");
         }
     }
 

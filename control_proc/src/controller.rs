@@ -61,6 +61,8 @@ struct ServoJob {
     ends_at_target: bool,
     /// Since when the arm has rested at the target with estimates fresh, see [`Self::rested_s`].
     rest: Option<Rest>,
+    /// Since when refined estimates have come with none confident, ns (`servo.unsure_s`).
+    unsure_since_ns: Option<u64>,
 }
 
 /// The arm came to rest at `target` at `since_ns`.
@@ -383,6 +385,7 @@ impl Controller {
                     refined: false,
                     ends_at_target: false,
                     rest: None,
+                    unsure_since_ns: None,
                 };
                 self.start_job(Job::Servo(job), cmd.arg, cmd.kind);
             }
@@ -490,6 +493,12 @@ impl Controller {
             self.estimate_trace.stamps_ns[Stage::ControlReceived as usize] = now_ns;
         }
         job.refined = servo.may_converge_on(est.stage, est.confidence);
+        job.unsure_since_ns = match (job.refined, est.stage >= servo.converge_min_stage) {
+            (true, _) => None,
+            (false, true) => job.unsure_since_ns.or(Some(now_ns)),
+            // A coarse estimate says nothing about confidence at the target.
+            (false, false) => job.unsure_since_ns,
+        };
         job.ends_at_target = servo.claims_convergence_at_target(
             est.stage,
             est.confidence,
@@ -640,6 +649,10 @@ impl Controller {
                 let servo = &self.cfg.servo;
                 let rested_s = job.rested_s(servo, &current, (settled, f.usable()), now_ns);
                 let stalled = servo.stall_s > 0.0 && rested_s >= servo.stall_s;
+                let unsure = servo.unsure_s > 0.0
+                    && job
+                        .unsure_since_ns
+                        .is_some_and(|t| now_ns.saturating_sub(t) as f64 * 1e-9 >= servo.unsure_s);
                 let law = if job.refined {
                     &self.servo_refined_law
                 } else {
@@ -672,6 +685,14 @@ impl Controller {
                         "stalled: the arm rested at the estimates' target for \
                          control.servo.stall_s but no estimate was confident enough to claim \
                          convergence",
+                    );
+                    return zero;
+                }
+                if unsure {
+                    self.finish(
+                        JobState::Failed,
+                        "unsure: refined estimates came for control.servo.unsure_s and none \
+                         was confident enough to converge on",
                     );
                     return zero;
                 }

@@ -688,6 +688,8 @@ fn stall_s_zero_waits_for_timeout_s() {
     let servo = config::ServoConfig {
         stall_s: 0.0,
         timeout_s: 10.0,
+        // Only the rule under test (unsure_s would end these first).
+        unsure_s: 0.0,
         ..Default::default()
     };
     let end = servo_fed_by(servo, 20.0, unsure);
@@ -706,6 +708,8 @@ fn a_gap_in_the_estimates_is_not_a_stall() {
     // once estimates flow again.
     let servo = config::ServoConfig {
         stall_s: 2.0,
+        // Only the rule under test (unsure_s would end these first).
+        unsure_s: 0.0,
         ..Default::default()
     };
     let mut gap: Option<(usize, usize)> = None;
@@ -738,6 +742,8 @@ fn a_target_creeping_away_is_not_a_stall() {
     let servo = config::ServoConfig {
         stall_s: 4.0,
         timeout_s: 12.0,
+        // Only the rule under test (unsure_s would end these first).
+        unsure_s: 0.0,
         ..Default::default()
     };
     let creeping = |s: f64| Isometry3::translation(0.001 * s, 0.0, 0.0) * bottleneck();
@@ -747,4 +753,60 @@ fn a_target_creeping_away_is_not_a_stall() {
     assert!(reason.contains("control.servo.timeout_s"), "{reason}");
     // The arm did count as still for longer than stall_s: only the target check saved it.
     assert!(end.still_s > servo.stall_s, "still {:.1} s", end.still_s);
+}
+
+/// Alternates the goal 4 cm apart every second: the arm never rests on one target.
+fn hunting(s: f64) -> Isometry3<f64> {
+    let dx = if (s as u64).is_multiple_of(2) {
+        0.0
+    } else {
+        0.04
+    };
+    Isometry3::translation(dx, 0.0, 0.0) * bottleneck()
+}
+
+#[test]
+fn unsure_estimates_that_never_settle_fail_after_unsure_s() {
+    let servo = config::ServoConfig {
+        timeout_s: 25.0,
+        ..Default::default()
+    };
+    let end = servo_toward(hunting, servo, 30.0, unsure);
+    assert_eq!(end.state, JobState::Failed);
+    let reason = end.reason.expect("a JobFailed event");
+    assert!(reason.contains("control.servo.unsure_s"), "{reason}");
+    // Counted from the first refined estimate, which arrives on the first cycle.
+    assert!(
+        (end.after_s - servo.unsure_s).abs() < 0.05,
+        "ended after {:.2} s",
+        end.after_s
+    );
+}
+
+#[test]
+fn a_confident_estimate_restarts_the_unsure_count_and_coarse_ones_do_not_start_it() {
+    let servo = config::ServoConfig {
+        timeout_s: 25.0,
+        ..Default::default()
+    };
+    // Confident once, 5 s in (too far from the target to converge on: it moves the arm).
+    let end = servo_toward(hunting, servo, 30.0, |cycle, still_s| {
+        if cycle == (5.0 / DT) as usize {
+            Some((2, 0.95))
+        } else {
+            unsure(cycle, still_s)
+        }
+    });
+    assert!(end.reason.unwrap().contains("unsure_s"));
+    // The count starts again with the next unsure estimate, 0.1 s after the confident one.
+    assert!(
+        (end.after_s - 5.1 - servo.unsure_s).abs() < 0.05,
+        "ended after {:.2} s",
+        end.after_s
+    );
+    // Coarse estimates only: the count never starts, the timeout ends it.
+    let end = servo_toward(hunting, servo, 30.0, |cycle, _| {
+        cycle.is_multiple_of(50).then_some((0, 0.55))
+    });
+    assert!(end.reason.unwrap().contains("timeout_s"));
 }
