@@ -4,8 +4,9 @@
 //! is resized to `S x S` (S = input size, a multiple of 14) with an antialiased bilinear
 //! (triangle) filter, the same filter PIL's `Image.resize(BILINEAR)` and torchvision's
 //! antialiased resize use. The square keeps pixels square and the patch grid `S/14 x S/14`,
-//! and the patch -> pixel mapping is one affine map per axis ([`CropMap`]). The 80-pixel side
-//! bands are not seen; for a wrist camera looking at the object that costs nothing.
+//! and the patch -> pixel mapping is one affine map per axis ([`CropMap`]). Which square the
+//! pipeline images is [`crate::window`]'s choice (slid onto the object when depth shows
+//! it); the functions here take the map they are given.
 
 /// Patch size of ViT-S/14.
 pub const PATCH: usize = 14;

@@ -44,6 +44,14 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// The first apple at the table centre in the bottleneck, moved by (dx, dy, yaw) in the live
+/// view.
+fn apple_moved(dx: f64, dy: f64, yaw_deg: f64) -> scenario::Trial {
+    let (_, image, _, width) = scenario::OBJECTS[0];
+    let motion = Motion { dx, dy, yaw_deg };
+    scenario::trial(image, image, width, (0.0, 0.0, 0.0), motion).unwrap()
+}
+
 /// Median (translation mm, rotation deg) over [`MOTIONS`] for object class `index`.
 fn errors(index: usize, same: bool) -> (f64, f64, usize) {
     let (_, first, other, width) = scenario::OBJECTS[index];
@@ -109,21 +117,9 @@ fn same_mug_is_recovered_within_a_centimetre() {
 /// it is still matched whole and recovered as closely as in the middle of the view.
 #[test]
 fn an_object_near_the_side_edge_of_the_frame_is_still_aligned() {
-    let (_, image, _, width) = scenario::OBJECTS[0];
     let mut p = perception();
     for (dx, yaw_deg) in [(0.15, 10.0), (-0.15, -10.0)] {
-        let t = scenario::trial(
-            image,
-            image,
-            width,
-            (0.0, 0.0, 0.0),
-            Motion {
-                dx,
-                dy: 0.02,
-                yaw_deg,
-            },
-        )
-        .unwrap();
+        let t = apple_moved(dx, 0.02, yaw_deg);
         let live = view_of(&t.live);
         let window = p.coarse_window(&live);
         let centred = perception_proc::preprocess::CropMap::centred(640, 480, 224);
@@ -187,19 +183,7 @@ fn camera_motion_gives_its_inverse_as_camera_delta() {
 }
 
 fn view_err(p: &mut Perception, live: &camera_proc::RgbdImage) -> PerceptionError {
-    let (_, image, _, width) = scenario::OBJECTS[0];
-    let t = scenario::trial(
-        image,
-        image,
-        width,
-        (0.0, 0.0, 0.0),
-        Motion {
-            dx: 0.0,
-            dy: 0.0,
-            yaw_deg: 0.0,
-        },
-    )
-    .unwrap();
+    let t = apple_moved(0.0, 0.0, 0.0);
     let b = p.bottleneck_from_image(t.bottleneck).unwrap();
     p.step(Some(&b), &view_of(live), live.world_from_camera.as_ref())
         .alignment
@@ -292,19 +276,7 @@ fn bottleneck_features_are_cached_next_to_the_demo() {
 
 #[test]
 fn estimate_is_finite_and_planar_in_4dof() {
-    let (_, image, _, width) = scenario::OBJECTS[0];
-    let t = scenario::trial(
-        image,
-        image,
-        width,
-        (0.0, 0.0, 0.0),
-        Motion {
-            dx: 0.03,
-            dy: 0.01,
-            yaw_deg: 10.0,
-        },
-    )
-    .unwrap();
+    let t = apple_moved(0.03, 0.01, 10.0);
     let mut p = perception();
     let b = p.bottleneck_from_image(t.bottleneck).unwrap();
     let live = align::prepare_view(
