@@ -324,6 +324,12 @@ pub struct ServoConfig {
     /// (the arm hunting between 2 and 27 degrees of yaw until `timeout_s`). Every claim in
     /// the closed-loop and tabletop benches came within 6.5 s of the servo's start.
     pub unsure_s: f64,
+    /// Failed when perception has answered for this long, seconds, with every estimate
+    /// invalid (too few matches, no foreground: the object is out of view) (0: never). A
+    /// valid estimate restarts the count; no answers at all are the watchdog's and
+    /// `timeout_s`'s to handle (a perception restart is not blindness). In the closed-loop
+    /// bench every start that never got an estimate saw under a quarter of the object.
+    pub blind_s: f64,
 }
 
 impl ServoConfig {
@@ -411,6 +417,7 @@ impl Default for ServoConfig {
             max_steps: 300,
             stall_s: 4.0,
             unsure_s: 10.0,
+            blind_s: 5.0,
         }
     }
 }
@@ -595,6 +602,7 @@ impl ControlConfig {
         for (field, v) in [
             ("control.servo.stall_s", self.servo.stall_s),
             ("control.servo.unsure_s", self.servo.unsure_s),
+            ("control.servo.blind_s", self.servo.blind_s),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(invalid(
@@ -763,23 +771,26 @@ limits = { linear_mps = 0.5, angular_dps = 120.0, linear_accel_mps2 = 2.0 }
     }
 
     #[test]
-    fn stall_s_and_unsure_s_are_zero_to_disable_never_negative_or_nan() {
-        let with = |stall_s, unsure_s| ControlConfig {
+    fn the_give_up_times_are_zero_to_disable_never_negative_or_nan() {
+        let with = |[stall_s, unsure_s, blind_s]: [f64; 3]| ControlConfig {
             servo: ServoConfig {
                 stall_s,
                 unsure_s,
+                blind_s,
                 ..ServoConfig::default()
             },
             ..ControlConfig::default()
         };
         for ok in [0.0, 4.0] {
-            assert!(with(ok, ok).validate(Path::new("d.toml")).is_ok());
+            assert!(with([ok; 3]).validate(Path::new("d.toml")).is_ok());
         }
         for bad in [-1.0, f64::NAN, f64::INFINITY] {
-            let err = with(bad, 1.0).validate(Path::new("d.toml")).unwrap_err();
-            assert!(err.to_string().contains("control.servo.stall_s"), "{err}");
-            let err = with(1.0, bad).validate(Path::new("d.toml")).unwrap_err();
-            assert!(err.to_string().contains("control.servo.unsure_s"), "{err}");
+            for (i, field) in ["stall_s", "unsure_s", "blind_s"].iter().enumerate() {
+                let mut v = [1.0; 3];
+                v[i] = bad;
+                let err = with(v).validate(Path::new("d.toml")).unwrap_err();
+                assert!(err.to_string().contains(field), "{err}");
+            }
         }
     }
 

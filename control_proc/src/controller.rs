@@ -63,6 +63,8 @@ struct ServoJob {
     rest: Option<Rest>,
     /// Since when refined estimates have come with none confident, ns (`servo.unsure_s`).
     unsure_since_ns: Option<u64>,
+    /// Since when every estimate for this goal has been invalid, ns (`servo.blind_s`).
+    blind_since_ns: Option<u64>,
 }
 
 /// The arm came to rest at `target` at `since_ns`.
@@ -386,6 +388,7 @@ impl Controller {
                     ends_at_target: false,
                     rest: None,
                     unsure_since_ns: None,
+                    blind_since_ns: None,
                 };
                 self.start_job(Job::Servo(job), cmd.arg, cmd.kind);
             }
@@ -483,9 +486,16 @@ impl Controller {
         } else {
             None
         };
+        if est.goal_id == job.goal_id
+            && est.status != EstimateStatus::Valid
+            && captured >= job.started_ns
+        {
+            job.blind_since_ns = job.blind_since_ns.or(Some(now_ns));
+        }
         if let Some(reason) = reason {
             return self.ignore_estimate(reason);
         }
+        job.blind_since_ns = None;
         job.last_seq = est.trace.seq;
         job.target = Some(target);
         self.estimate_trace = est.trace;
@@ -649,10 +659,12 @@ impl Controller {
                 let servo = &self.cfg.servo;
                 let rested_s = job.rested_s(servo, &current, (settled, f.usable()), now_ns);
                 let stalled = servo.stall_s > 0.0 && rested_s >= servo.stall_s;
-                let unsure = servo.unsure_s > 0.0
-                    && job
-                        .unsure_since_ns
-                        .is_some_and(|t| now_ns.saturating_sub(t) as f64 * 1e-9 >= servo.unsure_s);
+                let lasted = |since: Option<u64>, limit_s: f64| {
+                    limit_s > 0.0
+                        && since.is_some_and(|t| now_ns.saturating_sub(t) as f64 * 1e-9 >= limit_s)
+                };
+                let unsure = lasted(job.unsure_since_ns, servo.unsure_s);
+                let blind = lasted(job.blind_since_ns, servo.blind_s);
                 let law = if job.refined {
                     &self.servo_refined_law
                 } else {
@@ -693,6 +705,14 @@ impl Controller {
                         JobState::Failed,
                         "unsure: refined estimates came for control.servo.unsure_s and none \
                          was confident enough to converge on",
+                    );
+                    return zero;
+                }
+                if blind {
+                    self.finish(
+                        JobState::Failed,
+                        "blind: every estimate for control.servo.blind_s was invalid (too few \
+                         matches or no object above the table: is the object in view?)",
                     );
                     return zero;
                 }

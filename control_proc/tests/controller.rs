@@ -810,3 +810,61 @@ fn a_confident_estimate_restarts_the_unsure_count_and_coarse_ones_do_not_start_i
     });
     assert!(end.reason.unwrap().contains("timeout_s"));
 }
+
+/// Feeds the bottleneck estimate at 10 Hz, invalid (too few matches) unless `valid(cycle)`.
+fn servo_fed_invalid(
+    servo: config::ServoConfig,
+    goal: u64,
+    valid: impl Fn(usize) -> bool,
+) -> (JobState, f64, Option<&'static str>) {
+    let mut rig = Rig::with_config(ControlConfig {
+        servo,
+        ..Default::default()
+    });
+    rig.command(CommandKind::StartServo, 12, 4, Pose::IDENTITY);
+    let start = rig.now;
+    for cycle in 0..(30.0 / DT) as usize {
+        if cycle.is_multiple_of(50) {
+            let mut est = rig.estimate(goal, &bottleneck());
+            est.stage = 0;
+            est.confidence = 0.3;
+            if !valid(cycle) {
+                est.status = EstimateStatus::TooFewMatches;
+            }
+            rig.ctl.handle_estimate(&est, rig.now);
+        }
+        rig.step();
+        if rig.ctl.job().state != JobState::Running {
+            let reason = rig.events().into_iter().find_map(|e| match e {
+                Event::JobFailed { reason, .. } => Some(reason),
+                _ => None,
+            });
+            return (rig.ctl.job().state, (rig.now - start) as f64 * 1e-9, reason);
+        }
+    }
+    (JobState::Running, 30.0, None)
+}
+
+#[test]
+fn only_invalid_estimates_for_blind_s_fail_the_servo_and_a_valid_one_restarts_the_count() {
+    let servo = config::ServoConfig {
+        timeout_s: 25.0,
+        stall_s: 0.0,
+        ..Default::default()
+    };
+    let (state, after_s, reason) = servo_fed_invalid(servo, 12, |_| false);
+    assert_eq!(state, JobState::Failed);
+    assert!(reason.unwrap().contains("control.servo.blind_s"));
+    assert!((after_s - servo.blind_s).abs() < 0.05, "{after_s:.2} s");
+    // One valid estimate 3 s in: blind only blind_s after the next invalid one.
+    let at = (3.0 / DT) as usize;
+    let (_, after_s, reason) = servo_fed_invalid(servo, 12, |cycle| cycle == at);
+    assert!(reason.unwrap().contains("blind_s"));
+    assert!(
+        (after_s - 3.1 - servo.blind_s).abs() < 0.05,
+        "{after_s:.2} s"
+    );
+    // Invalid estimates for another goal say nothing about this one's view.
+    let (_, _, reason) = servo_fed_invalid(servo, 99, |_| false);
+    assert!(reason.unwrap().contains("timeout_s"));
+}

@@ -659,4 +659,9 @@ pub fn set_servo_timeouts(t: &mut toml::Table, estimate_timeout: Duration, timeo
         toml::Value::Integer(estimate_timeout.as_millis() as i64),
     );
     servo.insert("timeout_s".into(), toml::Value::Float(timeout_s));
+    // The servo's give-up rules would end it in the middle of the faults a test stages (5 s
+    // of invalid estimates from injected bad frames is `blind_s`): only the timeout ends it.
+    for rule in ["stall_s", "unsure_s", "blind_s"] {
+        servo.insert(rule.into(), toml::Value::Float(0.0));
+    }
 }
