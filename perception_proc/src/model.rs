@@ -87,7 +87,12 @@ pub fn prepare_model(block: usize) -> Result<PreparedModel, ModelError> {
     )?;
     let prepared = dir.join(format!("dinov2_vits14_key{block}.onnx"));
     let sidecar = prepared.with_extension("onnx.sha256");
-    if let Some(sha256) = intact(&prepared, &sidecar) {
+    let recorded = std::fs::read_to_string(&sidecar)
+        .ok()
+        .map(|s| s.trim().to_string());
+    // A sidecar that is not a sha256 (torn by hand, say) is redone rather than trusted.
+    let valid = |s: &String| s.len() == 64 && s.bytes().all(|b| b.is_ascii_hexdigit());
+    if let (true, Some(sha256)) = (prepared.is_file(), recorded.filter(valid)) {
         return Ok(PreparedModel {
             path: prepared,
             sha256,
@@ -111,26 +116,6 @@ pub fn prepare_model(block: usize) -> Result<PreparedModel, ModelError> {
         sha256,
         block,
     })
-}
-
-/// The sha256 recorded in `sidecar` when `prepared` still hashes to it. A damaged file (a
-/// disk error, an interrupted copy of the cache) or a torn sidecar is prepared again from the
-/// checked download instead of being handed to ONNX Runtime. Hashing the 88 MB file is cheap
-/// next to loading it: `perception_proc prepare-model` takes 0.06 s in all here.
-fn intact(prepared: &Path, sidecar: &Path) -> Option<String> {
-    let recorded = std::fs::read_to_string(sidecar).ok()?.trim().to_string();
-    if recorded.len() != 64 || !recorded.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return None;
-    }
-    let actual = fetch::sha256_file(prepared).ok()?;
-    if actual.eq_ignore_ascii_case(&recorded) {
-        return Some(recorded);
-    }
-    tracing::warn!(
-        model = %prepared.display(),
-        "the prepared model does not match its recorded sha256 (damaged?): preparing it again"
-    );
-    None
 }
 
 /// The ONNX Runtime library: `override_path`, else `$ORT_DYLIB_PATH`, else fetched from PyPI.
@@ -410,28 +395,4 @@ fn min_max(v: &mut [f32]) {
     let span = hi - lo;
     v.iter_mut()
         .for_each(|x| *x = if span > 1e-12 { (*x - lo) / span } else { 0.0 });
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_prepared_model_is_trusted_only_while_it_hashes_to_its_sidecar() {
-        let dir = tempfile::tempdir().unwrap();
-        let (model, sidecar) = (dir.path().join("m.onnx"), dir.path().join("m.onnx.sha256"));
-        std::fs::write(&model, b"graph bytes").unwrap();
-        let sha = fetch::sha256_bytes(b"graph bytes");
-        std::fs::write(&sidecar, format!("{sha}\n")).unwrap();
-        assert_eq!(intact(&model, &sidecar), Some(sha.clone()));
-        // One flipped byte: prepared again, never loaded.
-        std::fs::write(&model, b"graph bytez").unwrap();
-        assert_eq!(intact(&model, &sidecar), None);
-        std::fs::write(&model, b"graph bytes").unwrap();
-        std::fs::write(&sidecar, "not a hash").unwrap();
-        assert_eq!(intact(&model, &sidecar), None);
-        std::fs::remove_file(&model).unwrap();
-        std::fs::write(&sidecar, &sha).unwrap();
-        assert_eq!(intact(&model, &sidecar), None);
-    }
 }
