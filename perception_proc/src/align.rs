@@ -323,7 +323,8 @@ fn dilate(mask: &[bool], grid: usize) -> Vec<bool> {
         .collect()
 }
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
+/// Median (upper for an even count); None when empty.
+pub(crate) fn median(mut v: Vec<f64>) -> Option<f64> {
     if v.is_empty() {
         return None;
     }

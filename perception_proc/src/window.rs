@@ -55,7 +55,7 @@ fn foreground_centre(view: &RgbdView<'_>, min_height: f64, seed: u64) -> Option<
             }
         }
     }
-    let median_z = median_depth(&points)?;
+    let median_z = crate::align::median(points.iter().map(|p| p.z).collect())?;
     // The same tolerance the alignment's own plane fit uses.
     let tolerance = (0.01 * median_z).max(0.004);
     let mut rng = StdRng::seed_from_u64(seed);
@@ -75,15 +75,6 @@ fn foreground_centre(view: &RgbdView<'_>, min_height: f64, seed: u64) -> Option<
         }
     }
     (n >= MIN_FOREGROUND).then(|| (su / n as f64, sv / n as f64))
-}
-
-fn median_depth(points: &[nalgebra::Point3<f64>]) -> Option<f64> {
-    let mut z: Vec<f64> = points.iter().map(|p| p.z).collect();
-    if z.is_empty() {
-        return None;
-    }
-    let mid = z.len() / 2;
-    Some(*z.select_nth_unstable_by(mid, f64::total_cmp).1)
 }
 
 #[cfg(test)]
