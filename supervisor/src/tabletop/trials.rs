@@ -93,14 +93,7 @@ impl BenchSetup {
                 "the objects kept (--max-objects) include no training object".into(),
             ));
         }
-        let scene_path = showcase::scene_path(config_path)
-            .map_err(|e| TabletopError::Invalid(format!("{e:#}")))?;
-        let text = std::fs::read_to_string(&scene_path).map_err(|e| {
-            TabletopError::Invalid(format!("reading the scene {}: {e}", scene_path.display()))
-        })?;
-        let base_scene: toml::Table = toml::from_str(&text).map_err(|e| {
-            TabletopError::Invalid(format!("parsing the scene {}: {e}", scene_path.display()))
-        })?;
+        let (base_scene, scene_path) = base_scene(config_path)?;
         let control = control_proc::config::load(config_path)?;
         let pcfg = perception_proc::config::PerceptionConfig::load(config_path)?;
         let perception = Perception::new(pcfg.dino(), pcfg.align())?;
@@ -114,6 +107,20 @@ impl BenchSetup {
             perception,
         })
     }
+}
+
+/// The config's simulator scene as TOML, with its path (both tabletop benches replace its
+/// objects).
+pub(crate) fn base_scene(config_path: &Path) -> Result<(toml::Table, PathBuf), TabletopError> {
+    let path =
+        showcase::scene_path(config_path).map_err(|e| TabletopError::Invalid(format!("{e:#}")))?;
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        TabletopError::Invalid(format!("reading the scene {}: {e}", path.display()))
+    })?;
+    let table = toml::from_str(&text).map_err(|e| {
+        TabletopError::Invalid(format!("parsing the scene {}: {e}", path.display()))
+    })?;
+    Ok((table, path))
 }
 
 /// Runs the whole protocol (demos, DINOBot trials, VINN demos and trials) and reports.

@@ -136,7 +136,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
         max_stage: perception.refine.max_stage,
         converge_min_stage: control.control.servo.converge_min_stage,
     };
-    let base = base_scene(config_path)?;
+    let base = crate::tabletop::trials::base_scene(config_path)?;
     let params = TeacherParams::default();
     let total = (opts.variants.len() * objects.len() * 2 * opts.trials) as u64;
     let bar = progress_bar(opts.progress, objects.len() as u64 + total);
@@ -296,19 +296,6 @@ fn pick_objects(
         out.push((pair[1].clone(), at));
     }
     Ok(out)
-}
-
-/// The config's simulator scene as TOML (table, camera, arm; its objects are replaced).
-fn base_scene(config_path: &Path) -> Result<(toml::Table, PathBuf), TabletopError> {
-    let path = crate::showcase::scene_path(config_path)
-        .map_err(|e| TabletopError::Invalid(format!("{e:#}")))?;
-    let text = std::fs::read_to_string(&path).map_err(|e| {
-        TabletopError::Invalid(format!("reading the scene {}: {e}", path.display()))
-    })?;
-    let table = toml::from_str(&text).map_err(|e| {
-        TabletopError::Invalid(format!("parsing the scene {}: {e}", path.display()))
-    })?;
-    Ok((table, path))
 }
 
 /// The base scene with `o` as its only object, at the table centre.
