@@ -289,6 +289,50 @@ pub fn remove_namespace_files(namespace: &str) -> bool {
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Ipc>(&config) }.unwrap_or(false)
 }
 
+/// Removes everything `namespace` left on this machine: its dead nodes' resources (cleaned
+/// the way iceoryx2 does), then every file whose name starts with its prefix in /dev/shm and
+/// in iceoryx2's folder, and the node folders that leaves empty. For test harnesses, once
+/// every process of the namespace is stopped or killed and reaped: a SIGKILLed node's files
+/// stay for good otherwise. It removes live nodes' files too, so never call it on a running
+/// pipeline. Returns how many files and folders it removed.
+pub fn purge_namespace(namespace: &str) -> usize {
+    clean_dead_nodes(namespace);
+    let prefix = shm_prefix(namespace);
+    let mut removed = remove_prefixed(std::path::Path::new("/dev/shm"), &prefix, 0);
+    if let Ok(config) = iceoryx_config(namespace) {
+        let root = std::path::PathBuf::from(config.global.root_path().as_str());
+        removed += remove_prefixed(&root, &prefix, 0);
+    }
+    removed
+}
+
+/// Removes the files under `dir` (recursively, links not followed) whose names start with
+/// `prefix`, and the folders this empties below `dir`'s own subfolders (node folders: iceoryx2's
+/// `nodes/` and `services/` stay); `depth` is `dir`'s, 0 at the top. Returns how many.
+fn remove_prefixed(dir: &std::path::Path, prefix: &str, depth: usize) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let path = entry.path();
+        if entry.file_type().is_ok_and(|t| t.is_dir()) {
+            let inside = remove_prefixed(&path, prefix, depth + 1);
+            // Only a folder this emptied: another namespace's node folder keeps its files, and
+            // one being created right now is empty but not ours.
+            if depth >= 1 && inside > 0 && std::fs::remove_dir(&path).is_ok() {
+                removed += 1;
+            }
+            removed += inside;
+        } else if entry.file_name().to_string_lossy().starts_with(prefix)
+            && std::fs::remove_file(&path).is_ok()
+        {
+            removed += 1;
+        }
+    }
+    removed
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -134,9 +134,28 @@ impl Drop for Pipeline {
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
-        shm_types::bus::remove_namespace_files(&self.ns);
+        // Its children die of their parent-death signal a moment after a SIGKILL.
+        let end = Instant::now() + Duration::from_secs(5);
+        let others_alive = || {
+            shm_types::bus::alive_node_pids(&self.ns, "")
+                .into_iter()
+                .any(|pid| pid != std::process::id())
+        };
+        while others_alive() && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        shm_types::bus::purge_namespace(&self.ns);
         // A SIGKILLed supervisor cannot remove its control socket (the next one would).
         let _ = std::fs::remove_file(supervisor::endpoint::socket_path(&self.ns));
+    }
+}
+
+/// Removes the test's namespace from shared memory and iceoryx2's folder when dropped, pass
+/// or fail. Made before the beater, so it drops after it.
+struct Purge(String);
+impl Drop for Purge {
+    fn drop(&mut self) {
+        shm_types::bus::purge_namespace(&self.0);
     }
 }
 
@@ -361,6 +380,7 @@ fn crash_loop_of_a_critical_process_stops_the_pipeline() {
 #[test]
 fn status_without_a_supervisor_reads_heartbeats() {
     let ns = format!("sup{}_bare", std::process::id());
+    let _purge = Purge(ns.clone());
     let beater = Beater::start(&ns, "camera", std::process::id());
     let out = Command::new(SUPERVISOR)
         .args(["status", "--json", "--namespace", &ns, "--listen-ms", "600"])

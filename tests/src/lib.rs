@@ -47,14 +47,23 @@ pub struct TestEnv {
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
 impl Drop for TestEnv {
-    /// Removes what the namespace left in shared memory: a test that ends without
-    /// `Supervised::stop_clean` (a kill test, a failed assertion) would otherwise leave its
-    /// dead processes' segments in /dev/shm for good. The leak checks run before this drop
-    /// (children are killed by their own drops first), so cleaning here hides nothing.
+    /// Removes what the namespace left in shared memory and in iceoryx2's folder: a test that
+    /// ends without `Supervised::stop_clean` (a kill test, a failed assertion) would otherwise
+    /// leave its dead processes' segments and node records for good. The leak checks run
+    /// before this drop (children are killed by their own drops first), so cleaning here
+    /// hides nothing.
     fn drop(&mut self) {
-        for file in namespace_files(&self.namespace) {
-            let _ = std::fs::remove_file(file);
+        // A killed supervisor's children die of their parent-death signal a moment later.
+        let end = Instant::now() + Duration::from_secs(5);
+        let others_alive = || {
+            shm_types::bus::alive_node_pids(&self.namespace, "")
+                .into_iter()
+                .any(|pid| pid != std::process::id())
+        };
+        while others_alive() && Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(20));
         }
+        shm_types::bus::purge_namespace(&self.namespace);
         // Likewise the control socket of a supervisor that was killed.
         let _ = std::fs::remove_file(supervisor::endpoint::socket_path(&self.namespace));
     }
@@ -255,12 +264,13 @@ pub fn shm_files(needle: &str) -> Vec<String> {
 
 /// A `supervisor run` over the real processes, in a private namespace; killed on drop.
 pub struct Supervised {
+    /// The supervisor process. Declared first so that it is killed and reaped before `env`
+    /// removes the namespace's files.
+    pub proc: Proc,
     /// The environment (namespace, scratch folder).
     pub env: TestEnv,
     /// The config file it runs.
     pub config: PathBuf,
-    /// The supervisor process.
-    pub proc: Proc,
 }
 
 impl Supervised {
@@ -663,5 +673,63 @@ pub fn set_servo_timeouts(t: &mut toml::Table, estimate_timeout: Duration, timeo
     // of invalid estimates from injected bad frames is `blind_s`): only the timeout ends it.
     for rule in ["stall_s", "unsure_s", "blind_s"] {
         servo.insert(rule.into(), toml::Value::Float(0.0));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Folders holding files of `namespace` (iceoryx2 keeps one per node, named by node id).
+    fn folders_with(namespace: &str) -> Vec<PathBuf> {
+        let mut folders: Vec<PathBuf> = namespace_files(namespace)
+            .iter()
+            .filter_map(|f| Path::new(f).parent().map(Path::to_path_buf))
+            .filter(|d| d.parent() == Some(Path::new("/tmp/iceoryx2/nodes")))
+            .collect();
+        folders.sort();
+        folders.dedup();
+        folders
+    }
+
+    #[test]
+    fn a_sigkilled_process_leaves_no_file_once_its_test_env_drops() {
+        let env = TestEnv::new("leak");
+        let namespace = env.namespace.clone();
+        let config = env.config(|_| {}).unwrap();
+        let mut camera = Proc::spawn(
+            env.command("camera_proc")
+                .arg("--config")
+                .arg(&config)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null()),
+        )
+        .unwrap();
+        // Watched without a node of the test's own: the last node to leave a service removes
+        // it, and the test's would tidy up after the killed camera.
+        let end = Instant::now() + Duration::from_secs(60);
+        let publishing = || {
+            shm_files(&shm_types::bus::shm_prefix(&namespace))
+                .iter()
+                .any(|f| f.ends_with(".data"))
+        };
+        while !publishing() {
+            assert!(Instant::now() < end, "camera_proc did not come up in 60 s");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        camera.signal(libc::SIGKILL);
+        camera.wait_timeout(Duration::from_secs(10)).unwrap();
+        // What the kill leaves: without the clean-up below these would stay for good.
+        let nodes = folders_with(&namespace);
+        assert!(
+            shm_files(&shm_types::bus::shm_prefix(&namespace)).len() > 1 && !nodes.is_empty(),
+            "the killed camera left nothing to clean: {:?}",
+            namespace_files(&namespace)
+        );
+        drop(camera);
+        drop(env);
+        assert_eq!(namespace_files(&namespace), Vec::<String>::new());
+        let kept: Vec<_> = nodes.iter().filter(|d| d.exists()).collect();
+        assert!(kept.is_empty(), "node folders left: {kept:?}");
     }
 }
