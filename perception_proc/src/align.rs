@@ -11,6 +11,7 @@ use crate::matching::{self, PatchPair};
 use crate::model::Features;
 use crate::preprocess::CropMap;
 use crate::rigid::{self, Dof, FitError, RansacParams};
+use crate::window::Foreground;
 use nalgebra::{Isometry3, Point3, Unit, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -361,7 +362,8 @@ pub struct Alignment {
     pub pairs: Vec<FitPair>,
     /// RANSAC threshold used, metres.
     pub threshold_m: f64,
-    /// 0: patch matching over the whole frame; 1: the same on a crop around the object,
+    /// 0: patch matching over the whole frame (without pairs: a [`seek`] towards an object
+    /// the frame's edge cuts off); 1: the same on a crop around the object,
     /// re-imaged at the full input size (see `pipeline`); 2: refined further by the dense
     /// feature-metric stage (`dense`), whose figures are in `dense`; 3: then by the
     /// photometric stage (`photometric`, same object only).
@@ -433,6 +435,33 @@ pub fn with_shape(
             elongation: bottleneck.elongation.min(live.elongation),
         },
     )
+}
+
+/// A move towards an object the frame's edge cuts off, from depth alone: the translation
+/// along the live support plane that carries the bottleneck's foreground centroid onto the
+/// live one (no rotation, no pairs, confidence 0, stage 0).
+///
+/// Too little of such an object is in view for patches to match, and without an estimate
+/// the servo never moves. The visible part's centroid lies towards the image centre from the
+/// object's, so the move falls short and brings more of the object into view, until
+/// matching takes over. The component along the plane's normal is left out: a partial
+/// view's centroid says nothing reliable about the height.
+pub fn seek(bottleneck: &Foreground, live: &Foreground) -> Alignment {
+    let offset = live.centroid - bottleneck.centroid;
+    let normal = live.plane.normal.into_inner();
+    let along_plane = offset - normal * normal.dot(&offset);
+    Alignment {
+        camera_delta: Isometry3::translation(along_plane.x, along_plane.y, along_plane.z),
+        residual_m: 0.0,
+        inliers: 0,
+        candidates: 0,
+        pairs: Vec::new(),
+        threshold_m: 0.0,
+        stage: 0,
+        dense: None,
+        photometric: None,
+        shape: None,
+    }
 }
 
 /// Elongation at which an outline's major axis fixes the yaw for certain: the snap starts at

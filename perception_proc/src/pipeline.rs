@@ -16,7 +16,7 @@ use crate::model::{Dino, DinoOptions, FeatureTiming, Features, ModelError};
 use crate::photometric::{self, PhotoParams};
 use crate::preprocess::CropMap;
 use crate::rigid::{Dof, FitError};
-use crate::window;
+use crate::window::{self, Foreground};
 use camera_proc::RgbdImage;
 use nalgebra::Isometry3;
 use shm_types::EstimateStatus;
@@ -107,6 +107,8 @@ pub struct Bottleneck {
     pub fine: Option<PreparedView>,
     /// The object's outline from depth around the crop (None without a crop or a plane).
     pub outline: Option<Shape>,
+    /// What depth shows above the table (the [`align::seek`] goal).
+    pub foreground: Option<Foreground>,
     /// The image it came from.
     pub image: RgbdImage,
 }
@@ -202,16 +204,31 @@ impl Perception {
         &mut self,
         view: &RgbdView<'_>,
     ) -> Result<(Features, FeatureTiming), PerceptionError> {
-        let map = self.coarse_window(view);
+        let foreground = self.foreground(view);
+        self.features_on(view, foreground.as_ref())
+    }
+
+    fn features_on(
+        &mut self,
+        view: &RgbdView<'_>,
+        foreground: Option<&Foreground>,
+    ) -> Result<(Features, FeatureTiming), PerceptionError> {
+        let size = self.dino.options().input_size;
+        let map = window::coarse_window(view, foreground, size);
         Ok(self
             .dino
             .features_in(view.rgb, view.width, view.height, map)?)
     }
 
+    /// What depth shows above the table in `view` ([`window::foreground`]).
+    pub fn foreground(&self, view: &RgbdView<'_>) -> Option<Foreground> {
+        window::foreground(view, self.config.min_height_m, self.config.seed)
+    }
+
     /// The window [`Self::features`] images.
     pub fn coarse_window(&self, view: &RgbdView<'_>) -> CropMap {
         let size = self.dino.options().input_size;
-        window::coarse_window(view, size, self.config.min_height_m, self.config.seed)
+        window::coarse_window(view, self.foreground(view).as_ref(), size)
     }
 
     /// Loads the bottleneck of demo folder `dir`, reusing its cached features (whole frame
@@ -241,7 +258,9 @@ impl Perception {
         cache: Option<&Path>,
     ) -> Result<Bottleneck, PerceptionError> {
         let rgbd = view_of(&image);
-        let map = self.coarse_window(&rgbd);
+        let foreground = self.foreground(&rgbd);
+        let size = self.dino.options().input_size;
+        let map = window::coarse_window(&rgbd, foreground.as_ref(), size);
         let features = self.cached_features(&rgbd, map, cache)?;
         let cfg = &self.config;
         let view = align::prepare_view(
@@ -274,6 +293,7 @@ impl Perception {
             view,
             fine,
             outline,
+            foreground,
             image,
         })
     }
@@ -332,7 +352,8 @@ impl Perception {
                 timing,
             };
         }
-        let (features, ft) = match self.features(live) {
+        let foreground = self.foreground(live);
+        let (features, ft) = match self.features_on(live, foreground.as_ref()) {
             Ok(v) => v,
             Err(e) => {
                 timing.total_ms = ms(t0);
@@ -353,7 +374,9 @@ impl Perception {
                 dir: PathBuf::new(),
                 reason: "no goal set".into(),
             }),
-            Some(b) => self.align_features(b, features, live, world_from_camera, &mut timing),
+            Some(b) => self
+                .align_features(b, features, live, world_from_camera, &mut timing)
+                .or_else(|e| seek_on_failure(e, b, foreground.as_ref())),
         };
         self.follow = match (bottleneck, whole, world_from_camera, &alignment) {
             (Some(b), Some(whole), Some(seen_from), Ok(a)) => {
@@ -527,6 +550,28 @@ fn shape_correct(a: &mut Alignment, b: &Shape, l: &Shape, live_view: &PreparedVi
     let (delta, cue) = align::with_shape(&a.camera_delta, b, l, &live_view.vertical);
     a.camera_delta = delta;
     a.shape = Some(cue);
+}
+
+/// A [`align::seek`] in place of a failed match when the frame's edge cuts the object off
+/// (the failure is then a matter of view, not of the object); the error otherwise.
+fn seek_on_failure(
+    error: PerceptionError,
+    bottleneck: &Bottleneck,
+    live: Option<&Foreground>,
+) -> Result<Alignment, PerceptionError> {
+    let unmatched = matches!(
+        error,
+        PerceptionError::Align(
+            AlignError::TooFewMatches { .. } | AlignError::Fit(_) | AlignError::NoForeground(_)
+        )
+    );
+    match (bottleneck.foreground.as_ref(), live) {
+        (Some(goal), Some(seen)) if unmatched && seen.at_edge => {
+            tracing::debug!("{error}; the object is cut off by the frame's edge: seeking it");
+            Ok(align::seek(goal, seen))
+        }
+        _ => Err(error),
+    }
 }
 
 fn ms(t: Instant) -> f64 {

@@ -1,34 +1,96 @@
-//! Where the whole-frame (coarse) pass looks: the largest square of the frame, slid along
-//! the frame's long side onto the object that depth shows above the support plane.
+//! What depth shows above the table in one frame ([`Foreground`]), and where the
+//! whole-frame (coarse) pass looks: the largest square of the frame, slid along the frame's
+//! long side onto that foreground.
 //!
 //! The model sees a square; a 640 x 480 frame loses 80 pixels on each side to it. A start
 //! offset of about 10 cm put the object partly outside the centred square, and those starts
 //! never got an estimate (too few matches) while the object was in the frame. Sliding the
 //! square onto the object keeps the pixel scale (so patch footprints and the bottleneck's
-//! grid still agree) and costs one small plane fit on sampled depth.
+//! grid still agree) and costs one small plane fit on sampled depth. The same foreground
+//! lets perception steer towards an object the frame's edge cuts off (`align::seek`).
 
+use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 
-use crate::geometry::{self, RgbdView};
+use crate::geometry::{self, Plane, RgbdView};
 use crate::preprocess::CropMap;
 
-/// Depth samples along the frame's shorter side (and as many per pixel along the longer).
+/// Depth samples along the frame's shorter side for the plane fit (and as many per pixel
+/// along the longer).
 const SAMPLES_SHORT_SIDE: usize = 40;
+/// Frame pixels between the foreground test's samples: fine enough that a sliver of the
+/// object at the frame's edge (a few per cent of it) still shows.
+const FOREGROUND_STEP: usize = 4;
 /// Plane-fit iterations: the table fills most of a tabletop frame, so few are needed.
 const PLANE_ITERATIONS: usize = 100;
 /// The table must hold this share of the depth samples to be called the support plane.
 const PLANE_MIN_FRACTION: f64 = 0.3;
-/// Foreground samples needed before the window follows them (fewer is noise).
-const MIN_FOREGROUND: usize = 12;
+/// Frame area (square pixels) above the plane needed before it counts as an object
+/// (less is depth noise).
+const MIN_FOREGROUND_PX: f64 = 400.0;
+/// Foreground this close to the frame's border (pixels) is cut off by it.
+const EDGE_PX: f64 = 2.0 * FOREGROUND_STEP as f64;
+
+/// What depth shows above the support plane of one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Foreground {
+    /// The support plane (the table).
+    pub plane: Plane,
+    /// Mean frame pixel of the foreground samples.
+    pub centre_px: (f64, f64),
+    /// Mean camera-frame point of the foreground samples, metres.
+    pub centroid: Point3<f64>,
+    /// Foreground samples.
+    pub samples: usize,
+    /// Whether the foreground reaches the frame's border: the object may be partly outside
+    /// the view, and then `centroid` lies towards the image centre from the object's.
+    pub at_edge: bool,
+}
+
+/// The foreground of `view`: depth samples higher than `min_height` metres above the
+/// dominant plane. None when depth shows no plane or too little above it.
+pub fn foreground(view: &RgbdView<'_>, min_height: f64, seed: u64) -> Option<Foreground> {
+    let plane = support_plane(view, seed)?;
+    let (w, h) = (view.width as f64, view.height as f64);
+    let (mut su, mut sv, mut sum, mut n) = (0.0, 0.0, Vector3::zeros(), 0usize);
+    let mut at_edge = false;
+    for y in (FOREGROUND_STEP / 2..view.height).step_by(FOREGROUND_STEP) {
+        for x in (FOREGROUND_STEP / 2..view.width).step_by(FOREGROUND_STEP) {
+            let Some(p) = view.point_near(x as f64, y as f64, 0) else {
+                continue;
+            };
+            if plane.height(&p) > min_height {
+                let (u, v) = (x as f64, y as f64);
+                su += u;
+                sv += v;
+                sum += p.coords;
+                n += 1;
+                at_edge |= u < EDGE_PX || v < EDGE_PX || u >= w - EDGE_PX || v >= h - EDGE_PX;
+            }
+        }
+    }
+    let area = (n * FOREGROUND_STEP * FOREGROUND_STEP) as f64;
+    (area >= MIN_FOREGROUND_PX).then(|| {
+        let k = n as f64;
+        Foreground {
+            plane,
+            centre_px: (su / k, sv / k),
+            centroid: Point3::from(sum / k),
+            samples: n,
+            at_edge,
+        }
+    })
+}
 
 /// The coarse pass's window onto `size x size`: the largest square of `view`, centred on
-/// the mean pixel of the samples higher than `min_height` metres above the dominant plane.
-/// The centred square when depth shows no plane or no object (nothing to follow).
-pub fn coarse_window(view: &RgbdView<'_>, size: usize, min_height: f64, seed: u64) -> CropMap {
-    let centred = CropMap::centred(view.width, view.height, size);
-    let Some((u, v)) = foreground_centre(view, min_height, seed) else {
-        return centred;
+/// the foreground's mean pixel. The centred square without a foreground (nothing to follow).
+pub fn coarse_window(view: &RgbdView<'_>, foreground: Option<&Foreground>, size: usize) -> CropMap {
+    let Some(&Foreground {
+        centre_px: (u, v), ..
+    }) = foreground
+    else {
+        return CropMap::centred(view.width, view.height, size);
     };
     let side = view.width.min(view.height);
     let half = side as f64 / 2.0;
@@ -42,39 +104,26 @@ pub fn coarse_window(view: &RgbdView<'_>, size: usize, min_height: f64, seed: u6
     )
 }
 
-/// Mean frame pixel of the depth samples above the support plane, if there are enough.
-fn foreground_centre(view: &RgbdView<'_>, min_height: f64, seed: u64) -> Option<(f64, f64)> {
+/// The dominant plane of a coarse grid of depth samples.
+fn support_plane(view: &RgbdView<'_>, seed: u64) -> Option<Plane> {
     let step = (view.width.min(view.height) / SAMPLES_SHORT_SIDE).max(1);
-    let mut pixels = Vec::new();
     let mut points = Vec::new();
     for y in (step / 2..view.height).step_by(step) {
         for x in (step / 2..view.width).step_by(step) {
-            if let Some(p) = view.point_near(x as f64, y as f64, 0) {
-                pixels.push((x as f64, y as f64));
-                points.push(p);
-            }
+            points.extend(view.point_near(x as f64, y as f64, 0));
         }
     }
     let median_z = crate::align::median(points.iter().map(|p| p.z).collect())?;
     // The same tolerance the alignment's own plane fit uses.
     let tolerance = (0.01 * median_z).max(0.004);
     let mut rng = StdRng::seed_from_u64(seed);
-    let plane = geometry::dominant_plane(
+    geometry::dominant_plane(
         &points,
         tolerance,
         PLANE_ITERATIONS,
         PLANE_MIN_FRACTION,
         &mut rng,
-    )?;
-    let (mut su, mut sv, mut n) = (0.0, 0.0, 0usize);
-    for (&(u, v), p) in pixels.iter().zip(&points) {
-        if plane.height(p) > min_height {
-            su += u;
-            sv += v;
-            n += 1;
-        }
-    }
-    (n >= MIN_FOREGROUND).then(|| (su / n as f64, sv / n as f64))
+    )
 }
 
 #[cfg(test)]
@@ -94,6 +143,10 @@ mod tests {
             }
         }
         d
+    }
+
+    fn window(v: &RgbdView<'_>) -> CropMap {
+        coarse_window(v, foreground(v, 0.01, 7).as_ref(), 224)
     }
 
     fn view<'a>(rgb: &'a [u8], depth: &'a [u16]) -> RgbdView<'a> {
@@ -116,14 +169,14 @@ mod tests {
     fn the_window_slides_onto_an_object_near_the_frame_edge() {
         let rgb = vec![0u8; W * H * 3];
         let d = depth(560..630);
-        let map = coarse_window(&view(&rgb, &d), 224, 0.01, 7);
+        let map = window(&view(&rgb, &d));
         // As far right as the frame allows: the object's centre (595) is past the square's.
         assert_eq!((map.x0, map.y0, map.side()), (160.0, 0.0, 480));
         let d = depth(20..100);
-        let map = coarse_window(&view(&rgb, &d), 224, 0.01, 7);
+        let map = window(&view(&rgb, &d));
         assert_eq!((map.x0, map.side()), (0.0, 480));
         let d = depth(300..360);
-        let map = coarse_window(&view(&rgb, &d), 224, 0.01, 7);
+        let map = window(&view(&rgb, &d));
         assert!(
             (map.x0 - 90.0).abs() <= 4.0,
             "centred on the box: x0 {}",
@@ -136,13 +189,32 @@ mod tests {
         let rgb = vec![0u8; W * H * 3];
         let centred = CropMap::centred(W, H, 224);
         let flat = depth(0..0);
-        assert_eq!(coarse_window(&view(&rgb, &flat), 224, 0.01, 7), centred);
+        assert_eq!(window(&view(&rgb, &flat)), centred);
         let none = vec![0u16; W * H];
-        assert_eq!(coarse_window(&view(&rgb, &none), 224, 0.01, 7), centred);
+        assert_eq!(window(&view(&rgb, &none)), centred);
         // Clutter at every depth (no plane holds 30 % of the samples): nothing to follow.
         let clutter: Vec<u16> = (0..W * H)
             .map(|i| 300 + ((i as u64 * 2_654_435_761) % 600) as u16)
             .collect();
-        assert_eq!(coarse_window(&view(&rgb, &clutter), 224, 0.01, 7), centred);
+        assert_eq!(window(&view(&rgb, &clutter)), centred);
+    }
+
+    #[test]
+    fn the_foreground_says_where_the_object_is_and_whether_the_edge_cuts_it() {
+        let rgb = vec![0u8; W * H * 3];
+        let d = depth(300..360);
+        let f = foreground(&view(&rgb, &d), 0.01, 7).expect("a box on a table");
+        assert!(!f.at_edge);
+        assert!((f.centre_px.0 - 330.0).abs() < 3.0 && (f.centre_px.1 - 240.0).abs() < 3.0);
+        // The box top is 0.40 m away, right of the optical axis (its pixels are right of cx).
+        assert!((f.centroid.z - 0.40).abs() < 1e-3, "{}", f.centroid);
+        assert!(f.centroid.x > 0.0);
+        // A 10-pixel sliver against the right border: found, and flagged as cut off.
+        let d = depth(630..640);
+        let f = foreground(&view(&rgb, &d), 0.01, 7).expect("the sliver is foreground");
+        assert!(f.at_edge && f.centre_px.0 > 630.0, "{f:?}");
+        // 4 x 80 pixels are too small to be an object: depth noise.
+        let d = depth(636..640);
+        assert_eq!(foreground(&view(&rgb, &d), 0.01, 7), None);
     }
 }

@@ -215,21 +215,45 @@ fn degenerate_inputs_give_typed_errors_and_no_transform() {
         matches!(e, PerceptionError::Align(AlignError::NoDepth("live"))),
         "{e}"
     );
+}
 
-    // Only a sliver of the object left in view (one patch of overlap).
-    let far = scenario::tabletop(image, width, 0.0, 0.178, 0.0, 1).unwrap();
-    let sliver = scenario::render(&far, &far.start_camera_pose()).unwrap();
-    let e = view_err(&mut p, &sliver);
-    assert!(
-        matches!(
-            e,
-            PerceptionError::Align(
-                AlignError::TooFewMatches { .. } | AlignError::Fit(_) | AlignError::NoForeground(_)
-            )
-        ),
-        "{e}"
-    );
-    assert_ne!(e.status(), shm_types::EstimateStatus::Valid);
+/// Only a sliver of the object left in view (about one patch of overlap at the frame's
+/// edge): too little to match, but depth shows where the object is, so the estimate is a
+/// seek towards it. It must be a move the servo cannot claim convergence on (stage 0, no
+/// pairs, confidence 0), without rotation, and it must bring the camera closer to the
+/// bottleneck pose (falling short, never past it).
+#[test]
+fn a_sliver_of_the_object_at_the_frame_edge_is_sought_not_matched() {
+    let mut p = perception();
+    for (dx, dy) in [(0.0, 0.178), (0.0, -0.19), (0.235, 0.0)] {
+        let t = apple_moved(dx, dy, 0.0);
+        let b = p.bottleneck_from_image(t.bottleneck.clone()).unwrap();
+        let live = view_of(&t.live);
+        let seen = p.foreground(&live).expect("the sliver is above the table");
+        assert!(
+            seen.at_edge,
+            "({dx}, {dy}): the frame's edge cuts the object off"
+        );
+        let out = p.step(Some(&b), &live, t.live.world_from_camera.as_ref());
+        let a = out.alignment.expect("a seek towards the sliver");
+        assert!(
+            a.pairs.is_empty() && a.inliers == 0,
+            "({dx}, {dy}): matched {a:?}"
+        );
+        assert_eq!((a.stage, a.confidence()), (0, 0.0));
+        assert!(a.camera_delta.rotation.angle() < 1e-12);
+        let start = scenario::errors(&Isometry3::identity(), &t.truth, &t.object_in_bottleneck).0;
+        let left = scenario::errors(&a.camera_delta, &t.truth, &t.object_in_bottleneck).0;
+        eprintln!(
+            "({dx}, {dy}): {:.1} mm off before the seek, {:.1} mm after",
+            start * 1e3,
+            left * 1e3
+        );
+        assert!(
+            left < 0.5 * start,
+            "({dx}, {dy}): {left:.3} m left of {start:.3} m"
+        );
+    }
 }
 
 #[test]
