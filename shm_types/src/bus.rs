@@ -306,6 +306,22 @@ pub fn purge_namespace(namespace: &str) -> usize {
     removed
 }
 
+/// [`purge_namespace`] once the namespace's nodes in other processes are gone, waiting up to
+/// `wait` for them: a SIGKILLed supervisor's children die of their parent-death signal a
+/// moment after it, and purging under them would pull their segments away.
+pub fn purge_namespace_when_dead(namespace: &str, wait: std::time::Duration) -> usize {
+    let end = std::time::Instant::now() + wait;
+    let others_alive = || {
+        alive_node_pids(namespace, "")
+            .into_iter()
+            .any(|pid| pid != std::process::id())
+    };
+    while others_alive() && std::time::Instant::now() < end {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    purge_namespace(namespace)
+}
+
 /// Removes the files under `dir` (recursively, links not followed) whose names start with
 /// `prefix`, and the folders this empties below `dir`'s own subfolders (node folders: iceoryx2's
 /// `nodes/` and `services/` stay); `depth` is `dir`'s, 0 at the top. Returns how many.

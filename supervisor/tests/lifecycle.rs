@@ -134,17 +134,7 @@ impl Drop for Pipeline {
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
-        // Its children die of their parent-death signal a moment after a SIGKILL.
-        let end = Instant::now() + Duration::from_secs(5);
-        let others_alive = || {
-            shm_types::bus::alive_node_pids(&self.ns, "")
-                .into_iter()
-                .any(|pid| pid != std::process::id())
-        };
-        while others_alive() && Instant::now() < end {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        shm_types::bus::purge_namespace(&self.ns);
+        shm_types::bus::purge_namespace_when_dead(&self.ns, Duration::from_secs(5));
         // A SIGKILLed supervisor cannot remove its control socket (the next one would).
         let _ = std::fs::remove_file(supervisor::endpoint::socket_path(&self.ns));
     }

@@ -53,17 +53,7 @@ impl Drop for TestEnv {
     /// before this drop (children are killed by their own drops first), so cleaning here
     /// hides nothing.
     fn drop(&mut self) {
-        // A killed supervisor's children die of their parent-death signal a moment later.
-        let end = Instant::now() + Duration::from_secs(5);
-        let others_alive = || {
-            shm_types::bus::alive_node_pids(&self.namespace, "")
-                .into_iter()
-                .any(|pid| pid != std::process::id())
-        };
-        while others_alive() && Instant::now() < end {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        shm_types::bus::purge_namespace(&self.namespace);
+        shm_types::bus::purge_namespace_when_dead(&self.namespace, Duration::from_secs(5));
         // Likewise the control socket of a supervisor that was killed.
         let _ = std::fs::remove_file(supervisor::endpoint::socket_path(&self.namespace));
     }
