@@ -10,10 +10,12 @@
 use iceoryx2::port::publisher::Publisher;
 use nalgebra::Vector3;
 use shm_types::bus::Ipc;
-use shm_types::topics::Frames;
+use shm_types::topics::{Alignments, Frames};
 use shm_types::{
-    CommandKind, ControlMode, EstimateStatus, ProcessState, RgbdFrame, Stage, SupervisorCommand,
+    AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, ProcessState, RgbdFrame, Stage,
+    SupervisorCommand,
 };
+use std::collections::BTreeMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use supervisor::client::PipelineClient;
@@ -455,10 +457,155 @@ fn stall_camera(b: &mut Bench) {
     b.client.halt().unwrap();
 }
 
+/// Time on a CPU and time runnable but waiting for one (seconds) of each thread of `pid`,
+/// by thread id, with the thread's name (`/proc/PID/task/TID/schedstat`; empty without it).
+fn thread_sched(pid: u32) -> BTreeMap<u32, (String, f64, f64)> {
+    let mut out = BTreeMap::new();
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return out;
+    };
+    for t in tasks.flatten() {
+        let Ok(tid) = t.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let name = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
+        let stat = std::fs::read_to_string(t.path().join("schedstat")).unwrap_or_default();
+        let ns: Vec<f64> = stat
+            .split_whitespace()
+            .filter_map(|v| v.parse().ok())
+            .collect();
+        if let [run, wait, ..] = ns[..] {
+            out.insert(tid, (name.trim().to_string(), run * 1e-9, wait * 1e-9));
+        }
+    }
+    out
+}
+
+/// CPU and run-queue seconds of the threads named `thread` between two snapshots.
+fn sched_between(
+    before: &BTreeMap<u32, (String, f64, f64)>,
+    after: &BTreeMap<u32, (String, f64, f64)>,
+    thread: Option<&str>,
+) -> (f64, f64) {
+    after
+        .iter()
+        .filter(|(_, (name, ..))| thread.is_none_or(|t| name == t))
+        .fold((0.0, 0.0), |(run, wait), (tid, (_, r, w))| {
+            let (r0, w0) = before.get(tid).map_or((0.0, 0.0), |b| (b.1, b.2));
+            (run + r - r0, wait + w - w0)
+        })
+}
+
+/// The alignment estimates for `goal` published during `window`, with their frames' traces.
+fn record_estimates(b: &Bench, goal: u64, window: Duration) -> Vec<AlignmentEstimate> {
+    let bus = b.p.env.bus("test-estimates").unwrap();
+    let estimates = bus.subscriber::<Alignments>().unwrap();
+    let end = Instant::now() + window;
+    let mut got = Vec::new();
+    while Instant::now() < end {
+        while let Some(e) = estimates.receive().unwrap() {
+            if e.goal_id == goal {
+                got.push(*e.payload());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    got
+}
+
+/// Seconds from `from` to `to` in an estimate's trace.
+fn span(e: &AlignmentEstimate, from: Stage, to: Stage) -> f64 {
+    let (Some(a), Some(b)) = (e.trace.at(from), e.trace.at(to)) else {
+        return f64::NAN;
+    };
+    (b as f64 - a as f64) * 1e-9
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s.get(s.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// The step time, seconds, that a perception heartbeat shows for its last frame
+/// (`... | 310ms (inf 250)`: the model and the alignment, without the artificial delay).
+fn step_s(detail: &str) -> Option<f64> {
+    let (_, timing) = detail.rsplit_once(" | ")?;
+    Some(timing.split_once("ms")?.0.parse::<f64>().ok()? * 1e-3)
+}
+
+/// Medians over the valid estimates of `traced`: how long a frame spends in perception
+/// (from its arrival, `Received`, to its estimate, `Processed`), and the worker's step time
+/// as perception `pid`'s heartbeats for `goal` since `from` show it.
+fn frame_times(
+    traced: &[AlignmentEstimate],
+    seen: &Seen,
+    pid: u32,
+    goal: u64,
+    from: Instant,
+) -> (f64, f64) {
+    let held: Vec<f64> = traced
+        .iter()
+        .filter(|e| e.status == EstimateStatus::Valid)
+        .map(|e| span(e, Stage::Received, Stage::Processed))
+        .collect();
+    let goal = format!("goal {goal}");
+    let steps: Vec<f64> = seen
+        .beats_of("perception")
+        .filter(|h| h.pid == pid && h.at >= from && h.detail.contains(&goal))
+        .filter_map(|h| step_s(&h.detail))
+        .collect();
+    assert!(
+        !steps.is_empty(),
+        "perception's heartbeats no longer show the step time (`| NNNms`)"
+    );
+    (median(&held), median(&steps))
+}
+
+/// What a frame may spend in perception beyond the delay and its step, and an estimate may
+/// come after the one before beyond its frame's time in perception. Measured on a loaded
+/// 2-core machine: 0.01-0.04 s and 0.00 s (the hand-off is in the same loop turn); this
+/// leaves room for scheduling, and is far below one more delay or one more frame.
+const CADENCE_SLACK_S: f64 = 0.3;
+
+/// The delay is applied once per frame, to the newest frame, and the next frame follows at
+/// once: `held` (median time a frame spends in perception) is the delay plus the `step`, and
+/// valid estimates come `held` apart (`gap`), so none is lost or invalid in between.
+fn assert_one_delay_per_frame(
+    traced: &[AlignmentEstimate],
+    delay: f64,
+    gap: f64,
+    held: f64,
+    step: f64,
+) {
+    let early: Vec<f64> = traced
+        .iter()
+        .map(|e| span(e, Stage::Received, Stage::Processed))
+        .filter(|t| *t < delay)
+        .collect();
+    assert!(
+        early.is_empty(),
+        "frames processed sooner than the {delay:.1} s delay: {early:?}"
+    );
+    assert!(
+        held <= delay + step + CADENCE_SLACK_S,
+        "a frame spends {held:.2} s in perception, beyond the {delay:.1} s delay, its {step:.2} s \
+         step and {CADENCE_SLACK_S} s: a wait, a second delay or an old frame in the worker"
+    );
+    assert!(
+        gap <= held + CADENCE_SLACK_S,
+        "valid estimates come {gap:.2} s apart, a frame's time in perception is {held:.2} s: \
+         frames wait between steps, or results are lost"
+    );
+}
+
 /// Perception slowed by `[perception] artificial_delay_ms` (config edited, then perception
-/// restarted): the arm moves only within the watchdog of an estimate, control keeps its rate.
+/// restarted): the arm moves only within the watchdog of an estimate, control keeps its rate,
+/// and the estimates come one delay plus one step apart: the delay is applied once per
+/// frame, the next frame goes to the worker as soon as one is done, none is lost.
 fn slow_perception(b: &mut Bench) {
     const DELAY_MS: i64 = 800;
+    let delay = DELAY_MS as f64 * 1e-3;
     let text = std::fs::read_to_string(&b.p.config).unwrap();
     let mut table: toml::Table = toml::from_str(&text).unwrap();
     table["perception"]
@@ -483,8 +630,12 @@ fn slow_perception(b: &mut Bench) {
         )
         .unwrap();
     let goal = b.servo();
+    let camera = b.p.pid_of("camera").unwrap();
+    let sched_before = (thread_sched(new), thread_sched(camera));
     let from = Instant::now();
-    std::thread::sleep(Duration::from_secs(6));
+    let traced = record_estimates(b, goal, Duration::from_secs(6));
+    let window = from.elapsed().as_secs_f64();
+    let sched_after = (thread_sched(new), thread_sched(camera));
     let seen = b.watch.seen();
     let valid: Vec<Instant> = seen
         .estimates
@@ -511,13 +662,24 @@ fn slow_perception(b: &mut Bench) {
             }
         }
     }
-    let mut sorted = gaps.clone();
-    sorted.sort_by(f64::total_cmp);
+    let (held, step) = frame_times(&traced, &seen, new, goal, from);
+    let gap = median(&gaps);
+    let invalid = traced
+        .iter()
+        .filter(|e| e.status != EstimateStatus::Valid)
+        .count();
+    let (worker_cpu, worker_wait) =
+        sched_between(&sched_before.0, &sched_after.0, Some("perception-work"));
+    let (camera_cpu, camera_wait) = sched_between(&sched_before.1, &sched_after.1, None);
     println!(
-        "slow perception ({DELAY_MS} ms delay): {} estimates in 6 s, median gap {:.2} s; \
-         arm at rest in {} of {stale} states past the watchdog",
+        "slow perception ({DELAY_MS} ms delay): {} valid estimates ({invalid} not) in 6 s, \
+         median gap {gap:.2} s; a frame spends {held:.2} s in perception (step {step:.2} s \
+         by its heartbeats); in {window:.1} s the worker ran {worker_cpu:.2} s and waited \
+         {worker_wait:.2} s for a CPU, the camera {:.0} % and {:.0} %; arm at rest in {} of \
+         {stale} states past the watchdog",
         gaps.len() + 1,
-        sorted.get(sorted.len() / 2).copied().unwrap_or(f64::NAN),
+        100.0 * camera_cpu / window,
+        100.0 * camera_wait / window,
         stale - moving.len()
     );
     assert!(
@@ -534,6 +696,7 @@ fn slow_perception(b: &mut Bench) {
         moving.len(),
         moving.join("\n")
     );
+    assert_one_delay_per_frame(&traced, delay, gap, held, step);
     assert_control_kept_rate("slow perception", &seen, from, Instant::now());
     b.client.halt().unwrap();
 }
