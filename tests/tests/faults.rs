@@ -564,7 +564,7 @@ fn frame_times(
 
 /// What a frame may spend in perception beyond the delay and its step, and an estimate may
 /// come after the one before beyond its frame's time in perception. Measured on a loaded
-/// 2-core machine: 0.01-0.04 s and 0.00 s (the hand-off is in the same loop turn); this
+/// 2-core machine: 0.00-0.04 s and 0.00-0.05 s (the hand-off is in the same loop turn); this
 /// leaves room for scheduling, and is far below one more delay or one more frame.
 const CADENCE_SLACK_S: f64 = 0.3;
 
