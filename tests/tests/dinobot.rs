@@ -5,25 +5,16 @@
 use std::time::Duration;
 use tests::*;
 
-#[test]
-fn one_demonstration_teaches_a_grasp_that_transfers_to_a_moved_object() {
-    let env = TestEnv::new("e2e");
+/// Runs `supervisor demo` with `args` on its own namespace and store; returns its stdout
+/// (the run must exit successfully) and the store folder.
+fn demo(env: &TestEnv, args: &[&str]) -> (String, std::path::PathBuf) {
     let store = env.dir.path().join("demos");
-    // The default protocol range (up to 10 cm and 45 degrees); seed 11 moves the apple by
-    // (-4.5, +5.2) cm and +32.7 degrees, well outside the patch grid's dead zone.
     let mut p = Proc::spawn(
         env.command("supervisor")
             .args(["--config"])
             .arg(repo_root().join("dinobot.toml"))
-            .args([
-                "demo",
-                "--seed",
-                "11",
-                "--max-shift-cm",
-                "8",
-                "--max-yaw-deg",
-                "4",
-            ])
+            .arg("demo")
+            .args(args)
             .arg("--store")
             .arg(&store)
             .env_remove(shm_types::bus::NAMESPACE_ENV)
@@ -38,11 +29,24 @@ fn one_demonstration_teaches_a_grasp_that_transfers_to_a_moved_object() {
     )
     .wait_with_output()
     .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         status.success() && stdout.contains("SUCCESS"),
-        "demo failed ({status:?})\nstdout:\n{stdout}\nstderr:\n{stderr}"
+        "demo {args:?} failed ({status:?})\nstdout:\n{stdout}\nstderr:\n{stderr}"
+    );
+    (stdout, store)
+}
+
+#[test]
+fn one_demonstration_teaches_a_grasp_that_transfers_to_a_moved_object() {
+    let env = TestEnv::new("e2e");
+    // Seed 11 with shifts up to 8 cm and turns up to 4 degrees moves the apple by
+    // (-3.6, +4.2) cm and +2.9 degrees: the turn sits inside the patch grid's dead zone, so
+    // only the refinement stages reach the grasp tolerance.
+    let (stdout, store) = demo(
+        &env,
+        &["--seed", "11", "--max-shift-cm", "8", "--max-yaw-deg", "4"],
     );
     assert!(
         stdout.contains("retrieve: `grasp-"),
@@ -56,4 +60,22 @@ fn one_demonstration_teaches_a_grasp_that_transfers_to_a_moved_object() {
     assert_eq!(demos.len(), 1, "exactly one demo stored");
     assert!(demos[0].path().join("trajectory.bin").exists());
     assert!(demos[0].path().join("bottleneck.rgb.png").exists());
+}
+
+/// Seed 6 with shifts up to 26 cm moves the apple by (-8.6, +9.5) cm and +6.1 degrees: from
+/// the demo's start pose the wrist camera (6 cm off the tool axis) sees too little of it for
+/// any patch to match. Before perception sought such objects (`align::seek`) this start got
+/// no estimate at all and the servo ended `blind`; now depth steers the camera towards the
+/// object until matching takes over, and the grasp succeeds.
+#[test]
+fn an_object_the_camera_barely_sees_is_sought_then_grasped() {
+    let env = TestEnv::new("seek");
+    let (stdout, _) = demo(
+        &env,
+        &["--seed", "6", "--max-shift-cm", "26", "--max-yaw-deg", "10"],
+    );
+    assert!(
+        stdout.contains("(-8.6, +9.5) cm"),
+        "the seed no longer makes the move this test is about:\n{stdout}"
+    );
 }
