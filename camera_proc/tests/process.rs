@@ -20,15 +20,6 @@ impl Drop for Guard {
     }
 }
 
-/// Removes the test's namespace from shared memory and iceoryx2's folder when dropped, pass
-/// or fail. Made before the child guard and the test's own node, so it drops after both.
-struct Purge(String);
-impl Drop for Purge {
-    fn drop(&mut self) {
-        shm_types::bus::purge_namespace(&self.0);
-    }
-}
-
 fn wait_for<T>(timeout: Duration, mut poll: impl FnMut() -> Option<T>) -> Option<T> {
     let end = Instant::now() + timeout;
     while Instant::now() < end {
@@ -52,7 +43,7 @@ fn camera_process_publishes_follows_robot_and_obeys_commands() {
     )
     .unwrap();
     let ns = format!("camtest{}", std::process::id());
-    let _purge = Purge(ns.clone());
+    let _purge = shm_types::bus::PurgeOnDrop(ns.clone());
     let bus = Bus::with_namespace("camtest_probe", &ns, false).unwrap();
     let frames = bus.subscriber::<Frames>().unwrap();
     let beats = bus.subscriber::<Heartbeats>().unwrap();

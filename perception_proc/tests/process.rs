@@ -17,19 +17,10 @@ impl Drop for Kill {
     }
 }
 
-/// Removes the test's namespace from shared memory and iceoryx2's folder when dropped, pass
-/// or fail. Made before the child guard and the test's own node, so it drops after both.
-struct Purge(String);
-impl Drop for Purge {
-    fn drop(&mut self) {
-        shm_types::bus::purge_namespace(&self.0);
-    }
-}
-
 #[test]
 fn process_aligns_frames_to_the_commanded_goal() {
     let namespace = format!("perc_test_{}", std::process::id());
-    let _purge = Purge(namespace.clone());
+    let _purge = shm_types::bus::PurgeOnDrop(namespace.clone());
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("dinobot.toml");
     std::fs::write(&config, "[perception]\ninput_size = 224\nthreads = 2\n").unwrap();

@@ -306,6 +306,16 @@ pub fn purge_namespace(namespace: &str) -> usize {
     removed
 }
 
+/// Purges its namespace ([`purge_namespace`]) when dropped: a test declares it before its
+/// nodes and processes, so it runs after they are gone, on success and on a failed assertion.
+pub struct PurgeOnDrop(pub String);
+
+impl Drop for PurgeOnDrop {
+    fn drop(&mut self) {
+        purge_namespace(&self.0);
+    }
+}
+
 /// [`purge_namespace`] once the namespace's nodes in other processes are gone, waiting up to
 /// `wait` for them: a SIGKILLed supervisor's children die of their parent-death signal a
 /// moment after it, and purging under them would pull their segments away.

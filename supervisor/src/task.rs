@@ -544,6 +544,7 @@ mod tests {
     #[test]
     fn a_restarted_perception_gets_the_goal_again_and_its_return_is_timed() {
         let ns = format!("keeper{}", std::process::id());
+        let _purge = shm_types::bus::PurgeOnDrop(ns.clone());
         let client = PipelineClient::connect(&ns, "task").unwrap();
         let fake = Bus::with_namespace("fake-perception", &ns, false).unwrap();
         let beats = fake.publisher::<Heartbeats>().unwrap();
@@ -612,6 +613,7 @@ mod tests {
     #[test]
     fn no_goal_estimates_that_may_predate_the_goal_are_not_a_loss() {
         let ns = format!("keeperb{}", std::process::id());
+        let _purge = shm_types::bus::PurgeOnDrop(ns.clone());
         let client = PipelineClient::connect(&ns, "task").unwrap();
         let fake = Bus::with_namespace("fake-perception", &ns, false).unwrap();
         let estimates = fake.publisher::<Alignments>().unwrap();

@@ -140,15 +140,6 @@ impl Drop for Pipeline {
     }
 }
 
-/// Removes the test's namespace from shared memory and iceoryx2's folder when dropped, pass
-/// or fail. Made before the beater, so it drops after it.
-struct Purge(String);
-impl Drop for Purge {
-    fn drop(&mut self) {
-        shm_types::bus::purge_namespace(&self.0);
-    }
-}
-
 fn proc_row<'a>(status: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
     status["processes"]
         .as_array()
@@ -370,7 +361,7 @@ fn crash_loop_of_a_critical_process_stops_the_pipeline() {
 #[test]
 fn status_without_a_supervisor_reads_heartbeats() {
     let ns = format!("sup{}_bare", std::process::id());
-    let _purge = Purge(ns.clone());
+    let _purge = shm_types::bus::PurgeOnDrop(ns.clone());
     let beater = Beater::start(&ns, "camera", std::process::id());
     let out = Command::new(SUPERVISOR)
         .args(["status", "--json", "--namespace", &ns, "--listen-ms", "600"])
