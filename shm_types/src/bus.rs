@@ -289,19 +289,53 @@ pub fn remove_namespace_files(namespace: &str) -> bool {
     unsafe { iceoryx2::testing::remove_global_mgmt_segment::<Ipc>(&config) }.unwrap_or(false)
 }
 
-/// Removes everything `namespace` left on this machine: its dead nodes' resources (cleaned
-/// the way iceoryx2 does), then every file whose name starts with its prefix in /dev/shm and
-/// in iceoryx2's folder, and the node folders that leaves empty. For test harnesses, once
-/// every process of the namespace is stopped or killed and reaped: a SIGKILLed node's files
-/// stay for good otherwise. It removes live nodes' files too, so never call it on a running
-/// pipeline. Returns how many files and folders it removed.
-pub fn purge_namespace(namespace: &str) -> usize {
-    clean_dead_nodes(namespace);
+/// Files of `namespace` in /dev/shm and under iceoryx2's folder (its node and service records
+/// carry the namespace's prefix in their names, like its segments).
+pub fn namespace_files(namespace: &str) -> Vec<std::path::PathBuf> {
+    fn walk(dir: &std::path::Path, prefix: &str, found: &mut Vec<std::path::PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            // Links are not followed: nothing of ours lives behind one.
+            if entry.file_type().is_ok_and(|t| t.is_dir()) {
+                walk(&path, prefix, found);
+            } else if entry.file_name().to_string_lossy().starts_with(prefix) {
+                found.push(path);
+            }
+        }
+    }
     let prefix = shm_prefix(namespace);
-    let mut removed = remove_prefixed(std::path::Path::new("/dev/shm"), &prefix, 0);
+    let mut found = Vec::new();
+    walk(std::path::Path::new("/dev/shm"), &prefix, &mut found);
     if let Ok(config) = iceoryx_config(namespace) {
         let root = std::path::PathBuf::from(config.global.root_path().as_str());
-        removed += remove_prefixed(&root, &prefix, 0);
+        walk(&root, &prefix, &mut found);
+    }
+    found
+}
+
+/// Removes everything `namespace` left on this machine: its dead nodes' resources (cleaned
+/// the way iceoryx2 does), then its [`namespace_files`], and the node folders that leaves
+/// empty. For test harnesses, once every process of the namespace is stopped or killed and
+/// reaped: a SIGKILLed node's files stay for good otherwise. It removes live nodes' files
+/// too, so never call it on a running pipeline. Returns how many files and folders it removed.
+pub fn purge_namespace(namespace: &str) -> usize {
+    clean_dead_nodes(namespace);
+    let mut removed = 0;
+    for file in namespace_files(namespace) {
+        if std::fs::remove_file(&file).is_ok() {
+            removed += 1;
+            // A node's folder holds only that node's records; `remove_dir` leaves one that
+            // still holds another's (or `nodes/` itself, never empty while others run).
+            if let Some(folder) = file
+                .parent()
+                .filter(|d| d.parent().is_some_and(|p| p.ends_with("nodes")))
+            {
+                removed += usize::from(std::fs::remove_dir(folder).is_ok());
+            }
+        }
     }
     removed
 }
@@ -330,33 +364,6 @@ pub fn purge_namespace_when_dead(namespace: &str, wait: std::time::Duration) -> 
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     purge_namespace(namespace)
-}
-
-/// Removes the files under `dir` (recursively, links not followed) whose names start with
-/// `prefix`, and the folders this empties below `dir`'s own subfolders (node folders: iceoryx2's
-/// `nodes/` and `services/` stay); `depth` is `dir`'s, 0 at the top. Returns how many.
-fn remove_prefixed(dir: &std::path::Path, prefix: &str, depth: usize) -> usize {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return 0;
-    };
-    let mut removed = 0;
-    for entry in entries.flatten() {
-        let path = entry.path();
-        if entry.file_type().is_ok_and(|t| t.is_dir()) {
-            let inside = remove_prefixed(&path, prefix, depth + 1);
-            // Only a folder this emptied: another namespace's node folder keeps its files, and
-            // one being created right now is empty but not ours.
-            if depth >= 1 && inside > 0 && std::fs::remove_dir(&path).is_ok() {
-                removed += 1;
-            }
-            removed += inside;
-        } else if entry.file_name().to_string_lossy().starts_with(prefix)
-            && std::fs::remove_file(&path).is_ok()
-        {
-            removed += 1;
-        }
-    }
-    removed
 }
 
 #[cfg(test)]

@@ -587,7 +587,9 @@ pub fn signal_pid(pid: u32, signal: i32) {
 }
 
 /// Files of `namespace` left in /dev/shm and in iceoryx2's folder (node and service records
-/// carry the namespace's prefix in their file names).
+/// carry the namespace's prefix in their file names). Its own walk, by a looser rule (the
+/// prefix anywhere in the name) than `shm_types::bus::purge_namespace`'s, so that the tests
+/// check the purge instead of repeating it.
 pub fn namespace_files(namespace: &str) -> Vec<String> {
     fn walk(dir: &Path, prefix: &str, found: &mut Vec<String>) {
         let Ok(rd) = std::fs::read_dir(dir) else {
