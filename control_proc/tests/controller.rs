@@ -597,6 +597,14 @@ fn servo_fed_by(
     servo_toward(|_| bottleneck(), servo, seconds, feed)
 }
 
+/// Why the job failed, from the events since the last look (None: it did not fail).
+fn failure_reason(rig: &mut Rig) -> Option<&'static str> {
+    rig.events().into_iter().find_map(|e| match e {
+        Event::JobFailed { reason, .. } => Some(reason),
+        _ => None,
+    })
+}
+
 /// [`servo_fed_by`] with the goal at `goal(s)` `s` seconds into the servo.
 fn servo_toward(
     goal: fn(f64) -> Isometry3<f64>,
@@ -624,10 +632,7 @@ fn servo_toward(
             still_since = rig.now;
         }
         if rig.ctl.job().state != JobState::Running {
-            let reason = rig.events().into_iter().find_map(|e| match e {
-                Event::JobFailed { reason, .. } => Some(reason),
-                _ => None,
-            });
+            let reason = failure_reason(&mut rig);
             return Ending {
                 state: rig.ctl.job().state,
                 cycle,
@@ -835,10 +840,7 @@ fn servo_fed_invalid(
         }
         rig.step();
         if rig.ctl.job().state != JobState::Running {
-            let reason = rig.events().into_iter().find_map(|e| match e {
-                Event::JobFailed { reason, .. } => Some(reason),
-                _ => None,
-            });
+            let reason = failure_reason(&mut rig);
             return (rig.ctl.job().state, (rig.now - start) as f64 * 1e-9, reason);
         }
     }
