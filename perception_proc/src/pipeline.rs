@@ -213,8 +213,7 @@ impl Perception {
         view: &RgbdView<'_>,
         foreground: Option<&Foreground>,
     ) -> Result<(Features, FeatureTiming), PerceptionError> {
-        let size = self.dino.options().input_size;
-        let map = window::coarse_window(view, foreground, size);
+        let map = self.window_on(view, foreground);
         Ok(self
             .dino
             .features_in(view.rgb, view.width, view.height, map)?)
@@ -227,8 +226,11 @@ impl Perception {
 
     /// The window [`Self::features`] images.
     pub fn coarse_window(&self, view: &RgbdView<'_>) -> CropMap {
-        let size = self.dino.options().input_size;
-        window::coarse_window(view, self.foreground(view).as_ref(), size)
+        self.window_on(view, self.foreground(view).as_ref())
+    }
+
+    fn window_on(&self, view: &RgbdView<'_>, foreground: Option<&Foreground>) -> CropMap {
+        window::coarse_window(view, foreground, self.dino.options().input_size)
     }
 
     /// Loads the bottleneck of demo folder `dir`, reusing its cached features (whole frame
@@ -259,8 +261,7 @@ impl Perception {
     ) -> Result<Bottleneck, PerceptionError> {
         let rgbd = view_of(&image);
         let foreground = self.foreground(&rgbd);
-        let size = self.dino.options().input_size;
-        let map = window::coarse_window(&rgbd, foreground.as_ref(), size);
+        let map = self.window_on(&rgbd, foreground.as_ref());
         let features = self.cached_features(&rgbd, map, cache)?;
         let cfg = &self.config;
         let view = align::prepare_view(
