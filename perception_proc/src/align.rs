@@ -65,6 +65,9 @@ pub struct AlignConfig {
     /// Coarse to fine: once the coarse estimate is small, re-image a square crop around the
     /// bottleneck's object at the full input size in both views and align again (stage 1).
     pub refine: bool,
+    /// When depth shows the table but nothing on it, raise the camera to this height above
+    /// the table to widen the view ([`search`]); 0 turns the search off.
+    pub search_height_m: f64,
 }
 
 impl Default for AlignConfig {
@@ -84,6 +87,7 @@ impl Default for AlignConfig {
             subpatch: true,
             log_binned: true,
             refine: true,
+            search_height_m: 0.65,
         }
     }
 }
@@ -452,6 +456,14 @@ pub fn seek(bottleneck: &Foreground, live: &Foreground) -> Alignment {
     let along_plane = offset - normal * normal.dot(&offset);
     Alignment {
         camera_delta: Isometry3::translation(along_plane.x, along_plane.y, along_plane.z),
+        ..seek_move()
+    }
+}
+
+/// A move from depth alone, not from matches: no pairs, stage 0, so never a convergence.
+fn seek_move() -> Alignment {
+    Alignment {
+        camera_delta: Isometry3::identity(),
         residual_m: 0.0,
         inliers: 0,
         candidates: 0,
@@ -463,6 +475,32 @@ pub fn seek(bottleneck: &Foreground, live: &Foreground) -> Alignment {
         shape: None,
     }
 }
+
+/// A search for an object the view does not show: the camera straight up from the table
+/// (`plane`, the live camera's frame) to `height_m` above it, which widens the view on the
+/// table by `height_m` over the present height (stage 0, no pairs, confidence 0). None when
+/// the camera is already within [`SEARCH_REACHED_M`] of that height, so that a search that
+/// found nothing ends in invalid estimates (and the servo's `blind` rule) instead of going on.
+///
+/// The demo's start pose sees the object where the demo left it; a move of the object by
+/// more than about the view's half-width (20 cm at the start height) leaves it wholly out
+/// of view, and neither matching nor [`seek`] has anything to go on.
+pub fn search(plane: &Plane, height_m: f64) -> Option<Alignment> {
+    let now = plane.d;
+    let rise = height_m - now;
+    if !(now > 0.0 && rise > SEARCH_REACHED_M) {
+        return None;
+    }
+    // The goal camera lies `rise` further from the table: P_live = P_goal + rise * normal.
+    let up = plane.normal.into_inner() * rise;
+    Some(Alignment {
+        camera_delta: Isometry3::translation(up.x, up.y, up.z),
+        ..seek_move()
+    })
+}
+
+/// Within this of the search height, metres, the camera counts as there.
+pub const SEARCH_REACHED_M: f64 = 0.02;
 
 /// Elongation at which an outline's major axis fixes the yaw for certain: the snap starts at
 /// [`SHAPE_MIN_ELONGATION`] and confidence in it ramps up to full here.
@@ -707,6 +745,33 @@ mod tests {
             pixels: 1000,
             touches_border: false,
         }
+    }
+
+    /// A search raises the camera along the table's normal to the search height, tilted
+    /// table or not, and stops once there (or with no sensible plane).
+    #[test]
+    fn search_rises_to_the_height_and_then_stops() {
+        let tilted = Unit::new_normalize(Vector3::new(0.1, 0.0, -1.0));
+        let plane = Plane {
+            normal: tilted,
+            d: 0.43,
+        };
+        let a = search(&plane, 0.65).expect("a search from 0.43 m");
+        assert_eq!((a.stage, a.confidence(), a.pairs.len()), (0, 0.0, 0));
+        // The goal camera's origin, in the live frame, is 0.22 m further from the table.
+        let goal = a.camera_delta * Point3::origin();
+        assert!((plane.height(&goal) - 0.65).abs() < 1e-12, "{goal:?}");
+        assert!(
+            (goal.coords.cross(&tilted)).norm() < 1e-12,
+            "not along the normal"
+        );
+        for d in [0.64, 0.7, 0.0, -0.2] {
+            assert_eq!(
+                search(&Plane { normal: tilted, d }, 0.65).map(|a| a.stage),
+                None
+            );
+        }
+        assert!(search(&plane, 0.0).is_none(), "0 turns the search off");
     }
 
     /// A DINO yaw 3° short of the outlines' is snapped to them, the translation maps the

@@ -21,6 +21,8 @@
 //! subpatch = true               # refine matches below the patch grid
 //! log_binned = true             # reference log-binned descriptors (17 x 384 dims)
 //! refine = true                 # coarse to fine: re-image a crop around the object (stage 1)
+//! search_height_m = 0.65        # nothing on the table in view: raise the camera this high
+//!                               # above it to look wider (0 = no search)
 //! max_stage = 3                 # highest stage run: 0 coarse, 1 crop, 2 dense, 3 photometric
 //! refine_below_mm = 20.0        # refinement takes over when the coarse move is below this...
 //! refine_below_deg = 15.0       # ...and its turn below this
@@ -121,6 +123,8 @@ pub struct PerceptionConfig {
     pub log_binned: bool,
     /// Coarse-to-fine refinement on a crop around the object.
     pub refine: bool,
+    /// Camera height above the table a search for an unseen object rises to, metres (0: none).
+    pub search_height_m: f64,
     /// Highest refinement stage run (0..=3).
     pub max_stage: u8,
     /// Refinement takes over below this coarse move, mm.
@@ -169,6 +173,7 @@ impl Default for PerceptionConfig {
             subpatch: a.subpatch,
             log_binned: a.log_binned,
             refine: a.refine,
+            search_height_m: a.search_height_m,
             max_stage: r.max_stage,
             refine_below_mm: r.below_m * 1e3,
             refine_below_deg: r.below_deg,
@@ -263,6 +268,12 @@ impl PerceptionConfig {
             return bad(
                 "min_height_m",
                 format!("must be >= 0, got {}", self.min_height_m),
+            );
+        }
+        if !self.search_height_m.is_finite() || self.search_height_m < 0.0 {
+            return bad(
+                "search_height_m",
+                format!("must be >= 0 (0: no search), got {}", self.search_height_m),
             );
         }
         Ok(())
@@ -387,6 +398,7 @@ impl PerceptionConfig {
             subpatch: self.subpatch,
             log_binned: self.log_binned,
             refine: self.refine,
+            search_height_m: self.search_height_m,
         }
     }
 }
@@ -447,6 +459,7 @@ mod tests {
             ("refine_below_mm = -1.0", "refine_below_mm"),
             ("refine_min_inliers = 2", "refine_min_inliers"),
             ("photometric_min_zncc = 1.5", "photometric_min_zncc"),
+            ("search_height_m = -0.1", "search_height_m"),
         ] {
             let err =
                 PerceptionConfig::from_toml(&format!("[perception]\n{text}\n"), p).unwrap_err();

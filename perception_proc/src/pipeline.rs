@@ -377,7 +377,17 @@ impl Perception {
             }),
             Some(b) => self
                 .align_features(b, features, live, world_from_camera, &mut timing)
-                .or_else(|e| seek_on_failure(e, b, foreground.as_ref())),
+                .or_else(|e| {
+                    let seed = self.config.seed;
+                    let plane = || window::support_plane(live, seed);
+                    look_on_failure(
+                        e,
+                        b,
+                        foreground.as_ref(),
+                        plane,
+                        self.config.search_height_m,
+                    )
+                }),
         };
         self.follow = match (bottleneck, whole, world_from_camera, &alignment) {
             (Some(b), Some(whole), Some(seen_from), Ok(a)) => {
@@ -553,12 +563,16 @@ fn shape_correct(a: &mut Alignment, b: &Shape, l: &Shape, live_view: &PreparedVi
     a.shape = Some(cue);
 }
 
-/// A [`align::seek`] in place of a failed match when the frame's edge cuts the object off
-/// (the failure is then a matter of view, not of the object); the error otherwise.
-fn seek_on_failure(
+/// A move from depth in place of a failed match, when the failure is a matter of view, not
+/// of the object: an [`align::seek`] when the frame's edge cuts the object off, an
+/// [`align::search`] when depth shows the table (`live_plane`) and nothing on it; the error
+/// otherwise.
+fn look_on_failure(
     error: PerceptionError,
     bottleneck: &Bottleneck,
     live: Option<&Foreground>,
+    live_plane: impl FnOnce() -> Option<Plane>,
+    search_height_m: f64,
 ) -> Result<Alignment, PerceptionError> {
     let unmatched = matches!(
         error,
@@ -566,12 +580,22 @@ fn seek_on_failure(
             AlignError::TooFewMatches { .. } | AlignError::Fit(_) | AlignError::NoForeground(_)
         )
     );
-    match (bottleneck.foreground.as_ref(), live) {
-        (Some(goal), Some(seen)) if unmatched && seen.at_edge => {
+    let Some(goal) = bottleneck.foreground.as_ref().filter(|_| unmatched) else {
+        return Err(error);
+    };
+    match live {
+        Some(seen) if seen.at_edge => {
             tracing::debug!("{error}; the object is cut off by the frame's edge: seeking it");
             Ok(align::seek(goal, seen))
         }
-        _ => Err(error),
+        Some(_) => Err(error),
+        None => match live_plane().and_then(|plane| align::search(&plane, search_height_m)) {
+            Some(search) => {
+                tracing::debug!("{error}; nothing above the table: raising the camera");
+                Ok(search)
+            }
+            None => Err(error),
+        },
     }
 }
 

@@ -104,8 +104,8 @@ pub fn coarse_window(view: &RgbdView<'_>, foreground: Option<&Foreground>, size:
     )
 }
 
-/// The dominant plane of a coarse grid of depth samples.
-fn support_plane(view: &RgbdView<'_>, seed: u64) -> Option<Plane> {
+/// The support plane (the table): the dominant plane of a coarse grid of depth samples.
+pub fn support_plane(view: &RgbdView<'_>, seed: u64) -> Option<Plane> {
     let step = (view.width.min(view.height) / SAMPLES_SHORT_SIDE).max(1);
     let mut points = Vec::new();
     for y in (step / 2..view.height).step_by(step) {

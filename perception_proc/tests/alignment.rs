@@ -197,10 +197,13 @@ fn degenerate_inputs_give_typed_errors_and_no_transform() {
     let base = scenario::render(&scene, &scene.start_camera_pose()).unwrap();
     let mut p = perception();
 
-    // Blank image over a flat table: nothing rises above the plane.
+    // Blank image over a flat table, seen from the search height: nothing rises above the
+    // plane, and looking from higher up is not possible. (From lower down the same view is
+    // a search: `an_object_wholly_out_of_view_is_searched_for_from_higher_up`.)
     let mut blank = base.clone();
     blank.rgb.fill(128);
-    blank.depth.fill(400);
+    let search_mm = (p.config.search_height_m * 1e3) as u16;
+    blank.depth.fill(search_mm);
     let e = view_err(&mut p, &blank);
     assert!(
         matches!(e, PerceptionError::Align(AlignError::NoForeground("live"))),
@@ -248,6 +251,69 @@ fn a_sliver_of_the_object_at_the_frame_edge_is_sought_not_matched() {
             "({dx}, {dy}): {:.1} mm off before the seek, {:.1} mm after",
             start * 1e3,
             left * 1e3
+        );
+        assert!(
+            left < 0.5 * start,
+            "({dx}, {dy}): {left:.3} m left of {start:.3} m"
+        );
+    }
+}
+
+/// The object moved out of view altogether (30 cm sideways, 24 cm forwards; at the table the
+/// view reaches about 21 and 16 cm from its centre): depth shows the table and nothing on it,
+/// so the estimate raises the camera straight up to the search height (stage 0, no pairs,
+/// confidence 0, no rotation, no sideways move). The wider view from there shows the object,
+/// and the next estimate (a seek while the frame's edge still cuts it, else a match) takes
+/// the camera most of the way back over it.
+#[test]
+fn an_object_wholly_out_of_view_is_searched_for_from_higher_up() {
+    let mut p = perception();
+    let height = p.config.search_height_m;
+    for (dx, dy) in [(0.30, 0.0), (0.0, -0.24)] {
+        let t = apple_moved(dx, dy, 0.0);
+        let b = p.bottleneck_from_image(t.bottleneck.clone()).unwrap();
+        let live = view_of(&t.live);
+        assert_eq!(
+            p.foreground(&live),
+            None,
+            "({dx}, {dy}): the object is in view"
+        );
+        let out = p.step(Some(&b), &live, t.live.world_from_camera.as_ref());
+        let a = out.alignment.expect("a search");
+        assert_eq!((a.stage, a.confidence(), a.pairs.len()), (0, 0.0, 0));
+        assert!(a.camera_delta.rotation.angle() < 1e-12);
+        // Straight up, to the search height (the table is at z = 0).
+        let camera = t.live.world_from_camera.unwrap();
+        let raised = camera * a.camera_delta;
+        assert!(
+            (raised.translation.z - height).abs() < 0.01,
+            "({dx}, {dy}): rose to {:.3} m",
+            raised.translation.z
+        );
+        let sideways = (raised.translation.vector - camera.translation.vector)
+            .xy()
+            .norm();
+        assert!(sideways < 0.005, "({dx}, {dy}): {sideways:.4} m sideways");
+
+        let (_, image, _, width) = scenario::OBJECTS[0];
+        let scene = scenario::tabletop(image, width, dx, dy, 0.0, 1).unwrap();
+        let high = scenario::render(&scene, &raised).unwrap();
+        let high_view = view_of(&high);
+        assert!(
+            p.foreground(&high_view).is_some(),
+            "({dx}, {dy}): the wider view shows nothing either"
+        );
+        let truth = a.camera_delta.inverse() * t.truth;
+        let start = scenario::errors(&Isometry3::identity(), &truth, &t.object_in_bottleneck).0;
+        let out = p.step(Some(&b), &high_view, Some(&raised));
+        let next = out.alignment.expect("an estimate from higher up");
+        let left = scenario::errors(&next.camera_delta, &truth, &t.object_in_bottleneck).0;
+        eprintln!(
+            "({dx}, {dy}): from {height:.2} m up, {:.0} mm off, {:.0} mm after one estimate (stage {}, {} pairs)",
+            start * 1e3,
+            left * 1e3,
+            next.stage,
+            next.pairs.len()
         );
         assert!(
             left < 0.5 * start,

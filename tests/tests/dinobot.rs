@@ -79,3 +79,21 @@ fn an_object_the_camera_barely_sees_is_sought_then_grasped() {
         "the seed no longer makes the move this test is about:\n{stdout}"
     );
 }
+
+/// Seed 1 with shifts up to 26 cm moves the apple by (+24.7, +9.9) cm: wholly out of the
+/// wrist camera's view from the demo's start pose (at the table it reaches about 21 cm to
+/// the side). Before perception searched (`align::search`) the servo got no estimate and
+/// ended `blind` (measured); now the camera rises until the object shows, then the seek and
+/// matching bring it down over the object, and the grasp succeeds.
+#[test]
+fn an_object_out_of_view_is_searched_for_then_grasped() {
+    let env = TestEnv::new("search");
+    let (stdout, _) = demo(
+        &env,
+        &["--seed", "1", "--max-shift-cm", "26", "--max-yaw-deg", "10"],
+    );
+    assert!(
+        stdout.contains("(+24.7, +9.9) cm"),
+        "the seed no longer makes the move this test is about:\n{stdout}"
+    );
+}
