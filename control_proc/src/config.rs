@@ -329,6 +329,8 @@ pub struct ServoConfig {
     /// valid estimate restarts the count; no answers at all are the watchdog's and
     /// `timeout_s`'s to handle (a perception restart is not blindness). In the closed-loop
     /// bench every start that never got an estimate saw under a quarter of the object.
+    /// Estimates that all ask for a move beyond `max_correction_m` (ignored as outliers)
+    /// end the servo after this long too, as out of reach.
     pub blind_s: f64,
 }
 

@@ -65,7 +65,13 @@ struct ServoJob {
     unsure_since_ns: Option<u64>,
     /// Since when every estimate for this goal has been invalid, ns (`servo.blind_s`).
     blind_since_ns: Option<u64>,
+    /// Since when every otherwise usable estimate has asked for a move beyond
+    /// `servo.max_correction_m`, ns (ended after `servo.blind_s` too).
+    out_of_reach_since_ns: Option<u64>,
 }
+
+/// Why an otherwise usable estimate is ignored as an outlier.
+const TOO_LARGE: &str = "correction larger than control.servo.max_correction_m";
 
 /// The arm came to rest at `target` at `since_ns`.
 #[derive(Debug, Clone, Copy)]
@@ -389,6 +395,7 @@ impl Controller {
                     rest: None,
                     unsure_since_ns: None,
                     blind_since_ns: None,
+                    out_of_reach_since_ns: None,
                 };
                 self.start_job(Job::Servo(job), cmd.arg, cmd.kind);
             }
@@ -482,7 +489,7 @@ impl Controller {
         } else if est.confidence.is_nan() || est.confidence < servo.min_confidence {
             Some("confidence below control.servo.min_confidence")
         } else if step_m > servo.max_correction_m {
-            Some("correction larger than control.servo.max_correction_m")
+            Some(TOO_LARGE)
         } else {
             None
         };
@@ -492,10 +499,14 @@ impl Controller {
         {
             job.blind_since_ns = job.blind_since_ns.or(Some(now_ns));
         }
+        if reason == Some(TOO_LARGE) {
+            job.out_of_reach_since_ns = job.out_of_reach_since_ns.or(Some(now_ns));
+        }
         if let Some(reason) = reason {
             return self.ignore_estimate(reason);
         }
         job.blind_since_ns = None;
+        job.out_of_reach_since_ns = None;
         job.last_seq = est.trace.seq;
         job.target = Some(target);
         self.estimate_trace = est.trace;
@@ -665,6 +676,7 @@ impl Controller {
                 };
                 let unsure = lasted(job.unsure_since_ns, servo.unsure_s);
                 let blind = lasted(job.blind_since_ns, servo.blind_s);
+                let out_of_reach = lasted(job.out_of_reach_since_ns, servo.blind_s);
                 let law = if job.refined {
                     &self.servo_refined_law
                 } else {
@@ -713,6 +725,15 @@ impl Controller {
                         JobState::Failed,
                         "blind: every estimate for control.servo.blind_s was invalid (too few \
                          matches or no object above the table: is the object in view?)",
+                    );
+                    return zero;
+                }
+                if out_of_reach {
+                    self.finish(
+                        JobState::Failed,
+                        "out of reach: for control.servo.blind_s every estimate asked for a move \
+                         larger than control.servo.max_correction_m (the object far from the \
+                         demo's start pose, or wrong matches)",
                     );
                     return zero;
                 }

@@ -870,3 +870,62 @@ fn only_invalid_estimates_for_blind_s_fail_the_servo_and_a_valid_one_restarts_th
     let (_, _, reason) = servo_fed_invalid(servo, 99, |_| false);
     assert!(reason.unwrap().contains("timeout_s"));
 }
+
+/// Valid estimates that all ask for more than `max_correction_m` are ignored (the arm stays
+/// at rest) and end the servo after `blind_s` as out of reach, instead of at `timeout_s`;
+/// one within reach restarts the count.
+#[test]
+fn only_out_of_reach_estimates_for_blind_s_fail_the_servo() {
+    let servo = config::ServoConfig {
+        timeout_s: 25.0,
+        stall_s: 0.0,
+        ..Default::default()
+    };
+    let run = |near_at: Option<usize>| {
+        let mut rig = Rig::with_config(ControlConfig {
+            servo,
+            ..Default::default()
+        });
+        rig.command(CommandKind::StartServo, 12, 4, Pose::IDENTITY);
+        let (start, home) = (rig.now, rig.arm.pose());
+        let far = pose_from_xyz_rpy_deg([0.45, 0.1, 0.33], [180.0, 0.0, 0.0]);
+        for cycle in 0..(30.0 / DT) as usize {
+            if cycle.is_multiple_of(50) {
+                let goal = if Some(cycle) == near_at {
+                    bottleneck()
+                } else {
+                    far
+                };
+                let est = rig.estimate(12, &goal);
+                rig.ctl.handle_estimate(&est, rig.now);
+            }
+            rig.step();
+            if near_at.is_none() {
+                let moved = (rig.arm.pose().translation.vector - home.translation.vector).norm();
+                assert!(
+                    moved < 1e-6,
+                    "the arm moved {moved} m on an ignored estimate"
+                );
+            }
+            if rig.ctl.job().state != JobState::Running {
+                let reason = failure_reason(&mut rig);
+                return ((rig.now - start) as f64 * 1e-9, reason);
+            }
+        }
+        (30.0, None)
+    };
+    let (after_s, reason) = run(None);
+    let reason = reason.expect("a JobFailed event");
+    assert!(
+        reason.contains("out of reach") && reason.contains("max_correction_m"),
+        "{reason}"
+    );
+    assert!((after_s - servo.blind_s).abs() < 0.05, "{after_s:.2} s");
+    let at = (3.0 / DT) as usize;
+    let (after_s, reason) = run(Some(at));
+    assert!(reason.unwrap().contains("out of reach"));
+    assert!(
+        (after_s - 3.1 - servo.blind_s).abs() < 0.05,
+        "{after_s:.2} s"
+    );
+}
