@@ -453,12 +453,18 @@ pub fn with_shape(
 pub fn seek(bottleneck: &Foreground, live: &Foreground) -> Alignment {
     let offset = live.centroid - bottleneck.centroid;
     let normal = live.plane.normal.into_inner();
-    let along_plane = offset - normal * normal.dot(&offset);
+    let mut along_plane = offset - normal * normal.dot(&offset);
+    // A direction more than a target: the next frames steer on, and a long move would be
+    // taken for an outlier (`control.servo.max_correction_m`).
+    along_plane *= (SEEK_MAX_STEP_M / along_plane.norm()).min(1.0);
     Alignment {
         camera_delta: Isometry3::translation(along_plane.x, along_plane.y, along_plane.z),
         ..seek_move()
     }
 }
+
+/// Longest move one seek asks for, metres.
+pub const SEEK_MAX_STEP_M: f64 = 0.15;
 
 /// A move from depth alone, not from matches: no pairs, stage 0, so never a convergence.
 fn seek_move() -> Alignment {
@@ -745,6 +751,31 @@ mod tests {
             pixels: 1000,
             touches_border: false,
         }
+    }
+
+    /// A seek moves along the table towards the live foreground, at most
+    /// [`SEEK_MAX_STEP_M`] at a time; the height difference is left alone.
+    #[test]
+    fn seek_moves_along_the_table_and_at_most_its_step() {
+        let plane = Plane {
+            normal: -Vector3::z_axis(),
+            d: 0.43,
+        };
+        let at = |x: f64, y: f64, z: f64| Foreground {
+            plane,
+            centre_px: (0.0, 0.0),
+            centroid: Point3::new(x, y, z),
+            samples: 100,
+            at_edge: true,
+        };
+        let near = seek(&at(0.0, 0.0, 0.40), &at(0.05, -0.02, 0.35));
+        let t = near.camera_delta.translation.vector;
+        assert!((t - Vector3::new(0.05, -0.02, 0.0)).norm() < 1e-12, "{t:?}");
+        assert_eq!((near.stage, near.confidence()), (0, 0.0));
+        let far = seek(&at(0.0, 0.0, 0.40), &at(0.3, 0.4, 0.40));
+        let t = far.camera_delta.translation.vector;
+        assert!((t.norm() - SEEK_MAX_STEP_M).abs() < 1e-12, "{t:?}");
+        assert!((t.normalize() - Vector3::new(0.6, 0.8, 0.0)).norm() < 1e-12);
     }
 
     /// A search raises the camera along the table's normal to the search height, tilted
