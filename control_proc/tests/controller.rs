@@ -822,6 +822,25 @@ fn servo_fed_invalid(
     goal: u64,
     valid: impl Fn(usize) -> bool,
 ) -> (JobState, f64, Option<&'static str>) {
+    let estimate = |rig: &mut Rig, cycle| {
+        let mut est = rig.estimate(goal, &bottleneck());
+        est.stage = 0;
+        est.confidence = 0.3;
+        if !valid(cycle) {
+            est.status = EstimateStatus::TooFewMatches;
+        }
+        est
+    };
+    servo_fed_at_10_hz(servo, estimate, |_| {})
+}
+
+/// A 4-DOF servo for goal 12 fed `estimate(rig, cycle)` at 10 Hz, `watch`ing every cycle, for
+/// up to 30 s: how it ended, after how long, and why.
+fn servo_fed_at_10_hz(
+    servo: config::ServoConfig,
+    estimate: impl Fn(&mut Rig, usize) -> AlignmentEstimate,
+    mut watch: impl FnMut(&Rig),
+) -> (JobState, f64, Option<&'static str>) {
     let mut rig = Rig::with_config(ControlConfig {
         servo,
         ..Default::default()
@@ -830,15 +849,11 @@ fn servo_fed_invalid(
     let start = rig.now;
     for cycle in 0..(30.0 / DT) as usize {
         if cycle.is_multiple_of(50) {
-            let mut est = rig.estimate(goal, &bottleneck());
-            est.stage = 0;
-            est.confidence = 0.3;
-            if !valid(cycle) {
-                est.status = EstimateStatus::TooFewMatches;
-            }
+            let est = estimate(&mut rig, cycle);
             rig.ctl.handle_estimate(&est, rig.now);
         }
         rig.step();
+        watch(&rig);
         if rig.ctl.job().state != JobState::Running {
             let reason = failure_reason(&mut rig);
             return (rig.ctl.job().state, (rig.now - start) as f64 * 1e-9, reason);
@@ -881,40 +896,27 @@ fn only_out_of_reach_estimates_for_blind_s_fail_the_servo() {
         stall_s: 0.0,
         ..Default::default()
     };
-    let run = |near_at: Option<usize>| {
-        let mut rig = Rig::with_config(ControlConfig {
-            servo,
-            ..Default::default()
-        });
-        rig.command(CommandKind::StartServo, 12, 4, Pose::IDENTITY);
-        let (start, home) = (rig.now, rig.arm.pose());
-        let far = pose_from_xyz_rpy_deg([0.45, 0.1, 0.33], [180.0, 0.0, 0.0]);
-        for cycle in 0..(30.0 / DT) as usize {
-            if cycle.is_multiple_of(50) {
-                let goal = if Some(cycle) == near_at {
-                    bottleneck()
-                } else {
-                    far
-                };
-                let est = rig.estimate(12, &goal);
-                rig.ctl.handle_estimate(&est, rig.now);
-            }
-            rig.step();
-            if near_at.is_none() {
-                let moved = (rig.arm.pose().translation.vector - home.translation.vector).norm();
-                assert!(
-                    moved < 1e-6,
-                    "the arm moved {moved} m on an ignored estimate"
-                );
-            }
-            if rig.ctl.job().state != JobState::Running {
-                let reason = failure_reason(&mut rig);
-                return ((rig.now - start) as f64 * 1e-9, reason);
-            }
+    let far = pose_from_xyz_rpy_deg([0.45, 0.1, 0.33], [180.0, 0.0, 0.0]);
+    let feed = |near_at: Option<usize>| {
+        move |rig: &mut Rig, cycle| {
+            let goal = if Some(cycle) == near_at {
+                bottleneck()
+            } else {
+                far
+            };
+            rig.estimate(12, &goal)
         }
-        (30.0, None)
     };
-    let (after_s, reason) = run(None);
+    let home = Rig::new().arm.pose();
+    let still = |rig: &Rig| {
+        let moved = (rig.arm.pose().translation.vector - home.translation.vector).norm();
+        assert!(
+            moved < 1e-6,
+            "the arm moved {moved} m on an ignored estimate"
+        );
+    };
+    let (state, after_s, reason) = servo_fed_at_10_hz(servo, feed(None), still);
+    assert_eq!(state, JobState::Failed);
     let reason = reason.expect("a JobFailed event");
     assert!(
         reason.contains("out of reach") && reason.contains("max_correction_m"),
@@ -922,7 +924,7 @@ fn only_out_of_reach_estimates_for_blind_s_fail_the_servo() {
     );
     assert!((after_s - servo.blind_s).abs() < 0.05, "{after_s:.2} s");
     let at = (3.0 / DT) as usize;
-    let (after_s, reason) = run(Some(at));
+    let (_, after_s, reason) = servo_fed_at_10_hz(servo, feed(Some(at)), |_| {});
     assert!(reason.unwrap().contains("out of reach"));
     assert!(
         (after_s - 3.1 - servo.blind_s).abs() < 0.05,

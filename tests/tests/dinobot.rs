@@ -69,13 +69,24 @@ fn one_demonstration_teaches_a_grasp_that_transfers_to_a_moved_object() {
 /// object until matching takes over, and the grasp succeeds.
 #[test]
 fn an_object_the_camera_barely_sees_is_sought_then_grasped() {
-    let env = TestEnv::new("seek");
-    let (stdout, _) = demo(
-        &env,
-        &["--seed", "6", "--max-shift-cm", "26", "--max-yaw-deg", "10"],
-    );
+    far_move_is_grasped("seek", "6", "(-8.6, +9.5) cm");
+}
+
+/// `supervisor demo` with shifts up to 26 cm and turns up to 10 degrees on `seed`, which
+/// must still make the move `expected` (the test is about that move) and end in a grasp.
+fn far_move_is_grasped(name: &str, seed: &str, expected: &str) {
+    let env = TestEnv::new(name);
+    let args = [
+        "--seed",
+        seed,
+        "--max-shift-cm",
+        "26",
+        "--max-yaw-deg",
+        "10",
+    ];
+    let (stdout, _) = demo(&env, &args);
     assert!(
-        stdout.contains("(-8.6, +9.5) cm"),
+        stdout.contains(expected),
         "the seed no longer makes the move this test is about:\n{stdout}"
     );
 }
@@ -87,13 +98,5 @@ fn an_object_the_camera_barely_sees_is_sought_then_grasped() {
 /// matching bring it down over the object, and the grasp succeeds.
 #[test]
 fn an_object_out_of_view_is_searched_for_then_grasped() {
-    let env = TestEnv::new("search");
-    let (stdout, _) = demo(
-        &env,
-        &["--seed", "1", "--max-shift-cm", "26", "--max-yaw-deg", "10"],
-    );
-    assert!(
-        stdout.contains("(+24.7, +9.9) cm"),
-        "the seed no longer makes the move this test is about:\n{stdout}"
-    );
+    far_move_is_grasped("search", "1", "(+24.7, +9.9) cm");
 }
