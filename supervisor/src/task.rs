@@ -318,7 +318,10 @@ fn retrieve(
         );
     }
     client.wait_at_rest(Duration::from_secs(10))?;
-    let live = client.embedding_after(shm_types::monotonic_ns(), timeouts.perception)?;
+    let mut live = client.embedding_after(shm_types::monotonic_ns(), timeouts.perception)?;
+    if live.kind != retrieval::DEFAULT_KIND {
+        live = look_wider(client, live, timeouts, progress)?;
+    }
     if live.kind != retrieval::DEFAULT_KIND {
         progress(&format!(
             "retrieve: perception sent a `{}` embedding (no object crop in view), ranking by it",
@@ -365,6 +368,46 @@ fn retrieve(
             .unwrap_or_default()
     ));
     Ok((best, runner_up))
+}
+
+/// How far the arm rises to look again when the view holds no object crop to embed: from
+/// the demo's start height (camera 0.43 m above the table) to perception's default
+/// `search_height_m` (0.65 m), where the view on the table is half as wide again.
+const LOOK_WIDER_RISE_M: f64 = 0.22;
+
+/// The embedding of a wider view, the arm raised by [`LOOK_WIDER_RISE_M`], for a `first`
+/// embedding that fell back from the object's crop (nothing above the table in view, or the
+/// object filling it): ranking an empty table against the demos picks one at random. The arm
+/// goes back down after; the first embedding when it cannot rise (the workspace's top).
+fn look_wider(
+    client: &mut PipelineClient,
+    first: shm_types::Embedding,
+    timeouts: &Timeouts,
+    progress: &mut dyn FnMut(&str),
+) -> Result<shm_types::Embedding> {
+    let here = client
+        .wait_at_rest(Duration::from_secs(10))?
+        .world_from_ee
+        .to_isometry();
+    let mut up = here;
+    up.translation.vector.z += LOOK_WIDER_RISE_M;
+    progress(&format!(
+        "retrieve: no object crop in view (`{}` embedding): raising the arm {LOOK_WIDER_RISE_M:.2} m to look wider",
+        first.kind.name()
+    ));
+    if let Err(e) = client.go_to(&up, Duration::from_secs(10)) {
+        progress(&format!(
+            "retrieve: the arm did not rise ({e:#}); ranking on the first view"
+        ));
+        client.halt()?;
+        return Ok(first);
+    }
+    let wider = client.embedding_after(monotonic_ns(), timeouts.perception)?;
+    // Back down: from up there the first matches ask for the whole way at once, more than
+    // control takes from one estimate (`control.servo.max_correction_m`); from the start
+    // height the servo's own search and seek get there in steps.
+    client.go_to(&here, Duration::from_secs(10))?;
+    Ok(wider)
 }
 
 /// Keeps perception aligning to the servo's goal through a restart of perception.

@@ -74,7 +74,7 @@ fn an_object_the_camera_barely_sees_is_sought_then_grasped() {
 
 /// `supervisor demo` with shifts up to 26 cm and turns up to 10 degrees on `seed`, which
 /// must still make the move `expected` (the test is about that move) and end in a grasp.
-fn far_move_is_grasped(name: &str, seed: &str, expected: &str) {
+fn far_move_is_grasped(name: &str, seed: &str, expected: &str) -> String {
     let env = TestEnv::new(name);
     let args = [
         "--seed",
@@ -89,14 +89,22 @@ fn far_move_is_grasped(name: &str, seed: &str, expected: &str) {
         stdout.contains(expected),
         "the seed no longer makes the move this test is about:\n{stdout}"
     );
+    stdout
 }
 
 /// Seed 1 with shifts up to 26 cm moves the apple by (+24.7, +9.9) cm: wholly out of the
 /// wrist camera's view from the demo's start pose (at the table it reaches about 21 cm to
-/// the side). Before perception searched (`align::search`) the servo got no estimate and
-/// ended `blind` (measured); now the camera rises until the object shows, then the seek and
-/// matching bring it down over the object, and the grasp succeeds.
+/// the side). Before the searches the servo got no estimate and ended `blind` (measured).
+/// Now retrieval raises the arm to look wider (`task::look_wider`: it ranks the object's
+/// crop, not an empty table), then the seek and matching bring the camera down over the
+/// object, and the grasp succeeds. (Perception's own search, for an object that leaves the
+/// view during the servo, is `perception_proc`'s `an_object_wholly_out_of_view_...` test.)
 #[test]
 fn an_object_out_of_view_is_searched_for_then_grasped() {
-    far_move_is_grasped("search", "1", "(+24.7, +9.9) cm");
+    let stdout = far_move_is_grasped("search", "1", "(+24.7, +9.9) cm");
+    // Retrieval looks wider first, so that it ranks the object's crop, not an empty table.
+    assert!(
+        stdout.contains("raising the arm") && stdout.contains("(crop-patches cosine"),
+        "retrieval did not look wider:\n{stdout}"
+    );
 }
