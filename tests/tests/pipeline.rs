@@ -128,15 +128,21 @@ fn a_killed_camera_is_restarted_and_control_keeps_its_rate() {
         !rates.is_empty(),
         "no control heartbeats during the restart"
     );
-    // The loop's rate over the restart stays at 500 Hz; a single 100 ms heartbeat window may
-    // lose a few cycles to a stall of the VM's vCPU itself (seen: 12 ms once, with the other
-    // tests of this file starting pipelines on the same 2 cores), which no scheduling policy
-    // inside the guest prevents; `bench jitter` measures those separately.
+    // The loop's rate over the restart stays at 500 Hz. A heartbeat window (100 ms) may
+    // lose cycles to a stall of the VM's vCPU itself, which no scheduling policy inside the
+    // guest prevents (`bench jitter` measures those): seen 12 ms, and 28 ms once (360 Hz in
+    // one window) with the other tests of this file starting pipelines on the same 2 cores.
+    // So the cycles lost over the whole restart are bounded, not the worst window: a loop
+    // that waited on the camera would lose far more (a blocked 100 ms receive: 50 cycles
+    // each time).
     rates.sort_by(f32::total_cmp);
     let (median, worst) = (rates[rates.len() / 2], rates[0]);
+    let lost: f32 = rates.iter().map(|r| (500.0 - r).max(0.0) * 0.1).sum();
     assert!(
-        median > 490.0 && worst > 400.0,
-        "control rate dropped during the camera restart: median {median} Hz, worst {worst} Hz"
+        median > 490.0 && lost < 30.0,
+        "control rate dropped during the camera restart: median {median} Hz, worst {worst} Hz, \
+         {lost:.0} cycles lost over {} heartbeats",
+        rates.len()
     );
 }
 
