@@ -16,7 +16,7 @@ use crate::model::{Dino, DinoOptions, FeatureTiming, Features, ModelError};
 use crate::photometric::{self, PhotoParams};
 use crate::preprocess::CropMap;
 use crate::rigid::{Dof, FitError};
-use crate::window::{self, Foreground};
+use crate::window::{self, Foreground, Sight};
 use camera_proc::RgbdImage;
 use nalgebra::Isometry3;
 use shm_types::EstimateStatus;
@@ -221,7 +221,12 @@ impl Perception {
 
     /// What depth shows above the table in `view` ([`window::foreground`]).
     pub fn foreground(&self, view: &RgbdView<'_>) -> Option<Foreground> {
-        window::foreground(view, self.config.min_height_m, self.config.seed)
+        self.sight(view).foreground
+    }
+
+    /// The table and what stands on it in `view` ([`window::sight`]).
+    fn sight(&self, view: &RgbdView<'_>) -> Sight {
+        window::sight(view, self.config.min_height_m, self.config.seed)
     }
 
     /// The window [`Self::features`] images.
@@ -353,8 +358,8 @@ impl Perception {
                 timing,
             };
         }
-        let foreground = self.foreground(live);
-        let (features, ft) = match self.features_on(live, foreground.as_ref()) {
+        let sight = self.sight(live);
+        let (features, ft) = match self.features_on(live, sight.foreground.as_ref()) {
             Ok(v) => v,
             Err(e) => {
                 timing.total_ms = ms(t0);
@@ -377,17 +382,7 @@ impl Perception {
             }),
             Some(b) => self
                 .align_features(b, features, live, world_from_camera, &mut timing)
-                .or_else(|e| {
-                    let seed = self.config.seed;
-                    let plane = || window::support_plane(live, seed);
-                    look_on_failure(
-                        e,
-                        b,
-                        foreground.as_ref(),
-                        plane,
-                        self.config.search_height_m,
-                    )
-                }),
+                .or_else(|e| look_on_failure(e, b, &sight, self.config.search_height_m)),
         };
         self.follow = match (bottleneck, whole, world_from_camera, &alignment) {
             (Some(b), Some(whole), Some(seen_from), Ok(a)) => {
@@ -565,13 +560,11 @@ fn shape_correct(a: &mut Alignment, b: &Shape, l: &Shape, live_view: &PreparedVi
 
 /// A move from depth in place of a failed match, when the failure is a matter of view, not
 /// of the object: an [`align::seek`] when the frame's edge cuts the object off, an
-/// [`align::search`] when depth shows the table (`live_plane`) and nothing on it; the error
-/// otherwise.
+/// [`align::search`] when depth shows the table and nothing on it; the error otherwise.
 fn look_on_failure(
     error: PerceptionError,
     bottleneck: &Bottleneck,
-    live: Option<&Foreground>,
-    live_plane: impl FnOnce() -> Option<Plane>,
+    live: &Sight,
     search_height_m: f64,
 ) -> Result<Alignment, PerceptionError> {
     let unmatched = matches!(
@@ -583,13 +576,16 @@ fn look_on_failure(
     let Some(goal) = bottleneck.foreground.as_ref().filter(|_| unmatched) else {
         return Err(error);
     };
-    match live {
+    match &live.foreground {
         Some(seen) if seen.at_edge => {
             tracing::debug!("{error}; the object is cut off by the frame's edge: seeking it");
             Ok(align::seek(goal, seen))
         }
         Some(_) => Err(error),
-        None => match live_plane().and_then(|plane| align::search(&plane, search_height_m)) {
+        None => match live
+            .plane
+            .and_then(|plane| align::search(&plane, search_height_m))
+        {
             Some(search) => {
                 tracing::debug!("{error}; nothing above the table: raising the camera");
                 Ok(search)

@@ -48,10 +48,33 @@ pub struct Foreground {
     pub at_edge: bool,
 }
 
+/// What depth shows of one frame: the support plane, and what stands on it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sight {
+    /// The support plane (the table); None when depth shows no dominant plane.
+    pub plane: Option<Plane>,
+    /// What stands above it; None with no plane or too little above it.
+    pub foreground: Option<Foreground>,
+}
+
+/// The [`Sight`] of `view`: its support plane and the depth samples higher than
+/// `min_height` metres above it.
+pub fn sight(view: &RgbdView<'_>, min_height: f64, seed: u64) -> Sight {
+    let plane = support_plane(view, seed);
+    Sight {
+        plane,
+        foreground: plane.and_then(|plane| foreground_on(view, plane, min_height)),
+    }
+}
+
 /// The foreground of `view`: depth samples higher than `min_height` metres above the
 /// dominant plane. None when depth shows no plane or too little above it.
 pub fn foreground(view: &RgbdView<'_>, min_height: f64, seed: u64) -> Option<Foreground> {
-    let plane = support_plane(view, seed)?;
+    sight(view, min_height, seed).foreground
+}
+
+/// The foreground above `plane`, if there is enough of it to be an object.
+fn foreground_on(view: &RgbdView<'_>, plane: Plane, min_height: f64) -> Option<Foreground> {
     let (w, h) = (view.width as f64, view.height as f64);
     let (mut su, mut sv, mut sum, mut n) = (0.0, 0.0, Vector3::zeros(), 0usize);
     let mut at_edge = false;
@@ -105,7 +128,7 @@ pub fn coarse_window(view: &RgbdView<'_>, foreground: Option<&Foreground>, size:
 }
 
 /// The support plane (the table): the dominant plane of a coarse grid of depth samples.
-pub fn support_plane(view: &RgbdView<'_>, seed: u64) -> Option<Plane> {
+fn support_plane(view: &RgbdView<'_>, seed: u64) -> Option<Plane> {
     let step = (view.width.min(view.height) / SAMPLES_SHORT_SIDE).max(1);
     let mut points = Vec::new();
     for y in (step / 2..view.height).step_by(step) {
