@@ -317,10 +317,13 @@ fn retrieve(
             store.root().display()
         );
     }
-    client.wait_at_rest(Duration::from_secs(10))?;
+    let here = client
+        .wait_at_rest(Duration::from_secs(10))?
+        .world_from_ee
+        .to_isometry();
     let mut live = client.embedding_after(shm_types::monotonic_ns(), timeouts.perception)?;
     if live.kind != retrieval::DEFAULT_KIND {
-        live = look_wider(client, live, timeouts, progress)?;
+        live = look_wider(client, &here, live, timeouts, progress)?;
     }
     if live.kind != retrieval::DEFAULT_KIND {
         progress(&format!(
@@ -375,21 +378,19 @@ fn retrieve(
 /// `search_height_m` (0.65 m), where the view on the table is half as wide again.
 const LOOK_WIDER_RISE_M: f64 = 0.22;
 
-/// The embedding of a wider view, the arm raised by [`LOOK_WIDER_RISE_M`], for a `first`
+/// The embedding of a wider view, the arm raised from `here` (at rest) by
+/// [`LOOK_WIDER_RISE_M`], for a `first`
 /// embedding that fell back from the object's crop (nothing above the table in view, or the
 /// object filling it): ranking an empty table against the demos picks one at random. The arm
 /// goes back down after; the first embedding when it cannot rise (the workspace's top).
 fn look_wider(
     client: &mut PipelineClient,
+    here: &Isometry3<f64>,
     first: shm_types::Embedding,
     timeouts: &Timeouts,
     progress: &mut dyn FnMut(&str),
 ) -> Result<shm_types::Embedding> {
-    let here = client
-        .wait_at_rest(Duration::from_secs(10))?
-        .world_from_ee
-        .to_isometry();
-    let mut up = here;
+    let mut up = *here;
     up.translation.vector.z += LOOK_WIDER_RISE_M;
     progress(&format!(
         "retrieve: no object crop in view (`{}` embedding): raising the arm {LOOK_WIDER_RISE_M:.2} m to look wider",
@@ -406,7 +407,7 @@ fn look_wider(
     // Back down: from up there the first matches ask for the whole way at once, more than
     // control takes from one estimate (`control.servo.max_correction_m`); from the start
     // height the servo's own search and seek get there in steps.
-    client.go_to(&here, Duration::from_secs(10))?;
+    client.go_to(here, Duration::from_secs(10))?;
     Ok(wider)
 }
 
