@@ -19,6 +19,7 @@ use std::collections::BTreeMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use supervisor::client::PipelineClient;
+use supervisor::tabletop::report::median;
 use supervisor::teacher::{self, TeacherParams};
 use tests::*;
 
@@ -521,12 +522,6 @@ fn span(e: &AlignmentEstimate, from: Stage, to: Stage) -> f64 {
     (b as f64 - a as f64) * 1e-9
 }
 
-fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    s.get(s.len() / 2).copied().unwrap_or(f64::NAN)
-}
-
 /// The step time, seconds, that a perception heartbeat shows for its last frame
 /// (`... | 310ms (inf 250)`: the model and the alignment, without the artificial delay).
 fn step_s(detail: &str) -> Option<f64> {
@@ -559,7 +554,10 @@ fn frame_times(
         !steps.is_empty(),
         "perception's heartbeats no longer show the step time (`| NNNms`)"
     );
-    (median(&held), median(&steps))
+    (
+        median(held).unwrap_or(f64::NAN),
+        median(steps).unwrap_or(f64::NAN),
+    )
 }
 
 /// What a frame may spend in perception beyond the delay and its step, and an estimate may
@@ -663,7 +661,7 @@ fn slow_perception(b: &mut Bench) {
         }
     }
     let (held, step) = frame_times(&traced, &seen, new, goal, from);
-    let gap = median(&gaps);
+    let gap = median(gaps.iter().copied()).unwrap_or(f64::NAN);
     let invalid = traced
         .iter()
         .filter(|e| e.status != EstimateStatus::Valid)
