@@ -367,7 +367,8 @@ pub struct Alignment {
     /// RANSAC threshold used, metres.
     pub threshold_m: f64,
     /// 0: patch matching over the whole frame (without pairs: a [`seek`] towards an object
-    /// the frame's edge cuts off); 1: the same on a crop around the object,
+    /// the frame's edge cuts off, or a [`search`] for one out of view); 1: the same on a crop
+    /// around the object,
     /// re-imaged at the full input size (see `pipeline`); 2: refined further by the dense
     /// feature-metric stage (`dense`), whose figures are in `dense`; 3: then by the
     /// photometric stage (`photometric`, same object only).
@@ -484,7 +485,7 @@ fn seek_move() -> Alignment {
 
 /// A search for an object the view does not show: the camera straight up from the table
 /// (`plane`, the live camera's frame) to `height_m` above it, which widens the view on the
-/// table by `height_m` over the present height (stage 0, no pairs, confidence 0). None when
+/// table in the ratio of the two heights (stage 0, no pairs, confidence 0). None when
 /// the camera is already within [`SEARCH_REACHED_M`] of that height, so that a search that
 /// found nothing ends in invalid estimates (and the servo's `blind` rule) instead of going on.
 ///
