@@ -34,6 +34,8 @@ pub struct World {
     arm: SimArm,
     controller: Controller,
     events: Receiver<Event>,
+    /// Why the last job failed, from the controller's events (None after a success).
+    failure: Option<&'static str>,
     cfg: ControlConfig,
     ee_from_camera: Isometry3<f64>,
     now_ns: u64,
@@ -70,6 +72,7 @@ impl World {
             arm: sim,
             controller,
             events,
+            failure: None,
             cfg: cfg.clone(),
             ee_from_camera,
             // Stamps of 0 mean "not stamped" in a trace: start the clock at one second.
@@ -356,9 +359,21 @@ impl World {
         self.frames.take().map(|f| f.taken).unwrap_or_default()
     }
 
-    /// Discards controller log events (they would otherwise fill the channel).
+    /// Why the last job that ended failed, in the controller's words (None when it did not).
+    pub fn failure(&self) -> Option<&'static str> {
+        self.failure
+    }
+
+    /// Takes the controller's events (they would otherwise fill the channel), keeping only
+    /// how the last job ended.
     pub fn drain_events(&mut self) {
-        while self.events.try_recv().is_ok() {}
+        while let Ok(event) = self.events.try_recv() {
+            match event {
+                Event::JobFailed { reason, .. } => self.failure = Some(reason),
+                Event::JobDone { .. } => self.failure = None,
+                _ => {}
+            }
+        }
     }
 }
 

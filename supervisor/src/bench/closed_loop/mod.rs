@@ -362,6 +362,32 @@ fn offset_pose(pose: &Isometry3<f64>, (dx, dy, yaw_deg): (f64, f64, f64)) -> Iso
     Isometry3::from_parts(Translation3::from(t), turn * pose.rotation)
 }
 
+/// The refined estimates too unsure to converge on that came in a row, as the controller's
+/// `unsure_s` rule counts them: how long such a run lasted before a confident estimate.
+#[derive(Default)]
+struct UnsureRun {
+    since_ns: Option<u64>,
+    longest_s: f64,
+}
+
+impl UnsureRun {
+    fn see(
+        &mut self,
+        servo: &control_proc::config::ServoConfig,
+        (stage, confidence): (u32, f32),
+        now_ns: u64,
+    ) {
+        if servo.may_converge_on(stage, confidence) {
+            if let Some(since) = self.since_ns.take() {
+                let lasted_s = now_ns.saturating_sub(since) as f64 * 1e-9;
+                self.longest_s = self.longest_s.max(lasted_s);
+            }
+        } else if stage >= servo.converge_min_stage {
+            self.since_ns.get_or_insert(now_ns);
+        }
+    }
+}
+
 /// One servo run on `subject`'s object towards `goal`'s demo, from `start`.
 fn trial(
     world: &mut World,
@@ -389,6 +415,7 @@ fn trial(
         start_in_view: world.object_in_view(0),
         ..TrialRecord::default()
     };
+    let mut unsure = UnsureRun::default();
     while world.job().state == JobState::Running {
         let captured_ns = world.now_ns();
         let image = world.capture()?;
@@ -418,6 +445,7 @@ fn trial(
             rec.last_confidence = Some(est.confidence);
             rec.last_estimate_mm = Some(m * 1e3);
             rec.last_estimate_deg = Some(rad.to_degrees());
+            unsure.see(servo, (est.stage, est.confidence), world.now_ns());
         } else {
             *rec.invalid_estimates
                 .entry(format!("{:?}", est.status))
@@ -428,7 +456,10 @@ fn trial(
     }
     let state = world.job().state;
     rec.claimed_convergence = state == JobState::Done;
+    rec.longest_unsure_s = rec.claimed_convergence.then_some(unsure.longest_s);
     rec.outcome = format!("{state:?}");
+    world.drain_events();
+    rec.failure = world.failure().map(str::to_string);
     rec.steps = world.job().steps;
     rec.servo_s = (world.now_ns() - servo_start) as f64 * 1e-9;
     let (t_err, r_err) = teacher::pose_difference(&want, &world.ee_pose());

@@ -65,6 +65,11 @@ pub struct TrialRecord {
     pub claimed_convergence: bool,
     /// How the servo job ended.
     pub outcome: String,
+    /// The controller's reason when it ended the servo as failed.
+    pub failure: Option<String>,
+    /// After a claim: the longest run of refined estimates too unsure to converge on before
+    /// a confident one, simulated seconds (what `control.servo.unsure_s` must exceed).
+    pub longest_unsure_s: Option<f64>,
     /// Final true translation error, mm.
     pub translation_mm: f64,
     /// Final true rotation error (yaw: the tool stays vertical in 4-DOF), degrees.
@@ -271,6 +276,11 @@ pub struct CaseStats {
     pub stage_ms_per_frame: StageMs,
     /// Each false convergence (case tolerance), with what it was claimed on.
     pub false_convergences: Vec<FalseConvergence>,
+    /// Failed servos by the controller's rule that ended them (its reason up to the colon).
+    pub failures: BTreeMap<String, usize>,
+    /// The longest run of unsure refined estimates that a claim came after, simulated
+    /// seconds (max over claims): `control.servo.unsure_s` must stay above it.
+    pub longest_unsure_s: Option<f64>,
 }
 
 impl CaseStats {
@@ -339,8 +349,23 @@ impl CaseStats {
                     confirmed: t.confirmed,
                 })
                 .collect(),
+            failures: failures(trials),
+            longest_unsure_s: trials
+                .iter()
+                .filter_map(|t| t.longest_unsure_s)
+                .reduce(f64::max),
         }
     }
+}
+
+/// Failed trials counted by rule: "unsure", "stalled", "blind", ...
+fn failures(trials: &[&TrialRecord]) -> BTreeMap<String, usize> {
+    let mut by_rule = BTreeMap::new();
+    for reason in trials.iter().filter_map(|t| t.failure.as_deref()) {
+        let rule = reason.split(':').next().unwrap_or(reason);
+        *by_rule.entry(rule.to_string()).or_default() += 1;
+    }
+    by_rule
 }
 
 /// Figures of one variant.
@@ -502,6 +527,7 @@ impl Report {
              errors from ground truth; CPU s: perception, all threads, median per trial."
         );
         self.time_lines(&mut out);
+        self.ending_lines(&mut out);
         self.view_lines(&mut out);
         self.false_lines(&mut out);
         self.targets(&mut out);
@@ -542,6 +568,24 @@ impl Report {
                 t.refine_ms,
                 t.whole_frames,
                 t.refined_frames,
+            );
+        }
+    }
+
+    /// How the servos that failed ended, and how long claims were preceded by unsure estimates.
+    fn ending_lines(&self, out: &mut String) {
+        for (name, case, c) in self.cases() {
+            let failed: Vec<String> = c.failures.iter().map(|(r, n)| format!("{n} {r}")).collect();
+            let failed = if failed.is_empty() {
+                "none".to_string()
+            } else {
+                failed.join(", ")
+            };
+            let _ = writeln!(
+                out,
+                "endings: {name} {}: failed {failed}; longest unsure run before a claim {} s",
+                case.name(),
+                opt(c.longest_unsure_s, 2),
             );
         }
     }
