@@ -660,6 +660,11 @@ impl Controller {
             }
             Job::Servo(job) => {
                 let f = job.watchdog.check(now_ns);
+                if !f.usable() {
+                    // A perception restart is not unsureness: the count starts over once
+                    // estimates flow again, as the stall's does.
+                    job.unsure_since_ns = None;
+                }
                 let timeout_ns = job.watchdog.timeout_ns();
                 let elapsed = now_ns.saturating_sub(job.started_ns) as f64 * 1e-9;
                 let target = job.target;

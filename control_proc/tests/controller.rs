@@ -653,7 +653,11 @@ fn unsure(cycle: usize, _still_s: f64) -> Option<(u32, f32)> {
 
 #[test]
 fn a_servo_resting_at_an_unsure_target_fails_as_stalled_after_stall_s() {
-    let servo = config::ServoConfig::default();
+    let servo = config::ServoConfig {
+        // Only the rule under test (unsure_s would end these first).
+        unsure_s: 0.0,
+        ..Default::default()
+    };
     let end = servo_fed_by(servo, 20.0, unsure);
     assert_eq!(end.state, JobState::Failed);
     let reason = end.reason.expect("a JobFailed event");
@@ -676,8 +680,13 @@ fn a_confident_estimate_still_ends_the_servo_done() {
     });
     assert_eq!(end.state, JobState::Done, "{:?}", end.reason);
     // ...and one that arrives on the very cycle the stall would end the servo wins over it.
-    let stall = servo_fed_by(config::ServoConfig::default(), 20.0, unsure);
-    let end = servo_fed_by(config::ServoConfig::default(), 20.0, |cycle, still_s| {
+    let servo = config::ServoConfig {
+        unsure_s: 0.0,
+        ..Default::default()
+    };
+    let stall = servo_fed_by(servo, 20.0, unsure);
+    assert!(stall.reason.unwrap().contains("stall_s"));
+    let end = servo_fed_by(servo, 20.0, |cycle, still_s| {
         if cycle == stall.cycle {
             Some((3, 0.98))
         } else {
@@ -794,9 +803,9 @@ fn a_confident_estimate_restarts_the_unsure_count_and_coarse_ones_do_not_start_i
         timeout_s: 25.0,
         ..Default::default()
     };
-    // Confident once, 5 s in (too far from the target to converge on: it moves the arm).
+    // Confident once, 3 s in (too far from the target to converge on: it moves the arm).
     let end = servo_toward(hunting, servo, 30.0, |cycle, still_s| {
-        if cycle == (5.0 / DT) as usize {
+        if cycle == (3.0 / DT) as usize {
             Some((2, 0.95))
         } else {
             unsure(cycle, still_s)
@@ -805,7 +814,7 @@ fn a_confident_estimate_restarts_the_unsure_count_and_coarse_ones_do_not_start_i
     assert!(end.reason.unwrap().contains("unsure_s"));
     // The count starts again with the next unsure estimate, 0.1 s after the confident one.
     assert!(
-        (end.after_s - 5.1 - servo.unsure_s).abs() < 0.05,
+        (end.after_s - 3.1 - servo.unsure_s).abs() < 0.05,
         "ended after {:.2} s",
         end.after_s
     );
@@ -814,6 +823,29 @@ fn a_confident_estimate_restarts_the_unsure_count_and_coarse_ones_do_not_start_i
         cycle.is_multiple_of(50).then_some((0, 0.55))
     });
     assert!(end.reason.unwrap().contains("timeout_s"));
+}
+
+#[test]
+fn a_gap_in_the_estimates_restarts_the_unsure_count() {
+    // Perception restarting mid-servo: 1 s of unsure estimates, 3 s of none (stale after
+    // estimate_timeout_ms), then unsure ones again. The count starts over when they resume.
+    let servo = config::ServoConfig {
+        timeout_s: 25.0,
+        unsure_s: 2.0,
+        ..Default::default()
+    };
+    let (gap_from, gap_to) = ((1.0 / DT) as usize, (4.0 / DT) as usize);
+    let end = servo_toward(hunting, servo, 30.0, |cycle, still_s| {
+        (!(gap_from..gap_to).contains(&cycle))
+            .then(|| unsure(cycle, still_s))
+            .flatten()
+    });
+    assert!(end.reason.unwrap().contains("unsure_s"));
+    assert!(
+        (end.after_s - 4.0 - servo.unsure_s).abs() < 0.05,
+        "ended after {:.2} s",
+        end.after_s
+    );
 }
 
 /// Feeds the bottleneck estimate at 10 Hz, invalid (too few matches) unless `valid(cycle)`.
