@@ -319,11 +319,12 @@ pub struct ServoConfig {
     pub stall_s: f64,
     /// Failed when refined estimates (stage >= `converge_min_stage`) have kept coming for
     /// this long, seconds, without one confident enough to converge on (0: never). A
-    /// confident one restarts the count, and so do stale estimates. The stall rule needs the arm to rest on one
-    /// target; on another object of the class the unsure estimates often wander instead
-    /// (the arm hunting between 2 and 27 degrees of yaw until `timeout_s`). In the
-    /// closed-loop bench (`endings:` line) no claim came after more than 1.9 s of unsure
-    /// estimates in a row, quiet; 5 s leaves room for a loaded CPU's slower frames.
+    /// confident one restarts the count, and so do stale estimates. The stall rule needs
+    /// the arm to rest on one target; on another object of the class the unsure estimates
+    /// often wander instead (the arm hunting between 2 and 27 degrees of yaw until
+    /// `timeout_s`). In the closed-loop bench (`endings:` line) no claim came after more
+    /// than 1.9 s of unsure estimates in a row, quiet; 5 s leaves room for a loaded CPU's
+    /// slower frames.
     pub unsure_s: f64,
     /// Failed when perception has answered for this long, seconds, with every estimate
     /// invalid (too few matches, no foreground: the object is out of view) (0: never). A

@@ -739,6 +739,33 @@ mod tests {
     }
 
     #[test]
+    fn failures_count_by_rule_and_the_longest_unsure_run_is_over_claims() {
+        let failed = |reason: &str| TrialRecord {
+            failure: Some(reason.into()),
+            ..rec(false, 3.0, 6.0)
+        };
+        let claimed = |unsure_s| TrialRecord {
+            longest_unsure_s: Some(unsure_s),
+            ..rec(true, 0.5, 0.1)
+        };
+        let trials = [
+            failed("unsure: refined estimates came ..."),
+            failed("unsure: refined estimates came ..."),
+            failed("stalled: the arm rested ..."),
+            claimed(0.4),
+            claimed(1.9),
+        ];
+        let s = CaseStats::of(&trials.iter().collect::<Vec<_>>(), Case::SameClass);
+        let by_rule: Vec<(&str, usize)> = s.failures.iter().map(|(r, n)| (&r[..], *n)).collect();
+        assert_eq!(by_rule, [("stalled", 1), ("unsure", 2)]);
+        assert_eq!(s.longest_unsure_s, Some(1.9));
+        assert_eq!(
+            CaseStats::of(&[&trials[0]], Case::SameClass).longest_unsure_s,
+            None
+        );
+    }
+
+    #[test]
     fn spread_is_nearest_rank_and_empty_is_none() {
         let s = Spread::of((1..=10).map(f64::from)).unwrap();
         assert_eq!((s.median, s.p90), (6.0, 9.0));
