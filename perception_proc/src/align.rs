@@ -467,6 +467,12 @@ pub fn seek(bottleneck: &Foreground, live: &Foreground) -> Alignment {
 /// Longest move one seek asks for, metres.
 pub const SEEK_MAX_STEP_M: f64 = 0.15;
 
+/// Longest camera move one matched estimate asks for, metres. An object far from the demo's
+/// start pose (found from the search height, say) asks for more than control takes from one
+/// estimate (`control.servo.max_correction_m`, 0.3 m by default, an outlier filter); shortened
+/// along its own direction, the arm closes on it in steps that each new frame checks.
+pub const MATCH_MAX_STEP_M: f64 = 0.25;
+
 /// A move from depth alone, not from matches: no pairs, stage 0, so never a convergence.
 fn seek_move() -> Alignment {
     Alignment {
@@ -554,6 +560,17 @@ impl Alignment {
             Some(d) => matched.min(d.agreement as f32),
             None => matched,
         }
+    }
+
+    /// This estimate with the camera's move shortened to at most `max_m` metres along its
+    /// own direction, the turn kept: a step towards the goal, not the goal.
+    pub fn shortened(mut self, max_m: f64) -> Self {
+        let t = &mut self.camera_delta.translation.vector;
+        let norm = t.norm();
+        if norm > max_m {
+            *t *= max_m / norm;
+        }
+        self
     }
 
     /// How far the estimate moves the object: (displacement of the inliers' bottleneck
@@ -742,6 +759,7 @@ fn refined_point(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
 
     fn shape(centroid: Point3<f64>, axis_deg: f64, elongation: f64) -> geometry::Shape {
         let a = axis_deg.to_radians();
@@ -752,6 +770,27 @@ mod tests {
             pixels: 1000,
             touches_border: false,
         }
+    }
+
+    /// A long matched move becomes a step of [`MATCH_MAX_STEP_M`] in the same direction with
+    /// the same turn; a short one is left as it is.
+    #[test]
+    fn a_long_move_is_shortened_to_a_step_along_it_and_keeps_its_turn() {
+        let turn = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3);
+        let with = |x: f64, y: f64, z: f64| Alignment {
+            camera_delta: Isometry3::from_parts(Translation3::new(x, y, z), turn),
+            ..seek_move()
+        };
+        let far = with(0.3, -0.2, 0.24).shortened(MATCH_MAX_STEP_M);
+        let t = far.camera_delta.translation.vector;
+        assert!((t.norm() - MATCH_MAX_STEP_M).abs() < 1e-12, "{t:?}");
+        assert!((t.normalize() - Vector3::new(0.3, -0.2, 0.24).normalize()).norm() < 1e-12);
+        assert_eq!(far.camera_delta.rotation, turn);
+        let near = with(0.1, 0.05, 0.0);
+        assert_eq!(
+            near.clone().shortened(MATCH_MAX_STEP_M).camera_delta,
+            near.camera_delta
+        );
     }
 
     /// A seek moves along the table towards the live foreground, at most

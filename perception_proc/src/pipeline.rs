@@ -413,7 +413,7 @@ impl Perception {
         let t = Instant::now();
         let coarse = align::fit(&bottleneck.view, &view, &matches?, &self.config);
         timing.fit_ms = ms(t);
-        let coarse = coarse?;
+        let coarse = coarse?.shortened(align::MATCH_MAX_STEP_M);
         let refining = self.config.refine && self.refine.max_stage >= 1;
         let Some(fine) = bottleneck.fine.as_ref().filter(|_| refining) else {
             return Ok(coarse);

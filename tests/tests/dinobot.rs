@@ -69,18 +69,19 @@ fn one_demonstration_teaches_a_grasp_that_transfers_to_a_moved_object() {
 /// object until matching takes over, and the grasp succeeds.
 #[test]
 fn an_object_the_camera_barely_sees_is_sought_then_grasped() {
-    far_move_is_grasped("seek", "6", "(-8.6, +9.5) cm");
+    far_move_is_grasped("seek", ("6", "26"), "(-8.6, +9.5) cm");
 }
 
-/// `supervisor demo` with shifts up to 26 cm and turns up to 10 degrees on `seed`, which
-/// must still make the move `expected` (the test is about that move) and end in a grasp.
-fn far_move_is_grasped(name: &str, seed: &str, expected: &str) -> String {
+/// `supervisor demo` with shifts up to `max_shift_cm` and turns up to 10 degrees on `seed`,
+/// which must still make the move `expected` (the test is about that move) and end in a
+/// grasp.
+fn far_move_is_grasped(name: &str, (seed, max_shift_cm): (&str, &str), expected: &str) -> String {
     let env = TestEnv::new(name);
     let args = [
         "--seed",
         seed,
         "--max-shift-cm",
-        "26",
+        max_shift_cm,
         "--max-yaw-deg",
         "10",
     ];
@@ -101,10 +102,21 @@ fn far_move_is_grasped(name: &str, seed: &str, expected: &str) -> String {
 /// view during the servo, is `perception_proc`'s `an_object_wholly_out_of_view_...` test.)
 #[test]
 fn an_object_out_of_view_is_searched_for_then_grasped() {
-    let stdout = far_move_is_grasped("search", "1", "(+24.7, +9.9) cm");
+    let stdout = far_move_is_grasped("search", ("1", "26"), "(+24.7, +9.9) cm");
     // Retrieval looks wider first, so that it ranks the object's crop, not an empty table.
     assert!(
         stdout.contains("raising the arm") && stdout.contains("(crop-patches cosine"),
         "retrieval did not look wider:\n{stdout}"
     );
+}
+
+/// Seed 1 with shifts up to 35 cm moves the apple by (+33.2, +13.4) cm. Once the searches
+/// bring it into view, the first matches ask for the whole move at once (about 0.4 m), more
+/// than control takes from one estimate (`control.servo.max_correction_m`, 0.3 m): the servo
+/// ended `out of reach` (measured). Perception now asks for at most
+/// `align::MATCH_MAX_STEP_M` per estimate, along the same direction, so the arm closes in
+/// steps that each new frame checks, and the grasp succeeds.
+#[test]
+fn an_object_beyond_one_correction_is_closed_in_steps_then_grasped() {
+    far_move_is_grasped("steps", ("1", "35"), "(+33.2, +13.4) cm");
 }
