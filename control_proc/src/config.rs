@@ -286,6 +286,9 @@ pub struct ServoConfig {
     /// ...and its fit residual is under this, millimetres.
     pub converge_residual_mm: f64,
     /// Estimates asking for a larger move than this are ignored as outliers, metres.
+    /// Perception asks for at most 0.25 m of camera motion per matched estimate
+    /// (`perception_proc::align::MATCH_MAX_STEP_M`), so a far object is closed in steps:
+    /// keep this above that plus the camera's lever under a turn.
     pub max_correction_m: f64,
     /// Estimates below this confidence are ignored.
     pub min_confidence: f32,
