@@ -454,14 +454,14 @@ pub fn with_shape(
 pub fn seek(bottleneck: &Foreground, live: &Foreground) -> Alignment {
     let offset = live.centroid - bottleneck.centroid;
     let normal = live.plane.normal.into_inner();
-    let mut along_plane = offset - normal * normal.dot(&offset);
+    let along_plane = offset - normal * normal.dot(&offset);
     // A direction more than a target: the next frames steer on, and a long move would be
     // taken for an outlier (`control.servo.max_correction_m`).
-    along_plane *= (SEEK_MAX_STEP_M / along_plane.norm()).min(1.0);
     Alignment {
         camera_delta: Isometry3::translation(along_plane.x, along_plane.y, along_plane.z),
         ..seek_move()
     }
+    .shortened(SEEK_MAX_STEP_M)
 }
 
 /// Longest move one seek asks for, metres.
