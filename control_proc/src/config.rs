@@ -335,7 +335,8 @@ pub struct ServoConfig {
     /// `timeout_s`'s to handle (a perception restart is not blindness). In the closed-loop
     /// bench every start that never got an estimate saw under a quarter of the object.
     /// Estimates that all ask for a move beyond `max_correction_m` (ignored as outliers)
-    /// end the servo after this long too, as out of reach.
+    /// end the servo after this long too, as out of reach, and so do estimates that all put
+    /// the target outside the arm's workspace box (the arm meanwhile rests clamped at it).
     pub blind_s: f64,
 }
 

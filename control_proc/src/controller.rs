@@ -68,6 +68,9 @@ struct ServoJob {
     /// Since when every otherwise usable estimate has asked for a move beyond
     /// `servo.max_correction_m`, ns (ended after `servo.blind_s` too).
     out_of_reach_since_ns: Option<u64>,
+    /// Since when every applied estimate has put the target outside the workspace box, ns
+    /// (ended after `servo.blind_s` too: the arm rests clamped at the box's face).
+    outside_since_ns: Option<u64>,
 }
 
 /// Why an otherwise usable estimate is ignored as an outlier.
@@ -396,6 +399,7 @@ impl Controller {
                     unsure_since_ns: None,
                     blind_since_ns: None,
                     out_of_reach_since_ns: None,
+                    outside_since_ns: None,
                 };
                 self.start_job(Job::Servo(job), cmd.arg, cmd.kind);
             }
@@ -507,6 +511,12 @@ impl Controller {
         }
         job.blind_since_ns = None;
         job.out_of_reach_since_ns = None;
+        let inside = self.limiter.limits().contains(&target.translation.vector);
+        job.outside_since_ns = if inside {
+            None
+        } else {
+            job.outside_since_ns.or(Some(now_ns))
+        };
         job.last_seq = est.trace.seq;
         job.target = Some(target);
         self.estimate_trace = est.trace;
@@ -682,6 +692,7 @@ impl Controller {
                 let unsure = lasted(job.unsure_since_ns, servo.unsure_s);
                 let blind = lasted(job.blind_since_ns, servo.blind_s);
                 let out_of_reach = lasted(job.out_of_reach_since_ns, servo.blind_s);
+                let outside = lasted(job.outside_since_ns, servo.blind_s);
                 let law = if job.refined {
                     &self.servo_refined_law
                 } else {
@@ -739,6 +750,15 @@ impl Controller {
                         "out of reach: for control.servo.blind_s every estimate asked for a move \
                          larger than control.servo.max_correction_m (the object far from the \
                          demo's start pose, or wrong matches)",
+                    );
+                    return zero;
+                }
+                if outside {
+                    self.finish(
+                        JobState::Failed,
+                        "outside the workspace: for control.servo.blind_s every estimate put the \
+                         target outside the arm's workspace box (the object beyond the arm's \
+                         reach)",
                     );
                     return zero;
                 }

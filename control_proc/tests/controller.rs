@@ -963,3 +963,25 @@ fn only_out_of_reach_estimates_for_blind_s_fail_the_servo() {
         "{after_s:.2} s"
     );
 }
+
+/// Estimates that all put the target outside the workspace box (the object beyond the arm's
+/// reach) end the servo after `blind_s`, naming the box, instead of holding the arm clamped
+/// at the box's face until `timeout_s`.
+#[test]
+fn estimates_beyond_the_workspace_for_blind_s_fail_the_servo() {
+    let servo = config::ServoConfig {
+        timeout_s: 25.0,
+        stall_s: 0.0,
+        // Only the rule under test: the goal is within one correction.
+        max_correction_m: 1.0,
+        ..Default::default()
+    };
+    // The camera 15 cm beyond the box's -y face (-0.35 m), the tool 6 cm from it at most.
+    let beyond = pose_from_xyz_rpy_deg([0.05, -0.50, 0.37], [180.0, 0.0, 0.0]);
+    let (state, after_s, reason) =
+        servo_fed_at_10_hz(servo, |rig, _| rig.estimate(12, &beyond), |_| {});
+    assert_eq!(state, JobState::Failed);
+    let reason = reason.expect("a JobFailed event");
+    assert!(reason.contains("outside the workspace"), "{reason}");
+    assert!((after_s - servo.blind_s).abs() < 0.05, "{after_s:.2} s");
+}
