@@ -326,8 +326,8 @@ pub struct ServoConfig {
     /// the arm to rest on one target; on another object of the class the unsure estimates
     /// often wander instead (the arm hunting between 2 and 27 degrees of yaw until
     /// `timeout_s`). In the closed-loop bench (`endings:` line) no claim came after more
-    /// than 2.0 s of unsure estimates in a row (four runs, quiet); 5 s leaves room for a loaded CPU's
-    /// slower frames.
+    /// than 2.0 s of unsure estimates in a row (four runs, quiet); 5 s leaves room for a
+    /// loaded CPU's slower frames.
     pub unsure_s: f64,
     /// Failed when perception has answered for this long, seconds, with every estimate
     /// invalid (too few matches, no foreground: the object is out of view) (0: never). A
