@@ -689,10 +689,47 @@ impl Controller {
                     limit_s > 0.0
                         && since.is_some_and(|t| now_ns.saturating_sub(t) as f64 * 1e-9 >= limit_s)
                 };
-                let unsure = lasted(job.unsure_since_ns, servo.unsure_s);
-                let blind = lasted(job.blind_since_ns, servo.blind_s);
-                let out_of_reach = lasted(job.out_of_reach_since_ns, servo.blind_s);
-                let outside = lasted(job.outside_since_ns, servo.blind_s);
+                // The give-up rules, in the order they are reported when several hold.
+                let give_up = [
+                    (
+                        elapsed > servo.timeout_s,
+                        "not converged within control.servo.timeout_s",
+                    ),
+                    (
+                        self.status.steps >= servo.max_steps,
+                        "not converged within control.servo.max_steps",
+                    ),
+                    (
+                        stalled,
+                        "stalled: the arm rested at the estimates' target for \
+                         control.servo.stall_s but no estimate was confident enough to claim \
+                         convergence",
+                    ),
+                    (
+                        lasted(job.unsure_since_ns, servo.unsure_s),
+                        "unsure: refined estimates came for control.servo.unsure_s and none \
+                         was confident enough to converge on",
+                    ),
+                    (
+                        lasted(job.blind_since_ns, servo.blind_s),
+                        "blind: every estimate for control.servo.blind_s was invalid (too few \
+                         matches or no object above the table: is the object in view?)",
+                    ),
+                    (
+                        lasted(job.out_of_reach_since_ns, servo.blind_s),
+                        "out of reach: for control.servo.blind_s every estimate asked for a move \
+                         larger than control.servo.max_correction_m (the object far from the \
+                         demo's start pose, or wrong matches)",
+                    ),
+                    (
+                        lasted(job.outside_since_ns, servo.blind_s),
+                        "outside the workspace: for control.servo.blind_s every estimate put the \
+                         target outside the arm's workspace box (the object beyond the arm's \
+                         reach)",
+                    ),
+                ]
+                .into_iter()
+                .find_map(|(ended, why)| ended.then_some(why));
                 let law = if job.refined {
                     &self.servo_refined_law
                 } else {
@@ -705,61 +742,8 @@ impl Controller {
                     self.finish(JobState::Done, "");
                     return zero;
                 }
-                if elapsed > self.cfg.servo.timeout_s {
-                    self.finish(
-                        JobState::Failed,
-                        "not converged within control.servo.timeout_s",
-                    );
-                    return zero;
-                }
-                if self.status.steps >= self.cfg.servo.max_steps {
-                    self.finish(
-                        JobState::Failed,
-                        "not converged within control.servo.max_steps",
-                    );
-                    return zero;
-                }
-                if stalled {
-                    self.finish(
-                        JobState::Failed,
-                        "stalled: the arm rested at the estimates' target for \
-                         control.servo.stall_s but no estimate was confident enough to claim \
-                         convergence",
-                    );
-                    return zero;
-                }
-                if unsure {
-                    self.finish(
-                        JobState::Failed,
-                        "unsure: refined estimates came for control.servo.unsure_s and none \
-                         was confident enough to converge on",
-                    );
-                    return zero;
-                }
-                if blind {
-                    self.finish(
-                        JobState::Failed,
-                        "blind: every estimate for control.servo.blind_s was invalid (too few \
-                         matches or no object above the table: is the object in view?)",
-                    );
-                    return zero;
-                }
-                if out_of_reach {
-                    self.finish(
-                        JobState::Failed,
-                        "out of reach: for control.servo.blind_s every estimate asked for a move \
-                         larger than control.servo.max_correction_m (the object far from the \
-                         demo's start pose, or wrong matches)",
-                    );
-                    return zero;
-                }
-                if outside {
-                    self.finish(
-                        JobState::Failed,
-                        "outside the workspace: for control.servo.blind_s every estimate put the \
-                         target outside the arm's workspace box (the object beyond the arm's \
-                         reach)",
-                    );
+                if let Some(why) = give_up {
+                    self.finish(JobState::Failed, why);
                     return zero;
                 }
                 match (f.usable(), target) {
