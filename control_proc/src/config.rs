@@ -340,11 +340,33 @@ pub struct ServoConfig {
     pub blind_s: f64,
 }
 
+/// What an applied estimate does to the `unsure_s` count.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UnsureCount {
+    /// Confident enough to converge on: the count starts over.
+    Restart,
+    /// Refined but not confident: the count runs (starting now if it had not).
+    Run,
+    /// Coarse: says nothing about confidence at the target, the count is left as it is.
+    Keep,
+}
+
 impl ServoConfig {
     /// Whether an estimate is refined and confident enough to converge on (and so to be
     /// servoed on with the refined gains), whatever motion it asks for.
     pub fn may_converge_on(&self, stage: u32, confidence: f32) -> bool {
         stage >= self.converge_min_stage && confidence >= self.converge_min_confidence
+    }
+
+    /// What an estimate of `stage` and `confidence` does to the `unsure_s` count.
+    pub fn unsure_count(&self, stage: u32, confidence: f32) -> UnsureCount {
+        if self.may_converge_on(stage, confidence) {
+            UnsureCount::Restart
+        } else if stage >= self.converge_min_stage {
+            UnsureCount::Run
+        } else {
+            UnsureCount::Keep
+        }
     }
 
     /// Whether an accepted estimate ends the servo once the arm rests at its target (see

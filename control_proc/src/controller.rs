@@ -5,7 +5,7 @@
 //! Nothing here allocates after [`Controller::new`]: jobs hold plain values, the replay
 //! buffer comes preallocated from the loader thread, and log lines leave as `Copy` events.
 
-use crate::config::{ControlConfig, Limits, ServoConfig};
+use crate::config::{ControlConfig, Limits, ServoConfig, UnsureCount};
 use crate::events::{Event, EventSink};
 use crate::geometry::split;
 use crate::laws::{Dof, PoseLaw, correction_size, servo_target};
@@ -524,11 +524,10 @@ impl Controller {
             self.estimate_trace.stamps_ns[Stage::ControlReceived as usize] = now_ns;
         }
         job.refined = servo.may_converge_on(est.stage, est.confidence);
-        job.unsure_since_ns = match (job.refined, est.stage >= servo.converge_min_stage) {
-            (true, _) => None,
-            (false, true) => job.unsure_since_ns.or(Some(now_ns)),
-            // A coarse estimate says nothing about confidence at the target.
-            (false, false) => job.unsure_since_ns,
+        job.unsure_since_ns = match servo.unsure_count(est.stage, est.confidence) {
+            UnsureCount::Restart => None,
+            UnsureCount::Run => job.unsure_since_ns.or(Some(now_ns)),
+            UnsureCount::Keep => job.unsure_since_ns,
         };
         job.ends_at_target = servo.claims_convergence_at_target(
             est.stage,

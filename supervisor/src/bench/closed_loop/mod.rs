@@ -25,6 +25,7 @@ use crate::tabletop::{BenchObject, BenchObjects, TabletopError};
 use crate::teacher::{self, TeacherParams};
 use camera_proc::Scene;
 use control_proc::Settings as ControlSettings;
+use control_proc::config::UnsureCount;
 use control_proc::laws;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use perception_proc::bench::ClosedLoopVariant;
@@ -377,13 +378,17 @@ impl UnsureRun {
         (stage, confidence): (u32, f32),
         now_ns: u64,
     ) {
-        if servo.may_converge_on(stage, confidence) {
-            if let Some(since) = self.since_ns.take() {
-                let lasted_s = now_ns.saturating_sub(since) as f64 * 1e-9;
-                self.longest_s = self.longest_s.max(lasted_s);
+        match servo.unsure_count(stage, confidence) {
+            UnsureCount::Restart => {
+                if let Some(since) = self.since_ns.take() {
+                    let lasted_s = now_ns.saturating_sub(since) as f64 * 1e-9;
+                    self.longest_s = self.longest_s.max(lasted_s);
+                }
             }
-        } else if stage >= servo.converge_min_stage {
-            self.since_ns.get_or_insert(now_ns);
+            UnsureCount::Run => {
+                self.since_ns.get_or_insert(now_ns);
+            }
+            UnsureCount::Keep => {}
         }
     }
 }
