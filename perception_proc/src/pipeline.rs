@@ -219,7 +219,7 @@ impl Perception {
             .features_in(view.rgb, view.width, view.height, map)?)
     }
 
-    /// What depth shows above the table in `view` ([`window::foreground`]).
+    /// What depth shows above the table in `view` (the foreground of [`window::sight`]).
     pub fn foreground(&self, view: &RgbdView<'_>) -> Option<Foreground> {
         self.sight(view).foreground
     }

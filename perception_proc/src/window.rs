@@ -67,12 +67,6 @@ pub fn sight(view: &RgbdView<'_>, min_height: f64, seed: u64) -> Sight {
     }
 }
 
-/// The foreground of `view`: depth samples higher than `min_height` metres above the
-/// dominant plane. None when depth shows no plane or too little above it.
-pub fn foreground(view: &RgbdView<'_>, min_height: f64, seed: u64) -> Option<Foreground> {
-    sight(view, min_height, seed).foreground
-}
-
 /// The foreground above `plane`, if there is enough of it to be an object.
 fn foreground_on(view: &RgbdView<'_>, plane: Plane, min_height: f64) -> Option<Foreground> {
     let (w, h) = (view.width as f64, view.height as f64);
@@ -169,7 +163,7 @@ mod tests {
     }
 
     fn window(v: &RgbdView<'_>) -> CropMap {
-        coarse_window(v, foreground(v, 0.01, 7).as_ref(), 224)
+        coarse_window(v, sight(v, 0.01, 7).foreground.as_ref(), 224)
     }
 
     fn view<'a>(rgb: &'a [u8], depth: &'a [u16]) -> RgbdView<'a> {
@@ -226,7 +220,9 @@ mod tests {
     fn the_foreground_says_where_the_object_is_and_whether_the_edge_cuts_it() {
         let rgb = vec![0u8; W * H * 3];
         let d = depth(300..360);
-        let f = foreground(&view(&rgb, &d), 0.01, 7).expect("a box on a table");
+        let f = sight(&view(&rgb, &d), 0.01, 7)
+            .foreground
+            .expect("a box on a table");
         assert!(!f.at_edge);
         assert!((f.centre_px.0 - 330.0).abs() < 3.0 && (f.centre_px.1 - 240.0).abs() < 3.0);
         // The box top is 0.40 m away, right of the optical axis (its pixels are right of cx).
@@ -234,10 +230,12 @@ mod tests {
         assert!(f.centroid.x > 0.0);
         // A 10-pixel sliver against the right border: found, and flagged as cut off.
         let d = depth(630..640);
-        let f = foreground(&view(&rgb, &d), 0.01, 7).expect("the sliver is foreground");
+        let f = sight(&view(&rgb, &d), 0.01, 7)
+            .foreground
+            .expect("the sliver is foreground");
         assert!(f.at_edge && f.centre_px.0 > 630.0, "{f:?}");
         // 4 x 80 pixels are too small to be an object: depth noise.
         let d = depth(636..640);
-        assert_eq!(foreground(&view(&rgb, &d), 0.01, 7), None);
+        assert_eq!(sight(&view(&rgb, &d), 0.01, 7).foreground, None);
     }
 }
