@@ -404,9 +404,10 @@ fn look_wider(
         return Ok(first);
     }
     let wider = client.embedding_after(monotonic_ns(), timeouts.perception)?;
-    // Back down: from up there the first matches ask for the whole way at once, more than
-    // control takes from one estimate (`control.servo.max_correction_m`); from the start
-    // height the servo's own search and seek get there in steps.
+    // Back down, so the servo starts where the demo did: its own search raises the camera
+    // again only when the object is out of view, and a far object is then closed in steps
+    // (`align::MATCH_MAX_STEP_M`). Servoing from up here was measured before those steps
+    // existed (the first match asked for more than `control.servo.max_correction_m`).
     client.go_to(here, Duration::from_secs(10))?;
     Ok(wider)
 }
