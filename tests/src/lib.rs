@@ -630,20 +630,58 @@ impl Supervised {
     }
 }
 
-/// Fails when the control loop did not keep running through a fault: its lowest reported
-/// rate under half the configured 500 Hz, or more than 5 % of its cycles past their deadline.
-/// The figures themselves are printed by the tests; on a quiet machine they are 500 Hz and 0
-/// missed, and these bounds only absorb other work sharing the 2 cores (benchmarks that run
-/// their own real-time loops included).
-pub fn assert_control_kept_running(what: &str, min_rate_hz: f32, missed: u64, cycles: u64) {
+/// Fails when the control loop did not keep running through a fault, judged by its
+/// heartbeats' rates over the fault (`rates_hz`, one per heartbeat window) and the deadlines it
+/// missed in `cycles`: its median window under half the configured 500 Hz, its worst under
+/// 100 Hz, or more than 5 % of its cycles past their deadline.
+///
+/// On a quiet machine the figures are 500 Hz and 0 missed. One window can lose most of its
+/// cycles to the host pausing the VM's vCPU, which no scheduling inside the VM prevents (traced
+/// here: a SCHED_FIFO wake-up 4-6 ms late in a hard interrupt, several times a second under
+/// load, with `steal` rising in /proc/stat), so the rate is judged by the median window. A loop
+/// that waited on perception would still fail the worst window: one perception step is over
+/// 100 ms. The failure message gives the host's steal time since `steal_from_ms` (the
+/// [`host_steal_ms`] reading taken when the fault began).
+pub fn assert_control_kept_running(
+    what: &str,
+    rates_hz: &[f32],
+    missed: u64,
+    cycles: u64,
+    steal_from_ms: u64,
+) {
+    let mut rates = rates_hz.to_vec();
+    rates.sort_by(f32::total_cmp);
+    let (Some(&worst), Some(&median)) = (rates.first(), rates.get(rates.len() / 2)) else {
+        panic!("{what}: no control heartbeat during the fault");
+    };
+    let steal = host_steal_ms().saturating_sub(steal_from_ms);
     assert!(
-        min_rate_hz > 250.0,
-        "{what}: control rate fell to {min_rate_hz} Hz"
+        median > 250.0,
+        "{what}: control's median rate fell to {median} Hz (host steal {steal} ms)"
+    );
+    assert!(
+        worst > 100.0,
+        "{what}: control's rate fell to {worst} Hz in one window (host steal {steal} ms)"
     );
     assert!(
         missed * 20 <= cycles,
-        "{what}: control missed {missed} deadlines in {cycles} cycles"
+        "{what}: control missed {missed} deadlines in {cycles} cycles (host steal {steal} ms)"
     );
+}
+
+/// Time the host has run something else while this VM's CPUs had work (`steal` in
+/// /proc/stat, all CPUs together, since boot), in ms; 0 where it is not reported.
+pub fn host_steal_ms() -> u64 {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    let steal_ticks: u64 = stat
+        .lines()
+        .find(|l| l.starts_with("cpu "))
+        .and_then(|l| l.split_whitespace().nth(8))
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(0);
+    // SAFETY: sysconf has no preconditions.
+    let ticks_per_s = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as u64;
+    steal_ticks * 1000 / ticks_per_s
 }
 
 /// Sets the servo's watchdog (`control.servo.estimate_timeout_ms`) and time limit

@@ -177,8 +177,9 @@ fn moving_between(seen: &Seen, stale_from: Instant, until: Instant) -> (usize, V
     (states.len(), moving)
 }
 
-/// Control's rate (lowest) and missed deadlines over the heartbeats in `[from, to]`.
-fn control_timing(seen: &Seen, from: Instant, to: Instant) -> (f32, u64, u64) {
+/// Control's rate in each heartbeat window, and its missed deadlines and cycles, over the
+/// heartbeats in `[from, to]`.
+fn control_timing(seen: &Seen, from: Instant, to: Instant) -> (Vec<f32>, u64, u64) {
     let beats: Vec<_> = seen.beats_of("control").collect();
     let before = beats.iter().rfind(|b| b.at < from).copied();
     let during: Vec<_> = beats
@@ -186,23 +187,32 @@ fn control_timing(seen: &Seen, from: Instant, to: Instant) -> (f32, u64, u64) {
         .filter(|b| b.at >= from && b.at <= to)
         .collect();
     let (Some(before), Some(last)) = (before, during.last()) else {
-        return (0.0, 0, 0);
+        return (Vec::new(), 0, 0);
     };
-    let min_rate = during
-        .iter()
-        .map(|b| b.rate_hz)
-        .fold(f32::INFINITY, f32::min);
     (
-        min_rate,
+        during.iter().map(|b| b.rate_hz).collect(),
         last.timing.missed_deadlines - before.timing.missed_deadlines,
         last.timing.cycles - before.timing.cycles,
     )
 }
 
-fn assert_control_kept_rate(what: &str, seen: &Seen, from: Instant, to: Instant) {
-    let (rate, missed, cycles) = control_timing(seen, from, to);
-    println!("{what}: control min {rate:.0} Hz, {missed} missed deadlines of {cycles} cycles");
-    assert_control_kept_running(what, rate, missed, cycles);
+/// Judges control's timing over `[from, to]`; `steal_from_ms` is the host's steal time read
+/// at `from`.
+fn assert_control_kept_rate(
+    what: &str,
+    seen: &Seen,
+    from: Instant,
+    to: Instant,
+    steal_from_ms: u64,
+) {
+    let (rates, missed, cycles) = control_timing(seen, from, to);
+    let min = rates.iter().copied().fold(f32::INFINITY, f32::min);
+    let steal = host_steal_ms().saturating_sub(steal_from_ms);
+    println!(
+        "{what}: control min {min:.0} Hz, {missed} missed deadlines of {cycles} cycles; \
+         host steal {steal} ms"
+    );
+    assert_control_kept_running(what, &rates, missed, cycles, steal_from_ms);
 }
 
 /// Kills `name` with SIGKILL while the servo runs; checks the arm comes to rest within the
@@ -211,7 +221,7 @@ fn assert_control_kept_rate(what: &str, seen: &Seen, from: Instant, to: Instant)
 fn kill_during_servo(b: &mut Bench, name: &str) -> (u32, Instant) {
     let goal = b.servo();
     let old = b.p.pid_of(name).unwrap();
-    let killed_at = Instant::now();
+    let (killed_at, steal_at_kill) = (Instant::now(), host_steal_ms());
     signal_pid(old, libc::SIGKILL);
     let new =
         b.p.wait_restarted(name, old, Duration::from_secs(120))
@@ -269,7 +279,13 @@ fn kill_during_servo(b: &mut Bench, name: &str) -> (u32, Instant) {
             "perception back too soon to see the watchdog ({n} states)"
         );
     }
-    assert_control_kept_rate(&format!("kill -9 {name}"), &seen, killed_at, until);
+    assert_control_kept_rate(
+        &format!("kill -9 {name}"),
+        &seen,
+        killed_at,
+        until,
+        steal_at_kill,
+    );
     b.client.halt().unwrap();
     (new, new_first)
 }
@@ -324,7 +340,7 @@ fn stall_camera(b: &mut Bench) {
         got.expect("a camera frame")
     };
     let camera = b.p.pid_of("camera").unwrap();
-    let stopped_at = Instant::now();
+    let (stopped_at, steal_at_stop) = (Instant::now(), host_steal_ms());
     signal_pid(camera, libc::SIGSTOP);
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         let seen = b
@@ -454,7 +470,13 @@ fn stall_camera(b: &mut Bench) {
         camera,
         "the frozen camera was replaced"
     );
-    assert_control_kept_rate("stalled camera", &seen, stopped_at, Instant::now());
+    assert_control_kept_rate(
+        "stalled camera",
+        &seen,
+        stopped_at,
+        Instant::now(),
+        steal_at_stop,
+    );
     b.client.halt().unwrap();
 }
 
@@ -630,7 +652,7 @@ fn slow_perception(b: &mut Bench) {
     let goal = b.servo();
     let camera = b.p.pid_of("camera").unwrap();
     let sched_before = (thread_sched(new), thread_sched(camera));
-    let from = Instant::now();
+    let (from, steal_from) = (Instant::now(), host_steal_ms());
     let traced = record_estimates(b, goal, Duration::from_secs(6));
     let window = from.elapsed().as_secs_f64();
     let sched_after = (thread_sched(new), thread_sched(camera));
@@ -695,7 +717,7 @@ fn slow_perception(b: &mut Bench) {
         moving.join("\n")
     );
     assert_one_delay_per_frame(&traced, delay, gap, held, step);
-    assert_control_kept_rate("slow perception", &seen, from, Instant::now());
+    assert_control_kept_rate("slow perception", &seen, from, Instant::now(), steal_from);
     b.client.halt().unwrap();
 }
 

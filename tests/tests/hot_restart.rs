@@ -127,7 +127,7 @@ fn survive(p: &Supervised, watch: &Watch, fault: Fault, store: &str, log: &str) 
         )
         .unwrap_or_else(|e| panic!("{e}\ntask log:\n{}\n{}", p.read(log), p.log()));
     let servo_job = servoing.states.last().unwrap().job.0;
-    let fault_at = Instant::now();
+    let (fault_at, steal_at_fault) = (Instant::now(), host_steal_ms());
     match fault {
         Fault::Restart => {
             let out = p.cli(&["restart", "perception"]).unwrap();
@@ -261,20 +261,12 @@ fn survive(p: &Supervised, watch: &Watch, fault: Fault, store: &str, log: &str) 
         after.timing.jitter_p99_ns as f64 / 1e3,
         stale.len()
     );
-    // One heartbeat window can lose most of its cycles to a host pause of the VM's vCPU
-    // (tens of ms, seen once per few full-suite runs): the loop's rate is judged by its median
-    // window, and the worst must still show it running.
-    let mut rates: Vec<f32> = during.iter().map(|b| b.rate_hz).collect();
-    rates.sort_by(f32::total_cmp);
-    let median_rate = rates[rates.len() / 2];
-    assert!(
-        min_rate > 100.0,
-        "{fault:?}: control rate fell to {min_rate} Hz"
-    );
+    let rates: Vec<f32> = during.iter().map(|b| b.rate_hz).collect();
     assert_control_kept_running(
         &format!("{fault:?}"),
-        median_rate,
+        &rates,
         missed,
         after.timing.cycles - before.timing.cycles,
+        steal_at_fault,
     );
 }
