@@ -101,6 +101,7 @@ fn a_killed_camera_is_restarted_and_control_keeps_its_rate() {
     let bus = p.env.bus("watch").unwrap();
     let hb_sub = bus.subscriber::<shm_types::topics::Heartbeats>().unwrap();
 
+    let steal_at_kill = host_steal_ms();
     // SAFETY: kill(2) on the camera child's pid.
     unsafe { libc::kill(old_pid as i32, libc::SIGKILL) };
     let status = p
@@ -117,32 +118,23 @@ fn a_killed_camera_is_restarted_and_control_keeps_its_rate() {
         frames.len()
     );
 
-    // Every control heartbeat since the kill reported its loop rate near 500 Hz.
-    let mut rates = Vec::new();
+    // Control's heartbeats since the kill: the loop kept its rate through the restart.
+    let mut beats = Vec::new();
     while let Some(hb) = hb_sub.receive().unwrap() {
         if hb.process.as_str() == "control" {
-            rates.push(hb.rate_hz);
+            beats.push((hb.rate_hz, hb.timing));
         }
     }
-    assert!(
-        !rates.is_empty(),
-        "no control heartbeats during the restart"
-    );
-    // The loop's rate over the restart stays at 500 Hz. A heartbeat window (100 ms) may
-    // lose cycles to a stall of the VM's vCPU itself, which no scheduling policy inside the
-    // guest prevents (`bench jitter` measures those): seen 12 ms, and 28 ms once (360 Hz in
-    // one window) with the other tests of this file starting pipelines on the same 2 cores.
-    // So the cycles lost over the whole restart are bounded, not the worst window: a loop
-    // that waited on the camera would lose far more (a blocked 100 ms receive: 50 cycles
-    // each time).
-    rates.sort_by(f32::total_cmp);
-    let (median, worst) = (rates[rates.len() / 2], rates[0]);
-    let lost: f32 = rates.iter().map(|r| (500.0 - r).max(0.0) * 0.1).sum();
-    assert!(
-        median > 490.0 && lost < 30.0,
-        "control rate dropped during the camera restart: median {median} Hz, worst {worst} Hz, \
-         {lost:.0} cycles lost over {} heartbeats",
-        rates.len()
+    let (Some((_, first)), Some((_, last))) = (beats.first(), beats.last()) else {
+        panic!("no control heartbeats during the restart");
+    };
+    let rates: Vec<f32> = beats.iter().map(|(r, _)| *r).collect();
+    assert_control_kept_running(
+        "camera restart",
+        &rates,
+        last.missed_deadlines - first.missed_deadlines,
+        last.cycles - first.cycles,
+        steal_at_kill,
     );
 }
 
