@@ -15,7 +15,7 @@ use crate::robot::{Robot, RobotReading};
 use crate::watchdog::{Freshness, Watchdog};
 use nalgebra::{Isometry3, Vector6};
 use shm_types::{
-    AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, JobState, Stage,
+    AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, JobFailure, JobState, Stage,
     SupervisorCommand, Trace, TwistCommand,
 };
 
@@ -44,6 +44,8 @@ pub struct JobStatus {
     pub state: JobState,
     /// Servo: estimates applied; replay: samples played.
     pub steps: u32,
+    /// Why it failed (`None` unless `state` is `Failed`).
+    pub failure: JobFailure,
 }
 
 #[derive(Debug)]
@@ -284,12 +286,13 @@ impl Controller {
             id,
             state: JobState::Running,
             steps: 0,
+            failure: JobFailure::None,
         };
         self.ignore_reason = None;
         self.events.send(Event::Command { kind, job_id: id });
     }
 
-    fn finish(&mut self, state: JobState, reason: &'static str) {
+    fn finish(&mut self, state: JobState, failure: JobFailure) {
         let mode = match self.job {
             Job::GoToPose { .. } => ControlMode::GoToPose,
             Job::Servo(_) => ControlMode::Servo,
@@ -298,6 +301,7 @@ impl Controller {
         };
         self.set_job(Job::Idle);
         self.status.state = state;
+        self.status.failure = failure;
         let job_id = self.status.id;
         self.events.send(match state {
             JobState::Done => Event::JobDone {
@@ -308,7 +312,7 @@ impl Controller {
             _ => Event::JobFailed {
                 mode,
                 job_id,
-                reason,
+                failure,
             },
         });
     }
@@ -347,7 +351,7 @@ impl Controller {
             self.stopping_since = Some(now_ns);
             let is_task = !matches!(self.job, Job::Idle | Job::Velocity);
             if is_task && self.status.state == JobState::Running {
-                self.finish(JobState::Failed, "interrupted by shutdown");
+                self.finish(JobState::Failed, JobFailure::Shutdown);
             }
             self.set_job(Job::Idle);
             self.events.send(Event::ShutdownRequested { by });
@@ -409,7 +413,7 @@ impl Controller {
                 }
                 self.start_job(Job::ReplayLoading, cmd.arg, cmd.kind);
                 if let Err(f) = self.loader.request(cmd.arg, cmd.path) {
-                    self.finish(JobState::Failed, f.reason());
+                    self.finish(JobState::Failed, f.into());
                 }
             }
             CommandKind::ResetArm => {
@@ -573,7 +577,7 @@ impl Controller {
             // Superseded by a later command.
             Loaded::Ready { buffer, .. } => self.loader.give_back(buffer),
             Loaded::Failed { job_id, failure } if loading && job_id == self.status.id => {
-                self.finish(JobState::Failed, failure.reason());
+                self.finish(JobState::Failed, failure.into());
             }
             Loaded::Failed { .. } => {}
         }
@@ -655,14 +659,11 @@ impl Controller {
                     settled_since.is_some_and(|s| now_ns - s >= ms_to_ns(self.cfg.goto.settle_ms));
                 let elapsed = now_ns.saturating_sub(*started_ns) as f64 * 1e-9;
                 if held {
-                    self.finish(JobState::Done, "");
+                    self.finish(JobState::Done, JobFailure::None);
                     return zero;
                 }
                 if elapsed > self.cfg.goto.timeout_s {
-                    self.finish(
-                        JobState::Failed,
-                        "did not reach the pose within control.goto.timeout_s",
-                    );
+                    self.finish(JobState::Failed, JobFailure::GotoTimeout);
                     return zero;
                 }
                 self.goto_law.twist(&current, &target)
@@ -690,41 +691,24 @@ impl Controller {
                 };
                 // The give-up rules, in the order they are reported when several hold.
                 let give_up = [
-                    (
-                        elapsed > servo.timeout_s,
-                        "not converged within control.servo.timeout_s",
-                    ),
+                    (elapsed > servo.timeout_s, JobFailure::ServoTimeout),
                     (
                         self.status.steps >= servo.max_steps,
-                        "not converged within control.servo.max_steps",
+                        JobFailure::ServoMaxSteps,
                     ),
-                    (
-                        stalled,
-                        "stalled: the arm rested at the estimates' target for \
-                         control.servo.stall_s but no estimate was confident enough to claim \
-                         convergence",
-                    ),
+                    (stalled, JobFailure::Stalled),
                     (
                         lasted(job.unsure_since_ns, servo.unsure_s),
-                        "unsure: refined estimates came for control.servo.unsure_s and none \
-                         was confident enough to converge on",
+                        JobFailure::Unsure,
                     ),
-                    (
-                        lasted(job.blind_since_ns, servo.blind_s),
-                        "blind: every estimate for control.servo.blind_s was invalid (too few \
-                         matches or no object above the table: is the object in view?)",
-                    ),
+                    (lasted(job.blind_since_ns, servo.blind_s), JobFailure::Blind),
                     (
                         lasted(job.out_of_reach_since_ns, servo.blind_s),
-                        "out of reach: for control.servo.blind_s every estimate asked for a move \
-                         larger than control.servo.max_correction_m (the object far from the \
-                         demo's start pose, or wrong matches)",
+                        JobFailure::OutOfReach,
                     ),
                     (
                         lasted(job.outside_since_ns, servo.blind_s),
-                        "outside the workspace: for control.servo.blind_s every estimate put the \
-                         target outside the arm's workspace box (the object beyond the arm's \
-                         reach)",
+                        JobFailure::OutsideWorkspace,
                     ),
                 ]
                 .into_iter()
@@ -738,7 +722,7 @@ impl Controller {
                 if converged {
                     // Stopping here is this estimate's doing too.
                     self.used_trace = self.estimate_trace;
-                    self.finish(JobState::Done, "");
+                    self.finish(JobState::Done, JobFailure::None);
                     return zero;
                 }
                 if let Some(why) = give_up {
@@ -789,7 +773,7 @@ impl Controller {
             Job::ReplaySettling => {
                 self.mode = ControlMode::Replay;
                 if is_settled(reading) {
-                    self.finish(JobState::Done, "");
+                    self.finish(JobState::Done, JobFailure::None);
                 }
                 zero
             }

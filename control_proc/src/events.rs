@@ -3,7 +3,7 @@
 //! turns them into `tracing` lines.
 
 use crate::robot::RobotError;
-use shm_types::{CommandKind, ControlMode};
+use shm_types::{CommandKind, ControlMode, JobFailure};
 use std::fmt;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -42,7 +42,7 @@ pub enum Event {
         /// Its id.
         job_id: u64,
         /// Why.
-        reason: &'static str,
+        failure: JobFailure,
     },
     /// An input went stale: zero velocity.
     WatchdogTripped {
@@ -103,11 +103,11 @@ impl fmt::Display for Event {
             Event::JobFailed {
                 mode,
                 job_id,
-                reason,
+                failure,
             } => {
                 write!(
                     f,
-                    "{mode:?} job {job_id} failed: {reason}; arm brought to rest"
+                    "{mode:?} job {job_id} failed: {failure}; arm brought to rest"
                 )
             }
             Event::WatchdogTripped { input, timeout_ms } => write!(

@@ -343,6 +343,7 @@ impl<R: Robot> ControlLoop<R> {
             job_id: job.id,
             job_state: job.state,
             job_steps: job.steps,
+            job_failure: job.failure,
             applied: self.applied.0,
         };
         if sample.write_payload(state).send().is_err() {

@@ -3,7 +3,7 @@
 //! over; the loop plays it and hands it back.
 
 use crate::trajectory::{Trajectory, TrajectorySample};
-use shm_types::FixedStr;
+use shm_types::{FixedStr, JobFailure};
 use std::path::Path;
 use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 
@@ -58,14 +58,13 @@ pub enum LoadFailure {
     Busy,
 }
 
-impl LoadFailure {
-    /// A short reason for logs.
-    pub fn reason(self) -> &'static str {
-        match self {
-            LoadFailure::File => "the trajectory file could not be loaded (see log)",
-            LoadFailure::TooLong => "the trajectory is longer than control.replay_max_samples",
-            LoadFailure::LoaderGone => "the trajectory loader thread stopped",
-            LoadFailure::Busy => "too many replay requests at once",
+impl From<LoadFailure> for JobFailure {
+    fn from(f: LoadFailure) -> Self {
+        match f {
+            LoadFailure::File => JobFailure::ReplayFile,
+            LoadFailure::TooLong => JobFailure::ReplayTooLong,
+            LoadFailure::LoaderGone => JobFailure::ReplayLoaderGone,
+            LoadFailure::Busy => JobFailure::ReplayBusy,
         }
     }
 }

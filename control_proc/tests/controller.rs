@@ -597,12 +597,19 @@ fn servo_fed_by(
     servo_toward(|_| bottleneck(), servo, seconds, feed)
 }
 
-/// Why the job failed, from the events since the last look (None: it did not fail).
+/// Why the job failed, from the events since the last look (None: it did not fail); the
+/// job's status, which `RobotState` carries, must say the same.
 fn failure_reason(rig: &mut Rig) -> Option<&'static str> {
-    rig.events().into_iter().find_map(|e| match e {
-        Event::JobFailed { reason, .. } => Some(reason),
+    let failure = rig.events().into_iter().find_map(|e| match e {
+        Event::JobFailed { failure, .. } => Some(failure),
         _ => None,
-    })
+    })?;
+    assert_eq!(
+        rig.ctl.job().failure,
+        failure,
+        "the status and the event disagree"
+    );
+    Some(failure.reason())
 }
 
 /// [`servo_fed_by`] with the goal at `goal(s)` `s` seconds into the servo.

@@ -166,6 +166,8 @@ pub struct RobotState {
     pub job_state: JobState,
     /// Servo: number of estimates applied; replay: samples played.
     pub job_steps: u32,
+    /// Why the job failed, once `job_state` is `Failed` (`None` otherwise).
+    pub job_failure: JobFailure,
     /// Trace of the alignment estimate the loop is servoing on (the frame's trace as
     /// perception forwarded it), stamped `ControlReceived` when the loop took it and
     /// `Commanded` when the first command using it went to the robot; all zero when none.
@@ -186,6 +188,105 @@ pub enum JobState {
     Done = 2,
     /// Ended without success; the arm is at rest.
     Failed = 3,
+}
+
+/// Why a job ended `Failed`: a code rather than text, so the 500 Hz state stays small and the
+/// loop never formats; [`JobFailure::reason`] gives the sentence logs and operators see.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+pub enum JobFailure {
+    /// Not failed.
+    #[default]
+    None = 0,
+    /// A shutdown began while the job ran.
+    Shutdown = 1,
+    /// A go-to-pose did not arrive within its time limit.
+    GotoTimeout = 2,
+    /// A servo did not converge within its time limit.
+    ServoTimeout = 3,
+    /// A servo did not converge within its estimate limit.
+    ServoMaxSteps = 4,
+    /// The arm rested at the estimates' target without a confident estimate.
+    Stalled = 5,
+    /// Refined estimates kept coming, none confident enough.
+    Unsure = 6,
+    /// Every estimate was invalid.
+    Blind = 7,
+    /// Every estimate asked for a move over the correction limit.
+    OutOfReach = 8,
+    /// Every estimate put the target outside the workspace.
+    OutsideWorkspace = 9,
+    /// A replay's trajectory file could not be loaded.
+    ReplayFile = 10,
+    /// A replay's trajectory was over the sample limit.
+    ReplayTooLong = 11,
+    /// The replay loader thread had stopped.
+    ReplayLoaderGone = 12,
+    /// Too many replay requests at once.
+    ReplayBusy = 13,
+}
+
+impl JobFailure {
+    /// The rule's short name, for tables and counts (`unsure`, `blind`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            JobFailure::None => "none",
+            JobFailure::Shutdown => "shutdown",
+            JobFailure::GotoTimeout | JobFailure::ServoTimeout => "timeout",
+            JobFailure::ServoMaxSteps => "max steps",
+            JobFailure::Stalled => "stalled",
+            JobFailure::Unsure => "unsure",
+            JobFailure::Blind => "blind",
+            JobFailure::OutOfReach => "out of reach",
+            JobFailure::OutsideWorkspace => "outside the workspace",
+            JobFailure::ReplayFile => "trajectory file",
+            JobFailure::ReplayTooLong => "trajectory too long",
+            JobFailure::ReplayLoaderGone => "loader gone",
+            JobFailure::ReplayBusy => "replay busy",
+        }
+    }
+
+    /// What happened and which setting governs it, in a sentence.
+    pub fn reason(self) -> &'static str {
+        match self {
+            JobFailure::None => "not failed",
+            JobFailure::Shutdown => "interrupted by shutdown",
+            JobFailure::GotoTimeout => "did not reach the pose within control.goto.timeout_s",
+            JobFailure::ServoTimeout => "not converged within control.servo.timeout_s",
+            JobFailure::ServoMaxSteps => "not converged within control.servo.max_steps",
+            JobFailure::Stalled => {
+                "stalled: the arm rested at the estimates' target for control.servo.stall_s \
+                 but no estimate was confident enough to claim convergence"
+            }
+            JobFailure::Unsure => {
+                "unsure: refined estimates came for control.servo.unsure_s and none was \
+                 confident enough to converge on"
+            }
+            JobFailure::Blind => {
+                "blind: every estimate for control.servo.blind_s was invalid (too few matches \
+                 or no object above the table: is the object in view?)"
+            }
+            JobFailure::OutOfReach => {
+                "out of reach: for control.servo.blind_s every estimate asked for a move larger \
+                 than control.servo.max_correction_m (the object far from the demo's start \
+                 pose, or wrong matches)"
+            }
+            JobFailure::OutsideWorkspace => {
+                "outside the workspace: for control.servo.blind_s every estimate put the target \
+                 outside the arm's workspace box (the object beyond the arm's reach)"
+            }
+            JobFailure::ReplayFile => "the trajectory file could not be loaded (see log)",
+            JobFailure::ReplayTooLong => "the trajectory is longer than control.replay_max_samples",
+            JobFailure::ReplayLoaderGone => "the trajectory loader thread stopped",
+            JobFailure::ReplayBusy => "too many replay requests at once",
+        }
+    }
+}
+
+impl std::fmt::Display for JobFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.reason())
+    }
 }
 
 /// A velocity command for the end effector.

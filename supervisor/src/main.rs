@@ -398,8 +398,8 @@ mod demos {
             )?;
             if !report.completed() {
                 bail!(
-                    "stage `{stage}` did not complete (alignment {:?}, replay {:?})",
-                    report.align_state,
+                    "stage `{stage}` did not complete (alignment {}, replay {:?})",
+                    report.alignment(),
                     report.replay_state
                 );
             }

@@ -12,8 +12,8 @@ use nalgebra::Isometry3;
 use shm_types::bus::Ipc;
 use shm_types::topics::{Alignments, Heartbeats};
 use shm_types::{
-    AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, Heartbeat, JobState, RobotState,
-    Stage, SupervisorCommand, monotonic_ns,
+    AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, Heartbeat, JobFailure, JobState,
+    RobotState, Stage, SupervisorCommand, monotonic_ns,
 };
 use std::time::{Duration, Instant};
 
@@ -187,6 +187,8 @@ pub struct StageReport {
     pub runner_up: Option<Ranked>,
     /// How the servo ended.
     pub align_state: JobState,
+    /// Why, when it failed.
+    pub align_failure: JobFailure,
     /// Estimates the servo applied.
     pub align_steps: u32,
     /// Servo wall time.
@@ -203,6 +205,15 @@ pub struct StageReport {
 }
 
 impl StageReport {
+    /// How alignment ended, with the controller's reason when it failed.
+    pub fn alignment(&self) -> String {
+        match self.align_state {
+            JobState::Failed => format!("Failed: {}", self.align_failure),
+            JobState::Running => "not ended within the task's time limit".into(),
+            state => format!("{state:?}"),
+        }
+    }
+
     /// Whether the stage ran to the end.
     pub fn completed(&self) -> bool {
         self.align_state == JobState::Done && self.replay_state == Some(JobState::Done)
@@ -260,17 +271,24 @@ pub fn run_stage(
     let progress = progress.into_inner();
     let _ = client.send(SupervisorCommand::new(PERCEPTION, CommandKind::ClearGoal));
     let aligned = aligned?;
+    let failure = aligned.last.job_failure;
     progress(&format!(
-        "align: {:?} after {} estimates in {:.1} s",
+        "align: {:?} after {} estimates in {:.1} s{}",
         aligned.state,
         aligned.steps,
-        aligned.elapsed.as_secs_f64()
+        aligned.elapsed.as_secs_f64(),
+        if aligned.state == JobState::Failed {
+            format!(": {failure}")
+        } else {
+            String::new()
+        }
     ));
     let mut report = StageReport {
         task: task.to_string(),
         retrieved,
         runner_up,
         align_state: aligned.state,
+        align_failure: failure,
         align_steps: aligned.steps,
         align_time: aligned.elapsed,
         replay_state: None,

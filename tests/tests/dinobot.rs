@@ -5,9 +5,16 @@
 use std::time::Duration;
 use tests::*;
 
-/// Runs `supervisor demo` with `args` on its own namespace and store; returns its stdout
-/// (the run must exit successfully) and the store folder.
-fn demo(env: &TestEnv, args: &[&str]) -> (String, std::path::PathBuf) {
+/// What a `supervisor demo` run left: its exit status, stdout, stderr and store folder.
+struct DemoRun {
+    status: std::process::ExitStatus,
+    stdout: String,
+    stderr: String,
+    store: std::path::PathBuf,
+}
+
+/// Runs `supervisor demo` with `args` on its own namespace and store.
+fn run_demo(env: &TestEnv, args: &[&str]) -> DemoRun {
     let store = env.dir.path().join("demos");
     let mut p = Proc::spawn(
         env.command("supervisor")
@@ -29,13 +36,25 @@ fn demo(env: &TestEnv, args: &[&str]) -> (String, std::path::PathBuf) {
     )
     .wait_with_output()
     .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout).to_string();
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    DemoRun {
+        status,
+        stdout: String::from_utf8_lossy(&out.stdout).to_string(),
+        stderr: String::from_utf8_lossy(&out.stderr).to_string(),
+        store,
+    }
+}
+
+/// [`run_demo`], which must exit successfully with a grasp; returns its stdout and store.
+fn demo(env: &TestEnv, args: &[&str]) -> (String, std::path::PathBuf) {
+    let run = run_demo(env, args);
     assert!(
-        status.success() && stdout.contains("SUCCESS"),
-        "demo {args:?} failed ({status:?})\nstdout:\n{stdout}\nstderr:\n{stderr}"
+        run.status.success() && run.stdout.contains("SUCCESS"),
+        "demo {args:?} failed ({:?})\nstdout:\n{}\nstderr:\n{}",
+        run.status,
+        run.stdout,
+        run.stderr
     );
-    (stdout, store)
+    (run.stdout, run.store)
 }
 
 #[test]
@@ -119,4 +138,34 @@ fn an_object_out_of_view_is_searched_for_then_grasped() {
 #[test]
 fn an_object_beyond_one_correction_is_closed_in_steps_then_grasped() {
     far_move_is_grasped("steps", ("1", "35"), "(+33.2, +13.4) cm");
+}
+
+/// Seed 2 with shifts up to 35 cm moves the apple by (-14.2, -33.8) cm: beyond the arm's
+/// workspace box. The servo rested clamped at the box's face until its time limit and the
+/// task said only `Failed` (measured). Now control ends it once every estimate for
+/// `control.servo.blind_s` put the target outside the box, and the reason travels in the
+/// robot state to the task's own output: the user sees why, and the run exits with failure.
+#[test]
+fn an_object_beyond_the_workspace_fails_and_says_why() {
+    let env = TestEnv::new("beyond");
+    let args = ["--seed", "2", "--max-shift-cm", "35", "--max-yaw-deg", "10"];
+    let run = run_demo(&env, &args);
+    let said = |text: &str| run.stdout.contains(text);
+    assert!(
+        said("(-14.2, -33.8) cm"),
+        "the seed no longer makes the move this test is about:\n{}",
+        run.stdout
+    );
+    assert!(
+        !run.status.success()
+            && said("FAILURE")
+            && run
+                .stdout
+                .lines()
+                .any(|l| l.contains("align: Failed after") && l.contains("outside the workspace")),
+        "the failure and its reason were not reported ({:?}):\nstdout:\n{}\nstderr:\n{}",
+        run.status,
+        run.stdout,
+        run.stderr
+    );
 }

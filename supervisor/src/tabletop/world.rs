@@ -34,8 +34,6 @@ pub struct World {
     arm: SimArm,
     controller: Controller,
     events: Receiver<Event>,
-    /// Why the last job failed, from the controller's events (None after a success).
-    failure: Option<&'static str>,
     cfg: ControlConfig,
     ee_from_camera: Isometry3<f64>,
     now_ns: u64,
@@ -72,7 +70,6 @@ impl World {
             arm: sim,
             controller,
             events,
-            failure: None,
             cfg: cfg.clone(),
             ee_from_camera,
             // Stamps of 0 mean "not stamped" in a trace: start the clock at one second.
@@ -359,21 +356,10 @@ impl World {
         self.frames.take().map(|f| f.taken).unwrap_or_default()
     }
 
-    /// Why the last job that ended failed, in the controller's words (None when it did not).
-    pub fn failure(&self) -> Option<&'static str> {
-        self.failure
-    }
-
-    /// Takes the controller's events (they would otherwise fill the channel), keeping only
-    /// how the last job ended.
+    /// Throws the controller's events away (they would otherwise fill the channel); how a
+    /// job ended is in [`Self::job`].
     pub fn drain_events(&mut self) {
-        while let Ok(event) = self.events.try_recv() {
-            match event {
-                Event::JobFailed { reason, .. } => self.failure = Some(reason),
-                Event::JobDone { .. } => self.failure = None,
-                _ => {}
-            }
-        }
+        while self.events.try_recv().is_ok() {}
     }
 }
 

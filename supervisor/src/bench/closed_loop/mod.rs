@@ -32,7 +32,7 @@ use perception_proc::bench::ClosedLoopVariant;
 use perception_proc::pipeline::{Bottleneck, Perception, RefineConfig, view_of};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use report::{Case, Report, Settings, TrialRecord};
-use shm_types::{EstimateStatus, JobState};
+use shm_types::{EstimateStatus, JobFailure, JobState};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -463,8 +463,8 @@ fn trial(
     rec.claimed_convergence = state == JobState::Done;
     rec.longest_unsure_s = rec.claimed_convergence.then_some(unsure.longest_s);
     rec.outcome = format!("{state:?}");
-    world.drain_events();
-    rec.failure = world.failure().map(str::to_string);
+    let failure = world.job().failure;
+    rec.failure = (failure != JobFailure::None).then(|| failure.name().to_string());
     rec.steps = world.job().steps;
     rec.servo_s = (world.now_ns() - servo_start) as f64 * 1e-9;
     let (t_err, r_err) = teacher::pose_difference(&want, &world.ee_pose());

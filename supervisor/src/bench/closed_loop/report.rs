@@ -65,7 +65,7 @@ pub struct TrialRecord {
     pub claimed_convergence: bool,
     /// How the servo job ended.
     pub outcome: String,
-    /// The controller's reason when it ended the servo as failed.
+    /// The give-up rule that ended the servo as failed (`JobFailure::name`: "unsure", ...).
     pub failure: Option<String>,
     /// After a claim: the longest run of refined estimates too unsure to converge on before
     /// a confident one, simulated seconds (what `control.servo.unsure_s` must exceed).
@@ -361,9 +361,8 @@ impl CaseStats {
 /// Failed trials counted by rule: "unsure", "stalled", "blind", ...
 fn failures(trials: &[&TrialRecord]) -> BTreeMap<String, usize> {
     let mut by_rule = BTreeMap::new();
-    for reason in trials.iter().filter_map(|t| t.failure.as_deref()) {
-        let rule = reason.split(':').next().unwrap_or(reason);
-        *by_rule.entry(rule.to_string()).or_default() += 1;
+    for rule in trials.iter().filter_map(|t| t.failure.clone()) {
+        *by_rule.entry(rule).or_default() += 1;
     }
     by_rule
 }
@@ -749,9 +748,9 @@ mod tests {
             ..rec(true, 0.5, 0.1)
         };
         let trials = [
-            failed("unsure: refined estimates came ..."),
-            failed("unsure: refined estimates came ..."),
-            failed("stalled: the arm rested ..."),
+            failed("unsure"),
+            failed("unsure"),
+            failed("stalled"),
             claimed(0.4),
             claimed(1.9),
         ];
