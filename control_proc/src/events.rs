@@ -1,13 +1,13 @@
-//! Things worth a log line that happen on the loop thread. The loop must not format or
-//! allocate, so it sends small `Copy` events through a bounded channel and a logger thread
-//! turns them into `tracing` lines.
+//! Things worth a log line that happen on the loop thread. The loop must not format,
+//! allocate or wait on a lock, so it sends small `Copy` events through a bounded lock-free
+//! queue ([`crate::handoff`]) and a logger thread turns them into `tracing` lines.
 
+use crate::handoff::{self, Receiver, Sender};
 use crate::robot::RobotError;
 use shm_types::{CommandKind, ControlMode, JobFailure};
 use std::fmt;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 
 /// Something that happened in the control loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -155,7 +155,7 @@ impl Event {
 /// falls behind, events are counted as dropped instead.
 #[derive(Debug, Clone)]
 pub struct EventSink {
-    tx: SyncSender<Event>,
+    tx: Sender<Event>,
     dropped: Arc<AtomicU64>,
 }
 
@@ -165,7 +165,7 @@ pub const EVENT_CAPACITY: usize = 256;
 impl EventSink {
     /// A sink and the receiver its events arrive on.
     pub fn channel() -> (Self, Receiver<Event>) {
-        let (tx, rx) = sync_channel(EVENT_CAPACITY);
+        let (tx, rx) = handoff::bounded(EVENT_CAPACITY);
         let sink = Self {
             tx,
             dropped: Arc::new(AtomicU64::new(0)),
@@ -194,11 +194,8 @@ impl EventSink {
 
     /// Sends `ev` if there is room.
     pub fn send(&self, ev: Event) {
-        match self.tx.try_send(ev) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
-                self.dropped.fetch_add(1, Ordering::Relaxed);
-            }
+        if self.tx.try_send(ev).is_err() {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
         }
     }
 

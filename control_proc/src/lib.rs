@@ -5,7 +5,8 @@
 //! The reusable parts live here so benchmarks can run the same controller against the
 //! simulated arm in-process: [`robot::Robot`] and [`sim::SimArm`], [`controller::Controller`],
 //! [`laws`], [`watchdog`], [`timing`] and [`trajectory::Trajectory`]. [`process`] wires them to
-//! shared memory; [`block_pool`] keeps the loop off the system allocator.
+//! shared memory; [`block_pool`] keeps the loop off the system allocator and [`handoff`] off
+//! locks.
 
 pub mod bench;
 pub mod block_pool;
@@ -13,6 +14,7 @@ pub mod config;
 pub mod controller;
 pub mod events;
 pub mod geometry;
+pub mod handoff;
 pub mod laws;
 pub mod limits;
 pub mod process;

@@ -2,10 +2,10 @@
 //! checks the file, copies it into one of a pool of preallocated buffers and hands the buffer
 //! over; the loop plays it and hands it back.
 
+use crate::handoff::{self, Receiver, Sender, TrySendError};
 use crate::trajectory::{Trajectory, TrajectorySample};
 use shm_types::{FixedStr, JobFailure};
 use std::path::Path;
-use std::sync::mpsc::{Receiver, SyncSender, TryRecvError, sync_channel};
 
 /// A trajectory in a buffer whose capacity was fixed when it was created.
 #[derive(Debug)]
@@ -98,7 +98,7 @@ enum Request {
 /// The loop's handle on the loader thread.
 #[derive(Debug)]
 pub struct ReplayLoader {
-    requests: SyncSender<Request>,
+    requests: Sender<Request>,
     results: Receiver<Loaded>,
     /// A buffer to hand back that did not fit in the channel last time.
     pending_return: Option<ReplayBuffer>,
@@ -119,8 +119,9 @@ const QUEUE: usize = 8;
 impl ReplayLoader {
     /// Starts the helper with two buffers of `max_samples` each (allocated here, up front).
     pub fn spawn(max_samples: usize) -> std::io::Result<Self> {
-        let (req_tx, req_rx) = sync_channel::<Request>(QUEUE);
-        let (res_tx, res_rx) = sync_channel::<Loaded>(QUEUE);
+        let (req_tx, req_rx) = handoff::bounded::<Request>(QUEUE);
+        // Every result answers a request, and at most QUEUE requests wait: room for all.
+        let (res_tx, res_rx) = handoff::bounded::<Loaded>(QUEUE + 1);
         let pool: Vec<ReplayBuffer> = (0..POOL)
             .map(|_| ReplayBuffer::with_capacity(max_samples))
             .collect();
@@ -136,7 +137,6 @@ impl ReplayLoader {
 
     /// Asks for `path` to be loaded for `job_id`; the answer comes from [`Self::poll`].
     pub fn request(&mut self, job_id: u64, path: FixedStr<256>) -> Result<(), LoadFailure> {
-        use std::sync::mpsc::TrySendError;
         match self.requests.try_send(Request::Load { job_id, path }) {
             Ok(()) => Ok(()),
             Err(TrySendError::Full(_)) => Err(LoadFailure::Busy),
@@ -146,7 +146,6 @@ impl ReplayLoader {
 
     /// Hands a played buffer back for reuse.
     pub fn give_back(&mut self, buffer: ReplayBuffer) {
-        use std::sync::mpsc::TrySendError;
         if let Err(TrySendError::Full(Request::Return(b))) =
             self.requests.try_send(Request::Return(buffer))
         {
@@ -160,17 +159,13 @@ impl ReplayLoader {
         if let Some(b) = self.pending_return.take() {
             self.give_back(b);
         }
-        match self.results.try_recv() {
-            Ok(l) => Some(l),
-            Err(TryRecvError::Empty) => None,
-            Err(TryRecvError::Disconnected) => None,
-        }
+        self.results.try_recv()
     }
 }
 
 fn serve(
     requests: Receiver<Request>,
-    results: SyncSender<Loaded>,
+    results: Sender<Loaded>,
     mut pool: Vec<ReplayBuffer>,
     max_samples: usize,
 ) {
@@ -182,9 +177,18 @@ fn serve(
                 }
             }
             Request::Load { job_id, path } => {
-                let answer = load_into(&mut pool, job_id, Path::new(path.as_str()), max_samples);
-                if results.send(answer).is_err() {
-                    return;
+                let mut answer =
+                    load_into(&mut pool, job_id, Path::new(path.as_str()), max_samples);
+                // The loop polls every cycle: a full queue empties within one.
+                loop {
+                    match results.try_send(answer) {
+                        Ok(()) => break,
+                        Err(TrySendError::Full(a)) => {
+                            answer = a;
+                            std::thread::sleep(std::time::Duration::from_millis(1));
+                        }
+                        Err(TrySendError::Disconnected(_)) => return,
+                    }
                 }
             }
         }

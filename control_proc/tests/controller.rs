@@ -11,7 +11,7 @@ use shm_types::{
     SupervisorCommand, Trace, TwistCommand,
 };
 use std::path::Path;
-use std::sync::mpsc::Receiver;
+use control_proc::handoff::Receiver;
 
 const ARM: &str = r#"
 [arm]

@@ -9,7 +9,7 @@ use control_proc::events::{Event, EventSink};
 use control_proc::{ControlConfig, Controller, Robot, SimArm, Trajectory, TrajectorySample};
 use nalgebra::{Isometry3, Vector6};
 use shm_types::{AlignmentEstimate, CommandKind, JobState, Stage, SupervisorCommand};
-use std::sync::mpsc::Receiver;
+use control_proc::handoff::Receiver;
 
 /// Simulated seconds to hold still with the gripper commanded open after a reset (the sim
 /// gripper moves at 2 strokes per second).
@@ -359,7 +359,7 @@ impl World {
     /// Throws the controller's events away (they would otherwise fill the channel); how a
     /// job ended is in [`Self::job`].
     pub fn drain_events(&mut self) {
-        while self.events.try_recv().is_ok() {}
+        while self.events.try_recv().is_some() {}
     }
 }
 
