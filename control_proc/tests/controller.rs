@@ -4,6 +4,7 @@
 use control_proc::config::{self, ArmParams, ControlConfig};
 use control_proc::events::{Event, EventSink};
 use control_proc::geometry::{pose_from_xyz_rpy_deg, split};
+use control_proc::handoff::Receiver;
 use control_proc::{Controller, Robot, SimArm, Trajectory, TrajectorySample};
 use nalgebra::{Isometry3, Vector6};
 use shm_types::{
@@ -11,7 +12,6 @@ use shm_types::{
     SupervisorCommand, Trace, TwistCommand,
 };
 use std::path::Path;
-use control_proc::handoff::Receiver;
 
 const ARM: &str = r#"
 [arm]

@@ -397,10 +397,18 @@ fn retrieve(
 const LOOK_WIDER_RISE_M: f64 = 0.22;
 
 /// The embedding of a wider view, the arm raised from `here` (at rest) by
-/// [`LOOK_WIDER_RISE_M`], for a `first`
-/// embedding that fell back from the object's crop (nothing above the table in view, or the
-/// object filling it): ranking an empty table against the demos picks one at random. The arm
-/// goes back down after; the first embedding when it cannot rise (the workspace's top).
+/// [`LOOK_WIDER_RISE_M`], for a `first` embedding that fell back from the object's crop
+/// (nothing above the table in view, or the object filling it): ranking an empty table
+/// against the demos picks one at random. The first embedding when the arm cannot rise (the
+/// workspace's top).
+///
+/// When the wider view shows the object the arm stays up, and the servo starts from there:
+/// matching brings the camera down over the object in steps (`align::MATCH_MAX_STEP_M`).
+/// Going back down first, to where the demo started, cost 2.5-3.4 s more per far start with
+/// the same grasps (measured: `supervisor demo`, seeds 1, 2, 3, 5, 7 at 26 cm and 3 at 35 cm,
+/// 6/6 either way), since the servo's own search then raised the camera again. When even
+/// the wider view shows nothing the arm goes back down, where the servo's seek and search
+/// take over as for any start.
 fn look_wider(
     client: &mut PipelineClient,
     here: &Isometry3<f64>,
@@ -422,11 +430,9 @@ fn look_wider(
         return Ok(first);
     }
     let wider = client.embedding_after(monotonic_ns(), timeouts.perception)?;
-    // Back down, so the servo starts where the demo did: its own search raises the camera
-    // again only when the object is out of view, and a far object is then closed in steps
-    // (`align::MATCH_MAX_STEP_M`). Servoing from up here was measured before those steps
-    // existed (the first match asked for more than `control.servo.max_correction_m`).
-    client.go_to(here, Duration::from_secs(10))?;
+    if wider.kind != retrieval::DEFAULT_KIND {
+        client.go_to(here, Duration::from_secs(10))?;
+    }
     Ok(wider)
 }
 

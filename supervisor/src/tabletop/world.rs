@@ -6,10 +6,10 @@
 use super::TabletopError;
 use camera_proc::{RgbdImage, Scene};
 use control_proc::events::{Event, EventSink};
+use control_proc::handoff::Receiver;
 use control_proc::{ControlConfig, Controller, Robot, SimArm, Trajectory, TrajectorySample};
 use nalgebra::{Isometry3, Vector6};
 use shm_types::{AlignmentEstimate, CommandKind, JobState, Stage, SupervisorCommand};
-use control_proc::handoff::Receiver;
 
 /// Simulated seconds to hold still with the gripper commanded open after a reset (the sim
 /// gripper moves at 2 strokes per second).
