@@ -122,7 +122,8 @@ impl<T> Receiver<T> {
     }
 
     /// The oldest value, waiting for one; `None` once every sender is gone and the queue is
-    /// empty. Only this call ever sleeps.
+    /// empty. Only this call ever sleeps. Call it from one thread: the first caller is the
+    /// one senders wake (another would only notice within the 200 ms recheck).
     pub fn recv(&self) -> Option<T> {
         let _ = self.shared.waiter.set(std::thread::current());
         loop {
