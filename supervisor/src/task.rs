@@ -404,7 +404,7 @@ const LOOK_WIDER_RISE_M: f64 = 0.22;
 ///
 /// When the wider view shows the object the arm stays up, and the servo starts from there:
 /// matching brings the camera down over the object in steps (`align::MATCH_MAX_STEP_M`).
-/// Going back down first, to where the demo started, cost 2.5-3.4 s more per far start with
+/// Going back down first, to where the demo started, cost 2.2-3.4 s more per far start with
 /// the same grasps (measured: `supervisor demo`, seeds 1, 2, 3, 5, 7 at 26 cm and 3 at 35 cm,
 /// 6/6 either way), since the servo's own search then raised the camera again. When even
 /// the wider view shows nothing the arm goes back down, where the servo's seek and search
