@@ -413,7 +413,7 @@ impl Controller {
                 }
                 self.start_job(Job::ReplayLoading, cmd.arg, cmd.kind);
                 if let Err(f) = self.loader.request(cmd.arg, cmd.path) {
-                    self.finish(JobState::Failed, f.into());
+                    self.finish(JobState::Failed, f);
                 }
             }
             CommandKind::ResetArm => {
@@ -577,7 +577,7 @@ impl Controller {
             // Superseded by a later command.
             Loaded::Ready { buffer, .. } => self.loader.give_back(buffer),
             Loaded::Failed { job_id, failure } if loading && job_id == self.status.id => {
-                self.finish(JobState::Failed, failure.into());
+                self.finish(JobState::Failed, failure);
             }
             Loaded::Failed { .. } => {}
         }

@@ -45,30 +45,6 @@ impl ReplayBuffer {
     }
 }
 
-/// Why a load failed (the helper thread logs the full error).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LoadFailure {
-    /// Missing, unreadable, corrupt or unplayable file.
-    File,
-    /// More samples than the preallocated buffers hold.
-    TooLong,
-    /// The helper thread is gone.
-    LoaderGone,
-    /// Too many requests in flight.
-    Busy,
-}
-
-impl From<LoadFailure> for JobFailure {
-    fn from(f: LoadFailure) -> Self {
-        match f {
-            LoadFailure::File => JobFailure::ReplayFile,
-            LoadFailure::TooLong => JobFailure::ReplayTooLong,
-            LoadFailure::LoaderGone => JobFailure::ReplayLoaderGone,
-            LoadFailure::Busy => JobFailure::ReplayBusy,
-        }
-    }
-}
-
 /// What came back from the helper.
 #[derive(Debug)]
 pub enum Loaded {
@@ -83,8 +59,8 @@ pub enum Loaded {
     Failed {
         /// The job that asked.
         job_id: u64,
-        /// Why.
-        failure: LoadFailure,
+        /// Why (one of the `Replay*` failures; the helper thread logs the full error).
+        failure: JobFailure,
     },
 }
 
@@ -136,11 +112,11 @@ impl ReplayLoader {
     }
 
     /// Asks for `path` to be loaded for `job_id`; the answer comes from [`Self::poll`].
-    pub fn request(&mut self, job_id: u64, path: FixedStr<256>) -> Result<(), LoadFailure> {
+    pub fn request(&mut self, job_id: u64, path: FixedStr<256>) -> Result<(), JobFailure> {
         match self.requests.try_send(Request::Load { job_id, path }) {
             Ok(()) => Ok(()),
-            Err(TrySendError::Full(_)) => Err(LoadFailure::Busy),
-            Err(TrySendError::Disconnected(_)) => Err(LoadFailure::LoaderGone),
+            Err(TrySendError::Full(_)) => Err(JobFailure::ReplayBusy),
+            Err(TrySendError::Disconnected(_)) => Err(JobFailure::ReplayLoaderGone),
         }
     }
 
@@ -202,7 +178,7 @@ fn load_into(pool: &mut Vec<ReplayBuffer>, job_id: u64, path: &Path, max_samples
             tracing::warn!("replay job {job_id}: {e}");
             return Loaded::Failed {
                 job_id,
-                failure: LoadFailure::File,
+                failure: JobFailure::ReplayFile,
             };
         }
     };
@@ -219,7 +195,7 @@ fn load_into(pool: &mut Vec<ReplayBuffer>, job_id: u64, path: &Path, max_samples
         pool.push(buffer);
         return Loaded::Failed {
             job_id,
-            failure: LoadFailure::TooLong,
+            failure: JobFailure::ReplayTooLong,
         };
     }
     Loaded::Ready { job_id, buffer }
@@ -306,20 +282,20 @@ mod tests {
             ask(&mut loader, 2, "long.traj"),
             Loaded::Failed {
                 job_id: 2,
-                failure: LoadFailure::TooLong
+                failure: JobFailure::ReplayTooLong
             }
         ));
         assert!(matches!(
             ask(&mut loader, 3, "bad.traj"),
             Loaded::Failed {
-                failure: LoadFailure::File,
+                failure: JobFailure::ReplayFile,
                 ..
             }
         ));
         assert!(matches!(
             ask(&mut loader, 4, "missing.traj"),
             Loaded::Failed {
-                failure: LoadFailure::File,
+                failure: JobFailure::ReplayFile,
                 ..
             }
         ));
