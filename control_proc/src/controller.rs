@@ -292,7 +292,8 @@ impl Controller {
         self.events.send(Event::Command { kind, job_id: id });
     }
 
-    fn finish(&mut self, state: JobState, failure: JobFailure) {
+    /// Ends the current job: `Done` on `Ok`, `Failed` with the rule that ended it on `Err`.
+    fn finish(&mut self, outcome: Result<(), JobFailure>) {
         let mode = match self.job {
             Job::GoToPose { .. } => ControlMode::GoToPose,
             Job::Servo(_) => ControlMode::Servo,
@@ -300,21 +301,30 @@ impl Controller {
             Job::Idle | Job::Velocity => self.mode,
         };
         self.set_job(Job::Idle);
+        let job_id = self.status.id;
+        let (state, failure, event) = match outcome {
+            Ok(()) => (
+                JobState::Done,
+                JobFailure::None,
+                Event::JobDone {
+                    mode,
+                    job_id,
+                    steps: self.status.steps,
+                },
+            ),
+            Err(failure) => (
+                JobState::Failed,
+                failure,
+                Event::JobFailed {
+                    mode,
+                    job_id,
+                    failure,
+                },
+            ),
+        };
         self.status.state = state;
         self.status.failure = failure;
-        let job_id = self.status.id;
-        self.events.send(match state {
-            JobState::Done => Event::JobDone {
-                mode,
-                job_id,
-                steps: self.status.steps,
-            },
-            _ => Event::JobFailed {
-                mode,
-                job_id,
-                failure,
-            },
-        });
+        self.events.send(event);
     }
 
     fn reject(&self, kind: CommandKind, reason: &'static str) {
@@ -351,7 +361,7 @@ impl Controller {
             self.stopping_since = Some(now_ns);
             let is_task = !matches!(self.job, Job::Idle | Job::Velocity);
             if is_task && self.status.state == JobState::Running {
-                self.finish(JobState::Failed, JobFailure::Shutdown);
+                self.finish(Err(JobFailure::Shutdown));
             }
             self.set_job(Job::Idle);
             self.events.send(Event::ShutdownRequested { by });
@@ -413,7 +423,7 @@ impl Controller {
                 }
                 self.start_job(Job::ReplayLoading, cmd.arg, cmd.kind);
                 if let Err(f) = self.loader.request(cmd.arg, cmd.path) {
-                    self.finish(JobState::Failed, f);
+                    self.finish(Err(f));
                 }
             }
             CommandKind::ResetArm => {
@@ -577,7 +587,7 @@ impl Controller {
             // Superseded by a later command.
             Loaded::Ready { buffer, .. } => self.loader.give_back(buffer),
             Loaded::Failed { job_id, failure } if loading && job_id == self.status.id => {
-                self.finish(JobState::Failed, failure);
+                self.finish(Err(failure));
             }
             Loaded::Failed { .. } => {}
         }
@@ -659,11 +669,11 @@ impl Controller {
                     settled_since.is_some_and(|s| now_ns - s >= ms_to_ns(self.cfg.goto.settle_ms));
                 let elapsed = now_ns.saturating_sub(*started_ns) as f64 * 1e-9;
                 if held {
-                    self.finish(JobState::Done, JobFailure::None);
+                    self.finish(Ok(()));
                     return zero;
                 }
                 if elapsed > self.cfg.goto.timeout_s {
-                    self.finish(JobState::Failed, JobFailure::GotoTimeout);
+                    self.finish(Err(JobFailure::GotoTimeout));
                     return zero;
                 }
                 self.goto_law.twist(&current, &target)
@@ -722,11 +732,11 @@ impl Controller {
                 if converged {
                     // Stopping here is this estimate's doing too.
                     self.used_trace = self.estimate_trace;
-                    self.finish(JobState::Done, JobFailure::None);
+                    self.finish(Ok(()));
                     return zero;
                 }
                 if let Some(why) = give_up {
-                    self.finish(JobState::Failed, why);
+                    self.finish(Err(why));
                     return zero;
                 }
                 match (f.usable(), target) {
@@ -773,7 +783,7 @@ impl Controller {
             Job::ReplaySettling => {
                 self.mode = ControlMode::Replay;
                 if is_settled(reading) {
-                    self.finish(JobState::Done, JobFailure::None);
+                    self.finish(Ok(()));
                 }
                 zero
             }
