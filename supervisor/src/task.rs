@@ -208,15 +208,23 @@ impl StageReport {
     /// How alignment ended, with the controller's reason when it failed.
     pub fn alignment(&self) -> String {
         match self.align_state {
-            JobState::Failed => format!("Failed: {}", self.align_failure),
             JobState::Running => "not ended within the task's time limit".into(),
-            state => format!("{state:?}"),
+            state => format!("{state:?}{}", failure_suffix(state, self.align_failure)),
         }
     }
 
     /// Whether the stage ran to the end.
     pub fn completed(&self) -> bool {
         self.align_state == JobState::Done && self.replay_state == Some(JobState::Done)
+    }
+}
+
+/// `": <the controller's reason>"` after a job that failed; nothing otherwise.
+fn failure_suffix(state: JobState, failure: JobFailure) -> String {
+    if state == JobState::Failed {
+        format!(": {failure}")
+    } else {
+        String::new()
     }
 }
 
@@ -277,11 +285,7 @@ pub fn run_stage(
         aligned.state,
         aligned.steps,
         aligned.elapsed.as_secs_f64(),
-        if aligned.state == JobState::Failed {
-            format!(": {failure}")
-        } else {
-            String::new()
-        }
+        failure_suffix(aligned.state, failure)
     ));
     let mut report = StageReport {
         task: task.to_string(),
