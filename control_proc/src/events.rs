@@ -173,6 +173,12 @@ impl EventSink {
         (sink, rx)
     }
 
+    /// A sink whose events nobody reads (they count as dropped), for in-process runs that
+    /// learn how jobs ended from the controller's status.
+    pub fn discarding() -> Self {
+        Self::channel().0
+    }
+
     /// A sink whose events go to `tracing` from a background thread. The thread ends once
     /// every clone of the sink is dropped; join it to flush the last lines before exiting.
     pub fn to_log() -> (Self, std::thread::JoinHandle<()>) {

@@ -5,8 +5,7 @@
 
 use super::TabletopError;
 use camera_proc::{RgbdImage, Scene};
-use control_proc::events::{Event, EventSink};
-use control_proc::handoff::Receiver;
+use control_proc::events::EventSink;
 use control_proc::{ControlConfig, Controller, Robot, SimArm, Trajectory, TrajectorySample};
 use nalgebra::{Isometry3, Vector6};
 use shm_types::{AlignmentEstimate, CommandKind, JobState, Stage, SupervisorCommand};
@@ -33,7 +32,6 @@ pub struct World {
     pub scene: Scene,
     arm: SimArm,
     controller: Controller,
-    events: Receiver<Event>,
     cfg: ControlConfig,
     ee_from_camera: Isometry3<f64>,
     now_ns: u64,
@@ -59,17 +57,16 @@ impl World {
         arm: &control_proc::ArmParams,
         cfg: &ControlConfig,
     ) -> Result<Self, TabletopError> {
-        let (sink, events) = EventSink::channel();
         let sim = SimArm::new(arm);
         let ee_from_camera = sim.ee_from_camera();
-        let controller = Controller::new(cfg, arm.limits(), ee_from_camera, sink)
-            .map_err(|e| TabletopError::Invalid(format!("starting the controller: {e}")))?;
+        let controller =
+            Controller::new(cfg, arm.limits(), ee_from_camera, EventSink::discarding())
+                .map_err(|e| TabletopError::Invalid(format!("starting the controller: {e}")))?;
         let n = scene.camera.width as usize * scene.camera.height as usize;
         Ok(Self {
             scene,
             arm: sim,
             controller,
-            events,
             cfg: cfg.clone(),
             ee_from_camera,
             // Stamps of 0 mean "not stamped" in a trace: start the clock at one second.
@@ -154,7 +151,6 @@ impl World {
         cmd.pose = pose.into();
         self.controller
             .handle_command(&cmd, self.now_ns, &mut self.arm);
-        self.drain_events();
         let at = self.arm.pose();
         if (at.translation.vector - pose.translation.vector).norm() > 1e-9 {
             return Err(TabletopError::Invalid(format!(
@@ -261,7 +257,6 @@ impl World {
                 std::thread::yield_now();
             }
         }
-        self.drain_events();
         self.controller.job().state
     }
 
@@ -269,7 +264,6 @@ impl World {
     pub fn go_to(&mut self, target: Isometry3<f64>, motion: Option<&mut Motion>) -> JobState {
         let id = self.next_job();
         if !self.controller.go_to(target, id, self.now_ns) {
-            self.drain_events();
             return JobState::Failed;
         }
         self.run_job(motion)
@@ -338,7 +332,6 @@ impl World {
         let cmd = SupervisorCommand::new("control", CommandKind::Halt);
         self.controller
             .handle_command(&cmd, self.now_ns, &mut self.arm);
-        self.drain_events();
     }
 
     /// From now on, takes a wrist frame every `period_s` of simulated time while ticking.
@@ -354,12 +347,6 @@ impl World {
     /// taken before.
     pub fn take_frames(&mut self) -> Vec<(RgbdImage, usize)> {
         self.frames.take().map(|f| f.taken).unwrap_or_default()
-    }
-
-    /// Throws the controller's events away (they would otherwise fill the channel); how a
-    /// job ended is in [`Self::job`].
-    pub fn drain_events(&mut self) {
-        while self.events.try_recv().is_some() {}
     }
 }
 
