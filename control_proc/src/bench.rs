@@ -80,7 +80,8 @@ pub fn run(settings: &Settings, seconds: f64) -> anyhow::Result<BenchReport> {
         std::process::id()
     );
     let report = {
-        let bus = Bus::with_namespace("control_bench", &namespace, true)?;
+        crate::stop_signal::install()?;
+        let bus = Bus::with_namespace("control_bench", &namespace, false)?;
         let ports = Ports::open(&bus)?;
         let arm = SimArm::new(&settings.arm);
         let limits = crate::robot::Robot::limits(&arm);

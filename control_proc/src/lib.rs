@@ -5,8 +5,8 @@
 //! The reusable parts live here so benchmarks can run the same controller against the
 //! simulated arm in-process: [`robot::Robot`] and [`sim::SimArm`], [`controller::Controller`],
 //! [`laws`], [`watchdog`], [`timing`] and [`trajectory::Trajectory`]. [`process`] wires them to
-//! shared memory; [`block_pool`] keeps the loop off the system allocator and [`handoff`] off
-//! locks.
+//! shared memory; [`block_pool`] keeps the loop off the system allocator and [`handoff`] and
+//! [`stop_signal`] off locks.
 
 pub mod bench;
 pub mod block_pool;
@@ -22,6 +22,7 @@ pub mod realtime;
 pub mod replay;
 pub mod robot;
 pub mod sim;
+pub mod stop_signal;
 pub mod timing;
 pub mod trajectory;
 pub mod watchdog;

@@ -8,7 +8,7 @@ use control_proc::events::EventSink;
 use control_proc::process::{ControlLoop, Ports};
 use control_proc::robot::Robot;
 use control_proc::sim::SimArm;
-use control_proc::{bench, config, geometry, realtime, timing};
+use control_proc::{bench, config, geometry, realtime, stop_signal, timing};
 use shm_types::{Bus, monotonic_ns};
 use std::alloc::System;
 use std::path::PathBuf;
@@ -102,7 +102,9 @@ fn run_process(config_path: PathBuf, name: &str, goal: Option<&str>) -> anyhow::
     let (events, log_thread) = EventSink::to_log();
     let controller = Controller::new(cfg, arm.limits(), arm.ee_from_camera(), events)
         .context("starting the replay loader thread")?;
-    let bus = Bus::new(name, true)?;
+    // SIGINT/SIGTERM come to the loop through `stop_signal`, not iceoryx2's handler.
+    stop_signal::install()?;
+    let bus = Bus::new(name, false)?;
     let ports = Ports::open(&bus)?;
     // Helper threads exist now and keep the normal policy; only this thread goes real-time.
     let rt = realtime::apply(cfg.sched_fifo_priority, cfg.lock_memory, cfg.cpu);

@@ -9,10 +9,10 @@ use crate::block_pool;
 use crate::controller::Controller;
 use crate::events::Event;
 use crate::robot::{Robot, RobotReading};
+use crate::stop_signal;
 use crate::timing::{CycleStart, LoopStats, Metronome};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2_bb_posix::signal::SignalHandler;
 use nalgebra::Vector6;
 use shm_types::topics::{Alignments, Commands, Heartbeats, RobotStates, TwistCommands};
 use shm_types::{
@@ -135,8 +135,6 @@ impl<R: Robot> ControlLoop<R> {
         heartbeat_hz: f64,
         rt_tag: &'static str,
     ) -> Self {
-        // The signal handler installs itself on first use; do that here, not in a cycle.
-        let _ = SignalHandler::termination_requested();
         let now = monotonic_ns();
         Self {
             name: FixedStr::new(name),
@@ -275,7 +273,7 @@ impl<R: Robot> ControlLoop<R> {
         });
         self.last_cycle_ns = Some(now);
 
-        if SignalHandler::termination_requested() {
+        if stop_signal::requested() {
             self.controller.request_shutdown("signal", now);
         }
         let mut trace = Trace::new(self.seq + 1);
