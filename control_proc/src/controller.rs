@@ -111,6 +111,50 @@ impl ServoJob {
         self.rest
             .map_or(0.0, |r| now_ns.saturating_sub(r.since_ns) as f64 * 1e-9)
     }
+
+    /// The first give-up rule that holds after `steps` estimates and `rested_s` at rest, in
+    /// the order they are reported when several do.
+    fn give_up(
+        &self,
+        servo: &ServoConfig,
+        steps: u32,
+        rested_s: f64,
+        now_ns: u64,
+    ) -> Option<JobFailure> {
+        let seconds_since = |t: u64| now_ns.saturating_sub(t) as f64 * 1e-9;
+        let lasted = |since: Option<u64>, limit_s: f64| {
+            limit_s > 0.0 && since.is_some_and(|t| seconds_since(t) >= limit_s)
+        };
+        [
+            (
+                seconds_since(self.started_ns) > servo.timeout_s,
+                JobFailure::ServoTimeout,
+            ),
+            (steps >= servo.max_steps, JobFailure::ServoMaxSteps),
+            (
+                servo.stall_s > 0.0 && rested_s >= servo.stall_s,
+                JobFailure::Stalled,
+            ),
+            (
+                lasted(self.unsure_since_ns, servo.unsure_s),
+                JobFailure::Unsure,
+            ),
+            (
+                lasted(self.blind_since_ns, servo.blind_s),
+                JobFailure::Blind,
+            ),
+            (
+                lasted(self.out_of_reach_since_ns, servo.blind_s),
+                JobFailure::OutOfReach,
+            ),
+            (
+                lasted(self.outside_since_ns, servo.blind_s),
+                JobFailure::OutsideWorkspace,
+            ),
+        ]
+        .into_iter()
+        .find_map(|(ended, why)| ended.then_some(why))
+    }
 }
 
 #[derive(Debug)]
@@ -628,164 +672,159 @@ impl Controller {
         }
     }
 
+    /// The twist this cycle's job asks for, before the limits; it also sets the mode and ends
+    /// the job when one of its rules says so.
     fn desired(&mut self, reading: &RobotReading, now_ns: u64) -> Vector6<f64> {
-        let zero = Vector6::zeros();
-        let current = reading.world_from_ee;
         self.used_trace = Trace::default();
-        match &mut self.job {
+        match self.job {
             Job::Idle => {
                 self.mode = ControlMode::Idle;
-                zero
+                Vector6::zeros()
             }
-            Job::Velocity => {
-                let f = self.twist_watchdog.check(now_ns);
-                self.watch(f, "twist commands", self.twist_watchdog.timeout_ns());
-                if f.usable() {
-                    self.mode = ControlMode::Velocity;
-                    self.gripper = self.twist_gripper;
-                    self.twist_in
-                } else {
-                    self.mode = ControlMode::WatchdogStop;
-                    zero
-                }
-            }
-            Job::GoToPose {
-                target,
-                started_ns,
-                settled_since,
-            } => {
-                self.mode = ControlMode::GoToPose;
-                let target = *target;
-                let (lin, ang) = crate::geometry::pose_error(&current, &target);
-                let within = lin.norm() * 1e3 < self.cfg.goto.tolerance_mm
-                    && ang.norm().to_degrees() < self.cfg.goto.tolerance_deg;
-                let settled = within && is_settled(reading);
-                *settled_since = match (*settled_since, settled) {
-                    (_, false) => None,
-                    (None, true) => Some(now_ns),
-                    (s, true) => s,
-                };
-                let held =
-                    settled_since.is_some_and(|s| now_ns - s >= ms_to_ns(self.cfg.goto.settle_ms));
-                let elapsed = now_ns.saturating_sub(*started_ns) as f64 * 1e-9;
-                if held {
-                    self.finish(Ok(()));
-                    return zero;
-                }
-                if elapsed > self.cfg.goto.timeout_s {
-                    self.finish(Err(JobFailure::GotoTimeout));
-                    return zero;
-                }
-                self.goto_law.twist(&current, &target)
-            }
-            Job::Servo(job) => {
-                let f = job.watchdog.check(now_ns);
-                if !f.usable() {
-                    // A perception restart is not unsureness: the count starts over once
-                    // estimates flow again, as the stall's does.
-                    job.unsure_since_ns = None;
-                }
-                let timeout_ns = job.watchdog.timeout_ns();
-                let elapsed = now_ns.saturating_sub(job.started_ns) as f64 * 1e-9;
-                let target = job.target;
-                let arrived = job.ends_at_target
-                    && target.is_some_and(|t| self.cfg.servo.at_target(&current, &t));
-                let settled = is_settled(reading);
-                let converged = (job.converging || arrived) && settled;
-                let servo = &self.cfg.servo;
-                let rested_s = job.rested_s(servo, &current, (settled, f.usable()), now_ns);
-                let stalled = servo.stall_s > 0.0 && rested_s >= servo.stall_s;
-                let lasted = |since: Option<u64>, limit_s: f64| {
-                    limit_s > 0.0
-                        && since.is_some_and(|t| now_ns.saturating_sub(t) as f64 * 1e-9 >= limit_s)
-                };
-                // The give-up rules, in the order they are reported when several hold.
-                let give_up = [
-                    (elapsed > servo.timeout_s, JobFailure::ServoTimeout),
-                    (
-                        self.status.steps >= servo.max_steps,
-                        JobFailure::ServoMaxSteps,
-                    ),
-                    (stalled, JobFailure::Stalled),
-                    (
-                        lasted(job.unsure_since_ns, servo.unsure_s),
-                        JobFailure::Unsure,
-                    ),
-                    (lasted(job.blind_since_ns, servo.blind_s), JobFailure::Blind),
-                    (
-                        lasted(job.out_of_reach_since_ns, servo.blind_s),
-                        JobFailure::OutOfReach,
-                    ),
-                    (
-                        lasted(job.outside_since_ns, servo.blind_s),
-                        JobFailure::OutsideWorkspace,
-                    ),
-                ]
-                .into_iter()
-                .find_map(|(ended, why)| ended.then_some(why));
-                let law = if job.refined {
-                    &self.servo_refined_law
-                } else {
-                    &self.servo_law
-                };
-                self.watch(f, "alignment estimates", timeout_ns);
-                if converged {
-                    // Stopping here is this estimate's doing too.
-                    self.used_trace = self.estimate_trace;
-                    self.finish(Ok(()));
-                    return zero;
-                }
-                if let Some(why) = give_up {
-                    self.finish(Err(why));
-                    return zero;
-                }
-                match (f.usable(), target) {
-                    (true, Some(target)) => {
-                        self.mode = ControlMode::Servo;
-                        self.used_trace = self.estimate_trace;
-                        law.twist(&current, &target)
-                    }
-                    (true, None) => {
-                        self.mode = ControlMode::Servo;
-                        zero
-                    }
-                    (false, _) => {
-                        self.mode = ControlMode::WatchdogStop;
-                        zero
-                    }
-                }
-            }
+            Job::Velocity => self.follow_twists(now_ns),
+            Job::GoToPose { .. } => self.go_to_pose(reading, now_ns),
+            Job::Servo(_) => self.servo(reading, now_ns),
             Job::ReplayLoading => {
                 self.mode = ControlMode::Replay;
-                zero
+                Vector6::zeros()
             }
-            Job::Replay {
-                buffer,
-                started_ns,
-                index,
-            } => {
-                self.mode = ControlMode::Replay;
-                let t = now_ns.saturating_sub(*started_ns) as f64 * 1e-9;
-                match sample_at(buffer.samples(), *index, t) {
-                    Some(i) => {
-                        *index = i;
-                        let s = buffer.samples()[i];
-                        self.gripper = s.gripper;
-                        self.status.steps = i as u32 + 1;
-                        Vector6::from_column_slice(&s.twist)
-                    }
-                    None => {
-                        self.set_job(Job::ReplaySettling);
-                        zero
-                    }
-                }
-            }
+            Job::Replay { .. } => self.replay(now_ns),
             Job::ReplaySettling => {
                 self.mode = ControlMode::Replay;
                 if is_settled(reading) {
                     self.finish(Ok(()));
                 }
-                zero
+                Vector6::zeros()
+            }
+        }
+    }
+
+    /// Velocity following: the newest twist command while the commands are fresh.
+    fn follow_twists(&mut self, now_ns: u64) -> Vector6<f64> {
+        let f = self.twist_watchdog.check(now_ns);
+        self.watch(f, "twist commands", self.twist_watchdog.timeout_ns());
+        if f.usable() {
+            self.mode = ControlMode::Velocity;
+            self.gripper = self.twist_gripper;
+            self.twist_in
+        } else {
+            self.mode = ControlMode::WatchdogStop;
+            Vector6::zeros()
+        }
+    }
+
+    /// Go-to-pose: done once the arm has rested within tolerance for `goto.settle_ms`.
+    fn go_to_pose(&mut self, reading: &RobotReading, now_ns: u64) -> Vector6<f64> {
+        let Job::GoToPose {
+            target,
+            started_ns,
+            settled_since,
+        } = &mut self.job
+        else {
+            return Vector6::zeros();
+        };
+        self.mode = ControlMode::GoToPose;
+        let (current, target) = (reading.world_from_ee, *target);
+        let (lin, ang) = crate::geometry::pose_error(&current, &target);
+        let within = lin.norm() * 1e3 < self.cfg.goto.tolerance_mm
+            && ang.norm().to_degrees() < self.cfg.goto.tolerance_deg;
+        let settled = within && is_settled(reading);
+        *settled_since = match (*settled_since, settled) {
+            (_, false) => None,
+            (None, true) => Some(now_ns),
+            (s, true) => s,
+        };
+        let held = settled_since.is_some_and(|s| now_ns - s >= ms_to_ns(self.cfg.goto.settle_ms));
+        let elapsed = now_ns.saturating_sub(*started_ns) as f64 * 1e-9;
+        if held {
+            self.finish(Ok(()));
+            return Vector6::zeros();
+        }
+        if elapsed > self.cfg.goto.timeout_s {
+            self.finish(Err(JobFailure::GotoTimeout));
+            return Vector6::zeros();
+        }
+        self.goto_law.twist(&current, &target)
+    }
+
+    /// Visual servoing towards the newest estimate's target, while estimates are fresh;
+    /// converged once the estimates say so (or the target is reached) and the arm has settled.
+    fn servo(&mut self, reading: &RobotReading, now_ns: u64) -> Vector6<f64> {
+        let Job::Servo(job) = &mut self.job else {
+            return Vector6::zeros();
+        };
+        let f = job.watchdog.check(now_ns);
+        if !f.usable() {
+            // A perception restart is not unsureness: the count starts over once
+            // estimates flow again, as the stall's does.
+            job.unsure_since_ns = None;
+        }
+        let timeout_ns = job.watchdog.timeout_ns();
+        let current = reading.world_from_ee;
+        let target = job.target;
+        let servo = &self.cfg.servo;
+        let arrived = job.ends_at_target && target.is_some_and(|t| servo.at_target(&current, &t));
+        let settled = is_settled(reading);
+        let converged = (job.converging || arrived) && settled;
+        let rested_s = job.rested_s(servo, &current, (settled, f.usable()), now_ns);
+        let give_up = job.give_up(servo, self.status.steps, rested_s, now_ns);
+        let refined = job.refined;
+        self.watch(f, "alignment estimates", timeout_ns);
+        if converged {
+            // Stopping here is this estimate's doing too.
+            self.used_trace = self.estimate_trace;
+            self.finish(Ok(()));
+            return Vector6::zeros();
+        }
+        if let Some(why) = give_up {
+            self.finish(Err(why));
+            return Vector6::zeros();
+        }
+        match (f.usable(), target) {
+            (true, Some(target)) => {
+                self.mode = ControlMode::Servo;
+                self.used_trace = self.estimate_trace;
+                let law = if refined {
+                    &self.servo_refined_law
+                } else {
+                    &self.servo_law
+                };
+                law.twist(&current, &target)
+            }
+            (true, None) => {
+                self.mode = ControlMode::Servo;
+                Vector6::zeros()
+            }
+            (false, _) => {
+                self.mode = ControlMode::WatchdogStop;
+                Vector6::zeros()
+            }
+        }
+    }
+
+    /// Replay: the recorded sample due at this time since the start, then settling.
+    fn replay(&mut self, now_ns: u64) -> Vector6<f64> {
+        self.mode = ControlMode::Replay;
+        let Job::Replay {
+            buffer,
+            started_ns,
+            index,
+        } = &mut self.job
+        else {
+            return Vector6::zeros();
+        };
+        let t = now_ns.saturating_sub(*started_ns) as f64 * 1e-9;
+        match sample_at(buffer.samples(), *index, t) {
+            Some(i) => {
+                *index = i;
+                let s = buffer.samples()[i];
+                self.gripper = s.gripper;
+                self.status.steps = i as u32 + 1;
+                Vector6::from_column_slice(&s.twist)
+            }
+            None => {
+                self.set_job(Job::ReplaySettling);
+                Vector6::zeros()
             }
         }
     }
