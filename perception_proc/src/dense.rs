@@ -173,152 +173,34 @@ pub fn refine(
     if fb.map != fl.map || fb.dim != fl.dim || fb.grid < 2 {
         return Err(DenseError::Window);
     }
-    let map = fb.map;
-    let grid = fb.grid;
-    // Samples: bottleneck foreground patch centres with a 3D point.
-    let samples: Vec<(usize, f64, f64, Point3<f64>)> = (0..bottleneck.mask.len())
-        .filter(|&i| bottleneck.mask[i])
-        .filter_map(|i| {
-            Some((
-                i,
-                (i % grid) as f64,
-                (i / grid) as f64,
-                bottleneck.points[i]?,
-            ))
-        })
-        .collect();
-    if samples.len() < params.min_samples {
-        return Err(DenseError::TooFewSamples {
-            found: samples.len(),
-            need: params.min_samples,
-        });
-    }
-    let n = samples.len() as f64;
-    let centre = (
-        samples.iter().map(|s| s.1).sum::<f64>() / n,
-        samples.iter().map(|s| s.2).sum::<f64>() / n,
+    let samples = foreground_samples(bottleneck);
+    enough(samples.len(), params)?;
+    let problem = Problem {
+        centre: centre_of(&samples),
+        samples,
+        target: fb,
+        live: Sampler {
+            grid: fb.grid,
+            dim: fl.dim,
+            data: &fl.descriptors,
+        },
+        c2: params.robust_scale * params.robust_scale,
+    };
+    let start = initial_warp(
+        &problem.samples,
+        problem.centre,
+        &fb.map,
+        init,
+        &live.depth.intrinsics,
     );
-    let mut warp = initial_warp(&samples, centre, &map, init, &live.depth.intrinsics);
-    let sampler = Sampler {
-        grid,
-        dim: fl.dim,
-        data: &fl.descriptors,
-    };
-    let mut buf = [vec![0.0; fl.dim], vec![0.0; fl.dim], vec![0.0; fl.dim]];
-    let c2 = params.robust_scale * params.robust_scale;
-    // Robust cost, Gauss-Newton matrix and gradient at `w`.
-    let mut evaluate = |w: &Warp| -> (f64, Matrix3<f64>, Vector3<f64>, usize, f64) {
-        let (mut cost, mut h, mut g, mut used, mut wsum) =
-            (0.0, Matrix3::zeros(), Vector3::zeros(), 0, 0.0);
-        for &(i, col, row, _) in &samples {
-            let (wc, wr) = w.apply(centre, col, row);
-            if !sampler.sample(wr, wc, &mut buf) {
-                continue;
-            }
-            let target = fb.descriptor(i);
-            let (dtc, dtr) = w.d_theta(centre, col, row);
-            let mut e2 = 0.0;
-            let mut j = Matrix3x1s::default();
-            let mut jr = Vector3::zeros();
-            for k in 0..fl.dim {
-                let r = buf[0][k] - target[k] as f64;
-                let (gc, gr) = (buf[1][k], buf[2][k]);
-                let row_j = Vector3::new(gc * dtc + gr * dtr, gc, gr);
-                e2 += r * r;
-                j.add(&row_j);
-                jr += row_j * r;
-            }
-            // Cauchy weight: a sample that does not match (occlusion, a part that changed)
-            // loses its pull instead of dragging the pose.
-            let weight = 1.0 / (1.0 + e2 / c2);
-            cost += c2 * (1.0 + e2 / c2).ln();
-            h += j.m * weight;
-            g += jr * weight;
-            used += 1;
-            wsum += weight;
-        }
-        (cost, h, g, used, wsum)
-    };
-    let (mut cost, mut h, mut g, mut used, mut wsum) = evaluate(&warp);
-    let mut lambda = 1e-3;
-    let mut converged = false;
-    let mut iterations = 0;
-    let radius = samples
-        .iter()
-        .map(|s| (s.1 - centre.0).hypot(s.2 - centre.1))
-        .fold(1.0, f64::max);
-    while iterations < params.iterations {
-        iterations += 1;
-        let mut damped = h;
-        for d in 0..3 {
-            damped[(d, d)] += lambda * h[(d, d)].max(1e-9);
-        }
-        let Some(step) = damped.lu().solve(&(-g)) else {
-            break;
-        };
-        let trial = Warp {
-            theta: warp.theta + step.x,
-            tc: warp.tc + step.y,
-            tr: warp.tr + step.z,
-        };
-        let (c, hh, gg, u, ws) = evaluate(&trial);
-        if c < cost && u >= params.min_samples {
-            (warp, cost, h, g, used, wsum) = (trial, c, hh, gg, u, ws);
-            lambda = (lambda * 0.3).max(1e-7);
-            // The largest sample displacement of this step, in patches.
-            let moved = step.x.abs() * radius + step.y.hypot(step.z);
-            if moved < params.step_tol_patches {
-                converged = true;
-                break;
-            }
-        } else {
-            lambda *= 10.0;
-            if lambda > 1e6 {
-                // No descent direction left: the current warp is a minimum.
-                converged = true;
-                break;
-            }
-        }
-    }
-    if !converged {
-        return Err(DenseError::NoConvergence(iterations));
-    }
-    if used < params.min_samples {
-        return Err(DenseError::TooFewSamples {
-            found: used,
-            need: params.min_samples,
-        });
-    }
-    // Rotation is measured in radians at the samples' spread: scale it to patches so the
-    // three directions compare.
-    let mut hs = h / used as f64;
-    for k in 0..3 {
-        hs[(0, k)] /= radius;
-        hs[(k, 0)] /= radius;
-    }
-    let min_eigen = hs
-        .symmetric_eigen()
-        .eigenvalues
-        .iter()
-        .copied()
-        .fold(f64::INFINITY, f64::min);
+    let (warp, at, iterations) = problem.minimise(start, params)?;
+    enough(at.used, params)?;
+    let min_eigen = problem.smallest_eigenvalue(&at);
     if min_eigen < params.min_eigen {
         return Err(DenseError::IllConditioned(min_eigen));
     }
-    let (src, dst): (Vec<Point3<f64>>, Vec<Point3<f64>>) = samples
-        .iter()
-        .filter_map(|&(_, col, row, p)| {
-            let (wc, wr) = warp.apply(centre, col, row);
-            let (u, v) = map.patch_point(wr, wc);
-            Some((p, live.depth.point_near(u, v, depth_window)?))
-        })
-        .unzip();
-    if src.len() < params.min_samples {
-        return Err(DenseError::TooFewSamples {
-            found: src.len(),
-            need: params.min_samples,
-        });
-    }
+    let (src, dst) = problem.lifted(&warp, live, depth_window);
+    enough(src.len(), params)?;
     let camera_delta = rigid::fit_4dof(&src, &dst, &live.vertical)?;
     let residual_m = src
         .iter()
@@ -330,11 +212,209 @@ pub fn refine(
         camera_delta,
         warp: (warp.theta, warp.tc, warp.tr),
         samples: src.len(),
-        agreement: wsum / used as f64,
+        agreement: at.weight_sum / at.used as f64,
         min_eigen,
         residual_m,
         iterations,
     })
+}
+
+/// A bottleneck foreground patch centre with a 3D point: where the cost is sampled.
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    /// Patch index in the bottleneck grid.
+    index: usize,
+    col: f64,
+    row: f64,
+    point: Point3<f64>,
+}
+
+fn foreground_samples(bottleneck: &PreparedView) -> Vec<Sample> {
+    let grid = bottleneck.dense.grid;
+    (0..bottleneck.mask.len())
+        .filter(|&i| bottleneck.mask[i])
+        .filter_map(|i| {
+            Some(Sample {
+                index: i,
+                col: (i % grid) as f64,
+                row: (i / grid) as f64,
+                point: bottleneck.points[i]?,
+            })
+        })
+        .collect()
+}
+
+fn centre_of(samples: &[Sample]) -> (f64, f64) {
+    let n = samples.len() as f64;
+    (
+        samples.iter().map(|s| s.col).sum::<f64>() / n,
+        samples.iter().map(|s| s.row).sum::<f64>() / n,
+    )
+}
+
+fn enough(found: usize, params: &DenseParams) -> Result<(), DenseError> {
+    if found < params.min_samples {
+        return Err(DenseError::TooFewSamples {
+            found,
+            need: params.min_samples,
+        });
+    }
+    Ok(())
+}
+
+/// The robust cost at one warp, with its Gauss-Newton matrix and gradient.
+#[derive(Debug, Clone, Copy)]
+struct Normal {
+    cost: f64,
+    h: Matrix3<f64>,
+    g: Vector3<f64>,
+    /// Samples that landed inside the live grid.
+    used: usize,
+    /// Sum of their robust weights.
+    weight_sum: f64,
+}
+
+/// The bottleneck's descriptors at the samples, to be matched by the live map's under a warp.
+struct Problem<'a> {
+    samples: Vec<Sample>,
+    centre: (f64, f64),
+    target: &'a crate::model::Features,
+    live: Sampler<'a>,
+    /// Square of the Cauchy scale.
+    c2: f64,
+}
+
+impl Problem<'_> {
+    fn evaluate(&self, w: &Warp, buf: &mut [Vec<f64>; 3]) -> Normal {
+        let mut at = Normal {
+            cost: 0.0,
+            h: Matrix3::zeros(),
+            g: Vector3::zeros(),
+            used: 0,
+            weight_sum: 0.0,
+        };
+        for s in &self.samples {
+            let (wc, wr) = w.apply(self.centre, s.col, s.row);
+            if !self.live.sample(wr, wc, buf) {
+                continue;
+            }
+            let target = self.target.descriptor(s.index);
+            let (dtc, dtr) = w.d_theta(self.centre, s.col, s.row);
+            let mut e2 = 0.0;
+            let mut j = Matrix3x1s::default();
+            let mut jr = Vector3::zeros();
+            for k in 0..self.live.dim {
+                let r = buf[0][k] - target[k] as f64;
+                let (gc, gr) = (buf[1][k], buf[2][k]);
+                let row_j = Vector3::new(gc * dtc + gr * dtr, gc, gr);
+                e2 += r * r;
+                j.add(&row_j);
+                jr += row_j * r;
+            }
+            // Cauchy weight: a sample that does not match (occlusion, a part that changed)
+            // loses its pull instead of dragging the pose.
+            let weight = 1.0 / (1.0 + e2 / self.c2);
+            at.cost += self.c2 * (1.0 + e2 / self.c2).ln();
+            at.h += j.m * weight;
+            at.g += jr * weight;
+            at.used += 1;
+            at.weight_sum += weight;
+        }
+        at
+    }
+
+    /// The samples' largest distance from their centre, patches (at least 1): what a turn
+    /// of one radian moves the farthest sample by.
+    fn radius(&self) -> f64 {
+        self.samples
+            .iter()
+            .map(|s| (s.col - self.centre.0).hypot(s.row - self.centre.1))
+            .fold(1.0, f64::max)
+    }
+
+    /// Levenberg-Marquardt from `start`: the warp, the cost there, and the iterations run.
+    fn minimise(
+        &self,
+        start: Warp,
+        params: &DenseParams,
+    ) -> Result<(Warp, Normal, usize), DenseError> {
+        let mut buf = [
+            vec![0.0; self.live.dim],
+            vec![0.0; self.live.dim],
+            vec![0.0; self.live.dim],
+        ];
+        let radius = self.radius();
+        let (mut warp, mut at) = (start, self.evaluate(&start, &mut buf));
+        let mut lambda = 1e-3;
+        let mut iterations = 0;
+        while iterations < params.iterations {
+            iterations += 1;
+            let mut damped = at.h;
+            for d in 0..3 {
+                damped[(d, d)] += lambda * at.h[(d, d)].max(1e-9);
+            }
+            let Some(step) = damped.lu().solve(&(-at.g)) else {
+                break;
+            };
+            let trial = Warp {
+                theta: warp.theta + step.x,
+                tc: warp.tc + step.y,
+                tr: warp.tr + step.z,
+            };
+            let there = self.evaluate(&trial, &mut buf);
+            if there.cost < at.cost && there.used >= params.min_samples {
+                (warp, at) = (trial, there);
+                lambda = (lambda * 0.3).max(1e-7);
+                // The largest sample displacement of this step, in patches.
+                let moved = step.x.abs() * radius + step.y.hypot(step.z);
+                if moved < params.step_tol_patches {
+                    return Ok((warp, at, iterations));
+                }
+            } else {
+                lambda *= 10.0;
+                if lambda > 1e6 {
+                    // No descent direction left: the current warp is a minimum.
+                    return Ok((warp, at, iterations));
+                }
+            }
+        }
+        Err(DenseError::NoConvergence(iterations))
+    }
+
+    /// Smallest eigenvalue of the per-sample Gauss-Newton matrix at `at`, with the rotation
+    /// (radians) scaled to patches at the samples' spread so that the three directions
+    /// compare.
+    fn smallest_eigenvalue(&self, at: &Normal) -> f64 {
+        let radius = self.radius();
+        let mut hs = at.h / at.used as f64;
+        for k in 0..3 {
+            hs[(0, k)] /= radius;
+            hs[(k, 0)] /= radius;
+        }
+        hs.symmetric_eigen()
+            .eigenvalues
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The samples' 3D points paired with the live points they warp onto (where the live
+    /// depth has one).
+    fn lifted(
+        &self,
+        warp: &Warp,
+        live: &PreparedView,
+        depth_window: usize,
+    ) -> (Vec<Point3<f64>>, Vec<Point3<f64>>) {
+        self.samples
+            .iter()
+            .filter_map(|s| {
+                let (wc, wr) = warp.apply(self.centre, s.col, s.row);
+                let (u, v) = self.target.map.patch_point(wr, wc);
+                Some((s.point, live.depth.point_near(u, v, depth_window)?))
+            })
+            .unzip()
+    }
 }
 
 /// Accumulates `J^T J` of one sample from its per-dimension Jacobian rows.
@@ -351,7 +431,7 @@ impl Matrix3x1s {
 
 /// The 2D rigid warp closest (least squares) to where `init` sends the samples.
 fn initial_warp(
-    samples: &[(usize, f64, f64, Point3<f64>)],
+    samples: &[Sample],
     centre: (f64, f64),
     map: &CropMap,
     init: &Isometry3<f64>,
@@ -359,9 +439,9 @@ fn initial_warp(
 ) -> Warp {
     let moved: Vec<Pair2> = samples
         .iter()
-        .filter_map(|&(_, col, row, p)| {
-            let (u, v) = intrinsics.project(&(init * p))?;
-            Some(((col, row), to_grid(map, u, v)))
+        .filter_map(|s| {
+            let (u, v) = intrinsics.project(&(init * s.point))?;
+            Some(((s.col, s.row), to_grid(map, u, v)))
         })
         .collect();
     procrustes_2d(&moved, centre)
