@@ -279,6 +279,12 @@ pub struct ServoConfig {
     pub max_angular_speed: f64,
     /// Estimates older than this (since perception published them) hold the arm, ms.
     pub estimate_timeout_ms: u64,
+    /// How long a servo waits for its first estimate before the watchdog calls the
+    /// estimates stale, ms. Perception first prepares the goal (the bottleneck's features)
+    /// and runs the whole frame and the crop: 590-680 ms here after the servo started, more
+    /// than `estimate_timeout_ms`, so a servo that was merely starting tripped the watchdog.
+    /// The arm has no target meanwhile and stays at rest either way.
+    pub first_estimate_timeout_ms: u64,
     /// Converged when an estimate's step is under this translation, millimetres...
     pub converge_mm: f64,
     /// ...and under this rotation, degrees...
@@ -434,6 +440,7 @@ impl Default for ServoConfig {
             max_linear_speed: 0.1,
             max_angular_speed: 0.6,
             estimate_timeout_ms: 500,
+            first_estimate_timeout_ms: 3000,
             converge_mm: 3.0,
             converge_deg: 2.0,
             converge_residual_mm: 10.0,
@@ -534,6 +541,15 @@ impl ControlConfig {
             return Err(invalid(
                 "control.watchdog_ms / control.servo.estimate_timeout_ms",
                 "must be at least 1 ms".into(),
+            ));
+        }
+        if self.servo.first_estimate_timeout_ms < self.servo.estimate_timeout_ms {
+            return Err(invalid(
+                "control.servo.first_estimate_timeout_ms",
+                format!(
+                    "must be at least control.servo.estimate_timeout_ms ({} ms), got {}",
+                    self.servo.estimate_timeout_ms, self.servo.first_estimate_timeout_ms
+                ),
             ));
         }
         if !(0..=99).contains(&self.sched_fifo_priority) {

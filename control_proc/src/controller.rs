@@ -441,8 +441,9 @@ impl Controller {
                 let Some(dof) = Dof::from_mode(cmd.mode) else {
                     return self.reject(cmd.kind, "mode must be 4 (x, y, z, yaw) or 6 (full pose)");
                 };
-                let mut watchdog = Watchdog::new(ms_to_ns(self.cfg.servo.estimate_timeout_ms));
-                watchdog.arm(now_ns);
+                let servo = &self.cfg.servo;
+                let mut watchdog = Watchdog::new(ms_to_ns(servo.estimate_timeout_ms));
+                watchdog.arm_until_first(now_ns, ms_to_ns(servo.first_estimate_timeout_ms));
                 let job = ServoJob {
                     goal_id: cmd.arg,
                     dof,

@@ -407,6 +407,34 @@ fn an_estimate_from_near_its_target_ends_the_servo_once_the_arm_rests_there() {
 }
 
 #[test]
+fn a_servo_waits_its_first_estimate_out_without_tripping_the_watchdog() {
+    let mut rig = Rig::new();
+    let grace_s = config::ServoConfig::default().first_estimate_timeout_ms as f64 * 1e-3;
+    rig.command(CommandKind::StartServo, 7, 4, Pose::IDENTITY);
+    let tripped = |rig: &Rig| {
+        rig.events()
+            .iter()
+            .any(|e| matches!(e, Event::WatchdogTripped { .. }))
+    };
+    // Perception is still preparing the goal: no target, the arm at rest, no alarm.
+    rig.run_until(grace_s - 0.1, |_| false);
+    assert_eq!(rig.ctl.mode(), ControlMode::Servo);
+    assert_eq!(rig.arm.twist(), Vector6::zeros());
+    assert!(!tripped(&rig), "tripped while the first estimate was due");
+    // None came within the grace: that is stale, and said once.
+    rig.run_until(0.2, |_| false);
+    assert_eq!(rig.ctl.mode(), ControlMode::WatchdogStop);
+    assert!(tripped(&rig));
+    // Once estimates flow, the usual timeout applies from the first one.
+    let est = rig.estimate(7, &bottleneck());
+    rig.ctl.handle_estimate(&est, rig.now);
+    rig.step();
+    assert_eq!(rig.ctl.mode(), ControlMode::Servo);
+    rig.run_until(0.6, |_| false);
+    assert_eq!(rig.ctl.mode(), ControlMode::WatchdogStop);
+}
+
+#[test]
 fn servo_holds_on_stale_estimates_and_ignores_other_goals() {
     let mut rig = Rig::new();
     rig.command(CommandKind::StartServo, 5, 6, Pose::IDENTITY);
