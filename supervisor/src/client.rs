@@ -122,7 +122,16 @@ impl PipelineClient {
         self.drain_states(|_| {})?;
         match self.latest {
             Some(s) => Ok(s),
-            None => self.wait_state("the first robot state", Duration::from_secs(10), |_| true),
+            None => {
+                let ns = self.bus.namespace().to_string();
+                self.wait_state("the first robot state", Duration::from_secs(10), |_| true)
+                    .with_context(|| {
+                        format!(
+                            "no robot state in namespace `{ns}`: is the pipeline running \
+                             (`supervisor run`)?"
+                        )
+                    })
+            }
         }
     }
 
@@ -198,6 +207,57 @@ impl PipelineClient {
             elapsed: start.elapsed(),
             last,
         })
+    }
+
+    /// Sends `cmd` (a job that runs until it is told to stop, such as velocity mode) with a
+    /// fresh job id, calls `each` on its robot states until `stop` returns true, then halts
+    /// the arm. Fails, halting too, when the job ends or another job takes its place first,
+    /// or when control does not start it within `start_timeout`.
+    pub fn run_open_job(
+        &mut self,
+        mut cmd: SupervisorCommand,
+        start_timeout: Duration,
+        mut each: impl FnMut(&RobotState),
+        mut stop: impl FnMut() -> bool,
+    ) -> Result<()> {
+        cmd.arg = self.job_id();
+        let id = cmd.arg;
+        self.drain_states(|_| {})?;
+        let start = Instant::now();
+        self.send(cmd)?;
+        let (mut started, mut lost) = (false, None);
+        let outcome = loop {
+            self.drain_states(|s| {
+                if lost.is_some() {
+                    return;
+                }
+                if s.job_id == id && s.job_state == JobState::Running {
+                    started = true;
+                    each(s);
+                } else if started {
+                    lost = Some((s.job_id, s.job_state));
+                }
+            })?;
+            if let Some((job, state)) = lost {
+                break Err(anyhow::anyhow!(
+                    "control left {:?} job {id} (now job {job}, {state:?})",
+                    cmd.kind
+                ));
+            }
+            if !started && start.elapsed() > start_timeout {
+                break Err(anyhow::anyhow!(
+                    "control never started {:?} job {id} within {start_timeout:?} (is \
+                     control_proc running?)",
+                    cmd.kind
+                ));
+            }
+            if started && stop() {
+                break Ok(());
+            }
+            std::thread::sleep(POLL);
+        };
+        self.halt()?;
+        outcome
     }
 
     /// Commands zero velocity and drops any job.

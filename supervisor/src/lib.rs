@@ -10,6 +10,7 @@ pub mod endpoint;
 pub mod graph;
 pub mod launch;
 pub mod memory;
+pub mod operator;
 pub mod policy;
 pub mod profile;
 pub mod retrieval;

@@ -61,6 +61,24 @@ enum Command {
     /// Latency profile: run the pipeline busy aligning, record every payload's trace stamps,
     /// write DIR/summary.txt, DIR/report.json and PNG plots.
     Profile(ProfileArgs),
+    /// Jog the arm: stream one end-effector twist (and gripper) for a while, to place the arm
+    /// before `demo record --operator`, or as a scripted operator during one.
+    Jog {
+        /// Twist `vx,vy,vz,wx,wy,wz` in the end-effector frame, m/s and rad/s.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            num_args = 1,
+            allow_negative_numbers = true
+        )]
+        twist: Vec<f64>,
+        /// How long, seconds.
+        #[arg(long, default_value_t = 1.0)]
+        seconds: f64,
+        /// Gripper command, 0 open to 1 closed (default: as it is).
+        #[arg(long)]
+        gripper: Option<f32>,
+    },
     /// Run retrieve-align-replay for TASK (or stages `a,b,c` in turn) on what the camera sees.
     Task {
         /// Task name, or comma-separated stage names.
@@ -135,14 +153,27 @@ struct TaskArgs {
 
 #[derive(Subcommand)]
 enum DemoAction {
-    /// Record one demonstration on the running pipeline (simulator: the scripted teacher).
+    /// Record one demonstration on the running pipeline: by the simulator's scripted teacher,
+    /// or with `--operator` by whoever drives the arm.
     Record {
         /// Task name, e.g. grasp.
         #[arg(long)]
         task: String,
         /// Scene object the teacher demonstrates on (index into the scene's objects).
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, conflicts_with = "operator")]
         object: usize,
+        /// The operator performs the demo from the arm's current pose (the bottleneck): the
+        /// arm follows the twists and gripper a teleoperation device publishes on
+        /// control/twist, and the motion is recorded from the robot state. Enter stores the
+        /// demo, Ctrl-C discards it.
+        #[arg(long)]
+        operator: bool,
+        /// With --operator: end and store the demo after this many seconds.
+        #[arg(long, requires = "operator")]
+        seconds: Option<f64>,
+        /// With --operator: the object's class, stored with the demo (retrieval accuracy).
+        #[arg(long, requires = "operator")]
+        class: Option<String>,
         /// Demo store folder (default: `[memory] dir` of the config).
         #[arg(long)]
         store: Option<PathBuf>,
@@ -222,6 +253,11 @@ fn run_cli() -> anyhow::Result<()> {
             Some(action) => demos::run(&cli.config, cli.namespace, action),
         },
         Command::Profile(args) => run_profile(&cli.config, cli.namespace, args),
+        Command::Jog {
+            twist,
+            seconds,
+            gripper,
+        } => demos::jog(&cli.config, cli.namespace, &twist, seconds, gripper),
         Command::Task { task, run } => demos::run_task(&cli.config, cli.namespace, &task, run),
     }
 }
@@ -294,6 +330,7 @@ mod demos {
     use super::*;
     use supervisor::client::PipelineClient;
     use supervisor::memory::DemoStore;
+    use supervisor::operator::Verdict;
     use supervisor::task::{self, AlignOptions, SimObject, Timeouts};
 
     fn store(config: &Path, flag: Option<PathBuf>) -> anyhow::Result<DemoStore> {
@@ -308,8 +345,21 @@ mod demos {
         match action {
             DemoAction::Record {
                 task,
+                operator: true,
+                seconds,
+                class,
+                store: dir,
+                ..
+            } => {
+                let store = store(config, dir)?;
+                let ns = namespace_for_client(config, ns)?;
+                record_by_operator(&ns, &store, &task, class.as_deref(), seconds)
+            }
+            DemoAction::Record {
+                task,
                 object,
                 store: dir,
+                ..
             } => {
                 let store = store(config, dir)?;
                 let ns = namespace_for_client(config, ns)?;
@@ -373,6 +423,102 @@ mod demos {
                 print_out(&format!("removed {id}\n"))
             }
         }
+    }
+
+    /// `jog`: one twist for a while, then where the arm is.
+    pub fn jog(
+        config: &Path,
+        ns: Option<String>,
+        twist: &[f64],
+        seconds: f64,
+        gripper: Option<f32>,
+    ) -> anyhow::Result<()> {
+        let twist: [f64; 6] = twist.try_into().map_err(|_| {
+            anyhow::anyhow!(
+                "--twist takes 6 numbers, vx,vy,vz,wx,wy,wz; got {}",
+                twist.len()
+            )
+        })?;
+        let ns = namespace_for_client(config, ns)?;
+        let mut client = PipelineClient::connect(&ns, "jog")?;
+        let s = supervisor::operator::jog(&mut client, twist, gripper, seconds)?;
+        let t = s.world_from_ee.to_isometry().translation.vector;
+        print_out(&format!(
+            "tool at ({:.3}, {:.3}, {:.3}) m, gripper {:.1}, {:?}\n",
+            t.x, t.y, t.z, s.gripper_command, s.mode
+        ))
+    }
+
+    /// `demo record --operator`: progress once a second; Enter, Ctrl-C or `seconds` end it.
+    fn record_by_operator(
+        ns: &str,
+        store: &DemoStore,
+        task: &str,
+        class: Option<&str>,
+        seconds: Option<f64>,
+    ) -> anyhow::Result<()> {
+        if let Some(s) = seconds
+            && !(s.is_finite() && s > 0.0)
+        {
+            bail!("--seconds must be a positive number of seconds, got {s}");
+        }
+        let mut client = PipelineClient::connect(ns, "demo-recorder")?;
+        let interrupted = Arc::new(AtomicBool::new(false));
+        let flag = interrupted.clone();
+        ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+            .context("installing the Ctrl-C handler")?;
+        let entered = Arc::new(AtomicBool::new(false));
+        let flag = entered.clone();
+        // A closed stdin (a script) is no Enter: such a recording ends by --seconds.
+        std::thread::spawn(move || {
+            if std::io::stdin()
+                .read_line(&mut String::new())
+                .is_ok_and(|n| n > 0)
+            {
+                flag.store(true, Ordering::SeqCst);
+            }
+        });
+        let ends = seconds.map_or(String::new(), |s| format!(" (so does the end of {s} s)"));
+        print_out(&format!(
+            "recording `{task}` from the arm's pose now: drive the arm with a teleoperation \
+             device (twist and gripper on control/twist in namespace `{ns}`, e.g. \
+             `supervisor jog`); Enter stores the demo{ends}, Ctrl-C discards it\n"
+        ))?;
+        let mut shown = 0;
+        let demo = supervisor::operator::record(
+            &mut client,
+            store,
+            task,
+            class,
+            &Timeouts::default(),
+            |p| {
+                let whole = p.elapsed.as_secs();
+                if whole > shown {
+                    shown = whole;
+                    let gripper = if p.gripper > 0.5 { "closed" } else { "open" };
+                    let _ = print_out(&format!(
+                        "  {whole:>3} s: {:.1} cm of tool path, gripper {gripper}\n",
+                        p.path_m * 100.0
+                    ));
+                }
+                if interrupted.load(Ordering::SeqCst) {
+                    Verdict::Discard
+                } else if entered.load(Ordering::SeqCst)
+                    || seconds.is_some_and(|s| p.elapsed.as_secs_f64() >= s)
+                {
+                    Verdict::Store
+                } else {
+                    Verdict::Record
+                }
+            },
+        )?;
+        print_out(&format!(
+            "recorded {} in {} ({} samples, {:.1} s)\n",
+            demo.meta.id,
+            demo.dir.display(),
+            demo.meta.samples,
+            demo.meta.duration_s
+        ))
     }
 
     pub fn run_task(

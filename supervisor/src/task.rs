@@ -53,7 +53,7 @@ pub struct Recording {
 
 /// Turns the robot states of a running job into trajectory samples.
 #[derive(Default)]
-struct Recorder {
+pub(crate) struct Recorder {
     t0: Option<u64>,
     samples: Vec<TrajectorySample>,
     ee_at_close: Option<Isometry3<f64>>,
@@ -61,7 +61,7 @@ struct Recorder {
 }
 
 impl Recorder {
-    fn take(&mut self, s: &RobotState) {
+    pub(crate) fn take(&mut self, s: &RobotState) {
         if s.job_state != JobState::Running {
             return;
         }
@@ -81,7 +81,7 @@ impl Recorder {
         self.was_open = !closed;
     }
 
-    fn finish(self) -> Recording {
+    pub(crate) fn finish(self) -> Recording {
         Recording {
             trajectory: Trajectory {
                 samples: self.samples,

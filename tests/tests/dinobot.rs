@@ -169,3 +169,145 @@ fn an_object_beyond_the_workspace_fails_and_says_why() {
         run.stderr
     );
 }
+
+/// A demonstration the operator drives, with twists and gripper from a teleoperation device
+/// on control/twist (here `supervisor jog`), is recorded from the robot state, trimmed of the rest
+/// around it, stored like a teacher's demo, and replayed: the arm retraces the motion.
+#[test]
+fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_motion() {
+    use shm_types::ControlMode;
+    use supervisor::client::PipelineClient;
+    use supervisor::memory::DemoStore;
+
+    let p = Supervised::start("operator", &["control", "camera", "perception"], |_| {}).unwrap();
+    p.wait_up(
+        &["control", "camera", "perception"],
+        Duration::from_secs(180),
+    )
+    .unwrap();
+    let store = p.env.dir.path().join("demos");
+    let store_s = store.to_string_lossy().into_owned();
+    let mut recorder = p
+        .spawn_cli(
+            &[
+                "demo",
+                "record",
+                "--task",
+                "push",
+                "--operator",
+                "--seconds",
+                "8",
+                "--class",
+                "apple",
+                "--store",
+                &store_s,
+            ],
+            "record.log",
+        )
+        .unwrap();
+    let mut client = PipelineClient::connect(&p.env.namespace, "test-client").unwrap();
+    // The recorder takes the bottleneck frame, then puts the arm in velocity mode; with no
+    // twists yet, control holds it there in watchdog stop.
+    let start = client
+        .wait_state("velocity mode", Duration::from_secs(200), |s| {
+            matches!(s.mode, ControlMode::Velocity | ControlMode::WatchdogStop)
+        })
+        .unwrap_or_else(|e| panic!("{e:#}\nrecorder:\n{}", p.read("record.log")));
+    std::thread::sleep(Duration::from_millis(300));
+
+    // The operator, with `supervisor jog`: 4 cm along the tool's x in 1 s, then the gripper
+    // closes.
+    for jog in [
+        &["jog", "--twist", "0.04,0,0,0,0,0", "--seconds", "1"][..],
+        &[
+            "jog",
+            "--twist",
+            "0,0,0,0,0,0",
+            "--gripper",
+            "1",
+            "--seconds",
+            "0.6",
+        ],
+    ] {
+        let out = p.cli(jog).unwrap();
+        assert!(
+            out.status.success(),
+            "{jog:?} failed: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let status = recorder.wait_timeout(Duration::from_secs(30)).unwrap();
+    let log = p.read("record.log");
+    assert!(status.success(), "recording failed ({status:?}):\n{log}");
+    let end = client.robot_state().unwrap();
+    let moved = end.world_from_ee.to_isometry().translation.vector
+        - start.world_from_ee.to_isometry().translation.vector;
+    assert!(
+        (moved.norm() - 0.04).abs() < 0.004,
+        "the teleoperated arm moved {:.1} mm, not 40",
+        moved.norm() * 1e3
+    );
+
+    let (demos, _) = DemoStore::open(&store).unwrap().list().unwrap();
+    assert_eq!(demos.len(), 1, "one demo stored:\n{log}");
+    let demo = &demos[0];
+    assert_eq!(demo.meta.task, "push");
+    assert_eq!(demo.meta.object_class.as_deref(), Some("apple"));
+    assert!(
+        log.contains(&format!("recorded {}", demo.meta.id)),
+        "no `recorded` line:\n{log}"
+    );
+    let trajectory = demo.trajectory().unwrap();
+    let samples = &trajectory.samples;
+    // 8 s recorded; what is kept runs from the first motion to the gripper's closing (the
+    // second jog's start-up in between).
+    let kept_s = trajectory.duration();
+    assert!(
+        (0.9..3.0).contains(&kept_s),
+        "{kept_s:.2} s kept of the 8 s recording"
+    );
+    let path: f64 = samples
+        .windows(2)
+        .map(|w| (w[1].t - w[0].t) * w[0].twist[0])
+        .sum();
+    assert!(
+        (path - 0.04).abs() < 0.004,
+        "the recorded twists integrate to {:.1} mm along x, not 40",
+        path * 1e3
+    );
+    assert_eq!(samples.last().unwrap().gripper, 1.0);
+    assert!((demo.meta.control_rate_hz - 500.0).abs() < 25.0);
+
+    // Replayed from where the operator started, the arm ends where the operator ended.
+    client
+        .reset_arm(&start.world_from_ee.to_isometry())
+        .unwrap();
+    client.wait_at_rest(Duration::from_secs(10)).unwrap();
+    let (_, state) = supervisor::task::replay_and_record(
+        &mut client,
+        &demo.trajectory_path(),
+        Duration::from_secs(30),
+    )
+    .unwrap();
+    assert_eq!(state, shm_types::JobState::Done);
+    let replayed = client.wait_at_rest(Duration::from_secs(10)).unwrap();
+    let off = replayed.world_from_ee.to_isometry().translation.vector
+        - end.world_from_ee.to_isometry().translation.vector;
+    assert!(
+        off.norm() < 0.003,
+        "the replay ended {:.1} mm from the operator's end pose",
+        off.norm() * 1e3
+    );
+    assert!(
+        replayed.gripper_command > 0.5,
+        "the replay left the gripper open"
+    );
+    println!(
+        "operator demo: arm moved {:.1} mm; kept {kept_s:.2} s of 8 s, twists integrate to \
+         {:.1} mm; replay ended {:.2} mm from the operator's end",
+        moved.norm() * 1e3,
+        path * 1e3,
+        off.norm() * 1e3
+    );
+}
