@@ -187,8 +187,8 @@ fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_moti
     .unwrap();
     let store = p.env.dir.path().join("demos");
     let store_s = store.to_string_lossy().into_owned();
-    let mut recorder = p
-        .spawn_cli(
+    let record = |log: &str| {
+        p.spawn_cli(
             &[
                 "demo",
                 "record",
@@ -202,17 +202,42 @@ fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_moti
                 "--store",
                 &store_s,
             ],
-            "record.log",
+            log,
         )
-        .unwrap();
+        .unwrap()
+    };
     let mut client = PipelineClient::connect(&p.env.namespace, "test-client").unwrap();
     // The recorder takes the bottleneck frame, then puts the arm in velocity mode; with no
     // twists yet, control holds it there in watchdog stop.
-    let start = client
-        .wait_state("velocity mode", Duration::from_secs(200), |s| {
-            matches!(s.mode, ControlMode::Velocity | ControlMode::WatchdogStop)
+    let velocity_mode = |client: &mut PipelineClient, log: &str| {
+        client
+            .wait_state("velocity mode", Duration::from_secs(200), |s| {
+                matches!(s.mode, ControlMode::Velocity | ControlMode::WatchdogStop)
+            })
+            .unwrap_or_else(|e| panic!("{e:#}\nrecorder:\n{}", p.read(log)))
+    };
+
+    // Ctrl-C discards a recording: it fails, stores nothing, and leaves the arm halted.
+    let mut discarded = record("discarded.log");
+    velocity_mode(&mut client, "discarded.log");
+    discarded.signal(libc::SIGINT);
+    let status = discarded.wait_timeout(Duration::from_secs(10)).unwrap();
+    let log = p.read("discarded.log");
+    assert!(
+        !status.success(),
+        "an interrupted recording succeeded:\n{log}"
+    );
+    assert!(log.contains("discarded; nothing was stored"), "{log}");
+    let (demos, skipped) = DemoStore::open(&store).unwrap().list().unwrap();
+    assert!(demos.is_empty() && skipped.is_empty(), "{log}");
+    client
+        .wait_state("the arm halted", Duration::from_secs(5), |s| {
+            s.mode == ControlMode::Idle
         })
-        .unwrap_or_else(|e| panic!("{e:#}\nrecorder:\n{}", p.read("record.log")));
+        .unwrap();
+
+    let mut recorder = record("record.log");
+    let start = velocity_mode(&mut client, "record.log");
     std::thread::sleep(Duration::from_millis(300));
 
     // The operator, with `supervisor jog`: 4 cm along the tool's x in 1 s, then the gripper
