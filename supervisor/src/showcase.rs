@@ -5,7 +5,7 @@
 use crate::client::PipelineClient;
 use crate::memory::DemoStore;
 use crate::task::{self, AlignOptions, SimObject, Timeouts};
-use crate::teacher::{self, TeacherParams};
+use crate::teacher::{self, Skill, TeacherParams};
 use crate::{Config, Supervisor};
 use anyhow::{Context, Result, bail};
 use camera_proc::Scene;
@@ -33,27 +33,26 @@ pub struct ShowcaseOptions {
     pub dof: u32,
 }
 
-/// Tolerances of a successful grasp (the paper's protocol: 1 cm and 5 degrees).
-pub const GRASP_TOLERANCE: (f64, f64) = (0.01, 5.0);
-
-/// How far a grasp is from the demonstration's, both relative to their objects.
+/// How far a repetition's tool pose is from the demonstration's at the judged moment
+/// ([`teacher::Skill::judged_pose`]), both relative to their objects.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GraspJudgement {
+pub struct Judgement {
     /// Translation between the two object-relative tool poses, metres.
     pub translation_m: f64,
     /// Rotation between them, degrees.
     pub rotation_deg: f64,
-    /// Both within [`GRASP_TOLERANCE`].
+    /// Both within the tolerance judged against.
     pub within_tolerance: bool,
 }
 
-/// Judges an object-relative grasp pose `got` against the demo's `want` (ground truth).
-pub fn judge_grasp(want: &Isometry3<f64>, got: &Isometry3<f64>) -> GraspJudgement {
+/// Judges an object-relative tool pose `got` against the demo's `want` (ground truth) with
+/// `tolerance` (metres, degrees: [`teacher::Skill::tolerance`]).
+pub fn judge(want: &Isometry3<f64>, got: &Isometry3<f64>, tolerance: (f64, f64)) -> Judgement {
     let (t, r) = teacher::pose_difference(want, got);
-    GraspJudgement {
+    Judgement {
         translation_m: t,
         rotation_deg: r.to_degrees(),
-        within_tolerance: t < GRASP_TOLERANCE.0 && r.to_degrees() < GRASP_TOLERANCE.1,
+        within_tolerance: t < tolerance.0 && r.to_degrees() < tolerance.1,
     }
 }
 
@@ -222,23 +221,29 @@ fn teach_and_repeat(
         stage.align_steps,
         stage.align_time.as_secs_f64()
     ));
-    let grasp = teacher::grasp_relative_pose(&moved, stage.ee_at_close);
-    let success = match (recorded.grasp_relative, grasp) {
+    let skill = Skill::from_task(&opts.task).context("the teacher recorded a task it knows")?;
+    let (tol_m, tol_deg) = skill.tolerance();
+    let moment = skill.judged_moment();
+    let got = teacher::object_relative_pose(&moved, skill.judged_pose(&stage.gripper));
+    let success = match (recorded.judged_relative, got) {
         (Some(want), Some(got)) => {
-            let g = judge_grasp(&want, &got);
+            let g = judge(&want, &got, skill.tolerance());
             let ok = stage.completed() && g.within_tolerance;
             say(&format!(
-                "result: grasp {:.1} mm, {:.2} deg from the demo's grasp (tolerance 10 mm, 5 deg): {}",
+                "result: {moment} {:.1} mm, {:.2} deg from the demo's {moment} (tolerance {:.0} mm, {tol_deg:.0} deg): {}",
                 g.translation_m * 1e3,
                 g.rotation_deg,
+                tol_m * 1e3,
                 if ok { "SUCCESS" } else { "FAILURE" }
             ));
             ok
         }
-        _ => {
-            let ok = stage.completed()
-                && align_t < GRASP_TOLERANCE.0
-                && align_r.to_degrees() < GRASP_TOLERANCE.1;
+        (Some(_), None) => {
+            say(&format!("result: the replay had no {moment}: FAILURE"));
+            false
+        }
+        (None, _) => {
+            let ok = stage.completed() && align_t < tol_m && align_r.to_degrees() < tol_deg;
             say(&format!(
                 "result: task {}",
                 if ok { "SUCCESS" } else { "FAILURE" }

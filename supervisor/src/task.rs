@@ -4,7 +4,7 @@
 use crate::client::PipelineClient;
 use crate::memory::{Demo, DemoStore, NewDemo};
 use crate::retrieval::{self, Embedder, Ranked, RetrievalError};
-use crate::teacher::{self, Skill, TeacherParams};
+use crate::teacher::{self, GripperEdges, Skill, TeacherParams};
 use anyhow::{Context, Result, bail};
 use control_proc::trajectory::{Trajectory, TrajectorySample};
 use iceoryx2::port::subscriber::Subscriber;
@@ -43,12 +43,12 @@ impl Default for Timeouts {
     }
 }
 
-/// A recorded motion plus, when the gripper closed during it, the tool pose at that moment.
+/// A recorded motion plus where the tool was at the gripper's edges during it.
 pub struct Recording {
     /// The motion, as twists derived from the robot state.
     pub trajectory: Trajectory,
-    /// World-from-ee when the gripper command first closed.
-    pub ee_at_close: Option<Isometry3<f64>>,
+    /// Where the gripper first closed and first opened.
+    pub gripper: GripperEdges,
 }
 
 /// Turns the robot states of a running job into trajectory samples.
@@ -56,8 +56,7 @@ pub struct Recording {
 pub(crate) struct Recorder {
     t0: Option<u64>,
     samples: Vec<TrajectorySample>,
-    ee_at_close: Option<Isometry3<f64>>,
-    was_open: bool,
+    gripper: GripperEdges,
 }
 
 impl Recorder {
@@ -72,13 +71,8 @@ impl Recorder {
             twist: s.ee_twist,
             gripper: s.gripper_command.clamp(0.0, 1.0),
         });
-        // The closing edge, not the level: a gripper left closed by an earlier job reads
-        // closed in the first states of this one.
-        let closed = s.gripper_command > 0.5;
-        if closed && self.was_open && self.ee_at_close.is_none() {
-            self.ee_at_close = Some(s.world_from_ee.to_isometry());
-        }
-        self.was_open = !closed;
+        self.gripper
+            .observe(s.gripper_command > 0.5, s.world_from_ee.to_isometry());
     }
 
     pub(crate) fn finish(self) -> Recording {
@@ -86,7 +80,7 @@ impl Recorder {
             trajectory: Trajectory {
                 samples: self.samples,
             },
-            ee_at_close: self.ee_at_close,
+            gripper: self.gripper,
         }
     }
 }
@@ -125,12 +119,13 @@ pub struct SimObject {
     pub class: String,
 }
 
-/// A stored demo and the ground truth of its grasp.
+/// A stored demo and the ground truth its repetitions are judged against.
 pub struct RecordedDemo {
     /// The stored demo.
     pub demo: Demo,
-    /// Object-relative tool pose when the gripper closed (sim ground truth).
-    pub grasp_relative: Option<Isometry3<f64>>,
+    /// Object-relative tool pose at the skill's judged moment ([`Skill::judged_pose`]: the
+    /// grasp, or an insert's release), from the simulator's ground truth.
+    pub judged_relative: Option<Isometry3<f64>>,
 }
 
 /// Records a demonstration with the simulator's scripted teacher: moves to the bottleneck
@@ -172,7 +167,10 @@ pub fn record_sim_demo(
     demo.cache_embedding(embedding.model_tag, embedding.kind, embedding.as_slice())?;
     Ok(RecordedDemo {
         demo,
-        grasp_relative: teacher::grasp_relative_pose(&object.pose, recording.ee_at_close),
+        judged_relative: teacher::object_relative_pose(
+            &object.pose,
+            skill.judged_pose(&recording.gripper),
+        ),
     })
 }
 
@@ -195,8 +193,8 @@ pub struct StageReport {
     pub align_time: Duration,
     /// How the replay ended (None when alignment failed and replay was skipped).
     pub replay_state: Option<JobState>,
-    /// World-from-ee when the gripper closed during replay.
-    pub ee_at_close: Option<Isometry3<f64>>,
+    /// Where the tool was at the gripper's edges during replay.
+    pub gripper: GripperEdges,
     /// World-from-ee when alignment ended.
     pub ee_aligned: Isometry3<f64>,
     /// For each perception restart during the servo: the time from its last estimate (or
@@ -296,7 +294,7 @@ pub fn run_stage(
         align_steps: aligned.steps,
         align_time: aligned.elapsed,
         replay_state: None,
-        ee_at_close: None,
+        gripper: GripperEdges::default(),
         ee_aligned: aligned.last.world_from_ee.to_isometry(),
         perception_back_after: keeper.recoveries,
     };
@@ -312,7 +310,7 @@ pub fn run_stage(
     )?;
     progress(&format!("replay: {state:?}"));
     report.replay_state = Some(state);
-    report.ee_at_close = recording.ee_at_close;
+    report.gripper = recording.gripper;
     Ok(report)
 }
 

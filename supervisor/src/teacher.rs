@@ -25,6 +25,59 @@ impl Skill {
     }
 }
 
+impl Skill {
+    /// The moment a repetition is judged at, from the gripper's edges during the motion: a
+    /// grasp when the gripper closes, an insert when it lets go.
+    pub fn judged_pose(self, edges: &GripperEdges) -> Option<Isometry3<f64>> {
+        match self {
+            Self::Grasp => edges.closed_at,
+            Self::Insert => edges.opened_at,
+        }
+    }
+
+    /// What that moment is called in reports.
+    pub fn judged_moment(self) -> &'static str {
+        match self {
+            Self::Grasp => "grasp",
+            Self::Insert => "release",
+        }
+    }
+
+    /// How close (metres, degrees) the tool must be to the demo's, relative to the object,
+    /// at that moment: the paper's protocol, 1 cm for a grasp and 5 mm for an insert, and
+    /// 5 degrees for both.
+    pub fn tolerance(self) -> (f64, f64) {
+        match self {
+            Self::Grasp => (0.01, 5.0),
+            Self::Insert => (0.005, 5.0),
+        }
+    }
+}
+
+/// Where the tool was when the gripper first closed and when it first opened during a
+/// motion: edges between consecutive samples, not levels, since a gripper left closed by an
+/// earlier job reads closed in the first samples of the next.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct GripperEdges {
+    /// World-from-ee at the first closing edge.
+    pub closed_at: Option<Isometry3<f64>>,
+    /// World-from-ee at the first opening edge.
+    pub opened_at: Option<Isometry3<f64>>,
+    was_closed: Option<bool>,
+}
+
+impl GripperEdges {
+    /// One sample: the gripper `closed` (or not) with the tool at `pose`.
+    pub fn observe(&mut self, closed: bool, pose: Isometry3<f64>) {
+        match (self.was_closed, closed) {
+            (Some(false), true) if self.closed_at.is_none() => self.closed_at = Some(pose),
+            (Some(true), false) if self.opened_at.is_none() => self.opened_at = Some(pose),
+            _ => {}
+        }
+        self.was_closed = Some(closed);
+    }
+}
+
 /// Heights and speeds of the scripted demos (metres, m/s, m/s^2).
 #[derive(Debug, Clone, Copy)]
 pub struct TeacherParams {
@@ -161,13 +214,13 @@ impl Script {
     }
 }
 
-/// Where the tool is, relative to the object, at the moment the gripper closes: what a
-/// grasp must reproduce. `None` when the gripper never closed.
-pub fn grasp_relative_pose(
+/// Where the tool is relative to the object at a moment (the gripper closing, for a grasp;
+/// see [`Skill::judged_pose`]): what a repetition must reproduce. `None` without that moment.
+pub fn object_relative_pose(
     object: &Isometry3<f64>,
-    world_from_ee_at_close: Option<Isometry3<f64>>,
+    world_from_ee: Option<Isometry3<f64>>,
 ) -> Option<Isometry3<f64>> {
-    world_from_ee_at_close.map(|ee| object.inverse() * ee)
+    world_from_ee.map(|ee| object.inverse() * ee)
 }
 
 /// Translation (m) and rotation (rad) between two object-relative tool poses.
@@ -212,6 +265,52 @@ mod tests {
             .map(|w| (w[1].twist[2] - w[0].twist[2]).abs() / dt)
             .fold(0.0, f64::max);
         assert!(amax <= p.accel * 1.05, "accel {amax}");
+    }
+
+    #[test]
+    fn gripper_edges_are_changes_between_samples_not_levels() {
+        let at = |z: f64| Isometry3::translation(0.0, 0.0, z);
+        let mut e = GripperEdges::default();
+        // Left closed by an earlier job: no closing edge at the first sample.
+        e.observe(true, at(0.0));
+        e.observe(false, at(1.0));
+        e.observe(true, at(2.0));
+        e.observe(false, at(3.0));
+        assert_eq!(e.opened_at, Some(at(1.0)), "the first opening");
+        assert_eq!(
+            e.closed_at,
+            Some(at(2.0)),
+            "the first closing after an open sample"
+        );
+    }
+
+    #[test]
+    fn each_skill_is_judged_where_its_gripper_acts() {
+        let p = TeacherParams::default();
+        let height = 0.03;
+        for skill in [Skill::Grasp, Skill::Insert] {
+            let dt = 1.0 / p.rate_hz;
+            let (mut z, mut edges) = (p.bottleneck_height, GripperEdges::default());
+            // The tool's height above the table as the script plays (tool z points down).
+            for s in &script(skill, height, &p).samples {
+                z -= s.twist[2] * dt;
+                edges.observe(s.gripper > 0.5, Isometry3::translation(0.0, 0.0, z));
+            }
+            let judged = skill
+                .judged_pose(&edges)
+                .expect("a judged moment")
+                .translation
+                .z;
+            let above_top_mm = (judged - height) * 1e3;
+            match skill {
+                Skill::Grasp => assert!((above_top_mm - p.grasp_depth * 1e3).abs() < 1e-6),
+                // Released 5 mm above the top face, judged to within 5 mm.
+                Skill::Insert => {
+                    assert!((above_top_mm - 5.0).abs() < 1e-6, "{above_top_mm}");
+                    assert_eq!(skill.tolerance().0, 0.005);
+                }
+            }
+        }
     }
 
     #[test]

@@ -81,6 +81,23 @@ fn one_demonstration_teaches_a_grasp_that_transfers_to_a_moved_object() {
     assert!(demos[0].path().join("bottleneck.rgb.png").exists());
 }
 
+/// An insert is judged where it lets go, to 5 mm: seed 2 moves the object by (-4.1, -9.6) cm
+/// and -3.5 degrees. (Before, every task was judged at the gripper's closing, which for an
+/// insert, holding its part from the start, is the replay's first instant: the alignment.)
+#[test]
+fn an_insert_is_judged_at_its_release_within_5_mm() {
+    let env = TestEnv::new("insert");
+    let (stdout, _) = demo(&env, &["--task", "insert", "--seed", "2"]);
+    assert!(
+        stdout.contains("(-4.1, -9.6) cm"),
+        "another move:\n{stdout}"
+    );
+    assert!(
+        stdout.contains("from the demo's release (tolerance 5 mm, 5 deg): SUCCESS"),
+        "not judged at the release:\n{stdout}"
+    );
+}
+
 /// Seed 6 with shifts up to 26 cm moves the apple by (-8.6, +9.5) cm and +6.1 degrees: from
 /// the demo's start pose the wrist camera (6 cm off the tool axis) sees too little of it for
 /// any patch to match. Before perception sought such objects (`align::seek`) this start got

@@ -8,7 +8,7 @@ use super::world::{self, Motion, World};
 use super::{Options, TabletopError};
 use crate::memory::{Demo, DemoStore, NewDemo};
 use crate::retrieval;
-use crate::showcase::{self, GRASP_TOLERANCE};
+use crate::showcase;
 use crate::teacher::{self, Skill, TeacherParams};
 use camera_proc::{RgbdImage, Scene};
 use control_proc::Settings as ControlSettings;
@@ -235,8 +235,8 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
             vinn_k: opts.vinn_k,
             input_size: pcfg.input_size,
             start: START.into(),
-            tolerance_mm: GRASP_TOLERANCE.0 * 1e3,
-            tolerance_deg: GRASP_TOLERANCE.1,
+            tolerance_mm: Skill::Grasp.tolerance().0 * 1e3,
+            tolerance_deg: Skill::Grasp.tolerance().1,
         },
         perception_ms_median: report::median(bench.perception_ms.iter().copied()),
         wall_s: t0.elapsed().as_secs_f64(),
@@ -358,7 +358,7 @@ impl Bench<'_> {
         let mut motion = Motion::default();
         let state = self.teach(world, &object_pose, &mut motion)?;
         let frame = self.frame_of(world, i);
-        let grasp_relative = teacher::grasp_relative_pose(&frame, motion.ee_at_close)
+        let grasp_relative = teacher::object_relative_pose(&frame, motion.ee_at_close)
             .filter(|_| state == JobState::Done)
             .ok_or_else(|| {
                 TabletopError::Invalid(format!(
@@ -767,12 +767,12 @@ pub fn judge_trial(
     ee_at_close: Option<Isometry3<f64>>,
     state: JobState,
 ) {
-    let Some(got) = teacher::grasp_relative_pose(object_pose, ee_at_close) else {
+    let Some(got) = teacher::object_relative_pose(object_pose, ee_at_close) else {
         trial.outcome += ", gripper never closed";
         trial.success = false;
         return;
     };
-    let g = showcase::judge_grasp(want, &got);
+    let g = showcase::judge(want, &got, Skill::Grasp.tolerance());
     trial.grasp_error_mm = Some(g.translation_m * 1e3);
     trial.grasp_error_deg = Some(g.rotation_deg);
     trial.success = state == JobState::Done && g.within_tolerance;
@@ -908,7 +908,7 @@ mod tests {
             teach(&mut world, &params, &demo_pose, &mut motion).unwrap(),
             JobState::Done
         );
-        let want = teacher::grasp_relative_pose(&demo_pose, motion.ee_at_close).unwrap();
+        let want = teacher::object_relative_pose(&demo_pose, motion.ee_at_close).unwrap();
         let traj = tempfile::NamedTempFile::new().unwrap();
         world::trajectory(&motion).save(traj.path()).unwrap();
 
