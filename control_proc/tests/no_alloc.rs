@@ -208,14 +208,8 @@ fn ipc_cycles_make_no_system_allocations_once_the_pool_serves_the_loop() {
             commands.send_copy(*c).unwrap();
         }
         if (10..400).contains(&i) {
-            let mut trace = Trace::new(i);
-            trace.stamp(Stage::Published);
             twists
-                .send_copy(TwistCommand {
-                    trace,
-                    twist: [0.01, 0.0, 0.0, 0.0, 0.0, 0.05],
-                    gripper: 0.5,
-                })
+                .send_copy(TwistCommand::now(i, [0.01, 0.0, 0.0, 0.0, 0.0, 0.05], 0.5))
                 .unwrap();
         }
         if (900..1400).contains(&i) && i % 20 == 0 {

@@ -4,8 +4,7 @@
 
 use shm_types::topics::{Commands, Heartbeats, RobotStates, TwistCommands};
 use shm_types::{
-    Bus, CommandKind, ControlMode, ProcessState, RobotState, Stage, SupervisorCommand, Trace,
-    TwistCommand,
+    Bus, CommandKind, ControlMode, ProcessState, RobotState, Stage, SupervisorCommand, TwistCommand,
 };
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -75,14 +74,8 @@ fn follows_twists_stops_on_stale_input_and_exits_at_rest_on_sigterm() {
     let mut moving = None;
     while t0.elapsed() < Duration::from_secs(3) {
         seq += 1;
-        let mut trace = Trace::new(seq);
-        trace.stamp(Stage::Published);
         twists
-            .send_copy(TwistCommand {
-                trace,
-                twist: [0.05, 0.0, 0.0, 0.0, 0.0, 0.0],
-                gripper: 0.0,
-            })
+            .send_copy(TwistCommand::now(seq, [0.05, 0.0, 0.0, 0.0, 0.0, 0.0], 0.0))
             .unwrap();
         std::thread::sleep(Duration::from_millis(10));
         if let Some(s) = newest(Duration::from_millis(1))
@@ -120,14 +113,12 @@ fn follows_twists_stops_on_stale_input_and_exits_at_rest_on_sigterm() {
 
     // Moving again, then SIGTERM: it exits 0, the last state at rest.
     for i in 0..50 {
-        let mut trace = Trace::new(seq + i);
-        trace.stamp(Stage::Published);
         twists
-            .send_copy(TwistCommand {
-                trace,
-                twist: [0.0, 0.05, 0.0, 0.0, 0.0, 0.0],
-                gripper: 0.0,
-            })
+            .send_copy(TwistCommand::now(
+                seq + i,
+                [0.0, 0.05, 0.0, 0.0, 0.0, 0.0],
+                0.0,
+            ))
             .unwrap();
         std::thread::sleep(Duration::from_millis(10));
     }

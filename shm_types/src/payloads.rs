@@ -2,7 +2,7 @@
 //! [`crate::convert`] to get nalgebra types back inside a process.
 
 use crate::text::FixedStr;
-use crate::trace::Trace;
+use crate::trace::{Stage, Trace};
 use core::mem::MaybeUninit;
 use iceoryx2::prelude::*;
 
@@ -299,6 +299,19 @@ pub struct TwistCommand {
     pub twist: [f64; 6],
     /// Gripper command, 0 = open, 1 = closed.
     pub gripper: f32,
+}
+
+impl TwistCommand {
+    /// Command number `seq`, stamped as published now.
+    pub fn now(seq: u64, twist: [f64; 6], gripper: f32) -> Self {
+        let mut trace = Trace::new(seq);
+        trace.stamp(Stage::Published);
+        Self {
+            trace,
+            twist,
+            gripper,
+        }
+    }
 }
 
 /// Why an alignment estimate is not valid.

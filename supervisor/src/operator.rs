@@ -10,7 +10,7 @@ use anyhow::{Result, bail};
 use control_proc::trajectory::{Trajectory, TrajectorySample};
 use shm_types::topics::TwistCommands;
 use shm_types::{
-    CommandKind, ControlMode, JobState, RobotState, Stage, SupervisorCommand, Trace, TwistCommand,
+    CommandKind, ControlMode, JobState, RobotState, Stage, SupervisorCommand, TwistCommand,
     monotonic_ns,
 };
 use std::cell::Cell;
@@ -125,14 +125,8 @@ pub fn jog(
     let mut seq = 0;
     let mut send = |twist: [f64; 6]| -> Result<()> {
         seq += 1;
-        let mut trace = Trace::new(seq);
-        trace.stamp(Stage::Published);
         twists
-            .send_copy(TwistCommand {
-                trace,
-                twist,
-                gripper,
-            })
+            .send_copy(TwistCommand::now(seq, twist, gripper))
             .map(|_| ())
             .map_err(|e| anyhow::anyhow!("sending a twist: {e:?}"))
     };

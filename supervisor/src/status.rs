@@ -67,6 +67,14 @@ impl StatusReport {
             _ => "no supervisor answered; read from heartbeats".into(),
         };
         let _ = writeln!(out, "namespace {}: {who}", self.namespace);
+        if self.processes.is_empty() && self.supervisor_pid.is_none() {
+            let _ = writeln!(
+                out,
+                "no process heartbeats either: nothing runs in this namespace (start the \
+                 pipeline with `supervisor run`; DINOBOT_NAMESPACE or --namespace picks another)"
+            );
+            return out;
+        }
         let _ = writeln!(
             out,
             "{:<12} {:>8} {:<9} {:<9} {:>8} {:>4} {:>8} {:>8}  DETAIL",
@@ -182,5 +190,19 @@ mod tests {
         }
         let back: StatusReport = serde_json::from_str(&serde_json::to_string(&r).unwrap()).unwrap();
         assert_eq!(back, r);
+    }
+
+    #[test]
+    fn an_empty_namespace_says_nothing_runs_there() {
+        let r = StatusReport {
+            namespace: "ns".into(),
+            source: "heartbeats".into(),
+            supervisor_pid: None,
+            supervisor_uptime_s: None,
+            processes: vec![],
+        };
+        let t = r.to_table();
+        assert!(t.contains("nothing runs in this namespace"), "{t}");
+        assert!(!t.contains("HB AGE"), "an empty table:\n{t}");
     }
 }

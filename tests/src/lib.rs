@@ -95,6 +95,13 @@ impl TestEnv {
         cmd
     }
 
+    /// The scratch folder's demo store (`--store` for the CLI), and the same as text.
+    pub fn demo_store(&self) -> (PathBuf, String) {
+        let store = self.dir.path().join("demos");
+        let text = store.to_string_lossy().into_owned();
+        (store, text)
+    }
+
     /// A bus node in this environment's namespace, for watching from the test.
     pub fn bus(&self, name: &str) -> Result<Bus> {
         Ok(Bus::with_namespace(name, &self.namespace, false)?)
@@ -291,6 +298,15 @@ impl Supervised {
                 .stderr(log),
         )?;
         Ok(Self { env, config, proc })
+    }
+
+    /// Starts the whole pipeline (control, camera, perception) after `edit`, and waits until
+    /// every process is up (the first run may prepare the model: up to 3 minutes).
+    pub fn start_up(label: &str, edit: impl FnOnce(&mut toml::Table)) -> Result<Self> {
+        const ALL: [&str; 3] = ["control", "camera", "perception"];
+        let p = Self::start(label, &ALL, edit)?;
+        p.wait_up(&ALL, Duration::from_secs(180))?;
+        Ok(p)
     }
 
     /// The supervisor's log so far (for failure messages).

@@ -15,7 +15,7 @@ struct DemoRun {
 
 /// Runs `supervisor demo` with `args` on its own namespace and store.
 fn run_demo(env: &TestEnv, args: &[&str]) -> DemoRun {
-    let store = env.dir.path().join("demos");
+    let (store, _) = env.demo_store();
     let mut p = Proc::spawn(
         env.command("supervisor")
             .args(["--config"])
@@ -196,14 +196,8 @@ fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_moti
     use supervisor::client::PipelineClient;
     use supervisor::memory::DemoStore;
 
-    let p = Supervised::start("operator", &["control", "camera", "perception"], |_| {}).unwrap();
-    p.wait_up(
-        &["control", "camera", "perception"],
-        Duration::from_secs(180),
-    )
-    .unwrap();
-    let store = p.env.dir.path().join("demos");
-    let store_s = store.to_string_lossy().into_owned();
+    let p = Supervised::start_up("operator", |_| {}).unwrap();
+    let (store, store_s) = p.env.demo_store();
     let record = |log: &str| {
         p.spawn_cli(
             &[

@@ -64,7 +64,7 @@ struct Bench {
 
 impl Bench {
     fn new() -> Self {
-        let p = Supervised::start("faults", &["control", "camera", "perception"], |t| {
+        let p = Supervised::start_up("faults", |t| {
             servo_config(t);
             // The stall below outlasts the default 2 s heartbeat timeout on purpose: the
             // camera is frozen, not hung, and must not be killed for it here.
@@ -78,21 +78,9 @@ impl Bench {
             set_process(t, "camera", "backoff_ms", toml::Value::Integer(1500));
         })
         .unwrap();
-        p.wait_up(
-            &["control", "camera", "perception"],
-            Duration::from_secs(180),
-        )
-        .unwrap();
-        let store = p.env.dir.path().join("demos");
+        let (store, store_s) = p.env.demo_store();
         let out = p
-            .cli(&[
-                "demo",
-                "record",
-                "--task",
-                "grasp",
-                "--store",
-                &store.to_string_lossy(),
-            ])
+            .cli(&["demo", "record", "--task", "grasp", "--store", &store_s])
             .unwrap();
         assert!(
             out.status.success(),
@@ -823,18 +811,13 @@ fn twenty_crash_restart_cycles_leak_no_shared_memory() {
     let _serial = serial();
     const CYCLES: usize = 20;
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
-    let p = Supervised::start("leak", &["control", "camera", "perception"], |t| {
+    let p = Supervised::start_up("leak", |t| {
         for name in ["camera", "perception"] {
             set_process(t, name, "max_restarts", toml::Value::Integer(100));
             set_process(t, name, "backoff_ms", toml::Value::Integer(20));
             set_process(t, name, "backoff_max_ms", toml::Value::Integer(100));
         }
     })
-    .unwrap();
-    p.wait_up(
-        &["control", "camera", "perception"],
-        Duration::from_secs(180),
-    )
     .unwrap();
     let ns = p.env.namespace.clone();
     let running = |p: &Supervised, name: &str, old: u32| -> u32 {

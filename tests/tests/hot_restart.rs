@@ -31,18 +31,12 @@ enum Fault {
 
 #[test]
 fn perception_restarted_during_alignment_is_survived_and_the_task_succeeds() {
-    let p = Supervised::start("hot", &["control", "camera", "perception"], |t| {
+    let p = Supervised::start_up("hot", |t| {
         // Room for a model reload in the middle of the servo.
         set_servo_timeouts(t, ESTIMATE_TIMEOUT, 60.0);
     })
     .unwrap();
-    p.wait_up(
-        &["control", "camera", "perception"],
-        Duration::from_secs(180),
-    )
-    .unwrap();
-    let store = p.env.dir.path().join("demos");
-    let store_s = store.to_string_lossy().into_owned();
+    let (store, store_s) = p.env.demo_store();
     let out = p
         .cli(&["demo", "record", "--task", "grasp", "--store", &store_s])
         .unwrap();
