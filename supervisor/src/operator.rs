@@ -163,7 +163,27 @@ pub fn jog(
             return Err(e);
         }
     }
-    client.wait_at_rest(Duration::from_secs(5))
+    let after = client.wait_at_rest(Duration::from_secs(5))?;
+    let (moved_m, turned_rad) = crate::teacher::pose_difference(
+        &now.world_from_ee.to_isometry(),
+        &after.world_from_ee.to_isometry(),
+    );
+    let (v, w) = shm_types::convert::twist_parts(&twist);
+    let (want_m, want_rad) = (v.norm() * seconds, w.norm() * seconds);
+    // A servo whose estimates went stale also reads WatchdogStop, and ignores twists.
+    let (asked_lin, asked_ang) = (want_m > 1e-3, want_rad > 1e-2);
+    let followed =
+        (asked_lin && moved_m >= 0.1 * want_m) || (asked_ang && turned_rad >= 0.1 * want_rad);
+    if (asked_lin || asked_ang) && !followed {
+        bail!(
+            "the arm did not follow the twist (control: {:?}, job {} {:?}): is another job \
+             running, or the arm at its workspace's edge?",
+            after.mode,
+            after.job_id,
+            after.job_state
+        );
+    }
+    Ok(after)
 }
 
 /// Twists of a jog go out this often: well inside control's 100 ms twist watchdog.
