@@ -464,9 +464,10 @@ mod demos {
         }
         let mut client = PipelineClient::connect(ns, "demo-recorder")?;
         let interrupted = Arc::new(AtomicBool::new(false));
-        let flag = interrupted.clone();
-        ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
-            .context("installing the Ctrl-C handler")?;
+        // Installed, and the operator told to start, once the arm is in velocity mode: before,
+        // Ctrl-C just ends the process (nothing is stored and the arm was not handed over),
+        // and a wait for perception's first embedding must not swallow it.
+        let mut handler = Some(interrupted.clone());
         let entered = Arc::new(AtomicBool::new(false));
         let flag = entered.clone();
         // A closed stdin (a script) is no Enter: such a recording ends by --seconds.
@@ -479,11 +480,11 @@ mod demos {
             }
         });
         let ends = seconds.map_or(String::new(), |s| format!(" (so does the end of {s} s)"));
-        print_out(&format!(
+        let instructions = format!(
             "recording `{task}` from the arm's pose now: drive the arm with a teleoperation \
              device (twist and gripper on control/twist in namespace `{ns}`, e.g. \
              `supervisor jog`); Enter stores the demo{ends}, Ctrl-C discards it\n"
-        ))?;
+        );
         let mut shown = 0;
         let demo = supervisor::operator::record(
             &mut client,
@@ -492,6 +493,13 @@ mod demos {
             class,
             &Timeouts::default(),
             |p| {
+                if let Some(flag) = handler.take() {
+                    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)) {
+                        eprintln!("error: installing the Ctrl-C handler: {e}; discarding");
+                        return Verdict::Discard;
+                    }
+                    let _ = print_out(&instructions);
+                }
                 let whole = p.elapsed.as_secs();
                 if whole > shown {
                     shown = whole;

@@ -58,6 +58,7 @@ pub fn record(
     timeouts: &Timeouts,
     mut verdict: impl FnMut(&Progress) -> Verdict,
 ) -> Result<Demo> {
+    client.robot_state()?;
     client.wait_at_rest(Duration::from_secs(10))?;
     let (image, embedding) = client.frame_with_embedding(monotonic_ns(), timeouts.perception)?;
     let mut rec = Recorder::default();

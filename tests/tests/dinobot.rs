@@ -231,6 +231,11 @@ fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_moti
     // Ctrl-C discards a recording: it fails, stores nothing, and leaves the arm halted.
     let mut discarded = record("discarded.log");
     velocity_mode(&mut client, "discarded.log");
+    // Its Ctrl-C handler is in place once it reports progress (before, Ctrl-C just ends it).
+    let end = std::time::Instant::now() + Duration::from_secs(10);
+    while !p.read("discarded.log").contains(" 1 s: ") && std::time::Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(20));
+    }
     discarded.signal(libc::SIGINT);
     let status = discarded.wait_timeout(Duration::from_secs(10)).unwrap();
     let log = p.read("discarded.log");
