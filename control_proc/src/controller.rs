@@ -824,6 +824,11 @@ impl Controller {
                 Vector6::from_column_slice(&s.twist)
             }
             None => {
+                // The loop may step past the last sample's slot: the demo still ends in its
+                // final gripper state (often the very command that ends it).
+                if let Some(last) = buffer.samples().last() {
+                    self.gripper = last.gripper;
+                }
                 self.set_job(Job::ReplaySettling);
                 Vector6::zeros()
             }

@@ -536,6 +536,37 @@ fn replay_plays_the_recorded_twists_at_their_rate() {
 }
 
 #[test]
+fn a_replay_ends_in_its_demos_final_gripper_state_even_when_the_loop_skips_the_last_sample() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("demo.traj");
+    // 98 samples 1.3 ms apart, only the last closing the gripper (a demo trimmed right after
+    // the operator's gripper command). The 2 ms loop plays t = 126 ms (sample 96) and then
+    // t = 128 ms, past the last sample's slot (126.1-127.4 ms).
+    let traj = Trajectory {
+        samples: (0..98)
+            .map(|i| TrajectorySample {
+                t: i as f64 * 0.0013,
+                twist: [0.0; 6],
+                gripper: if i == 97 { 1.0 } else { 0.0 },
+            })
+            .collect(),
+    };
+    traj.save(&path).unwrap();
+    let mut rig = Rig::new();
+    let mut cmd = SupervisorCommand::new("", CommandKind::StartReplay);
+    cmd.arg = 12;
+    cmd.path = FixedStr::new(path.to_str().unwrap());
+    rig.ctl.handle_command(&cmd, rig.now, &mut rig.arm);
+    let t0 = std::time::Instant::now();
+    while rig.ctl.job().state == JobState::Running && t0.elapsed().as_secs() < 5 {
+        rig.step();
+        std::thread::sleep(std::time::Duration::from_micros(200));
+    }
+    assert_eq!(rig.ctl.job().state, JobState::Done);
+    assert_eq!(rig.ctl.gripper_command(), 1.0, "the demo's last gripper command was lost");
+}
+
+#[test]
 fn replay_of_a_corrupt_file_fails_without_moving() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("bad.traj");

@@ -189,7 +189,7 @@ fn an_object_beyond_the_workspace_fails_and_says_why() {
 
 /// A demonstration the operator drives, with twists and gripper from a teleoperation device
 /// on control/twist (here `supervisor jog`), is recorded from the robot state, trimmed of the rest
-/// around it, stored like a teacher's demo, and replayed: the arm retraces the motion.
+/// around it, stored like a teacher's demo, and `supervisor task` repeats it.
 #[test]
 fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_motion() {
     use shm_types::ControlMode;
@@ -320,24 +320,26 @@ fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_moti
     assert_eq!(samples.last().unwrap().gripper, 1.0);
     assert!((demo.meta.control_rate_hz - 500.0).abs() < 25.0);
 
-    // Replayed from where the operator started, the arm ends where the operator ended.
+    // `supervisor task` on it from 2 cm away: retrieved, aligned back onto the bottleneck
+    // pose, replayed, and the arm ends where the operator's did.
+    let start_pose = start.world_from_ee.to_isometry();
     client
-        .reset_arm(&start.world_from_ee.to_isometry())
+        .reset_arm(&(start_pose * nalgebra::Translation3::new(0.02, -0.01, 0.0)))
         .unwrap();
     client.wait_at_rest(Duration::from_secs(10)).unwrap();
-    let (_, state) = supervisor::task::replay_and_record(
-        &mut client,
-        &demo.trajectory_path(),
-        Duration::from_secs(30),
-    )
-    .unwrap();
-    assert_eq!(state, shm_types::JobState::Done);
+    let out = p.cli(&["task", "push", "--store", &store_s]).unwrap();
+    let task_log = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success() && task_log.contains(&format!("retrieve: `{}`", demo.meta.id)),
+        "the task on the operator's demo failed:\n{task_log}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let replayed = client.wait_at_rest(Duration::from_secs(10)).unwrap();
     let off = replayed.world_from_ee.to_isometry().translation.vector
         - end.world_from_ee.to_isometry().translation.vector;
     assert!(
         off.norm() < 0.003,
-        "the replay ended {:.1} mm from the operator's end pose",
+        "the task ended {:.1} mm from the operator's end pose:\n{task_log}",
         off.norm() * 1e3
     );
     assert!(
@@ -346,7 +348,7 @@ fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_moti
     );
     println!(
         "operator demo: arm moved {:.1} mm; kept {kept_s:.2} s of 8 s, twists integrate to \
-         {:.1} mm; replay ended {:.2} mm from the operator's end",
+         {:.1} mm; the task on it ended {:.2} mm from the operator's end",
         moved.norm() * 1e3,
         path * 1e3,
         off.norm() * 1e3
