@@ -563,7 +563,11 @@ fn a_replay_ends_in_its_demos_final_gripper_state_even_when_the_loop_skips_the_l
         std::thread::sleep(std::time::Duration::from_micros(200));
     }
     assert_eq!(rig.ctl.job().state, JobState::Done);
-    assert_eq!(rig.ctl.gripper_command(), 1.0, "the demo's last gripper command was lost");
+    assert_eq!(
+        rig.ctl.gripper_command(),
+        1.0,
+        "the demo's last gripper command was lost"
+    );
 }
 
 #[test]

@@ -20,6 +20,8 @@ use std::time::{Duration, Instant};
 /// at either end: the seconds the operator took to start and to reach for the key.
 const STILL_MPS: f64 = 1e-3;
 const STILL_RADPS: f64 = 1e-2;
+/// Below this change of the measured opening per sample, the gripper counts as still.
+const STILL_GRIPPER: f32 = 1e-4;
 
 /// How far a recording has come: what the operator's decision and the progress output see.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -88,7 +90,8 @@ pub fn record(
     if decided == Verdict::Discard {
         bail!("the recording was discarded; nothing was stored");
     }
-    let samples = trim_rest(&rec.finish().trajectory.samples);
+    let recording = rec.finish();
+    let samples = trim_rest(&recording.trajectory.samples, &recording.gripper_positions);
     let Some(rate_hz) = rate_of(&samples) else {
         bail!(
             "the arm did not move and the gripper did not change in {:.1} s of recording; \
@@ -209,13 +212,20 @@ fn advance(mut progress: Progress, last_stamp: &mut Option<u64>, s: &RobotState)
 }
 
 /// The samples from the first that moves or changes the gripper to the last that does, with
-/// times from 0. Empty when none does.
-pub fn trim_rest(samples: &[TrajectorySample]) -> Vec<TrajectorySample> {
+/// times from 0; `gripper_positions` (measured, one per sample) keep the samples while the
+/// gripper is still opening or closing, so the demo waits for it as the operator did. Empty
+/// when nothing happens.
+pub fn trim_rest(samples: &[TrajectorySample], gripper_positions: &[f32]) -> Vec<TrajectorySample> {
     let active = |i: usize| {
         let s = &samples[i];
         let (v, w) = shm_types::convert::twist_parts(&s.twist);
-        let gripper_changed = i > 0 && s.gripper != samples[i - 1].gripper;
-        v.norm() >= STILL_MPS || w.norm() >= STILL_RADPS || gripper_changed
+        let commanded = i > 0 && s.gripper != samples[i - 1].gripper;
+        let moving = i > 0
+            && gripper_positions
+                .get(i)
+                .zip(gripper_positions.get(i - 1))
+                .is_some_and(|(now, before)| (now - before).abs() > STILL_GRIPPER);
+        v.norm() >= STILL_MPS || w.norm() >= STILL_RADPS || commanded || moving
     };
     let (Some(first), Some(last)) = (
         (0..samples.len()).find(|&i| active(i)),
@@ -262,12 +272,16 @@ mod tests {
                 }
             })
             .collect();
-        let kept = trim_rest(&samples);
-        assert_eq!(kept.len(), 4, "{kept:?}");
+        // The gripper, told to close at sample 6, closes over samples 7 and 8.
+        let measured = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 1.0, 1.0];
+        let kept = trim_rest(&samples, &measured);
+        assert_eq!(kept.len(), 6, "{kept:?}");
         assert_eq!(kept[0].t, 0.0);
-        assert!((kept[3].t - 0.006).abs() < 1e-12);
+        assert!((kept[5].t - 0.010).abs() < 1e-12);
         assert_eq!(kept[3].gripper, 1.0);
         assert!((rate_of(&kept).unwrap() - 500.0).abs() < 1e-6);
+        // Without the measured opening, the demo ends at the command.
+        assert_eq!(trim_rest(&samples, &[]).len(), 4);
     }
 
     #[test]
@@ -275,7 +289,7 @@ mod tests {
         let still: Vec<_> = (0..5)
             .map(|i| sample(i as f64 * 0.002, 1e-4, 0.0))
             .collect();
-        assert!(trim_rest(&still).is_empty());
+        assert!(trim_rest(&still, &[0.0; 5]).is_empty());
         assert_eq!(rate_of(&[]), None);
         assert_eq!(rate_of(&still[..1]), None);
     }

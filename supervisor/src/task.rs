@@ -49,6 +49,8 @@ pub struct Recording {
     pub trajectory: Trajectory,
     /// Where the gripper first closed and first opened.
     pub gripper: GripperEdges,
+    /// The gripper's measured opening at each sample (what it did, not what it was told).
+    pub gripper_positions: Vec<f32>,
 }
 
 /// Turns the robot states of a running job into trajectory samples.
@@ -57,6 +59,7 @@ pub(crate) struct Recorder {
     t0: Option<u64>,
     samples: Vec<TrajectorySample>,
     gripper: GripperEdges,
+    gripper_positions: Vec<f32>,
 }
 
 impl Recorder {
@@ -73,6 +76,7 @@ impl Recorder {
         });
         self.gripper
             .observe(s.gripper_command > 0.5, s.world_from_ee.to_isometry());
+        self.gripper_positions.push(s.gripper);
     }
 
     pub(crate) fn finish(self) -> Recording {
@@ -81,6 +85,7 @@ impl Recorder {
                 samples: self.samples,
             },
             gripper: self.gripper,
+            gripper_positions: self.gripper_positions,
         }
     }
 }
