@@ -492,27 +492,37 @@ fn servo_fails_at_rest_when_it_cannot_converge() {
     assert_eq!(rig.arm.twist(), Vector6::zeros());
 }
 
-#[test]
-fn replay_plays_the_recorded_twists_at_their_rate() {
+/// Saves `n` samples made by `sample(i)` and starts replay job `id` of them on `rig`; the
+/// folder holding the file must outlive the replay's loading.
+fn start_replay(
+    rig: &mut Rig,
+    id: u64,
+    n: usize,
+    sample: impl Fn(usize) -> TrajectorySample,
+) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("demo.traj");
-    // 1 s at 100 Hz: 0.05 m/s along ee x, gripper closing half way through.
     let traj = Trajectory {
-        samples: (0..100)
-            .map(|i| TrajectorySample {
-                t: i as f64 * 0.01,
-                twist: [0.05, 0.0, 0.0, 0.0, 0.0, 0.0],
-                gripper: if i >= 50 { 1.0 } else { 0.0 },
-            })
-            .collect(),
+        samples: (0..n).map(sample).collect(),
     };
     traj.save(&path).unwrap();
-    let mut rig = Rig::new();
-    let start = rig.arm.pose();
     let mut cmd = SupervisorCommand::new("", CommandKind::StartReplay);
-    cmd.arg = 11;
+    cmd.arg = id;
     cmd.path = FixedStr::new(path.to_str().unwrap());
     rig.ctl.handle_command(&cmd, rig.now, &mut rig.arm);
+    dir
+}
+
+#[test]
+fn replay_plays_the_recorded_twists_at_their_rate() {
+    let mut rig = Rig::new();
+    let start = rig.arm.pose();
+    // 1 s at 100 Hz: 0.05 m/s along ee x, gripper closing half way through.
+    let _dir = start_replay(&mut rig, 11, 100, |i| TrajectorySample {
+        t: i as f64 * 0.01,
+        twist: [0.05, 0.0, 0.0, 0.0, 0.0, 0.0],
+        gripper: if i >= 50 { 1.0 } else { 0.0 },
+    });
     // Loading happens on the helper thread (real time); the arm holds meanwhile.
     let t0 = std::time::Instant::now();
     loop {
@@ -537,26 +547,15 @@ fn replay_plays_the_recorded_twists_at_their_rate() {
 
 #[test]
 fn a_replay_ends_in_its_demos_final_gripper_state_even_when_the_loop_skips_the_last_sample() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("demo.traj");
+    let mut rig = Rig::new();
     // 98 samples 1.3 ms apart, only the last closing the gripper (a demo trimmed right after
     // the operator's gripper command). The 2 ms loop plays t = 126 ms (sample 96) and then
     // t = 128 ms, past the last sample's slot (126.1-127.4 ms).
-    let traj = Trajectory {
-        samples: (0..98)
-            .map(|i| TrajectorySample {
-                t: i as f64 * 0.0013,
-                twist: [0.0; 6],
-                gripper: if i == 97 { 1.0 } else { 0.0 },
-            })
-            .collect(),
-    };
-    traj.save(&path).unwrap();
-    let mut rig = Rig::new();
-    let mut cmd = SupervisorCommand::new("", CommandKind::StartReplay);
-    cmd.arg = 12;
-    cmd.path = FixedStr::new(path.to_str().unwrap());
-    rig.ctl.handle_command(&cmd, rig.now, &mut rig.arm);
+    let _dir = start_replay(&mut rig, 12, 98, |i| TrajectorySample {
+        t: i as f64 * 0.0013,
+        twist: [0.0; 6],
+        gripper: if i == 97 { 1.0 } else { 0.0 },
+    });
     let t0 = std::time::Instant::now();
     while rig.ctl.job().state == JobState::Running && t0.elapsed().as_secs() < 5 {
         rig.step();
