@@ -358,7 +358,7 @@ impl Bench<'_> {
         let mut motion = Motion::default();
         let state = self.teach(world, &object_pose, &mut motion)?;
         let frame = self.frame_of(world, i);
-        let grasp_relative = teacher::object_relative_pose(&frame, motion.ee_at_close)
+        let grasp_relative = teacher::object_relative_pose(&frame, motion.gripper.closed_at)
             .filter(|_| state == JobState::Done)
             .ok_or_else(|| {
                 TabletopError::Invalid(format!(
@@ -476,7 +476,7 @@ impl Bench<'_> {
         self.judge(
             &mut trial,
             &live_frame,
-            motion.ee_at_close,
+            motion.gripper.closed_at,
             replay,
             demos,
             Some(demo.object),
@@ -624,7 +624,7 @@ impl Bench<'_> {
         self.judge(
             &mut trial,
             &live_frame,
-            motion.ee_at_close,
+            motion.gripper.closed_at,
             JobState::Done,
             demos,
             None,
@@ -908,7 +908,7 @@ mod tests {
             teach(&mut world, &params, &demo_pose, &mut motion).unwrap(),
             JobState::Done
         );
-        let want = teacher::object_relative_pose(&demo_pose, motion.ee_at_close).unwrap();
+        let want = teacher::object_relative_pose(&demo_pose, motion.gripper.closed_at).unwrap();
         let traj = tempfile::NamedTempFile::new().unwrap();
         world::trajectory(&motion).save(traj.path()).unwrap();
 
@@ -924,7 +924,7 @@ mod tests {
             let mut m = Motion::default();
             let state = world.replay(traj.path(), Some(&mut m)).unwrap();
             let mut t = empty_trial();
-            judge_trial(&mut t, &want, &live, m.ee_at_close, state);
+            judge_trial(&mut t, &want, &live, m.gripper.closed_at, state);
             t
         };
         let right = run((0.1, -0.05, 20.0), (0.1, -0.05, 20.0));

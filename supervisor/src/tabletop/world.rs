@@ -4,6 +4,7 @@
 //! advancing the clock by the measured step time before handing an estimate over.
 
 use super::TabletopError;
+use crate::teacher::GripperEdges;
 use camera_proc::{RgbdImage, Scene};
 use control_proc::events::EventSink;
 use control_proc::{ControlConfig, Controller, Robot, SimArm, Trajectory, TrajectorySample};
@@ -17,13 +18,15 @@ const OPEN_GRIPPER_S: f64 = 0.6;
 /// Simulated seconds a go-to or replay may take before it counts as hung.
 const JOB_LIMIT_S: f64 = 120.0;
 
-/// What a motion did: the twists the arm executed and the tool pose when the gripper closed.
+/// What a motion did: the twists the arm executed and where the tool was at the gripper's
+/// edges.
 #[derive(Debug, Clone, Default)]
 pub struct Motion {
     /// Executed twists, one per control period (for storing as a demo).
     pub samples: Vec<TrajectorySample>,
-    /// World-from-ee at the gripper's closing edge.
-    pub ee_at_close: Option<Isometry3<f64>>,
+    /// Where the gripper first closed and opened during the motion (as in the pipeline's
+    /// recorder: edges within the motion, not levels).
+    pub gripper: GripperEdges,
 }
 
 /// Scene + arm + controller + simulated clock.
@@ -37,7 +40,6 @@ pub struct World {
     now_ns: u64,
     job_id: u64,
     frame_seq: u64,
-    gripper_was_open: bool,
     rgb: Vec<u8>,
     depth: Vec<u16>,
     frames: Option<FrameRecorder>,
@@ -73,7 +75,6 @@ impl World {
             now_ns: 1_000_000_000,
             job_id: 0,
             frame_seq: 0,
-            gripper_was_open: false,
             rgb: vec![0; n * 3],
             depth: vec![0; n],
             frames: None,
@@ -167,8 +168,6 @@ impl World {
             self.tick(None);
         }
         self.halt();
-        // Only a closing edge after an open reading counts (as in the pipeline's recorder).
-        self.gripper_was_open = false;
         Ok(())
     }
 
@@ -208,7 +207,6 @@ impl World {
         };
         let out = self.controller.step(&reading, self.now_ns, dt);
         let _ = self.arm.command(&out.twist, out.gripper, dt);
-        let closed = out.gripper > 0.5;
         let executed = self.arm.twist();
         if self
             .frames
@@ -229,11 +227,8 @@ impl World {
                 twist: std::array::from_fn(|i| executed[i]),
                 gripper: out.gripper,
             });
-            if closed && self.gripper_was_open && m.ee_at_close.is_none() {
-                m.ee_at_close = Some(self.arm.pose());
-            }
+            m.gripper.observe(out.gripper > 0.5, self.arm.pose());
         }
-        self.gripper_was_open = !closed;
         self.now_ns += self.cfg.period_ns();
         (out.twist, out.gripper)
     }
