@@ -372,6 +372,12 @@ impl PipelineClient {
 
 /// Whether a state's twist is at rest.
 pub fn at_rest(s: &RobotState) -> bool {
-    let (v, w) = shm_types::convert::twist_parts(&s.ee_twist);
+    twist_at_rest(&s.ee_twist)
+}
+
+/// Whether a twist `[vx, vy, vz, wx, wy, wz]` is rest: under 1 mm/s and 0.01 rad/s (the
+/// judgement of [`at_rest`], and of what an operator's recording trims).
+pub fn twist_at_rest(twist: &[f64; 6]) -> bool {
+    let (v, w) = shm_types::convert::twist_parts(twist);
     v.norm() < 1e-3 && w.norm() < 1e-2
 }

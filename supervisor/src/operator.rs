@@ -3,7 +3,7 @@
 //! `control/twist`, and recorded from the robot state exactly as the simulator teacher's
 //! demos are, so retrieval and replay cannot tell the two apart.
 
-use crate::client::PipelineClient;
+use crate::client::{PipelineClient, twist_at_rest};
 use crate::memory::{Demo, DemoStore, NewDemo};
 use crate::task::{Recorder, Timeouts};
 use anyhow::{Result, bail};
@@ -16,10 +16,6 @@ use shm_types::{
 use std::cell::Cell;
 use std::time::{Duration, Instant};
 
-/// Below these speeds (m/s, rad/s) a recorded sample is rest, which [`trim_rest`] drops
-/// at either end: the seconds the operator took to start and to reach for the key.
-const STILL_MPS: f64 = 1e-3;
-const STILL_RADPS: f64 = 1e-2;
 /// Below this change of the measured opening per sample, the gripper counts as still.
 const STILL_GRIPPER: f32 = 1e-4;
 
@@ -211,21 +207,21 @@ fn advance(mut progress: Progress, last_stamp: &mut Option<u64>, s: &RobotState)
     progress
 }
 
-/// The samples from the first that moves or changes the gripper to the last that does, with
-/// times from 0; `gripper_positions` (measured, one per sample) keep the samples while the
+/// The samples from the first that moves (not [`twist_at_rest`]: the seconds the operator
+/// took to start and to reach for the key are dropped) or changes the gripper to the last
+/// that does, with times from 0; `gripper_positions` (measured, one per sample) keep the samples while the
 /// gripper is still opening or closing, so the demo waits for it as the operator did. Empty
 /// when nothing happens.
 pub fn trim_rest(samples: &[TrajectorySample], gripper_positions: &[f32]) -> Vec<TrajectorySample> {
     let active = |i: usize| {
         let s = &samples[i];
-        let (v, w) = shm_types::convert::twist_parts(&s.twist);
         let commanded = i > 0 && s.gripper != samples[i - 1].gripper;
         let moving = i > 0
             && gripper_positions
                 .get(i)
                 .zip(gripper_positions.get(i - 1))
                 .is_some_and(|(now, before)| (now - before).abs() > STILL_GRIPPER);
-        v.norm() >= STILL_MPS || w.norm() >= STILL_RADPS || commanded || moving
+        !twist_at_rest(&s.twist) || commanded || moving
     };
     let (Some(first), Some(last)) = (
         (0..samples.len()).find(|&i| active(i)),
