@@ -175,8 +175,10 @@ pub fn refine(
     }
     let samples = foreground_samples(bottleneck);
     enough(samples.len(), params)?;
+    let centre = centre_of(&samples);
     let problem = Problem {
-        centre: centre_of(&samples),
+        radius: radius_of(&samples, centre),
+        centre,
         samples,
         target: fb,
         live: Sampler {
@@ -252,6 +254,13 @@ fn centre_of(samples: &[Sample]) -> (f64, f64) {
     )
 }
 
+fn radius_of(samples: &[Sample], centre: (f64, f64)) -> f64 {
+    samples
+        .iter()
+        .map(|s| (s.col - centre.0).hypot(s.row - centre.1))
+        .fold(1.0, f64::max)
+}
+
 fn enough(found: usize, params: &DenseParams) -> Result<(), DenseError> {
     if found < params.min_samples {
         return Err(DenseError::TooFewSamples {
@@ -278,6 +287,9 @@ struct Normal {
 struct Problem<'a> {
     samples: Vec<Sample>,
     centre: (f64, f64),
+    /// The samples' largest distance from the centre, patches (at least 1): what a turn of
+    /// one radian moves the farthest sample by.
+    radius: f64,
     target: &'a crate::model::Features,
     live: Sampler<'a>,
     /// Square of the Cauchy scale.
@@ -323,15 +335,6 @@ impl Problem<'_> {
         at
     }
 
-    /// The samples' largest distance from their centre, patches (at least 1): what a turn
-    /// of one radian moves the farthest sample by.
-    fn radius(&self) -> f64 {
-        self.samples
-            .iter()
-            .map(|s| (s.col - self.centre.0).hypot(s.row - self.centre.1))
-            .fold(1.0, f64::max)
-    }
-
     /// Levenberg-Marquardt from `start`: the warp, the cost there, and the iterations run.
     fn minimise(
         &self,
@@ -343,7 +346,6 @@ impl Problem<'_> {
             vec![0.0; self.live.dim],
             vec![0.0; self.live.dim],
         ];
-        let radius = self.radius();
         let (mut warp, mut at) = (start, self.evaluate(&start, &mut buf));
         let mut lambda = 1e-3;
         let mut iterations = 0;
@@ -366,7 +368,7 @@ impl Problem<'_> {
                 (warp, at) = (trial, there);
                 lambda = (lambda * 0.3).max(1e-7);
                 // The largest sample displacement of this step, in patches.
-                let moved = step.x.abs() * radius + step.y.hypot(step.z);
+                let moved = step.x.abs() * self.radius + step.y.hypot(step.z);
                 if moved < params.step_tol_patches {
                     return Ok((warp, at, iterations));
                 }
@@ -385,11 +387,10 @@ impl Problem<'_> {
     /// (radians) scaled to patches at the samples' spread so that the three directions
     /// compare.
     fn smallest_eigenvalue(&self, at: &Normal) -> f64 {
-        let radius = self.radius();
         let mut hs = at.h / at.used as f64;
         for k in 0..3 {
-            hs[(0, k)] /= radius;
-            hs[(k, 0)] /= radius;
+            hs[(0, k)] /= self.radius;
+            hs[(k, 0)] /= self.radius;
         }
         hs.symmetric_eigen()
             .eigenvalues
