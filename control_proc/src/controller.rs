@@ -40,6 +40,8 @@ pub struct Output {
 pub struct JobStatus {
     /// Id from the command that started it (0 = none).
     pub id: u64,
+    /// Kind of that command (`None`: no job yet).
+    pub kind: CommandKind,
     /// Progress.
     pub state: JobState,
     /// Servo: estimates applied; replay: samples played.
@@ -328,6 +330,7 @@ impl Controller {
         self.set_job(job);
         self.status = JobStatus {
             id,
+            kind,
             state: JobState::Running,
             steps: 0,
             failure: JobFailure::None,

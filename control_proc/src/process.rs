@@ -339,6 +339,7 @@ impl<R: Robot> ControlLoop<R> {
             gripper_command: self.controller.gripper_command(),
             mode: self.controller.mode(),
             job_id: job.id,
+            job_kind: job.kind,
             job_state: job.state,
             job_steps: job.steps,
             job_failure: job.failure,

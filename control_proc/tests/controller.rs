@@ -196,6 +196,12 @@ fn watchdog_stops_a_stale_twist_stream_within_the_accel_limit() {
             .iter()
             .any(|e| matches!(e, Event::WatchdogTripped { .. }))
     );
+    // Held, the job is still the velocity job it was (a stale servo reads WatchdogStop too).
+    let job = rig.ctl.job();
+    assert_eq!(
+        (job.kind, job.state),
+        (CommandKind::VelocityMode, JobState::Running)
+    );
     // Fresh commands resume motion.
     rig.twist([0.05, 0.0, 0.0, 0.0, 0.0, 0.0]);
     rig.step();
@@ -448,7 +454,11 @@ fn servo_holds_on_stale_estimates_and_ignores_other_goals() {
     rig.run_until(1.0, |_| false);
     assert_eq!(rig.ctl.mode(), ControlMode::WatchdogStop);
     assert_eq!(rig.arm.twist(), Vector6::zeros());
-    assert_eq!(rig.ctl.job().state, JobState::Running);
+    let job = rig.ctl.job();
+    assert_eq!(
+        (job.kind, job.id, job.state),
+        (CommandKind::StartServo, 5, JobState::Running)
+    );
     // An estimate for another goal does not revive it.
     let other = rig.estimate(6, &goal);
     rig.ctl.handle_estimate(&other, rig.now);

@@ -162,6 +162,10 @@ pub struct RobotState {
     pub mode: ControlMode,
     /// Id of the current servo/replay job (0 = none), echoing the command that started it.
     pub job_id: u64,
+    /// Kind of the command that started that job (`None` before the first): what the job
+    /// is whatever `mode` says of the moment (a servo and a velocity job whose inputs went
+    /// stale both read `WatchdogStop`).
+    pub job_kind: CommandKind,
     /// Progress of the job, see [`JobState`].
     pub job_state: JobState,
     /// Servo: number of estimates applied; replay: samples played.

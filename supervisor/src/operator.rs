@@ -10,8 +10,7 @@ use anyhow::{Result, bail};
 use control_proc::trajectory::{Trajectory, TrajectorySample};
 use shm_types::topics::TwistCommands;
 use shm_types::{
-    CommandKind, ControlMode, JobState, RobotState, Stage, SupervisorCommand, TwistCommand,
-    monotonic_ns,
+    CommandKind, JobState, RobotState, Stage, SupervisorCommand, TwistCommand, monotonic_ns,
 };
 use std::cell::Cell;
 use std::time::{Duration, Instant};
@@ -108,8 +107,10 @@ pub fn record(
 
 /// Streams `twist` (end-effector frame, m/s and rad/s) and `gripper` (None: as it is) to the
 /// arm for `seconds` at 100 Hz, in the velocity mode of whoever started it (a recording by
-/// the operator), or else in one of its own, which it ends by halting the arm. Control's
-/// speed and acceleration limits apply as to any twist. Returns the arm's state once at rest.
+/// the operator), or else in one of its own, which it ends by halting the arm. Refused while
+/// control runs another job (a servo, a replay, a go-to-pose), which its own would end.
+/// Control's speed and acceleration limits apply as to any twist. Returns the arm's state
+/// once at rest.
 pub fn jog(
     client: &mut PipelineClient,
     twist: [f64; 6],
@@ -120,6 +121,14 @@ pub fn jog(
         bail!("a jog needs a finite twist and a positive duration");
     }
     let now = client.robot_state()?;
+    if runs_another_job(&now) {
+        bail!(
+            "control is running job {} ({:?}), which a jog would end: wait for it, or stop it \
+             (`supervisor stop`)",
+            now.job_id,
+            now.job_kind
+        );
+    }
     let gripper = gripper.unwrap_or(now.gripper_command).clamp(0.0, 1.0);
     let twists = client.bus().publisher::<TwistCommands>()?;
     let mut seq = 0;
@@ -170,16 +179,17 @@ pub fn jog(
     );
     let (v, w) = shm_types::convert::twist_parts(&twist);
     let (want_m, want_rad) = (v.norm() * seconds, w.norm() * seconds);
-    // A servo whose estimates went stale also reads WatchdogStop, and ignores twists.
+    // Another job may have taken over since, or the workspace box held the arm.
     let (asked_lin, asked_ang) = (want_m > 1e-3, want_rad > 1e-2);
     let followed =
         (asked_lin && moved_m >= 0.1 * want_m) || (asked_ang && turned_rad >= 0.1 * want_rad);
     if (asked_lin || asked_ang) && !followed {
         bail!(
-            "the arm did not follow the twist (control: {:?}, job {} {:?}): is another job \
-             running, or the arm at its workspace's edge?",
+            "the arm did not follow the twist (control: {:?}, job {} {:?} {:?}): did another \
+             job take over, or is the arm at its workspace's edge?",
             after.mode,
             after.job_id,
+            after.job_kind,
             after.job_state
         );
     }
@@ -189,10 +199,14 @@ pub fn jog(
 /// Twists of a jog go out this often: well inside control's 100 ms twist watchdog.
 const JOG_PERIOD: Duration = Duration::from_millis(10);
 
-/// Whether control runs a velocity-mode job (fed or held by its watchdog).
+/// Whether control runs a job other than velocity mode, which a jog's own would end.
+fn runs_another_job(s: &RobotState) -> bool {
+    s.job_state == JobState::Running && s.job_kind != CommandKind::VelocityMode
+}
+
+/// Whether control runs a velocity-mode job (fed, or held by its watchdog).
 fn in_velocity_mode(s: &RobotState) -> bool {
-    matches!(s.mode, ControlMode::Velocity | ControlMode::WatchdogStop)
-        && s.job_state == JobState::Running
+    s.job_kind == CommandKind::VelocityMode && s.job_state == JobState::Running
 }
 
 /// The progress figures with one more robot state.
@@ -245,6 +259,40 @@ fn rate_of(samples: &[TrajectorySample]) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use shm_types::ControlMode;
+
+    /// A stale servo and a velocity job waiting for twists both read `WatchdogStop`: the
+    /// job's kind tells a jog which one it may feed and which one it must leave alone.
+    #[test]
+    fn a_jog_feeds_velocity_jobs_and_leaves_other_running_jobs_alone() {
+        let state = |kind, job_state| RobotState {
+            mode: ControlMode::WatchdogStop,
+            job_id: 3,
+            job_kind: kind,
+            job_state,
+            ..RobotState::default()
+        };
+        let velocity = state(CommandKind::VelocityMode, JobState::Running);
+        assert!(in_velocity_mode(&velocity) && !runs_another_job(&velocity));
+        for kind in [
+            CommandKind::StartServo,
+            CommandKind::StartReplay,
+            CommandKind::GoToPose,
+        ] {
+            let busy = state(kind, JobState::Running);
+            assert!(
+                !in_velocity_mode(&busy) && runs_another_job(&busy),
+                "{kind:?}"
+            );
+            let ended = state(kind, JobState::Failed);
+            assert!(
+                !in_velocity_mode(&ended) && !runs_another_job(&ended),
+                "{kind:?}"
+            );
+        }
+        let idle = RobotState::default();
+        assert!(!in_velocity_mode(&idle) && !runs_another_job(&idle));
+    }
 
     fn sample(t: f64, vx: f64, gripper: f32) -> TrajectorySample {
         TrajectorySample {

@@ -192,7 +192,7 @@ fn an_object_beyond_the_workspace_fails_and_says_why() {
 /// around it, stored like a teacher's demo, and `supervisor task` repeats it.
 #[test]
 fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_motion() {
-    use shm_types::ControlMode;
+    use shm_types::{CommandKind, ControlMode, JobState};
     use supervisor::client::PipelineClient;
     use supervisor::memory::DemoStore;
 
@@ -223,7 +223,7 @@ fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_moti
     let velocity_mode = |client: &mut PipelineClient, log: &str| {
         client
             .wait_state("velocity mode", Duration::from_secs(200), |s| {
-                matches!(s.mode, ControlMode::Velocity | ControlMode::WatchdogStop)
+                s.job_kind == CommandKind::VelocityMode && s.job_state == JobState::Running
             })
             .unwrap_or_else(|e| panic!("{e:#}\nrecorder:\n{}", p.read(log)))
     };
