@@ -8,17 +8,9 @@ use shm_types::{
     AlignmentEstimate, Bus, CommandKind, ControlMode, EstimateStatus, Pose, RobotState, Stage,
     SupervisorCommand, Trace,
 };
-use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-struct Killer(Child);
-
-impl Drop for Killer {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+mod common;
 
 /// The first state within `timeout` that passes `want`, draining the subscriber.
 fn wait_for(
@@ -73,22 +65,8 @@ fn check_order(applied: &Trace, state: &RobotState) {
 
 #[test]
 fn estimates_come_back_in_robot_states_with_control_stamps() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenes/tabletop.toml");
-    let config = dir.path().join("dinobot.toml");
-    std::fs::write(
-        &config,
-        format!("[sim]\nscene = \"{scene}\"\n\n[control]\nrate_hz = 500\nsched_fifo_priority = 0\nlock_memory = false\n"),
-    )
-    .unwrap();
-    let namespace = format!("ctlapplied{}", std::process::id());
-    let child = Command::new(env!("CARGO_BIN_EXE_control_proc"))
-        .args(["--config", config.to_str().unwrap(), "--name", "control"])
-        .env("DINOBOT_NAMESPACE", &namespace)
-        .spawn()
-        .unwrap();
-    let mut child = Killer(child);
-    let bus = Bus::with_namespace("tester", &namespace, true).unwrap();
+    let mut control = common::ControlProcess::start("applied", "");
+    let bus = Bus::with_namespace("tester", &control.namespace, true).unwrap();
     let states = bus.subscriber::<RobotStates>().unwrap();
     let commands = bus.publisher::<Commands>().unwrap();
     let alignments = bus.publisher::<Alignments>().unwrap();
@@ -149,9 +127,7 @@ fn estimates_come_back_in_robot_states_with_control_stamps() {
     .expect("never idle after Halt");
     assert_eq!(halted.applied, Trace::default());
 
-    // SAFETY: plain kill(2) on our own child's pid.
-    unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) };
-    assert!(child.0.wait().unwrap().success());
+    assert!(control.terminate().success());
     drop((states, commands, alignments, bus));
-    shm_types::bus::remove_namespace_files(&namespace);
+    shm_types::bus::remove_namespace_files(&control.namespace);
 }

@@ -6,17 +6,9 @@ use shm_types::topics::{Commands, Heartbeats, RobotStates, TwistCommands};
 use shm_types::{
     Bus, CommandKind, ControlMode, ProcessState, RobotState, Stage, SupervisorCommand, TwistCommand,
 };
-use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-struct Killer(Child);
-
-impl Drop for Killer {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+mod common;
 
 fn speed(s: &RobotState) -> f64 {
     s.ee_twist[..3].iter().map(|v| v * v).sum::<f64>().sqrt()
@@ -24,23 +16,9 @@ fn speed(s: &RobotState) -> f64 {
 
 #[test]
 fn follows_twists_stops_on_stale_input_and_exits_at_rest_on_sigterm() {
-    let dir = tempfile::tempdir().unwrap();
-    let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenes/tabletop.toml");
-    let config = dir.path().join("dinobot.toml");
-    std::fs::write(
-        &config,
-        format!("[sim]\nscene = \"{scene}\"\n\n[control]\nrate_hz = 500\nwatchdog_ms = 100\nsched_fifo_priority = 0\nlock_memory = false\n"),
-    )
-    .unwrap();
-    let namespace = format!("ctlproc{}", std::process::id());
-    let child = Command::new(env!("CARGO_BIN_EXE_control_proc"))
-        .args(["--config", config.to_str().unwrap(), "--name", "control"])
-        .env("DINOBOT_NAMESPACE", &namespace)
-        .spawn()
-        .unwrap();
-    let mut child = Killer(child);
+    let mut control = common::ControlProcess::start("proc", "watchdog_ms = 100\n");
 
-    let bus = Bus::with_namespace("tester", &namespace, true).unwrap();
+    let bus = Bus::with_namespace("tester", &control.namespace, true).unwrap();
     let states = bus.subscriber::<RobotStates>().unwrap();
     let heartbeats = bus.subscriber::<Heartbeats>().unwrap();
     let commands = bus.publisher::<Commands>().unwrap();
@@ -103,7 +81,7 @@ fn follows_twists_stops_on_stale_input_and_exits_at_rest_on_sigterm() {
     }
     let hb = hb.expect("no heartbeat");
     assert_eq!(hb.process.as_str(), "control");
-    assert_eq!(hb.pid, child.0.id());
+    assert_eq!(hb.pid, control.child.id());
     assert!(hb.timing.cycles > 100 && hb.timing.period_ns == 2_000_000);
     assert!(
         hb.rate_hz > 300.0 && hb.rate_hz < 700.0,
@@ -122,9 +100,7 @@ fn follows_twists_stops_on_stale_input_and_exits_at_rest_on_sigterm() {
             .unwrap();
         std::thread::sleep(Duration::from_millis(10));
     }
-    // SAFETY: plain kill(2) on our own child's pid.
-    unsafe { libc::kill(child.0.id() as i32, libc::SIGTERM) };
-    let status = child.0.wait().unwrap();
+    let status = control.terminate();
     assert!(status.success(), "{status}");
     let mut last = None;
     while let Ok(Some(s)) = states.receive() {
@@ -142,5 +118,5 @@ fn follows_twists_stops_on_stale_input_and_exits_at_rest_on_sigterm() {
     }
     assert!(stopping, "no Stopping heartbeat");
     drop((states, heartbeats, commands, twists, bus));
-    shm_types::bus::remove_namespace_files(&namespace);
+    shm_types::bus::remove_namespace_files(&control.namespace);
 }

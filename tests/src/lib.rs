@@ -325,6 +325,26 @@ impl Supervised {
             .output()?)
     }
 
+    /// Records one demo of `task` by the simulator's teacher into the scratch demo store
+    /// (`demo record`): the new demo's folder.
+    pub fn record_demo(&self, task: &str) -> Result<PathBuf> {
+        let (store, store_s) = self.env.demo_store();
+        let out = self.cli(&["demo", "record", "--task", task, "--store", &store_s])?;
+        if !out.status.success() {
+            bail!(
+                "recording the demo failed: {}{}\n{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr),
+                self.log()
+            );
+        }
+        let demo = std::fs::read_dir(&store)?
+            .filter_map(|e| e.ok())
+            .find(|e| !e.file_name().to_string_lossy().starts_with('.'))
+            .context("no demo folder in the store after recording")?;
+        Ok(demo.path())
+    }
+
     /// `supervisor status --json`, when the running supervisor answers.
     pub fn status(&self) -> Option<serde_json::Value> {
         let out = self.cli(&["status", "--json"]).ok()?;

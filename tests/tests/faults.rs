@@ -78,23 +78,7 @@ impl Bench {
             set_process(t, "camera", "backoff_ms", toml::Value::Integer(1500));
         })
         .unwrap();
-        let (store, store_s) = p.env.demo_store();
-        let out = p
-            .cli(&["demo", "record", "--task", "grasp", "--store", &store_s])
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "recording the demo failed: {}{}\n{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr),
-            p.log()
-        );
-        let demo_dir = std::fs::read_dir(&store)
-            .unwrap()
-            .filter_map(|e| e.ok())
-            .find(|e| !e.file_name().to_string_lossy().starts_with('.'))
-            .expect("the recorded demo")
-            .path();
+        let demo_dir = p.record_demo("grasp").unwrap();
         let scene = camera_proc::Scene::load(&supervisor::showcase::scene_path(&p.config).unwrap())
             .unwrap();
         let demo_pose = scene.objects[0].world_pose();

@@ -36,25 +36,10 @@ fn perception_restarted_during_alignment_is_survived_and_the_task_succeeds() {
         set_servo_timeouts(t, ESTIMATE_TIMEOUT, 60.0);
     })
     .unwrap();
+    let good = p.record_demo("grasp").unwrap();
     let (store, store_s) = p.env.demo_store();
-    let out = p
-        .cli(&["demo", "record", "--task", "grasp", "--store", &store_s])
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "recording the demo failed: {}{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr),
-        p.log()
-    );
 
     // A corrupt demo beside the good one: skipped with a message, never deleted.
-    let good = std::fs::read_dir(&store)
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .find(|e| !e.file_name().to_string_lossy().starts_with('.'))
-        .unwrap()
-        .path();
     let corrupt = store.join("grasp-corrupt");
     std::fs::create_dir_all(&corrupt).unwrap();
     for e in std::fs::read_dir(&good).unwrap().filter_map(|e| e.ok()) {
