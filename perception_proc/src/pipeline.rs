@@ -653,6 +653,11 @@ fn decode_features(bytes: &[u8], map: CropMap) -> Option<Features> {
 /// support plane is carried along by the camera's motion meanwhile, and a whole frame
 /// re-finds it (and its coarse estimate rechecks that the object is where the crop looks).
 pub const CROP_FOLLOW_FRAMES: u32 = 4;
+/// A crop-only frame may follow a refined estimate that still turns the object by up to this,
+/// degrees. Wider than the refinement's own gate ([`RefineConfig::below_deg`]), which judges a
+/// coarse estimate blind to most of the turn; the refined estimate has measured this one, and
+/// a turn about the object keeps it inside its crop.
+pub const CROP_FOLLOW_MAX_TURN_DEG: f64 = 30.0;
 
 /// After a refined estimate the arm is close, so the next frame may skip the whole-frame
 /// pass and image only the bottleneck crop's window (the refinement's own view): one model
@@ -745,7 +750,7 @@ impl Perception {
             && follow.frames < CROP_FOLLOW_FRAMES
             && follow.goal_cls == fine.features.cls
             && moved_m < self.refine.below_m
-            && turned_rad.to_degrees() < self.refine.below_deg;
+            && turned_rad.to_degrees() < CROP_FOLLOW_MAX_TURN_DEG.max(self.refine.below_deg);
         if !usable {
             return None;
         }
