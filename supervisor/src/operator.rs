@@ -55,6 +55,7 @@ pub fn record(
     timeouts: &Timeouts,
     mut verdict: impl FnMut(&Progress) -> Verdict,
 ) -> Result<Demo> {
+    // No robot state at all is a pipeline that is not running, and says so.
     client.robot_state()?;
     client.wait_at_rest(Duration::from_secs(10))?;
     let (image, embedding) = client.frame_with_embedding(monotonic_ns(), timeouts.perception)?;
@@ -223,9 +224,9 @@ fn advance(mut progress: Progress, last_stamp: &mut Option<u64>, s: &RobotState)
 
 /// The samples from the first that moves (not [`twist_at_rest`]: the seconds the operator
 /// took to start and to reach for the key are dropped) or changes the gripper to the last
-/// that does, with times from 0; `gripper_positions` (measured, one per sample) keep the samples while the
-/// gripper is still opening or closing, so the demo waits for it as the operator did. Empty
-/// when nothing happens.
+/// that does, with times from 0. `gripper_positions` (measured, one per sample) keep the
+/// samples while the gripper still opens or closes, so the demo waits for it as the operator
+/// did. Empty when nothing happens.
 pub fn trim_rest(samples: &[TrajectorySample], gripper_positions: &[f32]) -> Vec<TrajectorySample> {
     let active = |i: usize| {
         let s = &samples[i];

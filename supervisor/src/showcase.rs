@@ -227,7 +227,7 @@ fn teach_and_repeat(
     let got = teacher::object_relative_pose(&moved, skill.judged_pose(&stage.gripper));
     let success = match (recorded.judged_relative, got) {
         (Some(want), Some(got)) => {
-            let g = judge(&want, &got, skill.tolerance());
+            let g = judge(&want, &got, (tol_m, tol_deg));
             let ok = stage.completed() && g.within_tolerance;
             say(&format!(
                 "result: {moment} {:.1} mm, {:.2} deg from the demo's {moment} (tolerance {:.0} mm, {tol_deg:.0} deg): {}",

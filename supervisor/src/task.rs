@@ -75,7 +75,7 @@ impl Recorder {
             gripper: s.gripper_command.clamp(0.0, 1.0),
         });
         self.gripper
-            .observe(s.gripper_command > 0.5, s.world_from_ee.to_isometry());
+            .observe(s.gripper_command, s.world_from_ee.to_isometry());
         self.gripper_positions.push(s.gripper);
     }
 

@@ -23,9 +23,7 @@ impl Skill {
             _ => None,
         }
     }
-}
 
-impl Skill {
     /// The moment a repetition is judged at, from the gripper's edges during the motion: a
     /// grasp when the gripper closes, an insert when it lets go.
     pub fn judged_pose(self, edges: &GripperEdges) -> Option<Isometry3<f64>> {
@@ -67,8 +65,10 @@ pub struct GripperEdges {
 }
 
 impl GripperEdges {
-    /// One sample: the gripper `closed` (or not) with the tool at `pose`.
-    pub fn observe(&mut self, closed: bool, pose: Isometry3<f64>) {
+    /// One sample: the gripper commanded to `command` (0 open, 1 closed; above one half
+    /// counts as closed) with the tool at `pose`.
+    pub fn observe(&mut self, command: f32, pose: Isometry3<f64>) {
+        let closed = command > 0.5;
         match (self.was_closed, closed) {
             (Some(false), true) if self.closed_at.is_none() => self.closed_at = Some(pose),
             (Some(true), false) if self.opened_at.is_none() => self.opened_at = Some(pose),
@@ -272,10 +272,10 @@ mod tests {
         let at = |z: f64| Isometry3::translation(0.0, 0.0, z);
         let mut e = GripperEdges::default();
         // Left closed by an earlier job: no closing edge at the first sample.
-        e.observe(true, at(0.0));
-        e.observe(false, at(1.0));
-        e.observe(true, at(2.0));
-        e.observe(false, at(3.0));
+        e.observe(1.0, at(0.0));
+        e.observe(0.0, at(1.0));
+        e.observe(1.0, at(2.0));
+        e.observe(0.0, at(3.0));
         assert_eq!(e.opened_at, Some(at(1.0)), "the first opening");
         assert_eq!(
             e.closed_at,
@@ -294,7 +294,7 @@ mod tests {
             // The tool's height above the table as the script plays (tool z points down).
             for s in &script(skill, height, &p).samples {
                 z -= s.twist[2] * dt;
-                edges.observe(s.gripper > 0.5, Isometry3::translation(0.0, 0.0, z));
+                edges.observe(s.gripper, Isometry3::translation(0.0, 0.0, z));
             }
             let judged = skill
                 .judged_pose(&edges)

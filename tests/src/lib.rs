@@ -108,6 +108,15 @@ impl TestEnv {
     }
 }
 
+/// The demo folders in `store`, without the hidden ones a write in progress uses.
+pub fn demo_folders(store: &Path) -> Result<Vec<PathBuf>> {
+    Ok(std::fs::read_dir(store)?
+        .filter_map(|e| e.ok())
+        .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
+        .map(|e| e.path())
+        .collect())
+}
+
 /// A child process that is killed (and reaped) when dropped, so a failing test leaves none.
 pub struct Proc {
     /// The child.
@@ -338,11 +347,10 @@ impl Supervised {
                 self.log()
             );
         }
-        let demo = std::fs::read_dir(&store)?
-            .filter_map(|e| e.ok())
-            .find(|e| !e.file_name().to_string_lossy().starts_with('.'))
-            .context("no demo folder in the store after recording")?;
-        Ok(demo.path())
+        demo_folders(&store)?
+            .into_iter()
+            .next()
+            .context("no demo folder in the store after recording")
     }
 
     /// `supervisor status --json`, when the running supervisor answers.

@@ -71,14 +71,10 @@ fn one_demonstration_teaches_a_grasp_that_transfers_to_a_moved_object() {
         stdout.contains("retrieve: `grasp-"),
         "no retrieval line:\n{stdout}"
     );
-    let demos: Vec<_> = std::fs::read_dir(&store)
-        .unwrap()
-        .filter_map(|e| e.ok())
-        .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
-        .collect();
+    let demos = demo_folders(&store).unwrap();
     assert_eq!(demos.len(), 1, "exactly one demo stored");
-    assert!(demos[0].path().join("trajectory.bin").exists());
-    assert!(demos[0].path().join("bottleneck.rgb.png").exists());
+    assert!(demos[0].join("trajectory.bin").exists());
+    assert!(demos[0].join("bottleneck.rgb.png").exists());
 }
 
 /// An insert is judged where it lets go, to 5 mm: seed 2 moves the object by (-4.1, -9.6) cm

@@ -227,7 +227,7 @@ impl World {
                 twist: std::array::from_fn(|i| executed[i]),
                 gripper: out.gripper,
             });
-            m.gripper.observe(out.gripper > 0.5, self.arm.pose());
+            m.gripper.observe(out.gripper, self.arm.pose());
         }
         self.now_ns += self.cfg.period_ns();
         (out.twist, out.gripper)
