@@ -388,8 +388,12 @@ pub struct ShapeCue {
     pub shift_m: f64,
     /// The yaw correction from the major axes, degrees (None: not used).
     pub axis_turn_deg: Option<f64>,
+    /// The yaw correction from the handles' openings, degrees (None: not used).
+    pub handle_turn_deg: Option<f64>,
     /// The less elongated outline's ratio of principal spreads (1: round).
     pub elongation: f64,
+    /// Cells of the smaller handle opening (0: not both outlines have one).
+    pub handle_cells: usize,
 }
 
 /// Both outlines must be at least this elongated for their major axes to fix the yaw.
@@ -398,12 +402,21 @@ pub const SHAPE_MIN_ELONGATION: f64 = 1.2;
 /// wrong axis (a near-round outline) or a wrong match, and neither is trusted.
 pub const SHAPE_MAX_AXIS_TURN_DEG: f64 = 12.0;
 
+/// The handles' openings may correct DINO's yaw by at most this (degrees). A handle has a
+/// direction, so no half-turn ambiguity limits it; the gate only keeps a wrong opening (the
+/// body's, the view's) from turning the arm far.
+pub const SHAPE_MAX_HANDLE_TURN_DEG: f64 = 60.0;
+/// Opening cells at which a handle fixes the yaw for certain; confidence ramps up to full
+/// from [`crate::opening::HANDLE_MIN_CELLS`].
+pub const HANDLE_SURE_CELLS: usize = 24;
+
 /// An estimate `delta` (`P_live = delta * P_bottleneck`) corrected by the objects' outlines:
-/// the yaw snapped to the major axes when both are elongated and agree with `delta` to
-/// [`SHAPE_MAX_AXIS_TURN_DEG`], then the translation that maps the bottleneck centroid onto
-/// the live one. Patch matches on another object of the class land on parts that look alike,
-/// not on the same spots, so their 3D fit wanders by millimetres to centimetres; the centroid
-/// of all object points does not.
+/// the yaw snapped to the handles' openings when both outlines enclose one (within
+/// [`SHAPE_MAX_HANDLE_TURN_DEG`] of `delta`), else to the major axes when both are elongated
+/// and agree with `delta` to [`SHAPE_MAX_AXIS_TURN_DEG`]; then the translation that maps the
+/// bottleneck centroid onto the live one. Patch matches on another object of the class land
+/// on parts that look alike, not on the same spots, so their 3D fit wanders by millimetres to
+/// centimetres; the centroid of all object points does not.
 pub fn with_shape(
     delta: &Isometry3<f64>,
     bottleneck: &geometry::Shape,
@@ -411,13 +424,27 @@ pub fn with_shape(
     vertical: &Unit<Vector3<f64>>,
 ) -> (Isometry3<f64>, ShapeCue) {
     let mut rotation = delta.rotation;
-    let mut axis_turn_deg = None;
+    let (mut axis_turn_deg, mut handle_turn_deg, mut handle_cells) = (None, None, 0);
     let v = vertical.into_inner();
-    if bottleneck.elongation >= SHAPE_MIN_ELONGATION && live.elongation >= SHAPE_MIN_ELONGATION {
-        let predicted = rotation * bottleneck.axis.into_inner();
-        let (p, l) = (predicted - v * v.dot(&predicted), live.axis.into_inner());
-        // Signed angle about the vertical, folded to (-90°, 90°]: an axis has no direction.
-        let mut turn = v.dot(&p.cross(&l)).atan2(p.dot(&l));
+    // Signed angle about the vertical from where `delta` puts the bottleneck's direction `b`
+    // to the live direction `l`.
+    let turn_between = |b: &Vector3<f64>, l: &Vector3<f64>| {
+        let predicted = delta.rotation * b;
+        let p = predicted - v * v.dot(&predicted);
+        v.dot(&p.cross(l)).atan2(p.dot(l))
+    };
+    if let (Some(b), Some(l)) = (bottleneck.handle, live.handle) {
+        let turn = turn_between(&b.direction, &l.direction);
+        if turn.abs().to_degrees() <= SHAPE_MAX_HANDLE_TURN_DEG {
+            rotation = nalgebra::UnitQuaternion::from_axis_angle(vertical, turn) * rotation;
+            handle_turn_deg = Some(turn.to_degrees());
+            handle_cells = b.cells.min(l.cells);
+        }
+    } else if bottleneck.elongation >= SHAPE_MIN_ELONGATION
+        && live.elongation >= SHAPE_MIN_ELONGATION
+    {
+        // Folded to (-90°, 90°]: an axis has no direction.
+        let mut turn = turn_between(&bottleneck.axis, &live.axis);
         let half_turn = std::f64::consts::PI;
         if turn > half_turn / 2.0 {
             turn -= half_turn;
@@ -437,7 +464,9 @@ pub fn with_shape(
         ShapeCue {
             shift_m,
             axis_turn_deg,
+            handle_turn_deg,
             elongation: bottleneck.elongation.min(live.elongation),
+            handle_cells,
         },
     )
 }
@@ -531,7 +560,8 @@ impl Alignment {
     /// than [`FULL_SUPPORT_INLIERS`] pairs support the fit; the dense stage caps it by the
     /// share of samples that agree at its solution; the photometric stage (accepted only
     /// when pixels agree) reports the aligned intensities' correlation; a dense estimate
-    /// whose yaw the outlines' axes fixed, how well elongated outlines fix it.
+    /// whose yaw the outlines' handles fixed, how well the openings are sampled; one whose
+    /// yaw the outlines' axes fixed, how well elongated outlines fix it.
     pub fn confidence(&self) -> f32 {
         if self.pairs.is_empty() {
             return 0.0;
@@ -541,6 +571,16 @@ impl Alignment {
         let matched = fraction * support;
         if let Some(p) = &self.photometric {
             return p.zncc.clamp(0.0, 1.0) as f32;
+        }
+        if let (Some(_), Some(cue)) = (&self.dense, &self.shape)
+            && cue.handle_turn_deg.is_some()
+        {
+            // Another mug: its handle fixes its yaw whatever DINO's matches say (they carry
+            // no turn between drawings of round bodies), as surely as the smaller opening is
+            // well sampled.
+            let min = crate::opening::HANDLE_MIN_CELLS as f32;
+            let span = (HANDLE_SURE_CELLS as f32 - min).max(1.0);
+            return ((cue.handle_cells as f32 - min) / span).clamp(0.0, 1.0);
         }
         if let (Some(_), Some(cue)) = (&self.dense, &self.shape)
             && let Some(turn) = cue.axis_turn_deg
@@ -769,6 +809,20 @@ mod tests {
             elongation,
             pixels: 1000,
             touches_border: false,
+            border_pixels: 0,
+            handle: None,
+        }
+    }
+
+    /// A round outline whose handle opening lies `handle_deg` from the camera's x.
+    fn mug(centroid: Point3<f64>, handle_deg: f64, cells: usize) -> geometry::Shape {
+        let a = handle_deg.to_radians();
+        geometry::Shape {
+            handle: Some(geometry::Handle {
+                direction: Unit::new_normalize(Vector3::new(a.cos(), a.sin(), 0.0)),
+                cells,
+            }),
+            ..shape(centroid, 0.0, 1.05)
         }
     }
 
@@ -873,6 +927,33 @@ mod tests {
         );
     }
 
+    /// Handles fix the yaw of round outlines through the full circle, not folded like an
+    /// axis, and win over a near-round outline's axis; one far off DINO's turn is not used.
+    #[test]
+    fn shape_cue_fixes_the_yaw_of_round_objects_by_their_handles() {
+        let vertical = Vector3::z_axis();
+        let delta = Isometry3::new(Vector3::zeros(), Vector3::z() * 5f64.to_radians());
+        let b = mug(Point3::new(0.0, 0.0, 0.3), 170.0, 40);
+        let l = mug(Point3::new(0.02, 0.0, 0.3), -160.0, 30);
+        let (t, cue) = with_shape(&delta, &b, &l, &vertical);
+        assert!(
+            (cue.handle_turn_deg.unwrap() - 25.0).abs() < 1e-9,
+            "{cue:?}"
+        );
+        assert_eq!((cue.axis_turn_deg, cue.handle_cells), (None, 30));
+        assert!((t.rotation.angle().to_degrees() - 30.0).abs() < 1e-9);
+        assert!((t * b.centroid - l.centroid).norm() < 1e-12);
+        let far = mug(l.centroid, 170.0 + 5.0 + 70.0, 30);
+        let (t, cue) = with_shape(&delta, &b, &far, &vertical);
+        assert_eq!(cue.handle_turn_deg, None);
+        assert!((t.rotation.angle().to_degrees() - 5.0).abs() < 1e-9);
+        let plain = shape(l.centroid, 0.0, 1.05);
+        assert_eq!(
+            with_shape(&delta, &b, &plain, &vertical).1.handle_turn_deg,
+            None
+        );
+    }
+
     /// A dense estimate on another object: only an outline axis that fixed the yaw makes it
     /// sure, by how elongated the outlines are; round outlines leave the matching figures.
     #[test]
@@ -918,7 +999,9 @@ mod tests {
         let cue = |axis: Option<f64>, elongation| ShapeCue {
             shift_m: 0.004,
             axis_turn_deg: axis,
+            handle_turn_deg: None,
             elongation,
+            handle_cells: 0,
         };
         a.shape = Some(cue(None, 1.05));
         assert!(
@@ -934,6 +1017,16 @@ mod tests {
             (a.confidence() - 0.5).abs() < 1e-3,
             "the axes and DINO disagree by 3°"
         );
+        // Handles: sure once the smaller opening is well sampled, whatever DINO's turn.
+        let handles = |cells| ShapeCue {
+            handle_turn_deg: Some(20.0),
+            handle_cells: cells,
+            ..cue(None, 1.05)
+        };
+        a.shape = Some(handles(HANDLE_SURE_CELLS));
+        assert_eq!(a.confidence(), 1.0);
+        a.shape = Some(handles(crate::opening::HANDLE_MIN_CELLS));
+        assert_eq!(a.confidence(), 0.0);
     }
 
     #[test]

@@ -1,5 +1,6 @@
 //! Pixels to 3D: hole-robust depth lookup, the support plane, and the per-patch foreground.
 
+use crate::opening::Silhouette;
 use nalgebra::{Point3, Unit, Vector3};
 use rand::Rng;
 use shm_types::Intrinsics;
@@ -210,7 +211,8 @@ impl Plane {
 
 /// The object's outline in 3D, from depth alone: the points standing above the support
 /// plane inside a frame region. Object-level cues the patch matches lack: the centroid fixes
-/// translation to well below a patch, the major axis fixes the yaw of elongated objects.
+/// translation to well below a patch, the major axis fixes the yaw of elongated objects, and
+/// a handle's opening the yaw of round ones.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Shape {
     /// Mean of the object points, camera frame.
@@ -223,6 +225,33 @@ pub struct Shape {
     pub pixels: usize,
     /// Whether object pixels lie on the region's border (the object may be cut off there).
     pub touches_border: bool,
+    /// Sampled object pixels on the region's border: the length of the cut, if any.
+    pub border_pixels: usize,
+    /// The handle the outline encloses an opening of ([`crate::opening::handle`]), if any.
+    pub handle: Option<Handle>,
+}
+
+/// Where an outline's handle is: the direction from its centroid to the handle's opening.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Handle {
+    /// Unit direction across the vertical, camera frame.
+    pub direction: Unit<Vector3<f64>>,
+    /// Sampled cells in the opening.
+    pub cells: usize,
+}
+
+/// Longest cut an outline may have and still count as whole, as a share of its width
+/// (sampled pixels across, from its area). A chord of a fifth of a round outline's width
+/// cuts off about 0.2 % of it and moves the centroid by about 0.1 % of the width.
+pub const SHAPE_MAX_CUT: f64 = 0.2;
+
+impl Shape {
+    /// Whether the region holds all of the object but, at most, a sliver (see
+    /// [`SHAPE_MAX_CUT`]): its centroid and handle are then the whole object's.
+    pub fn whole(&self) -> bool {
+        let width = (self.pixels as f64).sqrt() * 2.0 / std::f64::consts::PI.sqrt();
+        self.border_pixels as f64 <= SHAPE_MAX_CUT * width
+    }
 }
 
 /// Pixel stride of the shape sampling (every 2nd pixel of every 2nd row).
@@ -252,22 +281,26 @@ pub fn shape_in(
         return None;
     }
     let mut points = Vec::new();
-    let mut touches_border = false;
+    let mut border_pixels = 0;
+    let mut silhouette = Silhouette {
+        width: (x1 - x0).div_ceil(SHAPE_STRIDE),
+        height: (y1 - y0).div_ceil(SHAPE_STRIDE),
+        object: Vec::new(),
+    };
     for y in (y0..y1).step_by(SHAPE_STRIDE) {
         for x in (x0..x1).step_by(SHAPE_STRIDE) {
             let d = view.depth[y * view.width + x];
-            if d == 0 {
-                continue;
-            }
             let p = view
                 .intrinsics
                 .unproject(x as f64, y as f64, f64::from(d) * view.depth_scale);
-            if plane.height(&p) > min_height {
+            let object = d != 0 && plane.height(&p) > min_height;
+            silhouette.object.push(object);
+            if object {
                 points.push(p);
                 let edge = |v: usize, lo: usize, hi: usize| {
                     v < lo + SHAPE_STRIDE || v + SHAPE_STRIDE >= hi
                 };
-                touches_border |= edge(x, x0, x1) || edge(y, y0, y1);
+                border_pixels += usize::from(edge(x, x0, x1) || edge(y, y0, y1));
             }
         }
     }
@@ -293,12 +326,35 @@ pub fn shape_in(
     let spread = (half * half - (sxx * syy - sxy * sxy)).max(0.0).sqrt();
     let elongation = ((half + spread) / (half - spread).max(1e-12)).sqrt();
     let axis = Unit::new_normalize(e1.into_inner() * angle.cos() + e2 * angle.sin());
+    let handle = crate::opening::handle(&silhouette).and_then(|opening| {
+        // The opening's cells see the table through the handle: their rays are taken up to
+        // the object's mean height, where the handle is, not down to the table, where
+        // perspective would shift them by the height times the ray's slope.
+        let top = points.iter().map(|p| plane.height(p)).sum::<f64>() / n;
+        let (u, v) = (
+            x0 as f64 + opening.centre.0 * SHAPE_STRIDE as f64,
+            y0 as f64 + opening.centre.1 * SHAPE_STRIDE as f64,
+        );
+        let ray = view.intrinsics.unproject(u, v, 1.0).coords;
+        let along = plane.normal.dot(&ray);
+        if along.abs() < 1e-9 {
+            return None;
+        }
+        let at = ray * ((top - plane.d) / along) - centroid.coords;
+        let across = at - vertical.into_inner() * vertical.dot(&at);
+        Some(Handle {
+            direction: Unit::try_new(across, 1e-6)?,
+            cells: opening.cells,
+        })
+    });
     Some(Shape {
         centroid,
         axis,
         elongation,
         pixels: points.len(),
-        touches_border,
+        touches_border: border_pixels > 0,
+        border_pixels,
+        handle,
     })
 }
 
@@ -437,6 +493,57 @@ mod tests {
                 .touches_border
         );
         assert_eq!(shape_of(&depth, &rgb, (150.0, 200.0, 0.0, 40.0)), None);
+    }
+
+    /// A round body of radius 30 px centred at (90, 70), 3 cm above the table, with a ring
+    /// handle towards `angle` (radians, image axes) when given.
+    fn mug_view(angle: Option<f64>) -> (Vec<u8>, Vec<u16>) {
+        let (w, h) = (200usize, 160usize);
+        let mut depth = vec![500u16; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as f64 - 90.0, y as f64 - 70.0);
+                let mut inside = dx.hypot(dy) <= 30.0;
+                if let Some(a) = angle {
+                    let (hx, hy) = (33.0 * a.cos(), 33.0 * a.sin());
+                    let d = (dx - hx).hypot(dy - hy);
+                    inside |= (7.5..=13.5).contains(&d) && dx.hypot(dy) > 24.0;
+                }
+                if inside {
+                    depth[y * w + x] = 470;
+                }
+            }
+        }
+        (vec![0; w * h * 3], depth)
+    }
+
+    #[test]
+    fn shape_finds_the_direction_of_a_handle() {
+        for deg in [0.0f64, 40.0, -100.0, 170.0] {
+            let (rgb, depth) = mug_view(Some(deg.to_radians()));
+            let s = shape_of(&depth, &rgb, (0.0, 200.0, 0.0, 160.0)).unwrap();
+            let handle = s.handle.expect("the ring encloses an opening");
+            let d = handle.direction;
+            assert!(d.z.abs() < 1e-9, "across the vertical: {d:?}");
+            let off = (d.y.atan2(d.x).to_degrees() - deg + 180.0).rem_euclid(360.0) - 180.0;
+            assert!(off.abs() < 3.0, "handle at {deg}°: {off:.1}° off");
+        }
+        let (rgb, depth) = mug_view(None);
+        let s = shape_of(&depth, &rgb, (0.0, 200.0, 0.0, 160.0)).unwrap();
+        assert_eq!(s.handle, None);
+    }
+
+    /// A sliver cut off by the region's edge leaves the outline whole; a real cut does not.
+    #[test]
+    fn an_outline_cut_by_a_sliver_is_still_whole() {
+        let (rgb, depth) = mug_view(None);
+        // The body spans rows 40..=100: the region's top edge cuts it at `top`.
+        let cut = |top: f64| shape_of(&depth, &rgb, (0.0, 200.0, top, 160.0)).unwrap();
+        assert!(cut(0.0).whole() && !cut(0.0).touches_border);
+        let sliver = cut(40.0);
+        assert!(sliver.touches_border && sliver.whole(), "{sliver:?}");
+        let half = cut(70.0);
+        assert!(!half.whole(), "{half:?}");
     }
 
     fn k() -> Intrinsics {

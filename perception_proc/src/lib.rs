@@ -24,6 +24,7 @@ pub mod graph_edit;
 pub mod matching;
 pub mod model;
 pub mod object_crop;
+pub mod opening;
 pub mod photometric;
 pub mod pipeline;
 pub mod preprocess;
