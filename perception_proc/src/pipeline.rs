@@ -521,11 +521,16 @@ impl Perception {
 /// Region around the bottleneck crop whose depth outlines the object: the crop grown by
 /// this factor, so that the refinement's residual motion keeps the object inside.
 const SHAPE_REGION: f64 = 1.6;
+/// The region tried when the object runs out of the first, centred on the part of it the
+/// first saw: another object of the class can be larger than the bottleneck's crop says (a
+/// mug whose handle sticks out further), and the estimate that placed the crop is off by
+/// as much as the two objects differ.
+const SHAPE_REGION_WIDE: f64 = 2.2;
 /// Object pixels (sampled) an outline needs to be trusted.
 const SHAPE_MIN_PIXELS: usize = 200;
 
 /// The object's outline above `plane` in the region around crop `fine`'s window, when it
-/// lies whole inside it.
+/// lies whole inside it or inside the wider region around what the first one saw.
 fn outline_near(
     view: &RgbdView<'_>,
     plane: &crate::geometry::Plane,
@@ -533,21 +538,26 @@ fn outline_near(
     min_height: f64,
 ) -> Option<Shape> {
     let map = fine.features.map;
-    let half = map.scale * map.size as f64 * SHAPE_REGION / 2.0;
-    let (cx, cy) = (
-        map.x0 + map.scale * map.size as f64 / 2.0,
-        map.y0 + map.scale * map.size as f64 / 2.0,
-    );
-    let region = (cx - half, cx + half, cy - half, cy + half);
-    crate::geometry::shape_in(
-        view,
-        plane,
-        &fine.vertical,
-        region,
-        min_height,
-        SHAPE_MIN_PIXELS,
-    )
-    .filter(|s| !s.touches_border)
+    let side = map.scale * map.size as f64;
+    let within = |grown: f64, (cx, cy): (f64, f64)| {
+        let half = side * grown / 2.0;
+        let region = (cx - half, cx + half, cy - half, cy + half);
+        crate::geometry::shape_in(
+            view,
+            plane,
+            &fine.vertical,
+            region,
+            min_height,
+            SHAPE_MIN_PIXELS,
+        )
+    };
+    let first = within(SHAPE_REGION, (map.x0 + side / 2.0, map.y0 + side / 2.0))?;
+    if first.whole() {
+        return Some(first);
+    }
+    let (k, c) = (view.intrinsics, first.centroid);
+    let seen = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
+    within(SHAPE_REGION_WIDE, seen).filter(Shape::whole)
 }
 
 /// Applies the object-level cue (`align::with_shape`) to a refined estimate, from both
