@@ -6,9 +6,15 @@
 //! So every object's frame is its footprint's centroid (alpha > 0.5, measured from the image)
 //! turned by the bench file's `upright_deg` (the drawn object's up against the image's up).
 //! For the same object both offsets cancel: same-object judgements are unchanged.
+//!
+//! `upright_deg` follows a stated rule per class, measured from the image (the tests check
+//! the file against it): a pear's up is its footprint's major axis; a mug's is turned so that
+//! the handle's opening lies to its right; an apple, round and without a handle, keeps the
+//! image's up.
 
 use camera_proc::scene::SceneObject;
 use nalgebra::{Isometry3, Vector3};
+use perception_proc::opening::Silhouette;
 
 /// World pose of the drawn object on card `obj`: at its footprint centroid on the top face,
 /// turned by `upright_deg` from the card's yaw. The card's own pose when it has no footprint.
@@ -51,6 +57,24 @@ pub fn footprint_axis(obj: &SceneObject) -> Option<(f64, f64)> {
         .sqrt();
     let ratio = ((half_trace + spread) / (half_trace - spread).max(1e-12)).sqrt();
     Some((angle.to_degrees().rem_euclid(180.0), ratio))
+}
+
+/// Direction from the footprint's centroid to its handle's opening (`perception_proc::
+/// opening::handle` on the alpha > 0.5 texels), degrees from world x in (-180, 180]. None
+/// without such an opening.
+pub fn footprint_handle(obj: &SceneObject) -> Option<f64> {
+    let (w, h) = (obj.texture.width(), obj.texture.height());
+    let silhouette = Silhouette {
+        width: w,
+        height: h,
+        object: (0..w * h)
+            .map(|i| obj.texture.alpha_at(i % w, i / w) > 0.5)
+            .collect(),
+    };
+    let opening = perception_proc::opening::handle(&silhouette)?;
+    let [x, y] = obj.texel_to_world(opening.centre.0 + 0.5, opening.centre.1 + 0.5);
+    let [cx, cy] = obj.footprint_centroid()?;
+    Some((y - cy).atan2(x - cx).to_degrees())
 }
 
 #[cfg(test)]
@@ -109,6 +133,27 @@ mod tests {
             }
         }
         assert!(elongated >= 6, "the pears should all be elongated");
+    }
+
+    /// Each mug's annotated up puts its handle's opening to its right (within 1.5°); the
+    /// other drawings enclose no opening of a handle's size, and the frame turns with the card.
+    #[test]
+    fn annotated_uprights_of_mugs_put_their_handles_right() {
+        let mut mugs = 0;
+        for yaw in [0.0, 30.0] {
+            for (o, card) in cards(yaw) {
+                let handle = footprint_handle(&card);
+                if o.class != "mug" {
+                    assert_eq!(handle, None, "{}", o.name());
+                    continue;
+                }
+                mugs += 1;
+                let handle = handle.unwrap_or_else(|| panic!("{} has no handle", o.name()));
+                let off = (handle - (o.upright_deg + yaw) + 180.0).rem_euclid(360.0) - 180.0;
+                assert!(off.abs() < 1.5, "{}: handle at {handle:.1}°", o.name());
+            }
+        }
+        assert_eq!(mugs, 6, "three mugs, two yaws");
     }
 
     /// The frame sits on the footprint's centroid, which for pear_01 is off the card centre.
