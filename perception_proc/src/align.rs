@@ -808,7 +808,6 @@ mod tests {
             axis: Unit::new_normalize(Vector3::new(a.cos(), a.sin(), 0.0)),
             elongation,
             pixels: 1000,
-            touches_border: false,
             border_pixels: 0,
             handle: None,
         }

@@ -223,9 +223,8 @@ pub struct Shape {
     pub elongation: f64,
     /// Object pixels sampled.
     pub pixels: usize,
-    /// Whether object pixels lie on the region's border (the object may be cut off there).
-    pub touches_border: bool,
-    /// Sampled object pixels on the region's border: the length of the cut, if any.
+    /// Sampled object pixels on the region's border: the length of the cut, if any (the
+    /// object may be cut off there).
     pub border_pixels: usize,
     /// The handle the outline encloses an opening of ([`crate::opening::handle`]), if any.
     pub handle: Option<Handle>,
@@ -352,7 +351,6 @@ pub fn shape_in(
         axis,
         elongation,
         pixels: points.len(),
-        touches_border: border_pixels > 0,
         border_pixels,
         handle,
     })
@@ -485,12 +483,13 @@ mod tests {
         let off = (turned - 0.5 + std::f64::consts::FRAC_PI_2).rem_euclid(std::f64::consts::PI)
             - std::f64::consts::FRAC_PI_2;
         assert!(off.abs() < 0.03, "axis at {turned} rad");
-        assert!(!s.touches_border);
+        assert_eq!(s.border_pixels, 0);
         // A region that cuts the bar says so; one without it finds nothing.
         assert!(
             shape_of(&depth, &rgb, (0.0, 95.0, 0.0, 160.0))
                 .unwrap()
-                .touches_border
+                .border_pixels
+                > 0
         );
         assert_eq!(shape_of(&depth, &rgb, (150.0, 200.0, 0.0, 40.0)), None);
     }
@@ -539,9 +538,9 @@ mod tests {
         let (rgb, depth) = mug_view(None);
         // The body spans rows 40..=100: the region's top edge cuts it at `top`.
         let cut = |top: f64| shape_of(&depth, &rgb, (0.0, 200.0, top, 160.0)).unwrap();
-        assert!(cut(0.0).whole() && !cut(0.0).touches_border);
+        assert!(cut(0.0).whole() && cut(0.0).border_pixels == 0);
         let sliver = cut(40.0);
-        assert!(sliver.touches_border && sliver.whole(), "{sliver:?}");
+        assert!(sliver.border_pixels > 0 && sliver.whole(), "{sliver:?}");
         let half = cut(70.0);
         assert!(!half.whole(), "{half:?}");
     }
