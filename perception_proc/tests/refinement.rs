@@ -133,3 +133,51 @@ fn no_motion_refines_to_no_motion() {
     assert_eq!(stage, 3);
     assert!(te < 0.5 && re < 0.1, "{te:.2} mm {re:.3} deg");
 }
+
+/// Another mug of the class: DINO's matches carry no turn between the two drawings, their
+/// handles do. The kubek's handle sits 32.9° clockwise of the mug's on their cards (the bench
+/// file's uprights, 6.0° and -26.9°), so with the live card turned by that plus `yaw_deg`,
+/// the handles are `yaw_deg` apart, and the estimate turns by that: 32.9° off the cards'
+/// motion, within 2°, and sure of it.
+#[test]
+fn another_mug_turns_by_its_handle() {
+    let (_, image, other, width) = scenario::OBJECTS[1];
+    let mut p = perception();
+    for yaw_deg in [0.0, 6.0, -6.0] {
+        let t = scenario::trial(
+            image,
+            other,
+            width,
+            (0.0, 0.01, 0.0),
+            Motion {
+                dx: 0.0,
+                dy: 0.0,
+                yaw_deg: 32.9 + yaw_deg,
+            },
+        )
+        .unwrap();
+        let b = p.bottleneck_from_image(t.bottleneck.clone()).unwrap();
+        let out = p.step(
+            Some(&b),
+            &view_of(&t.live),
+            t.live.world_from_camera.as_ref(),
+        );
+        let a = out.alignment.expect("an estimate");
+        let cue = a.shape.expect("the outlines' cue");
+        let off = a
+            .camera_delta
+            .rotation
+            .angle_to(&t.truth.rotation)
+            .to_degrees();
+        eprintln!(
+            "other mug {yaw_deg}: {off:.2} deg off the cards' motion, handle turn {:?}, \
+             confidence {:.2} (stage {})",
+            cue.handle_turn_deg,
+            a.confidence(),
+            a.stage
+        );
+        assert!(cue.handle_turn_deg.is_some(), "{cue:?}");
+        assert!((off - 32.9).abs() < 2.0, "{off:.2} deg off");
+        assert_eq!(a.confidence(), 1.0);
+    }
+}
