@@ -23,17 +23,22 @@ fn perception() -> std::sync::MutexGuard<'static, Perception> {
     .unwrap_or_else(|e| e.into_inner())
 }
 
-/// (translation error mm, rotation error deg, stage) of one estimate.
-fn estimate(p: &mut Perception, t: &Trial, refine: bool) -> (f64, f64, u32) {
-    p.config.refine = refine;
+/// The estimate of one live frame of trial `t`.
+fn aligned(p: &mut Perception, t: &Trial) -> perception_proc::align::Alignment {
     let b = p.bottleneck_from_image(t.bottleneck.clone()).unwrap();
     let out = p.step(
         Some(&b),
         &view_of(&t.live),
         t.live.world_from_camera.as_ref(),
     );
+    out.alignment.expect("an estimate")
+}
+
+/// (translation error mm, rotation error deg, stage) of one estimate.
+fn estimate(p: &mut Perception, t: &Trial, refine: bool) -> (f64, f64, u32) {
+    p.config.refine = refine;
+    let a = aligned(p, t);
     p.config.refine = true;
-    let a = out.alignment.expect("an estimate");
     let (te, re) = scenario::errors(&a.camera_delta, &t.truth, &t.object_in_bottleneck);
     (te * 1e3, re, a.stage)
 }
@@ -156,13 +161,7 @@ fn another_mug_turns_by_its_handle() {
             },
         )
         .unwrap();
-        let b = p.bottleneck_from_image(t.bottleneck.clone()).unwrap();
-        let out = p.step(
-            Some(&b),
-            &view_of(&t.live),
-            t.live.world_from_camera.as_ref(),
-        );
-        let a = out.alignment.expect("an estimate");
+        let a = aligned(&mut p, &t);
         let cue = a.shape.expect("the outlines' cue");
         let off = a
             .camera_delta
