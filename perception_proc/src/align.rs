@@ -388,12 +388,44 @@ pub struct ShapeCue {
     pub shift_m: f64,
     /// The yaw correction from the major axes, degrees (None: not used).
     pub axis_turn_deg: Option<f64>,
-    /// The yaw correction from the handles' openings, degrees (None: not used).
-    pub handle_turn_deg: Option<f64>,
+    /// The yaw correction from the handles' openings (None: not used).
+    pub handle: Option<HandleTurn>,
     /// The less elongated outline's ratio of principal spreads (1: round).
     pub elongation: f64,
-    /// Cells of the smaller handle opening (0: not both outlines have one).
-    pub handle_cells: usize,
+}
+
+/// A yaw correction from the outlines' handles.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandleTurn {
+    /// The correction, degrees.
+    pub turn_deg: f64,
+    /// Cells of the smaller of the two openings.
+    pub cells: usize,
+}
+
+impl ShapeCue {
+    /// How sure a dense estimate on another object of the class is when this cue fixed its
+    /// yaw (None: it fixed none, and the matching figures stand). Its patches match parts
+    /// that look alike, not the same spots, so the matching figures say little; the pose
+    /// comes from depth instead, the centroids giving the object's frame.
+    pub fn yaw_confidence(&self) -> Option<f32> {
+        if let Some(h) = self.handle {
+            // A mug: its handle fixes its yaw whatever DINO's matches say (they carry no
+            // turn between drawings of round bodies), as surely as the smaller opening is
+            // well sampled.
+            let min = crate::opening::HANDLE_MIN_CELLS as f32;
+            let span = (HANDLE_SURE_CELLS as f32 - min).max(1.0);
+            return Some(((h.cells as f32 - min) / span).clamp(0.0, 1.0));
+        }
+        // The major axes, with the dense fit choosing the axis's direction: as sure as the
+        // outlines are elongated (a round one fixes none: no claim) and the dense fit's own
+        // yaw agrees with the axes.
+        let turn = self.axis_turn_deg?;
+        let span = SHAPE_SURE_ELONGATION - SHAPE_MIN_ELONGATION;
+        let axis = (self.elongation - SHAPE_MIN_ELONGATION) / span;
+        let agree = 1.0 - (turn.abs() - SHAPE_AGREE_DEG) / SHAPE_AGREE_DEG;
+        Some(axis.min(agree).clamp(0.0, 1.0) as f32)
+    }
 }
 
 /// Both outlines must be at least this elongated for their major axes to fix the yaw.
@@ -424,7 +456,7 @@ pub fn with_shape(
     vertical: &Unit<Vector3<f64>>,
 ) -> (Isometry3<f64>, ShapeCue) {
     let mut rotation = delta.rotation;
-    let (mut axis_turn_deg, mut handle_turn_deg, mut handle_cells) = (None, None, 0);
+    let (mut axis_turn_deg, mut handle) = (None, None);
     let v = vertical.into_inner();
     // Signed angle about the vertical from where `delta` puts the bottleneck's direction `b`
     // to the live direction `l`.
@@ -437,8 +469,10 @@ pub fn with_shape(
         let turn = turn_between(&b.direction, &l.direction);
         if turn.abs().to_degrees() <= SHAPE_MAX_HANDLE_TURN_DEG {
             rotation = nalgebra::UnitQuaternion::from_axis_angle(vertical, turn) * rotation;
-            handle_turn_deg = Some(turn.to_degrees());
-            handle_cells = b.cells.min(l.cells);
+            handle = Some(HandleTurn {
+                turn_deg: turn.to_degrees(),
+                cells: b.cells.min(l.cells),
+            });
         }
     } else if bottleneck.elongation >= SHAPE_MIN_ELONGATION
         && live.elongation >= SHAPE_MIN_ELONGATION
@@ -464,9 +498,8 @@ pub fn with_shape(
         ShapeCue {
             shift_m,
             axis_turn_deg,
-            handle_turn_deg,
+            handle,
             elongation: bottleneck.elongation.min(live.elongation),
-            handle_cells,
         },
     )
 }
@@ -560,8 +593,7 @@ impl Alignment {
     /// than [`FULL_SUPPORT_INLIERS`] pairs support the fit; the dense stage caps it by the
     /// share of samples that agree at its solution; the photometric stage (accepted only
     /// when pixels agree) reports the aligned intensities' correlation; a dense estimate
-    /// whose yaw the outlines' handles fixed, how well the openings are sampled; one whose
-    /// yaw the outlines' axes fixed, how well elongated outlines fix it.
+    /// whose yaw the outlines fixed, [`ShapeCue::yaw_confidence`].
     pub fn confidence(&self) -> f32 {
         if self.pairs.is_empty() {
             return 0.0;
@@ -572,29 +604,10 @@ impl Alignment {
         if let Some(p) = &self.photometric {
             return p.zncc.clamp(0.0, 1.0) as f32;
         }
-        if let (Some(_), Some(cue)) = (&self.dense, &self.shape)
-            && cue.handle_turn_deg.is_some()
+        if self.dense.is_some()
+            && let Some(sure) = self.shape.as_ref().and_then(ShapeCue::yaw_confidence)
         {
-            // Another mug: its handle fixes its yaw whatever DINO's matches say (they carry
-            // no turn between drawings of round bodies), as surely as the smaller opening is
-            // well sampled.
-            let min = crate::opening::HANDLE_MIN_CELLS as f32;
-            let span = (HANDLE_SURE_CELLS as f32 - min).max(1.0);
-            return ((cue.handle_cells as f32 - min) / span).clamp(0.0, 1.0);
-        }
-        if let (Some(_), Some(cue)) = (&self.dense, &self.shape)
-            && let Some(turn) = cue.axis_turn_deg
-        {
-            // Another object of the class: its patches match parts that look alike, not the
-            // same spots, so the matching figures say little. The pose comes from depth
-            // instead: the centroids (the object's frame) and the outlines' major axes (its
-            // yaw), with the dense fit choosing the axis's direction. How sure that yaw is
-            // depends on how elongated the outlines are (a round one fixes none: no claim)
-            // and on the dense fit's own yaw agreeing with the axes.
-            let span = SHAPE_SURE_ELONGATION - SHAPE_MIN_ELONGATION;
-            let axis = (cue.elongation - SHAPE_MIN_ELONGATION) / span;
-            let agree = 1.0 - (turn.abs() - SHAPE_AGREE_DEG) / SHAPE_AGREE_DEG;
-            return axis.min(agree).clamp(0.0, 1.0) as f32;
+            return sure;
         }
         match &self.dense {
             Some(d) => matched.min(d.agreement as f32),
@@ -936,21 +949,21 @@ mod tests {
         let l = mug(Point3::new(0.02, 0.0, 0.3), -160.0, 30);
         let (t, cue) = with_shape(&delta, &b, &l, &vertical);
         assert!(
-            (cue.handle_turn_deg.unwrap() - 25.0).abs() < 1e-9,
+            (cue.handle.unwrap().turn_deg - 25.0).abs() < 1e-9,
             "{cue:?}"
         );
-        assert_eq!((cue.axis_turn_deg, cue.handle_cells), (None, 30));
+        assert_eq!(
+            (cue.axis_turn_deg, cue.handle.map(|h| h.cells)),
+            (None, Some(30))
+        );
         assert!((t.rotation.angle().to_degrees() - 30.0).abs() < 1e-9);
         assert!((t * b.centroid - l.centroid).norm() < 1e-12);
         let far = mug(l.centroid, 170.0 + 5.0 + 70.0, 30);
         let (t, cue) = with_shape(&delta, &b, &far, &vertical);
-        assert_eq!(cue.handle_turn_deg, None);
+        assert_eq!(cue.handle, None);
         assert!((t.rotation.angle().to_degrees() - 5.0).abs() < 1e-9);
         let plain = shape(l.centroid, 0.0, 1.05);
-        assert_eq!(
-            with_shape(&delta, &b, &plain, &vertical).1.handle_turn_deg,
-            None
-        );
+        assert_eq!(with_shape(&delta, &b, &plain, &vertical).1.handle, None);
     }
 
     /// A dense estimate on another object: only an outline axis that fixed the yaw makes it
@@ -998,9 +1011,8 @@ mod tests {
         let cue = |axis: Option<f64>, elongation| ShapeCue {
             shift_m: 0.004,
             axis_turn_deg: axis,
-            handle_turn_deg: None,
+            handle: None,
             elongation,
-            handle_cells: 0,
         };
         a.shape = Some(cue(None, 1.05));
         assert!(
@@ -1018,8 +1030,10 @@ mod tests {
         );
         // Handles: sure once the smaller opening is well sampled, whatever DINO's turn.
         let handles = |cells| ShapeCue {
-            handle_turn_deg: Some(20.0),
-            handle_cells: cells,
+            handle: Some(HandleTurn {
+                turn_deg: 20.0,
+                cells,
+            }),
             ..cue(None, 1.05)
         };
         a.shape = Some(handles(HANDLE_SURE_CELLS));

@@ -171,11 +171,11 @@ fn another_mug_turns_by_its_handle() {
         eprintln!(
             "other mug {yaw_deg}: {off:.2} deg off the cards' motion, handle turn {:?}, \
              confidence {:.2} (stage {})",
-            cue.handle_turn_deg,
+            cue.handle.map(|h| h.turn_deg),
             a.confidence(),
             a.stage
         );
-        assert!(cue.handle_turn_deg.is_some(), "{cue:?}");
+        assert!(cue.handle.is_some(), "{cue:?}");
         assert!((off - 32.9).abs() < 2.0, "{off:.2} deg off");
         assert_eq!(a.confidence(), 1.0);
     }
