@@ -14,7 +14,6 @@
 
 use camera_proc::scene::SceneObject;
 use nalgebra::{Isometry3, Vector3};
-use perception_proc::opening::Silhouette;
 
 /// World pose of the drawn object on card `obj`: at its footprint centroid on the top face,
 /// turned by `upright_deg` from the card's yaw. The card's own pose when it has no footprint.
@@ -26,60 +25,63 @@ pub fn object_frame(obj: &SceneObject, upright_deg: f64) -> Isometry3<f64> {
     )
 }
 
-/// Major axis of the footprint in the world, degrees from world x in [0, 180), and the ratio
-/// of its principal standard deviations (1: round, so no axis to speak of). None without a
-/// footprint.
-pub fn footprint_axis(obj: &SceneObject) -> Option<(f64, f64)> {
-    let (w, h) = (obj.texture.width(), obj.texture.height());
-    let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
-    for ty in 0..h {
-        for tx in 0..w {
-            if obj.texture.alpha_at(tx, ty) > 0.5 {
-                let [x, y] = obj.texel_to_world(tx as f64 + 0.5, ty as f64 + 0.5);
-                n += 1.0;
-                sx += x;
-                sy += y;
-                sxx += x * x;
-                syy += y * y;
-                sxy += x * y;
-            }
-        }
-    }
-    if n < 3.0 {
-        return None;
-    }
-    let (mx, my) = (sx / n, sy / n);
-    let (vxx, vyy, vxy) = (sxx / n - mx * mx, syy / n - my * my, sxy / n - mx * my);
-    let angle = 0.5 * (2.0 * vxy).atan2(vxx - vyy);
-    let half_trace = (vxx + vyy) / 2.0;
-    let spread = (half_trace * half_trace - (vxx * vyy - vxy * vxy))
-        .max(0.0)
-        .sqrt();
-    let ratio = ((half_trace + spread) / (half_trace - spread).max(1e-12)).sqrt();
-    Some((angle.to_degrees().rem_euclid(180.0), ratio))
-}
-
-/// Direction from the footprint's centroid to its handle's opening (`perception_proc::
-/// opening::handle` on the alpha > 0.5 texels), degrees from world x in (-180, 180]. None
-/// without such an opening.
-pub fn footprint_handle(obj: &SceneObject) -> Option<f64> {
-    let (w, h) = (obj.texture.width(), obj.texture.height());
-    let silhouette = Silhouette {
-        width: w,
-        height: h,
-        object: (0..w * h)
-            .map(|i| obj.texture.alpha_at(i % w, i / w) > 0.5)
-            .collect(),
-    };
-    let opening = perception_proc::opening::handle(&silhouette)?;
-    let [x, y] = obj.texel_to_world(opening.centre.0 + 0.5, opening.centre.1 + 0.5);
-    let [cx, cy] = obj.footprint_centroid()?;
-    Some((y - cy).atan2(x - cx).to_degrees())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use perception_proc::opening::Silhouette;
+
+    // The rules the bench file's `upright_deg` follow, measured from the images.
+
+    /// Major axis of the footprint in the world, degrees from world x in [0, 180), and the
+    /// ratio of its principal standard deviations (1: round, so no axis to speak of). None
+    /// without a footprint.
+    fn footprint_axis(obj: &SceneObject) -> Option<(f64, f64)> {
+        let (w, h) = (obj.texture.width(), obj.texture.height());
+        let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for ty in 0..h {
+            for tx in 0..w {
+                if obj.texture.alpha_at(tx, ty) > 0.5 {
+                    let [x, y] = obj.texel_to_world(tx as f64 + 0.5, ty as f64 + 0.5);
+                    n += 1.0;
+                    sx += x;
+                    sy += y;
+                    sxx += x * x;
+                    syy += y * y;
+                    sxy += x * y;
+                }
+            }
+        }
+        if n < 3.0 {
+            return None;
+        }
+        let (mx, my) = (sx / n, sy / n);
+        let (vxx, vyy, vxy) = (sxx / n - mx * mx, syy / n - my * my, sxy / n - mx * my);
+        let angle = 0.5 * (2.0 * vxy).atan2(vxx - vyy);
+        let half_trace = (vxx + vyy) / 2.0;
+        let spread = (half_trace * half_trace - (vxx * vyy - vxy * vxy))
+            .max(0.0)
+            .sqrt();
+        let ratio = ((half_trace + spread) / (half_trace - spread).max(1e-12)).sqrt();
+        Some((angle.to_degrees().rem_euclid(180.0), ratio))
+    }
+
+    /// Direction from the footprint's centroid to its handle's opening (`perception_proc::
+    /// opening::handle` on the alpha > 0.5 texels), degrees from world x in (-180, 180]. None
+    /// without such an opening.
+    fn footprint_handle(obj: &SceneObject) -> Option<f64> {
+        let (w, h) = (obj.texture.width(), obj.texture.height());
+        let silhouette = Silhouette {
+            width: w,
+            height: h,
+            object: (0..w * h)
+                .map(|i| obj.texture.alpha_at(i % w, i / w) > 0.5)
+                .collect(),
+        };
+        let opening = perception_proc::opening::handle(&silhouette)?;
+        let [x, y] = obj.texel_to_world(opening.centre.0 + 0.5, opening.centre.1 + 0.5);
+        let [cx, cy] = obj.footprint_centroid()?;
+        Some((y - cy).atan2(x - cx).to_degrees())
+    }
     use crate::tabletop::BenchObjects;
     use camera_proc::Scene;
     use std::path::Path;
