@@ -555,8 +555,7 @@ fn outline_near(
     if first.whole() {
         return Some(first);
     }
-    let (k, c) = (view.intrinsics, first.centroid);
-    let seen = (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy);
+    let seen = view.intrinsics.project(&first.centroid)?;
     within(SHAPE_REGION_WIDE, seen).filter(Shape::whole)
 }
 
