@@ -326,23 +326,13 @@ pub fn shape_in(
     let elongation = ((half + spread) / (half - spread).max(1e-12)).sqrt();
     let axis = Unit::new_normalize(e1.into_inner() * angle.cos() + e2 * angle.sin());
     let handle = crate::opening::handle(&silhouette).and_then(|opening| {
-        // The opening's cells see the table through the handle: their rays are taken up to
-        // the object's mean height, where the handle is, not down to the table, where
-        // perspective would shift them by the height times the ray's slope.
         let top = points.iter().map(|p| plane.height(p)).sum::<f64>() / n;
-        let (u, v) = (
+        let pixel = (
             x0 as f64 + opening.centre.0 * SHAPE_STRIDE as f64,
             y0 as f64 + opening.centre.1 * SHAPE_STRIDE as f64,
         );
-        let ray = view.intrinsics.unproject(u, v, 1.0).coords;
-        let along = plane.normal.dot(&ray);
-        if along.abs() < 1e-9 {
-            return None;
-        }
-        let at = ray * ((top - plane.d) / along) - centroid.coords;
-        let across = at - vertical.into_inner() * vertical.dot(&at);
         Some(Handle {
-            direction: Unit::try_new(across, 1e-6)?,
+            direction: direction_to(view, plane, vertical, &centroid, pixel, top)?,
             cells: opening.cells,
         })
     });
@@ -354,6 +344,27 @@ pub fn shape_in(
         border_pixels,
         handle,
     })
+}
+
+/// Direction across `vertical` from `centroid` to what pixel `(u, v)` sees at `height` above
+/// `plane`. An opening's pixels see the table through the handle: their rays are taken up
+/// to the object's height, where the handle is, not down to the table, where perspective
+/// would shift them by the height times the ray's slope. None for a ray along the plane.
+fn direction_to(
+    view: &RgbdView<'_>,
+    plane: &Plane,
+    vertical: &Unit<Vector3<f64>>,
+    centroid: &Point3<f64>,
+    (u, v): (f64, f64),
+    height: f64,
+) -> Option<Unit<Vector3<f64>>> {
+    let ray = view.intrinsics.unproject(u, v, 1.0).coords;
+    let along = plane.normal.dot(&ray);
+    if along.abs() < 1e-9 {
+        return None;
+    }
+    let at = ray * ((height - plane.d) / along) - centroid.coords;
+    Unit::try_new(at - vertical.into_inner() * vertical.dot(&at), 1e-6)
 }
 
 /// The dominant plane of `points` by RANSAC (`threshold` metres), refined by least squares on
