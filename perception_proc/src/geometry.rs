@@ -211,8 +211,9 @@ impl Plane {
 
 /// The object's outline in 3D, from depth alone: the points standing above the support
 /// plane inside a frame region. Object-level cues the patch matches lack: the centroid fixes
-/// translation to well below a patch, the major axis fixes the yaw of elongated objects, and
-/// a handle's opening the yaw of round ones.
+/// translation to well below a patch, the major axis fixes the yaw of elongated objects, a
+/// handle's opening the yaw of round ones, and the body's mirror axis that of round ones
+/// without a handle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Shape {
     /// Mean of the object points, camera frame.
@@ -228,6 +229,18 @@ pub struct Shape {
     pub border_pixels: usize,
     /// The handle the outline encloses an opening of ([`crate::opening::handle`]), if any.
     pub handle: Option<Handle>,
+    /// The body's mirror axis, pointed at its protrusions ([`crate::mirror::mirror_axis`]),
+    /// if any.
+    pub mirror: Option<Mirror>,
+}
+
+/// An outline's mirror axis across the vertical (see [`crate::mirror`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Mirror {
+    /// Unit direction along the axis, towards the protrusions, camera frame.
+    pub direction: Unit<Vector3<f64>>,
+    /// How clearly the body singles the axis out ([`crate::mirror::MirrorAxis::contrast`]).
+    pub contrast: f64,
 }
 
 /// Where an outline's handle is: the direction from its centroid to the handle's opening.
@@ -325,15 +338,32 @@ pub fn shape_in(
     let spread = (half * half - (sxx * syy - sxy * sxy)).max(0.0).sqrt();
     let elongation = ((half + spread) / (half - spread).max(1e-12)).sqrt();
     let axis = Unit::new_normalize(e1.into_inner() * angle.cos() + e2 * angle.sin());
-    let handle = crate::opening::handle(&silhouette).and_then(|opening| {
-        let top = points.iter().map(|p| plane.height(p)).sum::<f64>() / n;
+    let top = points.iter().map(|p| plane.height(p)).sum::<f64>() / n;
+    let at_cell = |(col, row): (f64, f64)| {
         let pixel = (
-            x0 as f64 + opening.centre.0 * SHAPE_STRIDE as f64,
-            y0 as f64 + opening.centre.1 * SHAPE_STRIDE as f64,
+            x0 as f64 + col * SHAPE_STRIDE as f64,
+            y0 as f64 + row * SHAPE_STRIDE as f64,
         );
+        point_at(view, plane, pixel, top)
+    };
+    let across =
+        |v: Vector3<f64>| Unit::try_new(v - vertical.into_inner() * vertical.dot(&v), 1e-6);
+    let handle = crate::opening::handle(&silhouette).and_then(|opening| {
         Some(Handle {
-            direction: direction_to(view, plane, vertical, &centroid, pixel, top)?,
+            direction: across(at_cell(opening.centre)? - centroid.coords)?,
             cells: opening.cells,
+        })
+    });
+    // A handle outranks the mirror axis (`align::with_shape`), so it is not looked for.
+    let mirror = handle
+        .is_none()
+        .then(|| crate::mirror::mirror_axis(&silhouette));
+    let mirror = mirror.flatten().and_then(|m| {
+        let (c, d) = (m.centre, m.direction);
+        let ahead = (c.0 + d.0, c.1 + d.1);
+        Some(Mirror {
+            direction: across(at_cell(ahead)? - at_cell(c)?)?,
+            contrast: m.contrast,
         })
     });
     Some(Shape {
@@ -343,28 +373,27 @@ pub fn shape_in(
         pixels: points.len(),
         border_pixels,
         handle,
+        mirror,
     })
 }
 
-/// Direction across `vertical` from `centroid` to what pixel `(u, v)` sees at `height` above
-/// `plane`. An opening's pixels see the table through the handle: their rays are taken up
-/// to the object's height, where the handle is, not down to the table, where perspective
-/// would shift them by the height times the ray's slope. None for a ray along the plane.
-fn direction_to(
+/// What pixel `(u, v)` sees at `height` above `plane`. An opening's pixels see the table
+/// through the handle, and an outline's cells the table beside the object's top: their rays
+/// are taken up to the object's height, where the handle and the top are, not down to the
+/// table, where perspective would shift them by the height times the ray's slope. None for a
+/// ray along the plane.
+fn point_at(
     view: &RgbdView<'_>,
     plane: &Plane,
-    vertical: &Unit<Vector3<f64>>,
-    centroid: &Point3<f64>,
     (u, v): (f64, f64),
     height: f64,
-) -> Option<Unit<Vector3<f64>>> {
+) -> Option<Vector3<f64>> {
     let ray = view.intrinsics.unproject(u, v, 1.0).coords;
     let along = plane.normal.dot(&ray);
     if along.abs() < 1e-9 {
         return None;
     }
-    let at = ray * ((height - plane.d) / along) - centroid.coords;
-    Unit::try_new(at - vertical.into_inner() * vertical.dot(&at), 1e-6)
+    Some(ray * ((height - plane.d) / along))
 }
 
 /// The dominant plane of `points` by RANSAC (`threshold` metres), refined by least squares on

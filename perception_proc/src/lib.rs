@@ -22,6 +22,7 @@ pub mod fetch;
 pub mod geometry;
 pub mod graph_edit;
 pub mod matching;
+pub mod mirror;
 pub mod model;
 pub mod object_crop;
 pub mod opening;

@@ -8,7 +8,7 @@
 //! Tolerances asserted: refined within 1.5 mm and 0.5 degree; coarse at least 1 degree off
 //! for motions of 2 degrees or more (the dead zone this stage exists for).
 
-use perception_proc::align::AlignConfig;
+use perception_proc::align::{AlignConfig, TurnCue};
 use perception_proc::model::DinoOptions;
 use perception_proc::pipeline::{Perception, view_of};
 use perception_proc::scenario::{self, Motion, Trial};
@@ -169,14 +169,64 @@ fn another_mug_turns_by_its_handle() {
             .angle_to(&t.truth.rotation)
             .to_degrees();
         eprintln!(
-            "other mug {yaw_deg}: {off:.2} deg off the cards' motion, handle turn {:?}, \
+            "other mug {yaw_deg}: {off:.2} deg off the cards' motion, turn {:?}, \
              confidence {:.2} (stage {})",
-            cue.handle.map(|h| h.turn_deg),
+            cue.turn,
             a.confidence(),
             a.stage
         );
-        assert!(cue.handle.is_some(), "{cue:?}");
+        assert!(
+            matches!(cue.turn.map(|t| t.by), Some(TurnCue::Handles { .. })),
+            "{cue:?}"
+        );
         assert!((off - 32.9).abs() < 2.0, "{off:.2} deg off");
+        assert_eq!(a.confidence(), 1.0);
+    }
+}
+
+/// Another apple of the class: DINO's matches carry no turn between the two drawings, their
+/// bodies' mirror axes do. another_apple_01's up is 1.8° counter-clockwise of an_apple_01's
+/// on their cards (the bench file's uprights, 1.4° and -0.4°), so the estimate turns by the
+/// cards' motion plus that, within 1°, and is sure of it.
+#[test]
+fn another_apple_turns_by_its_mirror_axis() {
+    let (_, image, other, width) = scenario::OBJECTS[0];
+    let mut p = perception();
+    for yaw_deg in [0.0, 12.0, -12.0] {
+        let t = scenario::trial(
+            image,
+            other,
+            width,
+            (0.0, 0.01, 0.0),
+            Motion {
+                dx: 0.0,
+                dy: 0.0,
+                yaw_deg,
+            },
+        )
+        .unwrap();
+        let a = aligned(&mut p, &t);
+        let cue = a.shape.expect("the outlines' cue");
+        let wfc = t.live.world_from_camera.expect("the live camera's pose");
+        let up = wfc.rotation.inverse() * nalgebra::Vector3::z();
+        let turn = |r: &nalgebra::UnitQuaternion<f64>| r.scaled_axis().dot(&up).to_degrees();
+        let (cards, estimate) = (turn(&t.truth.rotation), turn(&a.camera_delta.rotation));
+        eprintln!(
+            "other apple {yaw_deg}: cards turn {cards:.2}, estimate {estimate:.2}, turn {:?}, \
+             confidence {:.2} (stage {})",
+            cue.turn,
+            a.confidence(),
+            a.stage
+        );
+        assert!(
+            (cards - yaw_deg).abs() < 1e-6,
+            "the cards turn by the motion"
+        );
+        assert!(
+            matches!(cue.turn.map(|t| t.by), Some(TurnCue::Mirrors { .. })),
+            "{cue:?}"
+        );
+        assert!((estimate - cards - 1.8).abs() < 1.0, "{estimate:.2}");
         assert_eq!(a.confidence(), 1.0);
     }
 }

@@ -69,18 +69,33 @@ mod tests {
     /// opening::handle` on the alpha > 0.5 texels), degrees from world x in (-180, 180]. None
     /// without such an opening.
     fn footprint_handle(obj: &SceneObject) -> Option<f64> {
+        let opening = perception_proc::opening::handle(&texels(obj))?;
+        let [x, y] = obj.texel_to_world(opening.centre.0 + 0.5, opening.centre.1 + 0.5);
+        let [cx, cy] = obj.footprint_centroid()?;
+        Some((y - cy).atan2(x - cx).to_degrees())
+    }
+
+    /// The footprint's mirror axis, pointed at its protrusions (`perception_proc::mirror::
+    /// mirror_axis` on the alpha > 0.5 texels), degrees from world x in (-180, 180]. None
+    /// without one.
+    fn footprint_mirror(obj: &SceneObject) -> Option<f64> {
+        let axis = perception_proc::mirror::mirror_axis(&texels(obj))?;
+        let (c, d) = (axis.centre, axis.direction);
+        let [x0, y0] = obj.texel_to_world(c.0 + 0.5, c.1 + 0.5);
+        let [x1, y1] = obj.texel_to_world(c.0 + 0.5 + d.0, c.1 + 0.5 + d.1);
+        Some((y1 - y0).atan2(x1 - x0).to_degrees())
+    }
+
+    /// The card's alpha > 0.5 texels.
+    fn texels(obj: &SceneObject) -> Silhouette {
         let (w, h) = (obj.texture.width(), obj.texture.height());
-        let silhouette = Silhouette {
+        Silhouette {
             width: w,
             height: h,
             object: (0..w * h)
                 .map(|i| obj.texture.alpha_at(i % w, i / w) > 0.5)
                 .collect(),
-        };
-        let opening = perception_proc::opening::handle(&silhouette)?;
-        let [x, y] = obj.texel_to_world(opening.centre.0 + 0.5, opening.centre.1 + 0.5);
-        let [cx, cy] = obj.footprint_centroid()?;
-        Some((y - cy).atan2(x - cx).to_degrees())
+        }
     }
     use crate::tabletop::BenchObjects;
     use camera_proc::Scene;
@@ -156,6 +171,26 @@ mod tests {
             }
         }
         assert_eq!(mugs, 6, "three mugs, two yaws");
+    }
+
+    /// Each apple's annotated up is its body's mirror axis, pointed at its stem (within 1°),
+    /// and the frame turns with the card.
+    #[test]
+    fn annotated_uprights_of_apples_are_their_mirror_axes() {
+        let mut apples = 0;
+        for yaw in [0.0, 30.0] {
+            for (o, card) in cards(yaw) {
+                let axis = footprint_mirror(&card);
+                if o.class != "apple" {
+                    continue;
+                }
+                apples += 1;
+                let axis = axis.unwrap_or_else(|| panic!("{} has no mirror axis", o.name()));
+                let off = (axis - (90.0 + o.upright_deg + yaw) + 180.0).rem_euclid(360.0) - 180.0;
+                assert!(off.abs() < 1.0, "{}: axis at {axis:.1}°", o.name());
+            }
+        }
+        assert_eq!(apples, 6, "three apples, two yaws");
     }
 
     /// The frame sits on the footprint's centroid, which for pear_01 is off the card centre.

@@ -1021,7 +1021,7 @@ mod tests {
                                     a.stage
                                 );
                                 if let Some(c) = a.shape {
-                                    line += &format!(" [axis {:?}]", c.axis_turn_deg);
+                                    line += &format!(" [turn {:?}]", c.turn);
                                 }
                             }
                             Err(e) => line += &format!("  s{stage} err {e}"),
