@@ -69,6 +69,10 @@ pub struct TabletopArgs {
     /// VINN's query period and demo frame interval, simulated ms.
     #[arg(long, default_value_t = 200)]
     pub vinn_period_ms: u64,
+    /// Lanes of trials run side by side (1 or 2), each with its own model session of
+    /// `[perception] threads`: 2 keeps both cores of a 2-core machine busy.
+    #[arg(long, default_value_t = 2)]
+    pub lanes: usize,
 }
 
 impl TabletopArgs {
@@ -80,6 +84,7 @@ impl TabletopArgs {
             vinn_demos: self.vinn_demos,
             vinn_k: self.vinn_k,
             vinn_period_s: self.vinn_period_ms as f64 / 1e3,
+            lanes: self.lanes,
             ..self.trials.options()
         }
     }

@@ -63,6 +63,8 @@ pub struct Options {
     pub max_objects: Option<usize>,
     /// Show a progress bar.
     pub progress: bool,
+    /// Trials run side by side, each lane with its own model session (1 or 2).
+    pub lanes: usize,
 }
 
 impl Default for Options {
@@ -80,6 +82,7 @@ impl Default for Options {
             vinn_period_s: 0.2,
             max_objects: None,
             progress: true,
+            lanes: 2,
         }
     }
 }

@@ -147,7 +147,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
         opts.progress,
         (train + objects.len() * opts.trials + vinn_units) as u64,
     );
-    let mut bench = Bench {
+    let bench = Bench {
         opts,
         objects,
         base_scene,
@@ -164,15 +164,19 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
         .map_err(|e| TabletopError::Invalid(format!("creating a demo folder: {e}")))?;
     let store = DemoStore::open(store_dir.path())?;
 
-    let mut worlds = Vec::new();
-    for i in 0..bench.objects.len() {
-        worlds.push(bench.world_for(i)?);
+    let mut lanes = vec![Lane::of(bench)?];
+    if opts.lanes > 1 {
+        let second = lanes[0]
+            .bench
+            .beside(Perception::new(pcfg.dino(), pcfg.align())?);
+        lanes.push(Lane::of(second)?);
     }
     let mut demos = Vec::new();
-    let train_objects: Vec<usize> = (0..bench.objects.len())
-        .filter(|&i| bench.objects[i].role == Role::Train)
+    let train_objects: Vec<usize> = (0..lanes[0].bench.objects.len())
+        .filter(|&i| lanes[0].bench.objects[i].role == Role::Train)
         .collect();
     for i in train_objects {
+        let Lane { bench, worlds } = &mut lanes[0];
         bench
             .bar
             .set_message(format!("DINOBot demo: {}", bench.objects[i].name()));
@@ -180,41 +184,18 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
         bench.bar.inc(1);
     }
     let mut rng = StdRng::seed_from_u64(opts.seed);
-    let poses: Vec<Vec<(f64, f64, f64)>> = (0..bench.objects.len())
+    let poses: Vec<Vec<(f64, f64, f64)>> = (0..lanes[0].bench.objects.len())
         .map(|_| {
             (0..opts.trials)
-                .map(|_| bench.sample_pose(&mut rng))
+                .map(|_| sample_pose(&mut rng, opts))
                 .collect()
         })
         .collect();
-    let mut trials = Vec::new();
-    for (i, world) in worlds.iter_mut().enumerate() {
-        for (n, pose) in poses[i].iter().enumerate() {
-            bench.bar.set_message(format!(
-                "DINOBot trial {}/{} on {}",
-                n + 1,
-                opts.trials,
-                bench.objects[i].name()
-            ));
-            trials.push(bench.dinobot_trial(world, i, *pose, &demos)?);
-            bench.bar.inc(1);
-        }
+    let (mut trials, memory) = first_half(&mut lanes, &poses, &demos)?;
+    if let Some(memory) = memory {
+        trials.extend(vinn_trials(&mut lanes, &poses, &memory, &demos)?);
     }
-    if opts.vinn {
-        let memory = bench.record_vinn_demos(&mut worlds)?;
-        for (i, world) in worlds.iter_mut().enumerate() {
-            for (n, pose) in poses[i].iter().enumerate() {
-                bench.bar.set_message(format!(
-                    "VINN trial {}/{} on {}",
-                    n + 1,
-                    opts.trials,
-                    bench.objects[i].name()
-                ));
-                trials.push(bench.vinn_trial(world, i, *pose, &memory, &demos)?);
-                bench.bar.inc(1);
-            }
-        }
-    }
+    let bench = &mut lanes[0].bench;
     bench.bar.finish_and_clear();
     let names: Vec<(String, String, Role)> = bench
         .objects
@@ -245,6 +226,137 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
     })
 }
 
+/// One lane of trials: a bench (its own model session) and its worlds, one per object.
+struct Lane<'a> {
+    bench: Bench<'a>,
+    worlds: Vec<World>,
+}
+
+impl<'a> Lane<'a> {
+    fn of(bench: Bench<'a>) -> Result<Self, TabletopError> {
+        let worlds = (0..bench.objects.len())
+            .map(|i| bench.world_for(i))
+            .collect::<Result<_, _>>()?;
+        Ok(Self { bench, worlds })
+    }
+}
+
+/// The DINOBot trials and, beside them on a second lane, the VINN demos (on the one lane,
+/// one after the other). VINN's memory is None without VINN.
+fn first_half(
+    lanes: &mut [Lane<'_>],
+    poses: &[Vec<(f64, f64, f64)>],
+    demos: &[DinoDemo],
+) -> Result<(Vec<Trial>, Option<Vinn>), TabletopError> {
+    let vinn = lanes[0].bench.opts.vinn;
+    match lanes {
+        [one] => {
+            let trials = one.dinobot_trials(poses, demos)?;
+            let memory = if vinn {
+                Some(one.record_vinn_demos()?)
+            } else {
+                None
+            };
+            Ok((trials, memory))
+        }
+        [a, b, ..] => std::thread::scope(|s| {
+            let memory = s.spawn(|| vinn.then(|| b.record_vinn_demos()).transpose());
+            let trials = a.dinobot_trials(poses, demos);
+            let memory = memory.join().map_err(|_| lane_panicked())?;
+            Ok((trials?, memory?))
+        }),
+        [] => Ok((Vec::new(), None)),
+    }
+}
+
+/// VINN's trials, the objects dealt out to the lanes in turn, in object order.
+fn vinn_trials(
+    lanes: &mut [Lane<'_>],
+    poses: &[Vec<(f64, f64, f64)>],
+    memory: &Vinn,
+    demos: &[DinoDemo],
+) -> Result<Vec<Trial>, TabletopError> {
+    let count = lanes.len();
+    let mut trials = std::thread::scope(|s| {
+        let running: Vec<_> = lanes
+            .iter_mut()
+            .enumerate()
+            .map(|(k, lane)| {
+                s.spawn(move || {
+                    let mine = (0..poses.len()).filter(|i| i % count == k);
+                    let mut trials = Vec::new();
+                    for i in mine {
+                        trials.extend(lane.vinn_trials_on(i, &poses[i], memory, demos)?);
+                    }
+                    Ok::<_, TabletopError>(trials)
+                })
+            })
+            .collect();
+        let mut all = Vec::new();
+        for lane in running {
+            all.extend(lane.join().map_err(|_| lane_panicked())??);
+        }
+        Ok::<_, TabletopError>(all)
+    })?;
+    trials.sort_by_key(|t| t.object);
+    Ok(trials)
+}
+
+fn lane_panicked() -> TabletopError {
+    TabletopError::Invalid("a lane of trials panicked (see its message above)".into())
+}
+
+impl Lane<'_> {
+    fn dinobot_trials(
+        &mut self,
+        poses: &[Vec<(f64, f64, f64)>],
+        demos: &[DinoDemo],
+    ) -> Result<Vec<Trial>, TabletopError> {
+        let mut trials = Vec::new();
+        for (i, world) in self.worlds.iter_mut().enumerate() {
+            for (n, pose) in poses[i].iter().enumerate() {
+                self.bench.bar.set_message(format!(
+                    "DINOBot trial {}/{} on {}",
+                    n + 1,
+                    poses[i].len(),
+                    self.bench.objects[i].name()
+                ));
+                trials.push(self.bench.dinobot_trial(world, i, *pose, demos)?);
+                self.bench.bar.inc(1);
+            }
+        }
+        Ok(trials)
+    }
+
+    fn record_vinn_demos(&mut self) -> Result<Vinn, TabletopError> {
+        self.bench.record_vinn_demos(&mut self.worlds)
+    }
+
+    fn vinn_trials_on(
+        &mut self,
+        i: usize,
+        poses: &[(f64, f64, f64)],
+        memory: &Vinn,
+        demos: &[DinoDemo],
+    ) -> Result<Vec<Trial>, TabletopError> {
+        let mut trials = Vec::new();
+        for (n, pose) in poses.iter().enumerate() {
+            self.bench.bar.set_message(format!(
+                "VINN trial {}/{} on {}",
+                n + 1,
+                poses.len(),
+                self.bench.objects[i].name()
+            ));
+            trials.push(
+                self.bench
+                    .vinn_trial(&mut self.worlds[i], i, *pose, memory, demos)?,
+            );
+            self.bench.bar.inc(1);
+        }
+        Ok(trials)
+    }
+}
+
 /// How trials start, as printed with the figures.
 const START: &str = "arm high above the area centre (whole area in view); one depth image \
     locates the object (points above the table); arm moves to the demo's start height over \
@@ -263,6 +375,9 @@ fn check_options(o: &Options) -> Result<(), TabletopError> {
     }
     if o.dof != 4 && o.dof != 6 {
         return bad("--dof must be 4 or 6");
+    }
+    if !(1..=2).contains(&o.lanes) {
+        return bad("--lanes must be 1 or 2");
     }
     if o.vinn && (o.vinn_demos == 0 || o.vinn_k == 0) {
         return bad("--vinn-demos and --vinn-k must be at least 1 (or pass --no-vinn)");
@@ -294,6 +409,21 @@ fn tool_down(yaw: f64) -> UnitQuaternion<f64> {
 }
 
 impl Bench<'_> {
+    /// A bench like this one with its own model session, for a second lane.
+    fn beside(&self, perception: Perception) -> Self {
+        Bench {
+            objects: self.objects.clone(),
+            base_scene: self.base_scene.clone(),
+            scene_path: self.scene_path.clone(),
+            control: self.control.clone(),
+            perception,
+            params: self.params.clone(),
+            perception_ms: Vec::new(),
+            bar: self.bar.clone(),
+            ..*self
+        }
+    }
+
     /// A scene with the base scene's table, camera and arm and only bench object `i`.
     fn world_for(&self, i: usize) -> Result<World, TabletopError> {
         object_world(
