@@ -417,7 +417,6 @@ impl Bench<'_> {
             scene_path: self.scene_path.clone(),
             control: self.control.clone(),
             perception,
-            params: self.params.clone(),
             perception_ms: Vec::new(),
             bar: self.bar.clone(),
             ..*self
