@@ -84,8 +84,9 @@ pub fn mirror_axis(silhouette: &Silhouette) -> Option<MirrorAxis> {
 }
 
 /// Degrees between the coarse search's angles; the fine search takes every degree around
-/// the coarse minimum. The asymmetry is smooth in the angle (about 0.004 a degree near an
-/// apple's axis), so the coarse grid does not step over the minimum's valley.
+/// the coarse minimum, walking downhill from it. The asymmetry is smooth in the angle (an
+/// apple's rises by 0.10-0.13 from its axis to the search's edge, 30° off), so the coarse
+/// grid lands in the minimum's valley.
 const COARSE_STEP: usize = 3;
 
 /// A search of the asymmetry over whole degrees of the window, each angle evaluated once.

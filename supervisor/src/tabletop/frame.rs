@@ -9,8 +9,8 @@
 //!
 //! `upright_deg` follows a stated rule per class, measured from the image (the tests check
 //! the file against it): a pear's up is its footprint's major axis; a mug's is turned so that
-//! the handle's opening lies to its right; an apple, round and without a handle, keeps the
-//! image's up.
+//! the handle's opening lies to its right; an apple's is its body's mirror axis, pointed at
+//! its stem (`perception_proc::mirror`).
 
 use camera_proc::scene::SceneObject;
 use nalgebra::{Isometry3, Vector3};

@@ -1177,6 +1177,38 @@ mod tests {
         assert_eq!(reference_demo(&demos, 7, "mug", None), None);
     }
 
+    /// Settings out of range are refused with the flag's name, before any work.
+    #[test]
+    fn options_out_of_range_are_refused() {
+        assert!(check_options(&Options::default()).is_ok());
+        for (opts, flag) in [
+            (
+                Options {
+                    lanes: 0,
+                    ..Options::default()
+                },
+                "--lanes",
+            ),
+            (
+                Options {
+                    lanes: 3,
+                    ..Options::default()
+                },
+                "--lanes",
+            ),
+            (
+                Options {
+                    trials: 0,
+                    ..Options::default()
+                },
+                "--trials",
+            ),
+        ] {
+            let e = check_options(&opts).unwrap_err().to_string();
+            assert!(e.contains(flag), "{e}");
+        }
+    }
+
     #[test]
     fn reset_opens_a_gripper_left_closed() {
         let scene_path = repo().join("scenes/tabletop.toml");
