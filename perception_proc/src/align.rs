@@ -473,10 +473,9 @@ pub const HANDLE_SURE_CELLS: usize = 24;
 /// [`SHAPE_MAX_HANDLE_TURN_DEG`] of `delta`), else to the major axes when both are elongated
 /// and agree with `delta` to [`SHAPE_MAX_AXIS_TURN_DEG`], else, when neither encloses a
 /// handle, to the bodies' mirror axes (within [`SHAPE_MAX_MIRROR_TURN_DEG`]); then the
-/// translation that maps the
-/// bottleneck centroid onto the live one. Patch matches on another object of the class land
-/// on parts that look alike, not on the same spots, so their 3D fit wanders by millimetres to
-/// centimetres; the centroid of all object points does not.
+/// translation that maps the bottleneck centroid onto the live one. Patch matches on another
+/// object of the class land on parts that look alike, not on the same spots, so their 3D fit
+/// wanders by millimetres to centimetres; the centroid of all object points does not.
 pub fn with_shape(
     delta: &Isometry3<f64>,
     bottleneck: &geometry::Shape,

@@ -139,6 +139,18 @@ fn no_motion_refines_to_no_motion() {
     assert!(te < 0.5 && re < 0.1, "{te:.2} mm {re:.3} deg");
 }
 
+/// A trial of `scenario::OBJECTS[index]`'s second drawing live on its first's bottleneck, the
+/// live card turned by `yaw_deg` in place.
+fn other_turned(index: usize, yaw_deg: f64) -> Trial {
+    let (_, image, other, width) = scenario::OBJECTS[index];
+    let motion = Motion {
+        dx: 0.0,
+        dy: 0.0,
+        yaw_deg,
+    };
+    scenario::trial(image, other, width, (0.0, 0.01, 0.0), motion).unwrap()
+}
+
 /// Another mug of the class: DINO's matches carry no turn between the two drawings, their
 /// handles do. The kubek's handle sits 32.9° clockwise of the mug's on their cards (the bench
 /// file's uprights, 6.0° and -26.9°), so with the live card turned by that plus `yaw_deg`,
@@ -146,21 +158,9 @@ fn no_motion_refines_to_no_motion() {
 /// motion, within 2°, and sure of it.
 #[test]
 fn another_mug_turns_by_its_handle() {
-    let (_, image, other, width) = scenario::OBJECTS[1];
     let mut p = perception();
     for yaw_deg in [0.0, 6.0, -6.0] {
-        let t = scenario::trial(
-            image,
-            other,
-            width,
-            (0.0, 0.01, 0.0),
-            Motion {
-                dx: 0.0,
-                dy: 0.0,
-                yaw_deg: 32.9 + yaw_deg,
-            },
-        )
-        .unwrap();
+        let t = other_turned(1, 32.9 + yaw_deg);
         let a = aligned(&mut p, &t);
         let cue = a.shape.expect("the outlines' cue");
         let off = a
@@ -190,21 +190,9 @@ fn another_mug_turns_by_its_handle() {
 /// cards' motion plus that, within 1°, and is sure of it.
 #[test]
 fn another_apple_turns_by_its_mirror_axis() {
-    let (_, image, other, width) = scenario::OBJECTS[0];
     let mut p = perception();
     for yaw_deg in [0.0, 12.0, -12.0] {
-        let t = scenario::trial(
-            image,
-            other,
-            width,
-            (0.0, 0.01, 0.0),
-            Motion {
-                dx: 0.0,
-                dy: 0.0,
-                yaw_deg,
-            },
-        )
-        .unwrap();
+        let t = other_turned(0, yaw_deg);
         let a = aligned(&mut p, &t);
         let cue = a.shape.expect("the outlines' cue");
         let wfc = t.live.world_from_camera.expect("the live camera's pose");

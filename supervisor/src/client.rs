@@ -318,13 +318,17 @@ impl PipelineClient {
 
     /// A frame captured after `after_ns` together with the embedding perception published
     /// for that very frame. Perception skips frames to stay current, so frames are kept
-    /// until the embedding of one of them arrives.
+    /// until the embedding of one of them arrives, or until an embedding of a later frame
+    /// shows perception has passed them (it takes frames in capture order).
     pub fn frame_with_embedding(
         &mut self,
         after_ns: u64,
         timeout: Duration,
     ) -> Result<(RgbdImage, Embedding)> {
-        const KEEP: usize = 16;
+        // 1.6 s of frames at 30 Hz (about 72 MB, only ever while perception lags): a frame's
+        // embedding can take that long on a shared 2-core machine, where perception's two
+        // passes get under half a core. 16 frames (0.5 s) matched none there, ever.
+        const KEEP: usize = 48;
         let mut kept: std::collections::VecDeque<RgbdImage> = std::collections::VecDeque::new();
         let end = Instant::now() + timeout;
         while Instant::now() < end {
@@ -341,6 +345,7 @@ impl PipelineClient {
                     let image = kept.remove(i).expect("index from position");
                     return Ok((image, *e));
                 }
+                kept.retain(|f| f.seq > e.trace.seq);
             }
             std::thread::sleep(POLL);
         }
