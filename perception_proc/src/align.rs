@@ -806,7 +806,7 @@ pub fn fit(
 /// Sub-patch offset of a peak from similarities at -1, 0, +1: the vertex of the parabola
 /// through them, `(l - r) / (2 (l - 2c + r))`, positive towards the larger right neighbour,
 /// within half a patch.
-fn parabola_peak(left: Option<f32>, centre: f32, right: Option<f32>) -> f64 {
+pub(crate) fn parabola_peak(left: Option<f32>, centre: f32, right: Option<f32>) -> f64 {
     match (left, right) {
         (Some(l), Some(r)) => {
             let curvature = l - 2.0 * centre + r;

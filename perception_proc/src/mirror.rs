@@ -66,13 +66,9 @@ pub fn mirror_axis(silhouette: &Silhouette) -> Option<MirrorAxis> {
     };
     let best = search.minimum()?;
     let low = search.value(best);
+    // The peak of the negated asymmetry is its minimum.
     let (before, after) = (search.value(best - 1), search.value(best + 1));
-    let curvature = before - 2.0 * low + after;
-    let shift = if curvature > 0.0 {
-        0.5 * (before - after) / curvature
-    } else {
-        0.0
-    };
+    let shift = crate::align::parabola_peak(Some(-before as f32), -low as f32, Some(-after as f32));
     let angle = (pointing - MIRROR_SEARCH_DEG + best as f64 + shift).to_radians();
     let high = search.at.iter().flatten().copied().fold(low, f64::max);
     Some(MirrorAxis {
