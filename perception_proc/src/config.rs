@@ -32,12 +32,17 @@
 //! photometric_min_zncc = 0.9    # photometric result kept only when intensities agree this well
 //! depth_window = 2              # depth median window half-size, pixels
 //! seed = 7
+//! pacing = true                 # while servoing, skip frames taken before the arm has made
+//! pacing_progress = 0.5         # this share of the last estimate's move (`pacing`)...
+//! pacing_max_gap_ms = 350       # ...unless the next estimate would come later than this
+//!                               # after the last (keep below control's estimate_timeout_ms)
 //! frame_timeout_ms = 100        # longest blocking wait between frames
 //! artificial_delay_ms = 0       # fault tests: extra latency per frame
 //! ```
 
 use crate::align::{AlignConfig, ForegroundMode};
 use crate::model::{DinoOptions, Provider};
+use crate::pacing::PacingConfig;
 use crate::pipeline::RefineConfig;
 use crate::rigid::Dof;
 use serde::Deserialize;
@@ -143,6 +148,12 @@ pub struct PerceptionConfig {
     pub depth_window: usize,
     /// Seed.
     pub seed: u64,
+    /// Skip frames taken before the arm has made `pacing_progress` of the last move.
+    pub pacing: bool,
+    /// Share of the last estimate's move the arm makes before the next frame is perceived.
+    pub pacing_progress: f64,
+    /// Longest time between two estimates pacing aims for, ms.
+    pub pacing_max_gap_ms: f64,
     /// Longest blocking wait between frames, ms.
     pub frame_timeout_ms: u64,
     /// Extra latency per frame (fault tests), ms.
@@ -154,6 +165,7 @@ impl Default for PerceptionConfig {
         let d = DinoOptions::default();
         let a = AlignConfig::default();
         let r = RefineConfig::default();
+        let p = PacingConfig::default();
         Self {
             input_size: d.input_size,
             threads: d.threads,
@@ -183,6 +195,9 @@ impl Default for PerceptionConfig {
             photometric_min_zncc: r.photo.min_zncc,
             depth_window: a.depth_window,
             seed: a.seed,
+            pacing: p.enabled,
+            pacing_progress: p.progress,
+            pacing_max_gap_ms: p.max_gap_ms,
             frame_timeout_ms: 100,
             artificial_delay_ms: 0,
         }
@@ -264,6 +279,18 @@ impl PerceptionConfig {
             return bad("dof", format!("must be 4 or 6, got {}", self.dof));
         }
         self.validate_refinement(path)?;
+        if !(self.pacing_progress.is_finite() && (0.0..1.0).contains(&self.pacing_progress)) {
+            return bad(
+                "pacing_progress",
+                format!("must be in [0, 1), got {}", self.pacing_progress),
+            );
+        }
+        if !(positive(self.pacing_max_gap_ms) && self.pacing_max_gap_ms <= 10_000.0) {
+            return bad(
+                "pacing_max_gap_ms",
+                format!("must be in (0, 10000], got {}", self.pacing_max_gap_ms),
+            );
+        }
         if !self.min_height_m.is_finite() || self.min_height_m < 0.0 {
             return bad(
                 "min_height_m",
@@ -370,6 +397,15 @@ impl PerceptionConfig {
         }
     }
 
+    /// Which frames a servo perceives.
+    pub fn pacing(&self) -> PacingConfig {
+        PacingConfig {
+            enabled: self.pacing,
+            progress: self.pacing_progress,
+            max_gap_ms: self.pacing_max_gap_ms,
+        }
+    }
+
     /// Model options.
     pub fn dino(&self) -> DinoOptions {
         DinoOptions {
@@ -444,6 +480,17 @@ mod tests {
     }
 
     #[test]
+    fn pacing_keys_default_to_the_pacing_defaults_and_override() {
+        let p = Path::new("d.toml");
+        let cfg = PerceptionConfig::from_toml("", p).unwrap();
+        assert_eq!(cfg.pacing(), PacingConfig::default());
+        let text = "[perception]\npacing = false\npacing_max_gap_ms = 250\n";
+        let cfg = PerceptionConfig::from_toml(text, p).unwrap();
+        assert!(!cfg.pacing().enabled);
+        assert_eq!(cfg.pacing().max_gap_ms, 250.0);
+    }
+
+    #[test]
     fn bad_values_name_the_key() {
         let p = Path::new("d.toml");
         for (text, key) in [
@@ -460,6 +507,8 @@ mod tests {
             ("refine_min_inliers = 2", "refine_min_inliers"),
             ("photometric_min_zncc = 1.5", "photometric_min_zncc"),
             ("search_height_m = -0.1", "search_height_m"),
+            ("pacing_progress = 1.0", "pacing_progress"),
+            ("pacing_max_gap_ms = 0", "pacing_max_gap_ms"),
         ] {
             let err =
                 PerceptionConfig::from_toml(&format!("[perception]\n{text}\n"), p).unwrap_err();

@@ -26,6 +26,7 @@ pub mod mirror;
 pub mod model;
 pub mod object_crop;
 pub mod opening;
+pub mod pacing;
 pub mod photometric;
 pub mod pipeline;
 pub mod preprocess;

@@ -12,14 +12,15 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use perception_proc::config::PerceptionConfig;
 use perception_proc::model::ModelError;
+use perception_proc::pacing::{Pacing, StepCost};
 use perception_proc::pipeline::{Perception, PerceptionError};
 use perception_proc::worker::{self, Event, FrameResult, Health, Job, LiveFrame};
 use perception_proc::{bench, model, visualize};
 use shm_types::bus::Ipc;
-use shm_types::topics::{Alignments, Commands, Embeddings, Frames, Heartbeats};
+use shm_types::topics::{Alignments, Commands, Embeddings, Frames, Heartbeats, RobotStates};
 use shm_types::{
-    AlignmentEstimate, Bus, CommandKind, EMBEDDING_MAX_DIM, Embedding, FixedStr, Heartbeat, Pose,
-    ProcessState, RgbdFrame, Stage, SupervisorCommand,
+    AlignmentEstimate, Bus, CommandKind, EMBEDDING_MAX_DIM, Embedding, FixedStr, Heartbeat,
+    JobState, Pose, ProcessState, RgbdFrame, RobotState, Stage, SupervisorCommand,
 };
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -195,6 +196,8 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
     let frames = bus.subscriber::<Frames>()?;
     let frames_ready = bus.listener::<Frames>()?;
     let commands = bus.subscriber::<Commands>()?;
+    let states = bus.subscriber::<RobotStates>()?;
+    let mut servoing = false;
     let mut status = Status::new(name);
     status.beat(&ports, ProcessState::Starting, "loading model");
 
@@ -217,6 +220,7 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
 
     let mut busy = false;
     let mut pending: Option<Box<LiveFrame>> = None;
+    let mut pacing = Pacing::new(config.pacing());
     let mut health = Health::new(FRAME_STALL, Instant::now());
     let mut next_beat = Instant::now();
     let frame_timeout = Duration::from_millis(config.frame_timeout_ms.max(1));
@@ -227,9 +231,12 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
         }
         while let Some(sample) = commands.receive().map_err(|e| anyhow!("commands: {e:?}"))? {
             match command_job(name, sample.payload()) {
-                Some(Ok(job)) => jobs
-                    .send(job)
-                    .map_err(|_| anyhow!("perception worker stopped"))?,
+                Some(Ok(job)) => {
+                    // The last estimate's move belongs to the old goal.
+                    pacing.reset();
+                    jobs.send(job)
+                        .map_err(|_| anyhow!("perception worker stopped"))?
+                }
                 Some(Err(())) => break 'main,
                 None => {}
             }
@@ -239,7 +246,16 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
             pending = Some(Box::new(copy_frame(sample.payload())));
             health.frame_arrived(Instant::now());
         }
-        if !busy && let Some(frame) = pending.take() {
+        while let Some(sample) = states.receive().map_err(|e| anyhow!("states: {e:?}"))? {
+            servoing = is_servoing(sample.payload());
+        }
+        // While control servos, a frame the arm has not yet moved on from is dropped (see
+        // `pacing`); otherwise (no robot, another job) every frame is perceived.
+        if !busy
+            && let Some(frame) = pending.take()
+            && (!servoing
+                || pacing.worth_perceiving(&frame.world_from_camera, shm_types::monotonic_ns()))
+        {
             jobs.send(Job::Frame(frame))
                 .map_err(|_| anyhow!("perception worker stopped"))?;
             busy = true;
@@ -262,6 +278,7 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
                         &ports,
                         &mut status,
                         &mut health,
+                        &mut pacing,
                         tag,
                         config.input_size,
                     )
@@ -286,6 +303,7 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
                 &ports,
                 &mut status,
                 &mut health,
+                &mut pacing,
                 tag,
                 config.input_size,
             );
@@ -335,6 +353,11 @@ fn command_job(name: &str, cmd: &SupervisorCommand) -> Option<Result<Job, ()>> {
     }
 }
 
+/// Whether control is running a servo job (on perception's estimates).
+fn is_servoing(state: &RobotState) -> bool {
+    state.job_kind == CommandKind::StartServo && state.job_state == JobState::Running
+}
+
 fn copy_frame(frame: &RgbdFrame) -> LiveFrame {
     let mut trace = frame.trace;
     trace.stamp(Stage::Received);
@@ -351,6 +374,7 @@ fn handle_event(
     ports: &Ports,
     status: &mut Status,
     health: &mut Health,
+    pacing: &mut Pacing,
     tag: u64,
     size: usize,
 ) -> bool {
@@ -367,6 +391,14 @@ fn handle_event(
         }
         Event::Frame(result) => {
             publish(&result, ports, tag);
+            let asked = result.alignment.as_ref().ok().map(|a| &a.camera_delta);
+            let cost = StepCost {
+                took_s: result.timing.total_ms * 1e-3,
+                passes: result.timing.passes,
+                next_passes: result.next_passes,
+            };
+            let now = shm_types::monotonic_ns();
+            pacing.perceived(&result.world_from_camera, asked, now, cost);
             status.frame_done(&result, size);
             health.frame_done(&result);
             true

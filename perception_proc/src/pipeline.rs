@@ -82,6 +82,8 @@ pub struct StepTiming {
     pub fit_ms: f64,
     /// Refinement stage (crop forward pass, matching, fit); 0 when it did not run.
     pub refine_ms: f64,
+    /// Forward passes the step ran (whole frame, crop, or both).
+    pub passes: u32,
     /// Whole step.
     pub total_ms: f64,
 }
@@ -119,6 +121,11 @@ pub const CROP_MARGIN: f64 = 1.3;
 /// Smallest crop side in model-input pixels' worth of frame pixels (1: one frame pixel per
 /// model pixel; finer crops only upsample).
 const MIN_CROP_SCALE: f64 = 1.0;
+/// A coarse estimate this many times the refinement's gates leaves a next frame that stays
+/// coarse ([`Perception::next_passes`]): coarse estimates fall short by half, and the arm
+/// makes half the move before pacing lets the next frame through, so one twice the gates
+/// often hands over.
+const FAR_FROM_REFINING: f64 = 4.0;
 /// Default: the refinement runs when the coarse estimate moves the object less than this,
 /// metres (`perception.refine_below_mm`).
 pub const REFINE_BELOW_M: f64 = 0.02;
@@ -171,6 +178,8 @@ pub struct Perception {
     pub shape_cue: bool,
     /// What the last refined estimate leaves for the next frame to image only the crop.
     follow: Option<CropFollow>,
+    /// The last estimate's stage and motion size (metres, radians), for [`Self::next_passes`].
+    last: Option<(u32, (f64, f64))>,
 }
 
 impl Perception {
@@ -182,7 +191,33 @@ impl Perception {
             refine: RefineConfig::default(),
             shape_cue: true,
             follow: None,
+            last: None,
         })
+    }
+
+    /// Forward passes the next step towards the same goal is expected to run: 1 for a
+    /// crop-only step (the last estimate was refined and small enough to follow) or for a
+    /// whole frame that stays coarse (the last estimate was coarse and more than
+    /// [`FAR_FROM_REFINING`] times the refinement's gates), else 2: a whole frame that may
+    /// image the crop too. Pacing budgets its wait by it.
+    pub fn next_passes(&self) -> u32 {
+        let below = |(m, rad): (f64, f64), below_m: f64, below_deg: f64| {
+            m < below_m && rad.to_degrees() < below_deg
+        };
+        let (gate_m, gate_deg) = (self.refine.below_m, self.refine.below_deg);
+        let follow_deg = CROP_FOLLOW_MAX_TURN_DEG.max(gate_deg);
+        let far = FAR_FROM_REFINING;
+        match (&self.follow, self.last) {
+            (Some(f), _)
+                if f.frames < CROP_FOLLOW_FRAMES
+                    && below(f.last.motion_size(), gate_m, follow_deg) =>
+            {
+                1
+            }
+            (_, Some((0, motion))) if !below(motion, far * gate_m, far * gate_deg) => 1,
+            (_, None) => 1,
+            _ => 2,
+        }
     }
 
     /// The model session.
@@ -345,6 +380,21 @@ impl Perception {
         live: &RgbdView<'_>,
         world_from_camera: Option<&Isometry3<f64>>,
     ) -> StepOutput {
+        let out = self.step_inner(bottleneck, live, world_from_camera);
+        self.last = out
+            .alignment
+            .as_ref()
+            .ok()
+            .map(|a| (a.stage, a.motion_size()));
+        out
+    }
+
+    fn step_inner(
+        &mut self,
+        bottleneck: Option<&Bottleneck>,
+        live: &RgbdView<'_>,
+        world_from_camera: Option<&Isometry3<f64>>,
+    ) -> StepOutput {
         let t0 = Instant::now();
         let mut timing = StepTiming::default();
         if let Some(b) = bottleneck
@@ -373,6 +423,7 @@ impl Perception {
         // Added to: a crop-only attempt that failed may have run the model already.
         timing.preprocess_ms += ft.preprocess_ms;
         timing.inference_ms += ft.inference_ms;
+        timing.passes += 1;
         let cls = Some(features.cls.clone());
         let whole = bottleneck.and(world_from_camera).map(|_| features.clone());
         let alignment = match bottleneck {
@@ -454,6 +505,7 @@ impl Perception {
                 .features_in(live.rgb, live.width, live.height, fine.features.map)?;
         timing.preprocess_ms += ft.preprocess_ms;
         timing.inference_ms += ft.inference_ms;
+        timing.passes += 1;
         let view = align::prepare_view_on(
             features,
             live,

@@ -61,6 +61,9 @@ pub struct FrameResult {
     pub alignment: Result<Alignment, (EstimateStatus, String)>,
     /// Stage timings.
     pub timing: StepTiming,
+    /// Forward passes the next frame towards this goal is expected to run
+    /// ([`Perception::next_passes`]; pacing budgets its wait by it).
+    pub next_passes: u32,
 }
 
 /// What the worker reports.
@@ -147,6 +150,7 @@ fn process(perception: &mut Perception, goal: &(u64, Bottleneck), frame: LiveFra
         kind: EmbeddingKind::Whole,
         alignment: out.alignment.map_err(|e| (e.status(), e.to_string())),
         timing: out.timing,
+        next_passes: perception.next_passes(),
     }
 }
 
@@ -172,6 +176,7 @@ fn embed_only(
             kind,
             alignment,
             timing,
+            next_passes: 1,
         }
     };
     let (features, ft) = match perception.features(&view) {
@@ -292,6 +297,7 @@ mod tests {
             kind: EmbeddingKind::Whole,
             alignment,
             timing: StepTiming::default(),
+            next_passes: 1,
         }
     }
 

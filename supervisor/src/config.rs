@@ -268,6 +268,32 @@ impl Config {
     }
 }
 
+/// Settings of two processes that must agree, checked where a pipeline starts (`run`, the
+/// demo, a profile); each process checks only its own table.
+pub fn check_peers(path: &Path) -> Result<(), ConfigError> {
+    // A table its own process rejects fails there, with that process's message.
+    let (Ok(control), Ok(perception)) = (
+        control_proc::config::load(path),
+        perception_proc::config::PerceptionConfig::load(path),
+    ) else {
+        return Ok(());
+    };
+    let timeout_ms = control.control.servo.estimate_timeout_ms as f64;
+    if perception.pacing && perception.pacing_max_gap_ms >= timeout_ms {
+        return Err(ConfigError::Invalid {
+            path: path.to_path_buf(),
+            message: format!(
+                "`perception.pacing_max_gap_ms` ({}) must be below \
+                 `control.servo.estimate_timeout_ms` ({timeout_ms}): control halts the arm \
+                 when estimates come further apart than that. Lower the first, or set \
+                 `perception.pacing = false`",
+                perception.pacing_max_gap_ms
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// The namespace to use: the `--namespace` flag, then `DINOBOT_NAMESPACE`, then the
 /// config's `[pipeline] namespace`, then the default.
 pub fn resolve_namespace(
@@ -451,6 +477,30 @@ mod tests {
     }
 
     #[test]
+    fn pacing_that_outwaits_controls_estimate_timeout_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("scenes")).unwrap();
+        let scene =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml");
+        std::fs::copy(scene, dir.path().join("scenes/tabletop.toml")).unwrap();
+        let path = dir.path().join("dinobot.toml");
+        let with = |perception: &str| {
+            let text = format!(
+                "{GOOD}\n[control.servo]\nestimate_timeout_ms = 300\n[perception]\n{perception}\n"
+            );
+            std::fs::write(&path, text).unwrap();
+            check_peers(&path)
+        };
+        let e = with("pacing_max_gap_ms = 300").unwrap_err().to_string();
+        assert!(
+            e.contains("pacing_max_gap_ms") && e.contains("estimate_timeout_ms"),
+            "{e}"
+        );
+        with("pacing_max_gap_ms = 250").unwrap();
+        with("pacing = false\npacing_max_gap_ms = 300").unwrap();
+    }
+
+    #[test]
     fn unknown_key_in_process_is_named() {
         let e = err(&GOOD.replace("critical = true", "crtical = true"));
         assert!(e.contains("crtical"), "{e}");
@@ -544,5 +594,6 @@ mod tests {
             .map(|&i| &c.processes[i].name)
             .collect();
         assert_eq!(names, ["control", "camera", "perception"]);
+        check_peers(&path).unwrap();
     }
 }

@@ -266,6 +266,7 @@ fn run_showcase(path: &Path, flag: Option<String>, args: ShowcaseArgs) -> anyhow
     let config = Config::load(path).context(
         "the demo needs the pipeline config (run it from the repository root or pass --config)",
     )?;
+    supervisor::config::check_peers(path)?;
     // Its own namespace, so the demo never collides with a pipeline already running.
     let ns = format!(
         "{}_demo{}",
@@ -299,6 +300,7 @@ fn run_profile(path: &Path, flag: Option<String>, args: ProfileArgs) -> anyhow::
     let config = Config::load(path).context(
         "the profile needs the pipeline config (run it from the repository root or pass --config)",
     )?;
+    supervisor::config::check_peers(path)?;
     // Its own namespace, so the profile never collides with a pipeline already running.
     let ns = format!(
         "{}_profile{}",
@@ -577,6 +579,7 @@ fn namespace_for_client(path: &Path, flag: Option<String>) -> anyhow::Result<Str
 
 fn run(path: &Path, flag: Option<String>) -> anyhow::Result<()> {
     let config = Config::load(path)?;
+    supervisor::config::check_peers(path)?;
     let ns = namespace(flag, Some(&config));
     let interrupted = Arc::new(AtomicBool::new(false));
     let flag = interrupted.clone();

@@ -729,8 +729,16 @@ pub fn host_steal_ms() -> u64 {
 }
 
 /// Sets the servo's watchdog (`control.servo.estimate_timeout_ms`) and time limit
-/// (`timeout_s`) in a pipeline config, for tests that break perception mid-servo.
+/// (`timeout_s`) in a pipeline config, for tests that break perception mid-servo; perception's
+/// pacing then aims for estimates within 80 % of that watchdog (the supervisor refuses a gap
+/// that is not below it).
 pub fn set_servo_timeouts(t: &mut toml::Table, estimate_timeout: Duration, timeout_s: f64) {
+    let gap_ms = 0.8 * estimate_timeout.as_secs_f64() * 1e3;
+    t.entry("perception")
+        .or_insert(toml::Value::Table(Default::default()))
+        .as_table_mut()
+        .expect("[perception] is a table")
+        .insert("pacing_max_gap_ms".into(), toml::Value::Float(gap_ms));
     let servo = t["control"]
         .as_table_mut()
         .expect("a [control] table")

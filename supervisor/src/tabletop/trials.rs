@@ -15,6 +15,7 @@ use control_proc::Settings as ControlSettings;
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use perception_proc::object_crop::Embedded;
+use perception_proc::pacing::{Pacing, PacingConfig};
 use perception_proc::pipeline::{Bottleneck, Perception, view_of};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use shm_types::{AlignmentEstimate, EmbeddingKind, EstimateStatus, JobState, Pose};
@@ -52,6 +53,8 @@ struct Bench<'a> {
     scene_path: std::path::PathBuf,
     control: ControlSettings,
     perception: Perception,
+    /// Which frames a servo perceives (`[perception] pacing`).
+    pacing: PacingConfig,
     params: TeacherParams,
     perception_ms: Vec<f64>,
     bar: ProgressBar,
@@ -154,6 +157,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
         scene_path,
         control,
         perception,
+        pacing: pcfg.pacing(),
         params: TeacherParams::default(),
         perception_ms: Vec::new(),
         bar,
@@ -570,7 +574,8 @@ impl Bench<'_> {
         let servo_start = world.now_ns();
         let goal = 1000 + demo.object as u64;
         world.start_servo(goal, self.opts.dof);
-        while world.job().state == JobState::Running {
+        let mut pacing = Pacing::new(self.pacing);
+        while world.wait_for_view(&pacing) {
             let captured_ns = world.now_ns();
             let image = world.capture()?;
             let t = Instant::now();
@@ -583,6 +588,12 @@ impl Bench<'_> {
             self.perception_ms.push(took * 1e3);
             world.advance(took, None);
             world.deliver_estimate(estimate(&out.alignment, goal, &image), captured_ns);
+            world.paced(
+                &mut pacing,
+                &image,
+                (&out, took),
+                self.perception.next_passes(),
+            );
         }
         let servo_state = world.job().state;
         trial.iterations = world.job().steps;

@@ -9,6 +9,8 @@ use camera_proc::{RgbdImage, Scene};
 use control_proc::events::EventSink;
 use control_proc::{ControlConfig, Controller, Robot, SimArm, Trajectory, TrajectorySample};
 use nalgebra::{Isometry3, Vector6};
+use perception_proc::pacing::{Pacing, StepCost};
+use perception_proc::pipeline::StepOutput;
 use shm_types::{AlignmentEstimate, CommandKind, JobState, Stage, SupervisorCommand};
 
 /// Simulated seconds to hold still with the gripper commanded open after a reset (the sim
@@ -291,6 +293,45 @@ impl World {
         cmd.mode = dof;
         self.controller
             .handle_command(&cmd, self.now_ns, &mut self.arm);
+    }
+
+    /// World-from-camera now.
+    pub fn camera_pose(&self) -> Isometry3<f64> {
+        self.arm.pose() * self.ee_from_camera
+    }
+
+    /// Lets the arm move one camera frame at a time until `pacing` finds the wrist view worth
+    /// a forward pass; false when the job ended meanwhile.
+    pub fn wait_for_view(&mut self, pacing: &Pacing) -> bool {
+        let period_s = 1.0 / camera_proc::config::CameraConfig::default().rate_hz;
+        while self.job().state == JobState::Running {
+            if pacing.worth_perceiving(&self.camera_pose(), self.now_ns) {
+                return true;
+            }
+            self.advance(period_s, None);
+        }
+        false
+    }
+
+    /// Tells `pacing` that `image` was perceived into `out` in `took_s`, the next step
+    /// expected to run `next_passes` forward passes (the clock already moved on by `took_s`,
+    /// so the estimate is published now).
+    pub fn paced(
+        &self,
+        pacing: &mut Pacing,
+        image: &RgbdImage,
+        (out, took_s): (&StepOutput, f64),
+        next_passes: u32,
+    ) {
+        if let Some(from) = image.world_from_camera.as_ref() {
+            let asked = out.alignment.as_ref().ok().map(|a| &a.camera_delta);
+            let cost = StepCost {
+                took_s,
+                passes: out.timing.passes,
+                next_passes,
+            };
+            pacing.perceived(from, asked, self.now_ns, cost);
+        }
     }
 
     /// Hands an estimate of a frame captured at `captured_ns` to the controller, stamped as

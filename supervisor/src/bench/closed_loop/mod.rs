@@ -29,6 +29,7 @@ use control_proc::config::UnsureCount;
 use control_proc::laws;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use perception_proc::bench::ClosedLoopVariant;
+use perception_proc::pacing::{Pacing, PacingConfig};
 use perception_proc::pipeline::{Bottleneck, Perception, RefineConfig, view_of};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use report::{Case, Report, Settings, TrialRecord};
@@ -202,7 +203,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
                         &subjects[i],
                         (goal, &subjects[goal].demo),
                         start,
-                        &cfg.servo,
+                        (&cfg.servo, pcfg.pacing()),
                     )?;
                     r.variant = variant.name().into();
                     r.case = case;
@@ -400,7 +401,7 @@ fn trial(
     subject: &Subject,
     (goal_index, goal): (usize, &Demo),
     start: &Start,
-    servo: &control_proc::config::ServoConfig,
+    (servo, pacing): (&control_proc::config::ServoConfig, PacingConfig),
 ) -> Result<TrialRecord, TabletopError> {
     let (x, y, yaw_deg) = start.object;
     world.scene.set_object_pose(0, x, y, yaw_deg.to_radians())?;
@@ -421,7 +422,9 @@ fn trial(
         ..TrialRecord::default()
     };
     let mut unsure = UnsureRun::default();
-    while world.job().state == JobState::Running {
+    let mut pacing = Pacing::new(pacing);
+    let mut last_delivered_ns = None;
+    while world.wait_for_view(&pacing) {
         let captured_ns = world.now_ns();
         let image = world.capture()?;
         let (cpu0, t) = (process_cpu_s(), Instant::now());
@@ -456,7 +459,30 @@ fn trial(
                 .entry(format!("{:?}", est.status))
                 .or_default() += 1;
         }
+        let (true_m, true_rad) = teacher::pose_difference(&want, &world.ee_pose());
+        tracing::debug!(
+            "frame {}: {:?} stage {} conf {:.2}, estimate {:.1} mm {:.1} deg, true {:.1} mm \
+             {:.1} deg, {:.0} ms, {} passes (next {}), t {:.2} s",
+            rec.perception_frames,
+            est.status,
+            est.stage,
+            est.confidence,
+            rec.last_estimate_mm.unwrap_or(f64::NAN),
+            rec.last_estimate_deg.unwrap_or(f64::NAN),
+            true_m * 1e3,
+            true_rad.to_degrees(),
+            took * 1e3,
+            out.timing.passes,
+            perception.next_passes(),
+            (world.now_ns() - servo_start) as f64 * 1e-9,
+        );
+        if let Some(then) = last_delivered_ns.replace(world.now_ns()) {
+            let gap_s = (world.now_ns() - then) as f64 * 1e-9;
+            rec.longest_estimate_gap_s = rec.longest_estimate_gap_s.max(gap_s);
+            rec.late_estimates += u32::from(gap_s * 1e3 >= servo.estimate_timeout_ms as f64);
+        }
         world.deliver_estimate(est, captured_ns);
+        world.paced(&mut pacing, &image, (&out, took), perception.next_passes());
         crate::bench::check_interrupt().map_err(|e| TabletopError::Invalid(e.to_string()))?;
     }
     let state = world.job().state;

@@ -70,6 +70,11 @@ pub struct TrialRecord {
     /// After a claim: the longest run of refined estimates too unsure to converge on before
     /// a confident one, simulated seconds (what `control.servo.unsure_s` must exceed).
     pub longest_unsure_s: Option<f64>,
+    /// The longest time between two estimates reaching control, simulated seconds.
+    pub longest_estimate_gap_s: f64,
+    /// Gaps between estimates as long as control's `estimate_timeout_ms` or longer (control
+    /// holds the arm until the next): what pacing must keep at 0.
+    pub late_estimates: u32,
     /// Final true translation error, mm.
     pub translation_mm: f64,
     /// Final true rotation error (yaw: the tool stays vertical in 4-DOF), degrees.
@@ -281,6 +286,10 @@ pub struct CaseStats {
     /// The longest run of unsure refined estimates that a claim came after, simulated
     /// seconds (max over claims): `control.servo.unsure_s` must stay above it.
     pub longest_unsure_s: Option<f64>,
+    /// The longest time between two estimates reaching control (max over trials), seconds.
+    pub longest_estimate_gap_s: Option<f64>,
+    /// Gaps at or over control's estimate timeout, summed over the trials.
+    pub late_estimates: u32,
 }
 
 impl CaseStats {
@@ -354,6 +363,11 @@ impl CaseStats {
                 .iter()
                 .filter_map(|t| t.longest_unsure_s)
                 .reduce(f64::max),
+            longest_estimate_gap_s: trials
+                .iter()
+                .map(|t| t.longest_estimate_gap_s)
+                .reduce(f64::max),
+            late_estimates: trials.iter().map(|t| t.late_estimates).sum(),
         }
     }
 }
@@ -582,9 +596,12 @@ impl Report {
             };
             let _ = writeln!(
                 out,
-                "endings: {name} {}: failed {failed}; longest unsure run before a claim {} s",
+                "endings: {name} {}: failed {failed}; longest unsure run before a claim {} s; \
+                 longest gap between estimates {} s, {} at or over control's estimate timeout",
                 case.name(),
                 opt(c.longest_unsure_s, 2),
+                opt(c.longest_estimate_gap_s, 2),
+                c.late_estimates,
             );
         }
     }
