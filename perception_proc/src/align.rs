@@ -226,11 +226,17 @@ pub fn prepare_view_on(
     let mask: Vec<bool> = (0..n)
         .map(|i| {
             let depth_ok = above(&samples[i]);
-            let salient = features.saliency[i] > cfg.saliency_threshold;
+            // A lean pass has no saliency: nothing is salient (its views use depth alone).
+            let salient = || {
+                features
+                    .saliency
+                    .get(i)
+                    .is_some_and(|&s| s > cfg.saliency_threshold)
+            };
             let fg = match cfg.foreground {
                 ForegroundMode::Depth => depth_ok,
-                ForegroundMode::Saliency => salient,
-                ForegroundMode::Both => depth_ok && salient,
+                ForegroundMode::Saliency => salient(),
+                ForegroundMode::Both => depth_ok && salient(),
             };
             fg && points[i].is_some()
         })

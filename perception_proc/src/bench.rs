@@ -3,7 +3,9 @@
 
 use crate::align::{self, AlignConfig};
 use crate::config::PerceptionConfig;
+use crate::model::Dino;
 use crate::pipeline::{Perception, PerceptionError, view_of};
+use crate::preprocess::CropMap;
 use crate::scenario::{self, Motion, ScenarioError};
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
@@ -246,6 +248,22 @@ pub struct PerceptionReport {
     /// Median cost of copying the full last-block attention out at 448 (`[1, 6, 1025, 1025]`
     /// f32), the copy the in-graph slicing avoids, ms.
     pub attention_copy_448_ms: f64,
+    /// A crop's forward pass at the first size, whole network and lean (up to the descriptor
+    /// block), interleaved: medians, ms, and the median of the paired ratios lean / whole.
+    pub crop_pass: Option<CropPassTiming>,
+}
+
+/// The crop pass with and without the network's last blocks.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CropPassTiming {
+    /// Input size.
+    pub size: usize,
+    /// Whole network, median ms.
+    pub whole_ms: f64,
+    /// Up to the descriptor block, median ms.
+    pub lean_ms: f64,
+    /// Median of lean / whole over the pairs.
+    pub ratio: f64,
 }
 
 impl PerceptionReport {
@@ -273,6 +291,14 @@ impl PerceptionReport {
             "copying the whole 448 attention tensor would cost {:.2} ms per frame (avoided in-graph)",
             self.attention_copy_448_ms
         );
+        if let Some(c) = self.crop_pass {
+            let _ = writeln!(
+                s,
+                "crop pass at {}: whole network {:.1} ms, up to the descriptor block {:.1} ms \
+                 (paired ratio {:.2})",
+                c.size, c.whole_ms, c.lean_ms, c.ratio
+            );
+        }
         s
     }
 
@@ -289,7 +315,15 @@ impl PerceptionReport {
             m.insert("frames".into(), json!(t.frames));
             sizes.insert(size.to_string(), Value::Object(m));
         }
-        json!({"sizes": sizes, "threads": self.threads, "attention_copy_448_ms": self.attention_copy_448_ms})
+        let crop_pass = self.crop_pass.map(|c| {
+            json!({"size": c.size, "whole_ms": c.whole_ms, "lean_ms": c.lean_ms, "ratio": c.ratio})
+        });
+        json!({
+            "sizes": sizes,
+            "threads": self.threads,
+            "attention_copy_448_ms": self.attention_copy_448_ms,
+            "crop_pass": crop_pass,
+        })
     }
 }
 
@@ -344,9 +378,50 @@ pub fn bench_perception(
             timing.stages.insert(st, Spread::of(&v));
         }
         report.sizes.insert(size, timing);
+        if report.crop_pass.is_none()
+            && let Some(fine) = b.fine.as_ref()
+        {
+            report.crop_pass = Some(crop_pass(
+                p.dino(),
+                &trial.live,
+                fine.features.map,
+                n_frames,
+            )?);
+        }
     }
     report.attention_copy_448_ms = attention_copy_ms();
     Ok(report)
+}
+
+/// The crop window `map` of `live` through the whole network and the lean one, in turns.
+fn crop_pass(
+    dino: &mut Dino,
+    live: &camera_proc::RgbdImage,
+    map: CropMap,
+    n: usize,
+) -> Result<CropPassTiming, BenchError> {
+    let (w, h) = (live.width as usize, live.height as usize);
+    let (mut whole, mut lean) = (Vec::new(), Vec::new());
+    for i in 0..n + 1 {
+        let (_, a) = dino
+            .features_in(&live.rgb, w, h, map)
+            .map_err(PerceptionError::from)?;
+        let (_, b) = dino
+            .descriptors_in(&live.rgb, w, h, map)
+            .map_err(PerceptionError::from)?;
+        // The first pair warms both sessions up.
+        if i > 0 {
+            whole.push(a.inference_ms);
+            lean.push(b.inference_ms);
+        }
+    }
+    let ratios: Vec<f64> = lean.iter().zip(&whole).map(|(l, w)| l / w).collect();
+    Ok(CropPassTiming {
+        size: map.size,
+        whole_ms: Spread::of(&whole).median,
+        lean_ms: Spread::of(&lean).median,
+        ratio: Spread::of(&ratios).median,
+    })
 }
 
 fn attention_copy_ms() -> f64 {

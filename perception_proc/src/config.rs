@@ -21,6 +21,8 @@
 //! subpatch = true               # refine matches below the patch grid
 //! log_binned = true             # reference log-binned descriptors (17 x 384 dims)
 //! refine = true                 # coarse to fine: re-image a crop around the object (stage 1)
+//! lean_crop = true              # the crop's pass stops at the descriptor block (no CLS or
+//!                               # saliency; the crop's foreground is depth above the table)
 //! search_height_m = 0.65        # nothing on the table in view: raise the camera this high
 //!                               # above it to look wider (0 = no search)
 //! max_stage = 3                 # highest stage run: 0 coarse, 1 crop, 2 dense, 3 photometric
@@ -33,7 +35,7 @@
 //! depth_window = 2              # depth median window half-size, pixels
 //! seed = 7
 //! pacing = true                 # while servoing, skip frames taken before the arm has made
-//! pacing_progress = 0.5         # this share of the last estimate's move (`pacing`)...
+//! pacing_progress = 0.7         # this share of the last estimate's move (`pacing`)...
 //! pacing_max_gap_ms = 350       # ...unless the next estimate would come later than this
 //!                               # after the last (keep below control's estimate_timeout_ms)
 //! frame_timeout_ms = 100        # longest blocking wait between frames
@@ -128,6 +130,8 @@ pub struct PerceptionConfig {
     pub log_binned: bool,
     /// Coarse-to-fine refinement on a crop around the object.
     pub refine: bool,
+    /// The crop's pass runs the network only up to the descriptor block.
+    pub lean_crop: bool,
     /// Camera height above the table a search for an unseen object rises to, metres (0: none).
     pub search_height_m: f64,
     /// Highest refinement stage run (0..=3).
@@ -185,6 +189,7 @@ impl Default for PerceptionConfig {
             subpatch: a.subpatch,
             log_binned: a.log_binned,
             refine: a.refine,
+            lean_crop: d.lean_crop,
             search_height_m: a.search_height_m,
             max_stage: r.max_stage,
             refine_below_mm: r.below_m * 1e3,
@@ -414,6 +419,7 @@ impl PerceptionConfig {
             provider: self.provider,
             block: self.block,
             ort_library: self.ort_library.clone(),
+            lean_crop: self.lean_crop,
         }
     }
 

@@ -89,9 +89,30 @@ pub enum GraphEditError {
     BadBlock(usize),
 }
 
-/// Rewrites `model` (ONNX bytes) so it outputs [`CLS`], [`DESCRIPTORS`] (key facet of
-/// `block`) and [`SALIENCY`], with symbolic input height and width.
-pub fn prepare_graph(model: &[u8], block: usize) -> Result<Vec<u8>, GraphEditError> {
+/// What a prepared graph outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Heads {
+    /// [`CLS`], [`DESCRIPTORS`] and [`SALIENCY`]: the whole network runs.
+    All,
+    /// [`DESCRIPTORS`] only: the network runs up to the descriptor block's key projection,
+    /// and the blocks after it (with the final LayerNorm) are pruned. The descriptors are the
+    /// same numbers as [`Heads::All`]'s.
+    Descriptors,
+}
+
+impl Heads {
+    /// The graph outputs, in order.
+    pub fn outputs(self) -> &'static [&'static str] {
+        match self {
+            Heads::All => &[CLS, DESCRIPTORS, SALIENCY],
+            Heads::Descriptors => &[DESCRIPTORS],
+        }
+    }
+}
+
+/// Rewrites `model` (ONNX bytes) so it outputs `heads` (the key facet of `block` as
+/// [`DESCRIPTORS`]), with symbolic input height and width.
+pub fn prepare_graph(model: &[u8], block: usize, heads: Heads) -> Result<Vec<u8>, GraphEditError> {
     if block >= BLOCKS {
         return Err(GraphEditError::BadBlock(block));
     }
@@ -101,7 +122,7 @@ pub fn prepare_graph(model: &[u8], block: usize) -> Result<Vec<u8>, GraphEditErr
         .find(|f| f.number == MODEL_GRAPH)
         .and_then(Field::bytes)
         .ok_or(GraphEditError::NoGraph)?;
-    let new_graph = edit_graph(graph, &key_tensor(block))?;
+    let new_graph = edit_graph(graph, &key_tensor(block), heads)?;
     let mut out = Vec::with_capacity(model.len());
     for f in &fields {
         if f.number == MODEL_GRAPH {
@@ -134,7 +155,7 @@ fn node_io(node: &[u8]) -> Result<NodeIo<'_>, WireError> {
     Ok(io)
 }
 
-fn edit_graph(graph: &[u8], key: &str) -> Result<Vec<u8>, GraphEditError> {
+fn edit_graph(graph: &[u8], key: &str, heads: Heads) -> Result<Vec<u8>, GraphEditError> {
     let fields = wire::parse(graph)?;
     let old_nodes: Vec<&[u8]> = fields
         .iter()
@@ -148,7 +169,11 @@ fn edit_graph(graph: &[u8], key: &str) -> Result<Vec<u8>, GraphEditError> {
         .into_iter()
         .flat_map(|io| io.outputs)
         .collect();
-    for t in [FINAL_TOKENS, LAST_ATTENTION, key] {
+    let required: &[&str] = match heads {
+        Heads::All => &[FINAL_TOKENS, LAST_ATTENTION, key],
+        Heads::Descriptors => &[key],
+    };
+    for &t in required {
         if !produced.contains(t) {
             return Err(GraphEditError::MissingTensor(t.to_string()));
         }
@@ -156,7 +181,7 @@ fn edit_graph(graph: &[u8], key: &str) -> Result<Vec<u8>, GraphEditError> {
     let (new_nodes, new_inits) = head_nodes(key);
     let mut nodes: Vec<&[u8]> = old_nodes;
     nodes.extend(new_nodes.iter().map(Vec::as_slice));
-    let (kept, needed) = live_nodes(&nodes, &[CLS, DESCRIPTORS, SALIENCY])?;
+    let (kept, needed) = live_nodes(&nodes, heads.outputs())?;
 
     let mut out = Vec::with_capacity(graph.len());
     let mut saw_input = false;
@@ -191,10 +216,12 @@ fn edit_graph(graph: &[u8], key: &str) -> Result<Vec<u8>, GraphEditError> {
             wire::put_bytes_field(&mut out, GRAPH_NODE, node);
         }
     }
-    for init in &new_inits {
-        wire::put_bytes_field(&mut out, GRAPH_INITIALIZER, init);
+    for (name, init) in &new_inits {
+        if needed.contains(name) {
+            wire::put_bytes_field(&mut out, GRAPH_INITIALIZER, init);
+        }
     }
-    for name in [CLS, DESCRIPTORS, SALIENCY] {
+    for name in heads.outputs() {
         wire::put_bytes_field(&mut out, GRAPH_OUTPUT, &float_value_info(name));
     }
     Ok(out)
@@ -334,8 +361,11 @@ fn node(op: &str, name: &str, inputs: &[&str], output: &str, attrs: &[Attr<'_>])
     n
 }
 
+/// An initializer's name and its encoded TensorProto.
+type Initializer = (&'static str, Vec<u8>);
+
 /// The appended nodes and the int64 constants they read.
-fn head_nodes(key: &str) -> (Vec<Vec<u8>>, Vec<Vec<u8>>) {
+fn head_nodes(key: &str) -> (Vec<Vec<u8>>, Vec<Initializer>) {
     const ZERO: &str = "dinobot/zero";
     const ONE: &str = "dinobot/one";
     const END: &str = "dinobot/end";
@@ -343,10 +373,10 @@ fn head_nodes(key: &str) -> (Vec<Vec<u8>>, Vec<Vec<u8>>) {
     const HEAD_MEAN: &str = "dinobot/cls_attention_mean";
     const CLS_ROW: &str = "dinobot/cls_attention";
     let inits = vec![
-        int64_initializer(ZERO, &[], &[0]),
-        int64_initializer(ONE, &[1], &[1]),
-        int64_initializer(END, &[1], &[i64::MAX]),
-        int64_initializer(AXIS1, &[1], &[1]),
+        (ZERO, int64_initializer(ZERO, &[], &[0])),
+        (ONE, int64_initializer(ONE, &[1], &[1])),
+        (END, int64_initializer(END, &[1], &[i64::MAX])),
+        (AXIS1, int64_initializer(AXIS1, &[1], &[1])),
     ];
     let nodes = vec![
         node(
@@ -447,7 +477,7 @@ mod tests {
 
     #[test]
     fn edit_adds_outputs_prunes_dead_nodes_and_makes_hw_symbolic() {
-        let out = prepare_graph(&toy_model(true), 9).unwrap();
+        let out = prepare_graph(&toy_model(true), 9, Heads::All).unwrap();
         let g = graph_of(&out);
         let fields = wire::parse(&g).unwrap();
         let outputs: Vec<_> = fields
@@ -480,21 +510,46 @@ mod tests {
     }
 
     #[test]
+    fn a_descriptor_graph_keeps_only_what_the_key_needs() {
+        let out = prepare_graph(&toy_model(true), 9, Heads::Descriptors).unwrap();
+        let graph = graph_of(&out);
+        let fields = wire::parse(&graph).unwrap();
+        let names = |number, key| -> Vec<String> {
+            fields
+                .iter()
+                .filter(|f| f.number == number)
+                .map(|f| {
+                    field_str(f.bytes().unwrap(), key)
+                        .unwrap()
+                        .unwrap()
+                        .to_string()
+                })
+                .collect()
+        };
+        assert_eq!(names(GRAPH_OUTPUT, VALUE_NAME), [DESCRIPTORS]);
+        // The key's producer and the slice: the CLS and attention heads are gone.
+        assert_eq!(names(GRAPH_NODE, NODE_NAME), ["n1", "dinobot/descriptors"]);
+        let inits = names(GRAPH_INITIALIZER, INIT_NAME);
+        assert!(!inits.iter().any(|n| n == "dinobot/zero"), "{inits:?}");
+        assert!(inits.iter().any(|n| n == "dinobot/one"), "{inits:?}");
+    }
+
+    #[test]
     fn wrong_model_is_a_clear_error() {
-        let err = prepare_graph(&toy_model(false), 9).unwrap_err();
+        let err = prepare_graph(&toy_model(false), 9, Heads::All).unwrap_err();
         assert!(matches!(err, GraphEditError::MissingTensor(_)), "{err}");
         assert!(matches!(
-            prepare_graph(&toy_model(true), 12),
+            prepare_graph(&toy_model(true), 12, Heads::All),
             Err(GraphEditError::BadBlock(12))
         ));
         assert!(matches!(
-            prepare_graph(b"\x0a\xff", 9),
+            prepare_graph(b"\x0a\xff", 9, Heads::All),
             Err(GraphEditError::Wire(_))
         ));
         let mut no_graph = Vec::new();
         wire::put_varint_field(&mut no_graph, 1, 7);
         assert!(matches!(
-            prepare_graph(&no_graph, 9),
+            prepare_graph(&no_graph, 9, Heads::All),
             Err(GraphEditError::NoGraph)
         ));
     }

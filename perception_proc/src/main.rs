@@ -11,6 +11,7 @@ use iceoryx2::port::listener::ListenerWaitError;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use perception_proc::config::PerceptionConfig;
+use perception_proc::graph_edit::Heads;
 use perception_proc::model::ModelError;
 use perception_proc::pacing::{Pacing, StepCost};
 use perception_proc::pipeline::{Perception, PerceptionError};
@@ -122,12 +123,15 @@ fn run_cli() -> Result<()> {
 }
 
 fn prepare(config: &PerceptionConfig, block: Option<usize>) -> Result<()> {
-    let m = model::prepare_model(block.unwrap_or(config.block))?;
+    let block = block.unwrap_or(config.block);
+    let m = model::prepare_model(block, Heads::All)?;
+    let lean = model::prepare_model(block, Heads::Descriptors)?;
     let lib = model::onnxruntime_library(config.ort_library.as_deref())?;
     println!(
-        "model   {}\nsha256  {}\nruntime {}",
+        "model   {}\nsha256  {}\nlean    {} (crop passes: up to block {block})\nruntime {}",
         m.path.display(),
         m.sha256,
+        lean.path.display(),
         lib.display()
     );
     Ok(())

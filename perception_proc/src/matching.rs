@@ -48,9 +48,19 @@ pub fn best_buddies(
             a: ia[r],
             b: ib[c],
             similarity: s,
-            saliency: 0.5 * (a.saliency[ia[r]] + b.saliency[ib[c]]),
+            saliency: pair_saliency(a.saliency.get(ia[r]), b.saliency.get(ib[c])),
         })
         .collect()
+}
+
+/// The mean saliency of two patches, of the one that has one when the other view's pass
+/// gave none (a lean crop pass), 0 when neither did.
+fn pair_saliency(a: Option<&f32>, b: Option<&f32>) -> f32 {
+    match (a, b) {
+        (Some(a), Some(b)) => 0.5 * (a + b),
+        (Some(s), None) | (None, Some(s)) => *s,
+        (None, None) => 0.0,
+    }
 }
 
 /// (row, col, value) of every entry that is the maximum of both its row and its column.

@@ -28,7 +28,7 @@ impl Default for PacingConfig {
     fn default() -> Self {
         Self {
             enabled: true,
-            progress: 0.5,
+            progress: 0.7,
             max_gap_ms: 350.0,
         }
     }
@@ -172,11 +172,12 @@ mod tests {
         next_passes: 1,
     };
 
-    /// Pacing that aims for estimates within 400 ms.
+    /// Pacing that waits for half of each move and aims for estimates within 400 ms.
     fn pacing() -> Pacing {
         Pacing::new(PacingConfig {
+            enabled: true,
+            progress: 0.5,
             max_gap_ms: 400.0,
-            ..PacingConfig::default()
         })
     }
 
@@ -189,7 +190,7 @@ mod tests {
 
     #[test]
     fn the_first_frame_and_one_after_a_failure_are_perceived() {
-        let mut p = Pacing::new(PacingConfig::default());
+        let mut p = pacing();
         assert!(p.worth_perceiving(&at(0.0, 0.0), 0));
         p.perceived(&at(0.0, 0.0), None, 200 * MS, ONE_PASS);
         assert!(p.worth_perceiving(&at(0.0, 0.0), 210 * MS));

@@ -320,7 +320,7 @@ impl Perception {
                     &rgbd,
                     image.world_from_camera.as_ref(),
                     view.plane,
-                    &self.config,
+                    &self.crop_config(),
                     "bottleneck crop",
                 )?)
             }
@@ -337,6 +337,17 @@ impl Perception {
             foreground,
             image,
         })
+    }
+
+    /// The alignment settings of both crop views. The lean crop pass has no saliency, so
+    /// with it both crops' foreground is what depth shows above the table (the crop is
+    /// already around the object; its saliency only trimmed the odd edge patch).
+    fn crop_config(&self) -> AlignConfig {
+        let mut cfg = self.config.clone();
+        if self.dino.options().lean_crop {
+            cfg.foreground = align::ForegroundMode::Depth;
+        }
+        cfg
     }
 
     fn crop_window(&self, view: &PreparedView, rgbd: &RgbdView<'_>) -> Option<CropMap> {
@@ -502,7 +513,7 @@ impl Perception {
     ) -> Result<Alignment, PerceptionError> {
         let (features, ft) =
             self.dino
-                .features_in(live.rgb, live.width, live.height, fine.features.map)?;
+                .descriptors_in(live.rgb, live.width, live.height, fine.features.map)?;
         timing.preprocess_ms += ft.preprocess_ms;
         timing.inference_ms += ft.inference_ms;
         timing.passes += 1;
@@ -511,7 +522,7 @@ impl Perception {
             live,
             world_from_camera,
             coarse_live.plane,
-            &self.config,
+            &self.crop_config(),
             "live crop",
         )?;
         let matches = align::correspond(fine, &view, &self.config)?;

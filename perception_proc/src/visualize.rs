@@ -111,8 +111,10 @@ fn blit(canvas: &mut RgbImage, img: &RgbdImage, x0: u32, y0: u32, saliency: Opti
             let i = ((y * img.width + x) * 3) as usize;
             let mut px = [img.rgb[i], img.rgb[i + 1], img.rgb[i + 2]];
             if let Some(view) = saliency {
-                let s =
-                    patch_at(view, x as f64, y as f64).map_or(0.0, |p| view.features.saliency[p]);
+                let saliency_at = |p: usize| view.features.saliency.get(p).copied();
+                let s = patch_at(view, x as f64, y as f64)
+                    .and_then(saliency_at)
+                    .unwrap_or(0.0);
                 let grey = (px.iter().map(|&c| c as f32).sum::<f32>() / 3.0) * 0.4;
                 px = [
                     (grey + 150.0 * s) as u8,

@@ -3,7 +3,7 @@
 //! `fixtures/make_model_fixture.py`).
 
 use perception_proc::model::{Dino, DinoOptions};
-use perception_proc::preprocess::test_pattern;
+use perception_proc::preprocess::{CropMap, test_pattern};
 
 fn reference() -> serde_json::Value {
     serde_json::from_str(include_str!("fixtures/model_reference.json")).unwrap()
@@ -64,6 +64,24 @@ fn outputs_match_the_original_graph_and_other_sizes_run() {
         let c = cosine(&g.cls, &f.cls);
         assert!(c > 0.8, "CLS at {size} vs 224 cosine {c}: same image");
     }
+}
+
+#[test]
+fn the_lean_pass_gives_the_whole_pass_descriptors_alone() {
+    let mut dino = Dino::new(DinoOptions::default()).expect("model and runtime");
+    let rgb = test_pattern(640, 480);
+    let map = CropMap::centred(640, 480, 224);
+    let (whole, _) = dino.features_in(&rgb, 640, 480, map).unwrap();
+    let (lean, _) = dino.descriptors_in(&rgb, 640, 480, map).unwrap();
+    assert!(lean.cls.is_empty() && lean.saliency.is_empty());
+    assert_eq!((lean.grid, lean.dim), (whole.grid, whole.dim));
+    let worst = lean
+        .descriptors
+        .iter()
+        .zip(&whole.descriptors)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(worst < 1e-5, "descriptors differ by up to {worst}");
 }
 
 #[test]
