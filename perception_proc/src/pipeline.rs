@@ -122,9 +122,10 @@ pub const CROP_MARGIN: f64 = 1.3;
 /// model pixel; finer crops only upsample).
 const MIN_CROP_SCALE: f64 = 1.0;
 /// A coarse estimate this many times the refinement's gates leaves a next frame that stays
-/// coarse ([`Perception::next_passes`]): coarse estimates fall short by half, and the arm
-/// makes half the move before pacing lets the next frame through, so one twice the gates
-/// often hands over.
+/// coarse ([`Perception::next_passes`]). Coarse estimates of a far object fall short, and the
+/// arm makes most of the move before pacing lets the next frame through: in the closed-loop
+/// bench, estimates of 40-75 mm (two to four times the gate) were often followed by a frame
+/// that handed over to the refinement.
 const FAR_FROM_REFINING: f64 = 4.0;
 /// Default: the refinement runs when the coarse estimate moves the object less than this,
 /// metres (`perception.refine_below_mm`).
