@@ -139,6 +139,32 @@ fn no_motion_refines_to_no_motion() {
     assert!(te < 0.5 && re < 0.1, "{te:.2} mm {re:.3} deg");
 }
 
+/// What pacing is told of the next step is what the step runs: a whole frame that refines
+/// runs two passes and leaves a crop-only step of one (`Perception::next_passes`).
+#[test]
+fn the_next_steps_passes_are_foretold() {
+    let (_, image, _, width) = scenario::OBJECTS[1];
+    let mut p = perception();
+    // A placement no other test uses: a crop left to follow from another test's goal would
+    // make the first step crop-only.
+    let motion = Motion {
+        dx: 0.004,
+        dy: 0.0,
+        yaw_deg: 2.0,
+    };
+    let t = scenario::trial(image, image, width, (0.01, -0.01, 10.0), motion).unwrap();
+    let b = p.bottleneck_from_image(t.bottleneck.clone()).unwrap();
+    let live = view_of(&t.live);
+    let seen_from = t.live.world_from_camera.as_ref();
+    let first = p.step(Some(&b), &live, seen_from);
+    assert!(first.alignment.as_ref().unwrap().stage >= 1);
+    assert_eq!(first.timing.passes, 2, "the whole frame, then the crop");
+    assert_eq!(p.next_passes(), 1);
+    let second = p.step(Some(&b), &live, seen_from);
+    assert!(second.cls.is_none(), "no whole-frame pass");
+    assert_eq!(second.timing.passes, 1, "the crop alone");
+}
+
 /// A trial of `scenario::OBJECTS[index]`'s second drawing live on its first's bottleneck, the
 /// live card turned by `yaw_deg` in place.
 fn other_turned(index: usize, yaw_deg: f64) -> Trial {
