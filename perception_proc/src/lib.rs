@@ -2,7 +2,8 @@
 //! included), best-buddy correspondences, and robust rigid alignment of RGB-D views. The
 //! library runs without IPC; the `perception_proc` binary wraps it in the pipeline.
 //!
-//! - [`model::prepare_model`] / [`model::Dino`]: fetch + edit the ONNX graph once, run it.
+//! - [`model::prepare_model`] / [`model::Dino`]: fetch + edit the ONNX graph once, run it
+//!   (and the graph cut after the descriptor block, for the crop's pass).
 //! - [`pipeline::Perception`]: model + [`align::AlignConfig`]; `load_bottleneck(dir)` (features
 //!   cached next to the demo), `step(bottleneck, live, world_from_camera)` -> CLS + alignment.
 //! - [`align`]: foreground, matching and the fit; `camera_delta` convention in its docs.
@@ -11,6 +12,7 @@
 //!   views and matched again (stage 1), refined by [`dense`] feature-metric alignment
 //!   (stage 2) and, for the same object only, by [`photometric`] alignment (stage 3).
 //! - [`window`]: the coarse pass's square, slid onto the object the depth shows.
+//! - [`pacing`]: which frames a servo perceives (none the arm has not yet moved on from).
 //! - [`mod@bench`]: `bench_perception`, `bench_alignment` (printed tables and JSON).
 //! - [`scenario`]: rendered trials with ground truth, for tests and benches.
 
