@@ -396,11 +396,7 @@ fn handle_event(
         Event::Frame(result) => {
             publish(&result, ports, tag);
             let asked = result.alignment.as_ref().ok().map(|a| &a.camera_delta);
-            let cost = StepCost {
-                took_s: result.timing.total_ms * 1e-3,
-                passes: result.timing.passes,
-                next_passes: result.next_passes,
-            };
+            let cost = StepCost::of(&result.timing, result.next_passes);
             let now = shm_types::monotonic_ns();
             pacing.perceived(&result.world_from_camera, asked, now, cost);
             status.frame_done(&result, size);

@@ -217,8 +217,8 @@ pub struct DinoOptions {
     pub block: usize,
     /// ONNX Runtime library override.
     pub ort_library: Option<PathBuf>,
-    /// Also open the model cut after the descriptor block ([`Heads::Descriptors`]), for
-    /// [`Dino::descriptors_in`].
+    /// Run [`Dino::descriptors_in`] on the model cut after the descriptor block
+    /// ([`Heads::Descriptors`], opened by [`Dino::open_lean`]).
     pub lean_crop: bool,
 }
 
@@ -276,7 +276,8 @@ pub struct FeatureTiming {
 /// DINOv2 ViT-S/14 in an ONNX Runtime session.
 pub struct Dino {
     session: Session,
-    /// The same network cut after the descriptor block (`lean_crop`).
+    env: &'static Environment,
+    /// The same network cut after the descriptor block (`lean_crop`), opened on first need.
     lean: Option<Session>,
     options: DinoOptions,
     model: PreparedModel,
@@ -291,18 +292,25 @@ impl Dino {
         let model = prepare_model(options.block, Heads::All)?;
         let env = runtime(&onnxruntime_library(options.ort_library.as_deref())?)?;
         let session = Self::session(env, &model.path, &options)?;
-        let lean = if options.lean_crop {
-            let cut = prepare_model(options.block, Heads::Descriptors)?;
-            Some(Self::session(env, &cut.path, &options)?)
-        } else {
-            None
-        };
         Ok(Self {
             session,
-            lean,
+            env,
+            lean: None,
             options,
             model,
         })
+    }
+
+    /// Opens the network cut after the descriptor block, once, when `lean_crop` asks for it
+    /// (the first time prepares its file). A session that only embeds frames never needs
+    /// it; perception opens it when a goal's crop is prepared, so that the servo's first crop
+    /// pass does not pay for the loading.
+    pub fn open_lean(&mut self) -> Result<(), ModelError> {
+        if self.options.lean_crop && self.lean.is_none() {
+            let cut = prepare_model(self.options.block, Heads::Descriptors)?;
+            self.lean = Some(Self::session(self.env, &cut.path, &self.options)?);
+        }
+        Ok(())
     }
 
     fn session(
@@ -377,6 +385,7 @@ impl Dino {
         height: usize,
         map: CropMap,
     ) -> Result<(Features, FeatureTiming), ModelError> {
+        self.open_lean()?;
         let heads = match self.lean {
             Some(_) => Heads::Descriptors,
             None => Heads::All,

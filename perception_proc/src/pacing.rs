@@ -9,6 +9,7 @@
 //! without a fresh estimate for [`PacingConfig::max_gap_ms`] (keep that below control's
 //! `estimate_timeout_ms`, or control halts the arm in between).
 
+use crate::pipeline::StepTiming;
 use nalgebra::Isometry3;
 
 /// Pacing settings (the `[perception]` keys `pacing`, `pacing_progress`, `pacing_max_gap_ms`).
@@ -53,21 +54,32 @@ pub struct StepCost {
     pub next_passes: u32,
 }
 
+impl StepCost {
+    /// The cost of a step with `timing`, the next expected to run `next_passes` passes.
+    pub fn of(timing: &StepTiming, next_passes: u32) -> Self {
+        Self {
+            took_s: timing.total_ms * 1e-3,
+            passes: timing.passes,
+            next_passes,
+        }
+    }
+}
+
 /// What the last perceived frame asked for.
 #[derive(Debug, Clone, Copy)]
 struct Asked {
-    /// Camera pose at its capture (world from camera).
-    from: Isometry3<f64>,
-    /// The camera pose its estimate asks for.
+    /// The camera pose its estimate asks for (world from camera).
     target: Isometry3<f64>,
+    /// The size of that move from where the frame was captured (metres, radians).
+    size: (f64, f64),
     /// When its estimate was published (the caller's clock, nanoseconds).
     published_ns: u64,
-    /// Forward passes the next step is expected to run.
-    next_passes: u32,
+    /// How long the next step is expected to take, seconds.
+    next_s: f64,
 }
 
 /// The pacing state of one servo: the last estimate's move and recent pass times.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct Pacing {
     cfg: PacingConfig,
     asked: Option<Asked>,
@@ -101,11 +113,12 @@ impl Pacing {
             self.passes_s
                 .push(cost.took_s.max(0.0) / f64::from(cost.passes));
         }
+        let next_s = self.pass_s() * f64::from(cost.next_passes.max(1));
         self.asked = camera_delta.map(|delta| Asked {
-            from: *from,
             target: from * delta,
+            size: size(delta),
             published_ns,
-            next_passes: cost.next_passes,
+            next_s,
         });
     }
 
@@ -120,11 +133,10 @@ impl Pacing {
             return true;
         };
         let waited_s = now_ns.saturating_sub(asked.published_ns) as f64 * 1e-9;
-        let next_s = self.pass_s() * f64::from(asked.next_passes.max(1));
-        if (waited_s + next_s) * 1e3 >= self.cfg.max_gap_ms {
+        if (waited_s + asked.next_s) * 1e3 >= self.cfg.max_gap_ms {
             return true;
         }
-        let (asked_m, asked_rad) = size(&(asked.from.inverse() * asked.target));
+        let (asked_m, asked_rad) = asked.size;
         let (left_m, left_rad) = size(&(now_from.inverse() * asked.target));
         let keep = 1.0 - self.cfg.progress;
         let moving = |asked: f64, left: f64, settled: f64| asked > settled && left > keep * asked;

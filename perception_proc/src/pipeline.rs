@@ -314,6 +314,8 @@ impl Perception {
         )?;
         let fine = match self.crop_window(&view, &rgbd) {
             Some(window) if self.config.refine => {
+                // This goal's servo will run crop passes.
+                self.dino.open_lean()?;
                 let crop_cache = cache.map(|c| c.with_extension("crop.bin"));
                 let features = self.cached_features(&rgbd, window, crop_cache.as_deref())?;
                 Some(align::prepare_view_on(

@@ -588,12 +588,7 @@ impl Bench<'_> {
             self.perception_ms.push(took * 1e3);
             world.advance(took, None);
             world.deliver_estimate(estimate(&out.alignment, goal, &image), captured_ns);
-            world.paced(
-                &mut pacing,
-                &image,
-                (&out, took),
-                self.perception.next_passes(),
-            );
+            world.paced(&mut pacing, &image, &out, self.perception.next_passes());
         }
         let servo_state = world.job().state;
         trial.iterations = world.job().steps;

@@ -313,23 +313,19 @@ impl World {
         false
     }
 
-    /// Tells `pacing` that `image` was perceived into `out` in `took_s`, the next step
-    /// expected to run `next_passes` forward passes (the clock already moved on by `took_s`,
-    /// so the estimate is published now).
+    /// Tells `pacing` that `image` was perceived into `out`, the next step expected to run
+    /// `next_passes` forward passes (the clock already moved on by the step's time, so the
+    /// estimate is published now).
     pub fn paced(
         &self,
         pacing: &mut Pacing,
         image: &RgbdImage,
-        (out, took_s): (&StepOutput, f64),
+        out: &StepOutput,
         next_passes: u32,
     ) {
         if let Some(from) = image.world_from_camera.as_ref() {
             let asked = out.alignment.as_ref().ok().map(|a| &a.camera_delta);
-            let cost = StepCost {
-                took_s,
-                passes: out.timing.passes,
-                next_passes,
-            };
+            let cost = StepCost::of(&out.timing, next_passes);
             pacing.perceived(from, asked, self.now_ns, cost);
         }
     }

@@ -203,7 +203,8 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
                         &subjects[i],
                         (goal, &subjects[goal].demo),
                         start,
-                        (&cfg.servo, pcfg.pacing()),
+                        &cfg.servo,
+                        pcfg.pacing(),
                     )?;
                     r.variant = variant.name().into();
                     r.case = case;
@@ -401,7 +402,8 @@ fn trial(
     subject: &Subject,
     (goal_index, goal): (usize, &Demo),
     start: &Start,
-    (servo, pacing): (&control_proc::config::ServoConfig, PacingConfig),
+    servo: &control_proc::config::ServoConfig,
+    pacing: PacingConfig,
 ) -> Result<TrialRecord, TabletopError> {
     let (x, y, yaw_deg) = start.object;
     world.scene.set_object_pose(0, x, y, yaw_deg.to_radians())?;
@@ -459,7 +461,6 @@ fn trial(
                 .entry(format!("{:?}", est.status))
                 .or_default() += 1;
         }
-        let (true_m, true_rad) = teacher::pose_difference(&want, &world.ee_pose());
         tracing::debug!(
             "frame {}: {:?} stage {} conf {:.2}, estimate {:.1} mm {:.1} deg, true {:.1} mm \
              {:.1} deg, {:.0} ms, {} passes (next {}), t {:.2} s",
@@ -469,8 +470,10 @@ fn trial(
             est.confidence,
             rec.last_estimate_mm.unwrap_or(f64::NAN),
             rec.last_estimate_deg.unwrap_or(f64::NAN),
-            true_m * 1e3,
-            true_rad.to_degrees(),
+            teacher::pose_difference(&want, &world.ee_pose()).0 * 1e3,
+            teacher::pose_difference(&want, &world.ee_pose())
+                .1
+                .to_degrees(),
             took * 1e3,
             out.timing.passes,
             perception.next_passes(),
@@ -482,7 +485,7 @@ fn trial(
             rec.late_estimates += u32::from(gap_s * 1e3 >= servo.estimate_timeout_ms as f64);
         }
         world.deliver_estimate(est, captured_ns);
-        world.paced(&mut pacing, &image, (&out, took), perception.next_passes());
+        world.paced(&mut pacing, &image, &out, perception.next_passes());
         crate::bench::check_interrupt().map_err(|e| TabletopError::Invalid(e.to_string()))?;
     }
     let state = world.job().state;
