@@ -1,6 +1,6 @@
 //! Writes a rendered bottleneck/live pair as two demo-style folders, for `visualize`.
 //! Usage: make_trial OUT_DIR [dx dy yaw_deg] [same|class]
-use perception_proc::scenario::{self, Motion};
+use evaluation::scenario::{self, Motion};
 use std::path::PathBuf;
 
 fn main() -> anyhow::Result<()> {

@@ -45,7 +45,7 @@
 use crate::align::{AlignConfig, ForegroundMode};
 use crate::model::{DinoOptions, Provider};
 use crate::pacing::PacingConfig;
-use crate::pipeline::RefineConfig;
+use crate::pipeline::{Perception, PerceptionError, RefineConfig};
 use crate::rigid::Dof;
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -380,6 +380,14 @@ impl PerceptionConfig {
             );
         }
         Ok(())
+    }
+
+    /// The perception session this table describes: model, alignment and refinement
+    /// settings. The process, the benches and retrieval all open it this way.
+    pub fn open_session(&self) -> Result<Perception, PerceptionError> {
+        let mut perception = Perception::new(self.dino(), self.align())?;
+        perception.refine = self.refinement();
+        Ok(perception)
     }
 
     /// Refinement stages and gates.

@@ -13,11 +13,9 @@
 //!   (stage 2) and, for the same object only, by [`photometric`] alignment (stage 3).
 //! - [`window`]: the coarse pass's square, slid onto the object the depth shows.
 //! - [`pacing`]: which frames a servo perceives (none the arm has not yet moved on from).
-//! - [`mod@bench`]: `bench_perception`, `bench_alignment` (printed tables and JSON).
-//! - [`scenario`]: rendered trials with ground truth, for tests and benches.
 
+pub mod affinity;
 pub mod align;
-pub mod bench;
 pub mod config;
 pub mod dense;
 pub mod fetch;
@@ -33,8 +31,6 @@ pub mod photometric;
 pub mod pipeline;
 pub mod preprocess;
 pub mod rigid;
-pub mod scenario;
-pub mod visualize;
 pub mod window;
 pub mod wire;
 pub mod worker;

@@ -2,8 +2,8 @@
 //! DINOBot bus. Takes the newest RGB-D frame, publishes its CLS embedding and, with a goal
 //! set, the alignment estimate to the goal's bottleneck.
 //!
-//! Tools: `perception_proc prepare-model`, `perception_proc bench perception|alignment`,
-//! `perception_proc visualize --bottleneck DIR --live DIR --out match.png`.
+//! Tool: `perception_proc prepare-model`. The benches and the match visualiser are
+//! `supervisor bench perception|alignment` and `supervisor visualize`.
 
 use anyhow::{Context, Result, anyhow};
 use clap::{Parser, Subcommand};
@@ -14,9 +14,9 @@ use perception_proc::config::PerceptionConfig;
 use perception_proc::graph_edit::Heads;
 use perception_proc::model::ModelError;
 use perception_proc::pacing::{Pacing, StepCost};
-use perception_proc::pipeline::{Perception, PerceptionError};
+use perception_proc::pipeline::PerceptionError;
 use perception_proc::worker::{self, Event, FrameResult, Health, Job, LiveFrame};
-use perception_proc::{bench, model, visualize};
+use perception_proc::{affinity, model};
 use shm_types::bus::Ipc;
 use shm_types::topics::{Alignments, Commands, Embeddings, Frames, Heartbeats, RobotStates};
 use shm_types::{
@@ -51,23 +51,6 @@ enum Tool {
         #[arg(long)]
         block: Option<usize>,
     },
-    /// Benchmarks.
-    Bench {
-        #[command(subcommand)]
-        which: bench::BenchKind,
-    },
-    /// Draw the matches between a bottleneck and a live RGB-D image into a PNG.
-    Visualize {
-        /// Folder with the bottleneck (`bottleneck.*` files, a demo folder).
-        #[arg(long)]
-        bottleneck: PathBuf,
-        /// Folder with the live image (`bottleneck.*` or the first frame of a recording).
-        #[arg(long)]
-        live: PathBuf,
-        /// Output PNG.
-        #[arg(long, default_value = "match.png")]
-        out: PathBuf,
-    },
 }
 
 const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
@@ -100,19 +83,6 @@ fn run_cli() -> Result<()> {
     };
     match args.command {
         Some(Tool::PrepareModel { block }) => prepare(&config, block),
-        Some(Tool::Bench { which }) => {
-            pin_process(&config.cpu_affinity)?;
-            Ok(bench::run(&config, &which)?)
-        }
-        Some(Tool::Visualize {
-            bottleneck,
-            live,
-            out,
-        }) => {
-            let summary = visualize::visualize(&config, &bottleneck, &live, &out)?;
-            println!("{summary}\nwrote {}", out.display());
-            Ok(())
-        }
         None => {
             let path = args
                 .config
@@ -145,50 +115,8 @@ struct Ports {
     heartbeats: Publisher<Ipc, Heartbeat, ()>,
 }
 
-/// Keeps this thread, and every thread started after it (ONNX Runtime's pool, the worker),
-/// on `cpus` (empty: anywhere). Then a real-time control loop pinned to another CPU never
-/// waits for a core, and the model never loses its cache to the loop.
-fn pin_process(cpus: &[usize]) -> Result<()> {
-    if cpus.is_empty() {
-        return Ok(());
-    }
-    // SAFETY: a zeroed cpu_set_t is a valid empty set; every CPU was checked against
-    // CPU_SETSIZE by the config; pid 0 is the calling thread; `got` is writable.
-    let got = unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        for &c in cpus {
-            libc::CPU_SET(c, &mut set);
-        }
-        let size = std::mem::size_of::<libc::cpu_set_t>();
-        if libc::sched_setaffinity(0, size, &set) != 0 {
-            return Err(anyhow!(
-                "perception.cpu_affinity = {cpus:?}: {}; list CPUs this machine has (see nproc)",
-                std::io::Error::last_os_error()
-            ));
-        }
-        let mut got: libc::cpu_set_t = std::mem::zeroed();
-        libc::sched_getaffinity(0, size, &mut got);
-        got
-    };
-    // The kernel silently drops CPUs that are offline or absent: say so instead.
-    // SAFETY: CPU_ISSET reads within the set (CPUs checked against CPU_SETSIZE).
-    let missing: Vec<usize> = cpus
-        .iter()
-        .copied()
-        .filter(|&c| !unsafe { libc::CPU_ISSET(c, &got) })
-        .collect();
-    if !missing.is_empty() {
-        return Err(anyhow!(
-            "perception.cpu_affinity = {cpus:?}: CPU(s) {missing:?} are not available here; \
-             list CPUs this machine has (see nproc)"
-        ));
-    }
-    tracing::info!("perception runs on CPU(s) {cpus:?}");
-    Ok(())
-}
-
 fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<()> {
-    pin_process(&config.cpu_affinity)?;
+    affinity::pin_process(&config.cpu_affinity)?;
     let bus = Bus::new(name, true)?;
     let ports = Ports {
         alignments: bus.publisher::<Alignments>()?,
@@ -205,10 +133,10 @@ fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<(
     let mut status = Status::new(name);
     status.beat(&ports, ProcessState::Starting, "loading model");
 
-    let mut perception = Perception::new(config.dino(), config.align())
+    let perception = config
+        .open_session()
         .map_err(with_fix)
         .with_context(|| format!("perception `{name}` with config `{}`", path.display()))?;
-    perception.refine = config.refinement();
     let tag = perception.model_tag();
     let (jobs, events, worker) = worker::spawn(
         perception,

@@ -13,12 +13,12 @@
 //! Measured here (log-binned descriptors, K = 32): apple 7.2 mm / 10.1°, mug 7.6 mm /
 //! 12.8°, other apple see the test output.
 
+use evaluation::scenario::{self, Motion};
 use nalgebra::{Isometry3, Vector3};
 use perception_proc::align::{self, AlignConfig, AlignError};
 use perception_proc::model::DinoOptions;
 use perception_proc::pipeline::{Perception, PerceptionError, view_of};
 use perception_proc::rigid::Dof;
-use perception_proc::scenario::{self, Motion};
 use std::sync::{Mutex, OnceLock};
 
 fn perception() -> std::sync::MutexGuard<'static, Perception> {

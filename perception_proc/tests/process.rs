@@ -1,7 +1,7 @@
 //! The perception process over real shared memory: frames in, goal set by command,
 //! embeddings and alignment estimates out, heartbeats throughout, clean shutdown.
 
-use perception_proc::scenario::{self, Motion};
+use evaluation::scenario::{self, Motion};
 use shm_types::topics::{Alignments, Commands, Embeddings, Frames, Heartbeats};
 use shm_types::{
     Bus, CommandKind, EstimateStatus, FixedStr, ProcessState, RgbdFrame, Stage, SupervisorCommand,

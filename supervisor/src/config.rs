@@ -3,7 +3,7 @@
 //! processes themselves and are left alone, but the supervisor's own tables reject unknown
 //! keys, naming them, so a typo in a restart policy never passes silently.
 
-use crate::graph::{self, GraphError};
+use crate::graph::{self, Dependent, GraphError};
 use serde::Deserialize;
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -132,6 +132,15 @@ pub struct ProcessSpec {
     /// the arm to rest before it exits).
     #[serde(default)]
     pub stop_grace_ms: Option<u64>,
+}
+
+impl Dependent for ProcessSpec {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn depends_on(&self) -> &[String] {
+        &self.depends_on
+    }
 }
 
 impl ProcessSpec {

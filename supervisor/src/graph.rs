@@ -1,6 +1,12 @@
 //! Dependency order of the process graph: dependencies start first and stop last.
 
-use crate::config::ProcessSpec;
+/// A vertex of the graph: a name, and the names it must start after.
+pub trait Dependent {
+    /// The vertex's name.
+    fn name(&self) -> &str;
+    /// The names it depends on.
+    fn depends_on(&self) -> &[String];
+}
 
 /// Why the graph has no valid order.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -26,30 +32,35 @@ enum Mark {
 }
 
 /// Indices of `processes` with every process after its dependencies; ties keep file order.
-pub fn start_order(processes: &[ProcessSpec]) -> Result<Vec<usize>, GraphError> {
+pub fn start_order<T: Dependent>(processes: &[T]) -> Result<Vec<usize>, GraphError> {
     let deps = resolve(processes)?;
     let mut marks = vec![Mark::New; processes.len()];
     let mut order = Vec::with_capacity(processes.len());
     let mut path = Vec::new();
     for i in 0..processes.len() {
         visit(i, &deps, &mut marks, &mut path, &mut order).map_err(|cycle| {
-            GraphError::Cycle(cycle.iter().map(|&j| processes[j].name.clone()).collect())
+            GraphError::Cycle(
+                cycle
+                    .iter()
+                    .map(|&j| processes[j].name().to_string())
+                    .collect(),
+            )
         })?;
     }
     Ok(order)
 }
 
 /// Each process's dependencies as indices.
-fn resolve(processes: &[ProcessSpec]) -> Result<Vec<Vec<usize>>, GraphError> {
+fn resolve<T: Dependent>(processes: &[T]) -> Result<Vec<Vec<usize>>, GraphError> {
     processes
         .iter()
         .map(|p| {
-            p.depends_on
+            p.depends_on()
                 .iter()
                 .map(|d| {
-                    processes.iter().position(|q| q.name == *d).ok_or_else(|| {
+                    processes.iter().position(|q| q.name() == d).ok_or_else(|| {
                         GraphError::UnknownDependency {
-                            process: p.name.clone(),
+                            process: p.name().to_string(),
                             dependency: d.clone(),
                         }
                     })
@@ -90,27 +101,35 @@ fn visit(
 
 #[cfg(test)]
 mod tests {
-    use crate::config::{Config, ConfigError};
-    use std::path::Path;
+    use super::*;
 
-    fn graph(edges: &[(&str, &[&str])]) -> String {
-        edges
-            .iter()
-            .map(|(name, deps)| {
-                format!("[[process]]\nname = \"{name}\"\nexec = \"x\"\ndepends_on = {deps:?}\n")
-            })
-            .collect::<String>()
-            + "[pipeline]\nhalt_target = \"\"\n"
+    struct Vertex {
+        name: String,
+        deps: Vec<String>,
     }
 
-    fn order(edges: &[(&str, &[&str])]) -> Result<Vec<String>, ConfigError> {
-        let c = Config::parse(&graph(edges), Path::new("g.toml"))?;
-        Ok(c.start_order
+    impl Dependent for Vertex {
+        fn name(&self) -> &str {
+            &self.name
+        }
+        fn depends_on(&self) -> &[String] {
+            &self.deps
+        }
+    }
+
+    fn order(edges: &[(&str, &[&str])]) -> Result<Vec<String>, GraphError> {
+        let graph: Vec<Vertex> = edges
             .iter()
-            .map(|&i| c.processes[i].name.clone())
+            .map(|(name, deps)| Vertex {
+                name: name.to_string(),
+                deps: deps.iter().map(|d| d.to_string()).collect(),
+            })
+            .collect();
+        Ok(start_order(&graph)?
+            .iter()
+            .map(|&i| graph[i].name.clone())
             .collect())
     }
-
     #[test]
     fn dependencies_come_first() {
         let o = order(&[

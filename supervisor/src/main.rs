@@ -49,7 +49,19 @@ enum Command {
     /// Benchmarks: transport, jitter, perception, alignment, tabletop (figures, not pass/fail).
     Bench {
         #[command(subcommand)]
-        which: supervisor::bench::BenchCommand,
+        which: BenchCli,
+    },
+    /// Draw the matches between a bottleneck and a live RGB-D image into a PNG.
+    Visualize {
+        /// Folder with the bottleneck (`bottleneck.*` files, a demo folder).
+        #[arg(long)]
+        bottleneck: PathBuf,
+        /// Folder with the live image (`bottleneck.*` or the first frame of a recording).
+        #[arg(long)]
+        live: PathBuf,
+        /// Output PNG.
+        #[arg(long, default_value = "match.png")]
+        out: PathBuf,
     },
     /// Demonstrations. Without a subcommand: the simulated DINOBot demo (the main job).
     Demo {
@@ -86,6 +98,24 @@ enum Command {
         #[command(flatten)]
         run: TaskArgs,
     },
+}
+
+/// The benches: the evaluation harness's, and the jitter bench, which launches the
+/// pipeline's processes itself.
+#[derive(Subcommand)]
+enum BenchCli {
+    /// Control loop period error and missed deadlines, perception idle vs perception flat
+    /// out, with control_proc and camera_proc (30 Hz) running in a private namespace.
+    Jitter {
+        /// Length of each phase, seconds.
+        #[arg(long, default_value_t = 60.0)]
+        seconds: f64,
+        /// Also write the figures as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    #[command(flatten)]
+    Harness(evaluation::bench::BenchCommand),
 }
 
 #[derive(clap::Args)]
@@ -247,7 +277,16 @@ fn run_cli() -> anyhow::Result<()> {
             let ns = namespace_for_client(&cli.config, cli.namespace)?;
             expect_done(endpoint::ask(&ns, &Request::Stop)?)
         }
-        Command::Bench { which } => Ok(supervisor::bench::run(which, &cli.config)?),
+        Command::Bench { which } => run_bench(which, &cli.config),
+        Command::Visualize {
+            bottleneck,
+            live,
+            out,
+        } => {
+            let config = perception_proc::config::PerceptionConfig::load(&cli.config)?;
+            let summary = evaluation::visualize::visualize(&config, &bottleneck, &live, &out)?;
+            print_out(&format!("{summary}\nwrote {}\n", out.display()))
+        }
         Command::Demo { action, showcase } => match action {
             None => run_showcase(&cli.config, cli.namespace, showcase),
             Some(action) => demos::run(&cli.config, cli.namespace, action),
@@ -273,7 +312,7 @@ fn run_showcase(path: &Path, flag: Option<String>, args: ShowcaseArgs) -> anyhow
         namespace(flag, Some(&config)),
         std::process::id()
     );
-    let opts = supervisor::showcase::ShowcaseOptions {
+    let opts = dinobot::showcase::ShowcaseOptions {
         task: args.task,
         seed: args.seed,
         store: args.store,
@@ -281,7 +320,8 @@ fn run_showcase(path: &Path, flag: Option<String>, args: ShowcaseArgs) -> anyhow
         max_yaw_deg: args.max_yaw_deg,
         dof: args.dof,
     };
-    if !supervisor::showcase::run(config, ns, &opts)? {
+    let launch = launch(config, ns.clone());
+    if !dinobot::showcase::run(path, &ns, launch, &opts)? {
         bail!("the task did not succeed (see the result lines above)");
     }
     Ok(())
@@ -307,12 +347,16 @@ fn run_profile(path: &Path, flag: Option<String>, args: ProfileArgs) -> anyhow::
         namespace(flag, Some(&config)),
         std::process::id()
     );
-    let opts = supervisor::profile::ProfileOptions {
+    let store = match args.store {
+        Some(dir) => dir,
+        None => supervisor::config::memory_dir(path)?,
+    };
+    let opts = evaluation::profile::ProfileOptions {
         duration: secs("duration", args.duration)?,
         baseline: secs("baseline", args.baseline)?,
         out: args.out,
-        store: args.store,
-        workload: supervisor::profile::workload::WorkloadOptions {
+        store,
+        workload: evaluation::profile::workload::WorkloadOptions {
             task: args.task,
             dof: args.dof,
             max_shift_m: args.max_shift_cm / 100.0,
@@ -320,20 +364,45 @@ fn run_profile(path: &Path, flag: Option<String>, args: ProfileArgs) -> anyhow::
             seed: args.seed.unwrap_or_else(shm_types::monotonic_ns),
         },
     };
-    let report = supervisor::profile::run(config, ns, &opts)?;
+    let launch = launch(config, ns.clone());
+    let report = evaluation::profile::run(path, ns, launch, &opts)?;
     if let Some(e) = report.workload_error {
         bail!("the workload stopped early: {e} (the report covers what was recorded)");
     }
     Ok(())
 }
 
+/// The whole pipeline of `config` in namespace `ns`, for the demo and the profile to start.
+fn launch(config: Config, ns: String) -> dinobot::pipeline::Launch {
+    Box::new(move |stop| {
+        let outcome = Supervisor::new(config, ns, stop)?.run()?;
+        Ok(dinobot::pipeline::Stopped {
+            reason: outcome.reason,
+            failed: outcome.failed,
+        })
+    })
+}
+
+fn run_bench(which: BenchCli, config: &Path) -> anyhow::Result<()> {
+    use evaluation::bench;
+    match which {
+        BenchCli::Jitter { seconds, json } => {
+            bench::catch_interrupts()?;
+            let report = supervisor::jitter::run(config, seconds)?;
+            bench::print_out(&supervisor::jitter::table(&report))?;
+            Ok(bench::write_json(json.as_deref(), &report)?)
+        }
+        BenchCli::Harness(command) => Ok(bench::run(command, config)?),
+    }
+}
+
 mod demos {
     //! The `demo record|list|show|rm` and `task` commands against a running pipeline.
     use super::*;
-    use supervisor::client::PipelineClient;
-    use supervisor::memory::DemoStore;
-    use supervisor::operator::Verdict;
-    use supervisor::task::{self, AlignOptions, SimObject, Timeouts};
+    use dinobot::client::PipelineClient;
+    use dinobot::memory::DemoStore;
+    use dinobot::operator::Verdict;
+    use dinobot::task::{self, AlignOptions, SimObject, Timeouts};
 
     fn store(config: &Path, flag: Option<PathBuf>) -> anyhow::Result<DemoStore> {
         let dir = match flag {
@@ -365,7 +434,7 @@ mod demos {
             } => {
                 let store = store(config, dir)?;
                 let ns = namespace_for_client(config, ns)?;
-                let scene = camera_proc::Scene::load(&supervisor::showcase::scene_path(config)?)?;
+                let scene = camera_proc::Scene::load(&dinobot::showcase::scene_path(config)?)?;
                 let obj = scene
                     .objects
                     .get(object)
@@ -443,7 +512,7 @@ mod demos {
         })?;
         let ns = namespace_for_client(config, ns)?;
         let mut client = PipelineClient::connect(&ns, "jog")?;
-        let s = supervisor::operator::jog(&mut client, twist, gripper, seconds)?;
+        let s = dinobot::operator::jog(&mut client, twist, gripper, seconds)?;
         let t = s.world_from_ee.to_isometry().translation.vector;
         print_out(&format!(
             "tool at ({:.3}, {:.3}, {:.3}) m, gripper {:.1}, {:?}\n",
@@ -488,7 +557,7 @@ mod demos {
              `supervisor jog`); Enter stores the demo{ends}, Ctrl-C discards it\n"
         );
         let mut shown = 0;
-        let demo = supervisor::operator::record(
+        let demo = dinobot::operator::record(
             &mut client,
             store,
             task,
@@ -541,7 +610,7 @@ mod demos {
         let ns = namespace_for_client(config, ns)?;
         let mut client = PipelineClient::connect(&ns, "task")?;
         let align = AlignOptions { dof: args.dof };
-        let mut embedder = supervisor::retrieval::Embedder::new(config);
+        let mut embedder = dinobot::retrieval::Embedder::new(config);
         for stage in tasks.split(',').map(str::trim).filter(|s| !s.is_empty()) {
             let report = task::run_stage(
                 &mut client,

@@ -188,9 +188,9 @@ fn an_object_beyond_the_workspace_fails_and_says_why() {
 /// around it, stored like a teacher's demo, and `supervisor task` repeats it.
 #[test]
 fn an_operator_driven_demo_is_recorded_from_the_robot_state_and_replays_the_motion() {
+    use dinobot::client::PipelineClient;
+    use dinobot::memory::DemoStore;
     use shm_types::{CommandKind, ControlMode, JobState};
-    use supervisor::client::PipelineClient;
-    use supervisor::memory::DemoStore;
 
     let p = Supervised::start_up("operator", |_| {}).unwrap();
     let (store, store_s) = p.env.demo_store();

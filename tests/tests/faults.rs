@@ -7,6 +7,9 @@
 //!
 //! The tests of this file share the 2 cores one at a time: their figures are about deadlines.
 
+use dinobot::client::PipelineClient;
+use dinobot::teacher::{self, TeacherParams};
+use evaluation::tabletop::report::median;
 use iceoryx2::port::publisher::Publisher;
 use nalgebra::Vector3;
 use shm_types::bus::Ipc;
@@ -18,9 +21,6 @@ use shm_types::{
 use std::collections::BTreeMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
-use supervisor::client::PipelineClient;
-use supervisor::tabletop::report::median;
-use supervisor::teacher::{self, TeacherParams};
 use tests::*;
 
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -79,8 +79,8 @@ impl Bench {
         })
         .unwrap();
         let demo_dir = p.record_demo("grasp").unwrap();
-        let scene = camera_proc::Scene::load(&supervisor::showcase::scene_path(&p.config).unwrap())
-            .unwrap();
+        let scene =
+            camera_proc::Scene::load(&dinobot::showcase::scene_path(&p.config).unwrap()).unwrap();
         let demo_pose = scene.objects[0].world_pose();
         let client = PipelineClient::connect(&p.env.namespace, "test-client").unwrap();
         let watch = Watch::start(&p.env).unwrap();

@@ -4,11 +4,11 @@
 //! while the estimates are stale, and the task runner re-sends the goal to the new perception
 //! so the servo resumes and the task (align, then replay) succeeds.
 
+use dinobot::client::PipelineClient;
+use dinobot::teacher::{self, TeacherParams};
 use nalgebra::Vector3;
 use shm_types::{ControlMode, EstimateStatus, JobState};
 use std::time::{Duration, Instant};
-use supervisor::client::PipelineClient;
-use supervisor::teacher::{self, TeacherParams};
 use tests::*;
 
 /// control.servo.estimate_timeout_ms in this test's config: the servo's watchdog.
@@ -54,7 +54,7 @@ fn perception_restarted_during_alignment_is_survived_and_the_task_succeeds() {
     .unwrap();
 
     let scene =
-        camera_proc::Scene::load(&supervisor::showcase::scene_path(&p.config).unwrap()).unwrap();
+        camera_proc::Scene::load(&dinobot::showcase::scene_path(&p.config).unwrap()).unwrap();
     let demo_pose = scene.objects[0].world_pose();
     let mut client = PipelineClient::connect(&p.env.namespace, "test-client").unwrap();
     let watch = Watch::start(&p.env).unwrap();

@@ -17,18 +17,18 @@
 
 pub mod report;
 
+use crate::bench::perception::ClosedLoopVariant;
 use crate::tabletop::frame;
+use crate::tabletop::setup::progress_bar;
 use crate::tabletop::trials::estimate;
-use crate::tabletop::trials::progress_bar;
 use crate::tabletop::world::World;
 use crate::tabletop::{BenchObject, BenchObjects, TabletopError};
-use crate::teacher::{self, TeacherParams};
 use camera_proc::Scene;
 use control_proc::Settings as ControlSettings;
 use control_proc::config::UnsureCount;
 use control_proc::laws;
+use dinobot::teacher::{self, TeacherParams};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use perception_proc::bench::ClosedLoopVariant;
 use perception_proc::pacing::{Pacing, PacingConfig};
 use perception_proc::pipeline::{Bottleneck, Perception, RefineConfig, view_of};
 use rand::{Rng, SeedableRng, rngs::StdRng};
@@ -70,7 +70,10 @@ pub struct Options {
 
 impl Options {
     /// From the shared alignment bench flags (`trials` None: 20).
-    pub fn from_args(trials: Option<usize>, args: &perception_proc::bench::ClosedLoopArgs) -> Self {
+    pub fn from_args(
+        trials: Option<usize>,
+        args: &crate::bench::perception::ClosedLoopArgs,
+    ) -> Self {
         Self {
             objects: args.objects.clone(),
             classes: args.classes.clone(),
@@ -118,7 +121,7 @@ struct Plan {
 /// Runs every variant over every subject, case and start; reports per variant and case.
 pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> {
     let t0 = Instant::now();
-    let load_average = crate::bench::load_average();
+    let load_average = crate::machine::load_average();
     check(opts)?;
     // Bad flags and files fail before the model loads.
     let objects = pick_objects(&opts.objects, &opts.classes)?;
@@ -132,13 +135,12 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
             pcfg.dof
         )));
     }
-    let mut perception = Perception::new(pcfg.dino(), pcfg.align())?;
-    perception.refine = pcfg.refinement();
+    let mut perception = pcfg.open_session()?;
     let configured = Plan {
         max_stage: perception.refine.max_stage,
         converge_min_stage: control.control.servo.converge_min_stage,
     };
-    let base = crate::tabletop::trials::base_scene(config_path)?;
+    let base = crate::tabletop::setup::base_scene(config_path)?;
     let params = TeacherParams::default();
     let total = (opts.variants.len() * objects.len() * 2 * opts.trials) as u64;
     let bar = progress_bar(opts.progress, objects.len() as u64 + total);
@@ -303,7 +305,7 @@ fn pick_objects(
 
 /// The base scene with `o` as its only object, at the table centre.
 fn scene_with(base: &(toml::Table, PathBuf), o: &BenchObject) -> Result<Scene, TabletopError> {
-    crate::tabletop::trials::object_scene(&base.0, &base.1, o)
+    crate::tabletop::setup::object_scene(&base.0, &base.1, o)
 }
 
 /// The object's scene and its demo: the bottleneck view above it at the table centre.

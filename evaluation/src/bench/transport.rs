@@ -201,7 +201,7 @@ pub fn run(frames: u64, rate_hz: f64) -> Result<TransportReport, BenchError> {
             "--rate-hz {rate_hz}: must be a number in (0, 10000]"
         )));
     }
-    let load_average = super::load_average();
+    let load_average = crate::machine::load_average();
     let images = TestImages::new();
     let period = Some((1e9 / rate_hz).round() as u64);
     let paced = case(&format!("{rate_hz} Hz"), frames, period, &images)?;

@@ -2,20 +2,20 @@
 //! write them as JSON. They pass or fail nothing; targets are printed next to the figures.
 //!
 //! - [`transport`]: iceoryx2 zero-copy vs a Unix socket with bincode, two real processes.
-//! - [`jitter`]: control loop period error with perception idle vs flat out.
-//! - `perception`, `alignment`: perception_proc's per-frame timing and single-shot accuracy.
+//! - `jitter` (in the supervisor, which launches the processes it measures): control loop
+//!   period error with perception idle vs flat out.
+//! - [`perception`]: perception's per-frame timing and single-shot accuracy
+//!   (`perception`, `alignment`), and the same step in Python beside it.
 //! - [`closed_loop`]: `alignment --closed-loop`, convergence and its honesty per refinement
 //!   stage, servoing in simulated time.
 //! - [`crate::tabletop`]: the paper's tabletop protocol, DINOBot vs VINN.
 
 pub mod closed_loop;
 pub mod frames;
-pub mod jitter;
+pub mod perception;
 pub mod stats;
 pub mod transport;
 
-use crate::config::ConfigError;
-use crate::launch::LaunchError;
 use clap::Subcommand;
 use shm_types::BusError;
 use std::fmt::Debug;
@@ -42,19 +42,9 @@ pub enum BenchCommand {
         #[arg(long)]
         json: Option<PathBuf>,
     },
-    /// Control loop period error and missed deadlines, perception idle vs perception flat
-    /// out, with control_proc and camera_proc (30 Hz) running in a private namespace.
-    Jitter {
-        /// Length of each phase, seconds.
-        #[arg(long, default_value_t = 60.0)]
-        seconds: f64,
-        /// Also write the figures as JSON here.
-        #[arg(long)]
-        json: Option<PathBuf>,
-    },
-    /// perception_proc's benchmarks: per-frame timing and single-shot alignment accuracy.
+    /// Perception's benchmarks: per-frame timing and single-shot alignment accuracy.
     #[command(flatten)]
-    Perception(perception_proc::bench::BenchKind),
+    Perception(perception::BenchKind),
     /// The DINOBot paper's tabletop protocol in simulation: DINOBot (one demo per training
     /// object) and VINN (several) on training and unseen objects, success from ground truth.
     Tabletop(crate::tabletop::cli::TabletopArgs),
@@ -113,20 +103,14 @@ pub enum BenchError {
     /// The tabletop protocol failed.
     #[error(transparent)]
     Tabletop(#[from] crate::tabletop::TabletopError),
-    /// The pipeline config could not be used.
-    #[error(transparent)]
-    Config(#[from] ConfigError),
-    /// A pipeline process could not be started.
-    #[error(transparent)]
-    Launch(#[from] LaunchError),
 }
 
-pub(crate) fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError {
+pub fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> BenchError {
     let what = what.into();
     move |source| BenchError::Io { what, source }
 }
 
-pub(crate) fn ipc_err<E: Debug>(what: &'static str) -> impl FnOnce(E) -> BenchError {
+pub fn ipc_err<E: Debug>(what: &'static str) -> impl FnOnce(E) -> BenchError {
     move |e| BenchError::Ipc {
         what: what.to_string(),
         reason: format!("{e:?}"),
@@ -137,13 +121,13 @@ static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
 /// Makes Ctrl-C / SIGTERM set a flag the benchmarks poll, so they stop their children and
 /// clean their shared memory instead of dying with files left in /dev/shm.
-fn catch_interrupts() -> Result<(), BenchError> {
+pub fn catch_interrupts() -> Result<(), BenchError> {
     ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst))
         .map_err(|e| BenchError::Invalid(format!("installing the Ctrl-C handler: {e}")))
 }
 
 /// `Err(Interrupted)` once Ctrl-C or SIGTERM arrived.
-pub(crate) fn check_interrupt() -> Result<(), BenchError> {
+pub fn check_interrupt() -> Result<(), BenchError> {
     if INTERRUPTED.load(Ordering::SeqCst) {
         Err(BenchError::Interrupted)
     } else {
@@ -151,12 +135,9 @@ pub(crate) fn check_interrupt() -> Result<(), BenchError> {
     }
 }
 
-/// Runs one benchmark command; `config` is the global `--config` (the jitter bench's graph).
+/// Runs one benchmark command; `config` is the global `--config`.
 pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
-    if matches!(
-        command,
-        BenchCommand::Transport { .. } | BenchCommand::Jitter { .. }
-    ) {
+    if matches!(command, BenchCommand::Transport { .. }) {
         catch_interrupts()?;
     }
     match command {
@@ -169,12 +150,7 @@ pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
             print_out(&transport::table(&report))?;
             write_json(json.as_deref(), &report)
         }
-        BenchCommand::Jitter { seconds, json } => {
-            let report = jitter::run(config, seconds)?;
-            print_out(&jitter::table(&report))?;
-            write_json(json.as_deref(), &report)
-        }
-        BenchCommand::Perception(perception_proc::bench::BenchKind::Alignment {
+        BenchCommand::Perception(perception::BenchKind::Alignment {
             closed_loop: true,
             trials,
             json,
@@ -187,8 +163,11 @@ pub fn run(command: BenchCommand, config: &Path) -> Result<(), BenchError> {
             write_json(json.as_deref(), &report)
         }
         BenchCommand::Perception(kind) => {
-            perception_proc::bench::run(&perception_config(config)?, &kind)
-                .map_err(|e| BenchError::Peer(e.to_string()))
+            let config = perception_config(config)?;
+            // Timed where the process would run.
+            perception_proc::affinity::pin_process(&config.cpu_affinity)
+                .map_err(|e| BenchError::Invalid(format!("{e:#}")))?;
+            perception::run(&config, &kind).map_err(|e| BenchError::Peer(e.to_string()))
         }
         BenchCommand::Tabletop(args) => {
             let report = crate::tabletop::run(config, &args.options())?;
@@ -221,7 +200,7 @@ fn perception_config(
         .map_err(|e| BenchError::Invalid(e.to_string()))
 }
 
-fn print_out(text: &str) -> Result<(), BenchError> {
+pub fn print_out(text: &str) -> Result<(), BenchError> {
     use std::io::Write;
     match std::io::stdout().write_all(text.as_bytes()) {
         Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
@@ -229,21 +208,13 @@ fn print_out(text: &str) -> Result<(), BenchError> {
     }
 }
 
-fn write_json(path: Option<&Path>, report: &impl serde::Serialize) -> Result<(), BenchError> {
+pub fn write_json(path: Option<&Path>, report: &impl serde::Serialize) -> Result<(), BenchError> {
     let Some(path) = path else { return Ok(()) };
     let text = serde_json::to_string_pretty(report)
         .map_err(|e| BenchError::Invalid(format!("serialising the report: {e}")))?;
     std::fs::write(path, text + "\n").map_err(io_err(format!("writing {}", path.display())))?;
     println!("wrote {}", path.display());
     Ok(())
-}
-
-/// The 1-minute load average (0 when /proc is unreadable): figures on a busy machine say so.
-pub fn load_average() -> f64 {
-    std::fs::read_to_string("/proc/loadavg")
-        .ok()
-        .and_then(|s| s.split_whitespace().next()?.parse().ok())
-        .unwrap_or(0.0)
 }
 
 /// A helper copy of this binary; killed if dropped while still running.

@@ -4,9 +4,9 @@
 
 use crate::client::PipelineClient;
 use crate::memory::DemoStore;
+use crate::pipeline::{Launch, Running};
 use crate::task::{self, AlignOptions, SimObject, Timeouts};
 use crate::teacher::{self, Skill, TeacherParams};
-use crate::{Config, Supervisor};
 use anyhow::{Context, Result, bail};
 use camera_proc::Scene;
 use nalgebra::{Isometry3, Vector3};
@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// Settings of the main demo.
 #[derive(Debug, Clone)]
@@ -71,11 +71,17 @@ pub fn scene_path(config_path: &Path) -> Result<PathBuf> {
     Ok(dir.join(scene))
 }
 
-/// Runs the whole demo; `say` prints progress lines.
-pub fn run(config: Config, namespace: String, opts: &ShowcaseOptions) -> Result<bool> {
+/// Runs the whole demo on the pipeline `launch` starts; `say` prints progress lines.
+/// `config_path` is the pipeline's config (its `[sim] scene` and `[perception]`).
+pub fn run(
+    config_path: &Path,
+    namespace: &str,
+    launch: Launch,
+    opts: &ShowcaseOptions,
+) -> Result<bool> {
     let t0 = Instant::now();
     let say = |msg: &str| println!("[{:6.1} s] {msg}", t0.elapsed().as_secs_f64());
-    let scene = Scene::load(&scene_path(&config.path)?)?;
+    let scene = Scene::load(&scene_path(config_path)?)?;
     let object = scene
         .objects
         .first()
@@ -99,26 +105,20 @@ pub fn run(config: Config, namespace: String, opts: &ShowcaseOptions) -> Result<
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
         .context("installing the Ctrl-C handler")?;
-    // iceoryx2 ports are single-threaded: the supervisor is built on its own thread.
-    let (ns, flag) = (namespace.clone(), stop.clone());
-    let mut embedder = crate::retrieval::Embedder::new(&config.path);
-    let pipeline = std::thread::spawn(move || Supervisor::new(config, ns, flag)?.run());
+    let mut embedder = crate::retrieval::Embedder::new(config_path);
+    let pipeline = Running::start(launch, stop.clone());
     let result = (|| {
-        let mut client = PipelineClient::connect(&namespace, "demo")?;
+        let mut client = PipelineClient::connect(namespace, "demo")?;
         say(
             "starting camera, control and perception (the first run fetches and prepares the DINOv2 model)",
         );
-        wait_for_pipeline(&mut client, &pipeline, &stop)?;
+        pipeline.wait_until_up(&mut client, &stop)?;
         say("pipeline up");
         teach_and_repeat(&mut client, &store, object, opts, &mut embedder, &say)
     })();
-    stop.store(true, Ordering::SeqCst);
-    let stopped = pipeline
-        .join()
-        .map_err(|_| anyhow::anyhow!("supervisor thread panicked"))?;
-    // The supervisor's own failure (a missing binary, a bad config) is the root cause of
+    // The pipeline's own failure (a missing binary, a bad config) is the root cause of
     // whatever the demo ran into after it, so it is reported first.
-    let stopped = stopped.context("the pipeline failed")?;
+    let stopped = pipeline.stop()?;
     if stopped.failed {
         bail!("the pipeline stopped: {}", stopped.reason);
     }
@@ -128,27 +128,6 @@ pub fn run(config: Config, namespace: String, opts: &ShowcaseOptions) -> Result<
         store_dir.display()
     ));
     Ok(success)
-}
-
-fn wait_for_pipeline(
-    client: &mut PipelineClient,
-    pipeline: &std::thread::JoinHandle<Result<crate::supervise::Outcome>>,
-    stop: &AtomicBool,
-) -> Result<()> {
-    let end = Instant::now() + Duration::from_secs(600);
-    let since = shm_types::monotonic_ns();
-    while Instant::now() < end {
-        if pipeline.is_finished() || stop.load(Ordering::SeqCst) {
-            bail!("the pipeline stopped while starting (see the log above)");
-        }
-        if client
-            .embedding_after(since, Duration::from_millis(500))
-            .is_ok()
-        {
-            return Ok(());
-        }
-    }
-    bail!("perception published no embedding within 10 minutes")
 }
 
 fn teach_and_repeat(

@@ -2,12 +2,12 @@
 //! (inliers green, outliers red), and below each the saliency map with the foreground
 //! patches outlined.
 
-use crate::align::{self, Alignment, PreparedView};
-use crate::config::PerceptionConfig;
-use crate::pipeline::{BOTTLENECK_STEM, Perception, view_of};
 use anyhow::{Context, Result};
 use camera_proc::RgbdImage;
 use image::{Rgb, RgbImage};
+use perception_proc::align::{self, Alignment, PreparedView};
+use perception_proc::config::PerceptionConfig;
+use perception_proc::pipeline::{BOTTLENECK_STEM, view_of};
 use std::path::Path;
 
 /// Loads `bottleneck.*` from `dir`, or else its first recorded frame.
@@ -34,7 +34,7 @@ pub fn visualize(
     live: &Path,
     out: &Path,
 ) -> Result<String> {
-    let mut p = Perception::new(config.dino(), config.align())?;
+    let mut p = config.open_session()?;
     let b_img = load_any(bottleneck)?;
     let l_img = load_any(live)?;
     let b = p.bottleneck_from_image(b_img.clone())?;

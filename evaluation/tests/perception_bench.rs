@@ -1,14 +1,14 @@
 //! The benchmark library functions run end to end and report the promised JSON figures.
 
-use perception_proc::bench;
+use evaluation::bench::perception;
 use perception_proc::config::PerceptionConfig;
 
 #[test]
 fn perception_bench_reports_every_stage() {
-    let report = bench::bench_perception(&PerceptionConfig::default(), &[224], 2).unwrap();
+    let report = perception::bench_perception(&PerceptionConfig::default(), &[224], 2).unwrap();
     let j = report.json();
     let s = &j["sizes"]["224"];
-    for stage in bench::STAGES {
+    for stage in perception::STAGES {
         let median = s[format!("{stage}_ms_median")].as_f64().unwrap();
         let p90 = s[format!("{stage}_ms_p90")].as_f64().unwrap();
         assert!(
@@ -24,7 +24,8 @@ fn perception_bench_reports_every_stage() {
 
 #[test]
 fn alignment_bench_reports_both_cases() {
-    let report = bench::bench_alignment(&PerceptionConfig::default(), &[224], &[8], 1).unwrap();
+    let report =
+        perception::bench_alignment(&PerceptionConfig::default(), &[224], &[8], 1).unwrap();
     let j = report.json();
     for case in ["same_object", "same_class"] {
         let c = &j[case];

@@ -4,10 +4,10 @@
 //! advancing the clock by the measured step time before handing an estimate over.
 
 use super::TabletopError;
-use crate::teacher::GripperEdges;
 use camera_proc::{RgbdImage, Scene};
 use control_proc::events::EventSink;
 use control_proc::{ControlConfig, Controller, Robot, SimArm, Trajectory, TrajectorySample};
+use dinobot::teacher::GripperEdges;
 use nalgebra::{Isometry3, Vector6};
 use perception_proc::pacing::{Pacing, StepCost};
 use perception_proc::pipeline::StepOutput;
@@ -392,7 +392,7 @@ pub fn trajectory(motion: &Motion) -> Trajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::teacher::{self, TeacherParams};
+    use dinobot::teacher::{self, TeacherParams};
     use nalgebra::{Translation3, Vector3};
     use std::path::Path;
 

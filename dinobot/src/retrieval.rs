@@ -70,9 +70,7 @@ impl Embedder {
     pub fn perception(&mut self) -> Result<&mut Perception, RetrievalError> {
         if self.perception.is_none() {
             let cfg = PerceptionConfig::load(&self.config)?;
-            let mut p = Perception::new(cfg.dino(), cfg.align())?;
-            p.refine = cfg.refinement();
-            self.perception = Some(p);
+            self.perception = Some(cfg.open_session()?);
         }
         Ok(self.perception.as_mut().expect("opened above"))
     }
@@ -209,94 +207,6 @@ mod tests {
         assert_eq!(cosine(&[0.0, 0.0], &[1.0, 0.0]), 0.0);
         assert_eq!(cosine(&[1.0], &[1.0, 0.0]), 0.0);
         assert_eq!(cosine(&[f32::NAN, 1.0], &[1.0, 1.0]), 0.0);
-    }
-
-    /// The real model on a small fixed set: the tabletop bench's training demos (two per
-    /// class: apple, pear, mug; bottlenecks as the bench records them) and each class's
-    /// unseen object moved and turned in the live view, the arm where a trial starts. The default embedding
-    /// ranks the same-class demo first for each; the demos were stored without it (as a
-    /// demo from before embedding kinds), so it is computed from the bottleneck and cached.
-    #[test]
-    fn retrieval_picks_the_same_class_demo_of_a_small_fixed_set() {
-        use crate::tabletop::{BenchObjects, Role, trials};
-        use crate::teacher::{self, TeacherParams};
-        let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-        let config = repo.join("dinobot.toml");
-        let scene_path = crate::showcase::scene_path(&config).unwrap();
-        let base: toml::Table =
-            toml::from_str(&std::fs::read_to_string(&scene_path).unwrap()).unwrap();
-        let control = control_proc::config::load(&config).unwrap();
-        let objects = BenchObjects::load(&repo.join("bench/tabletop_objects.toml"))
-            .unwrap()
-            .objects;
-        let params = TeacherParams::default();
-        let store_dir = tempfile::tempdir().unwrap();
-        let store = crate::memory::DemoStore::open(store_dir.path()).unwrap();
-        let trajectory = control_proc::trajectory::Trajectory {
-            samples: vec![control_proc::trajectory::TrajectorySample {
-                t: 0.0,
-                twist: [0.0; 6],
-                gripper: 0.0,
-            }],
-        };
-        for o in objects.iter().filter(|o| o.role == Role::Train) {
-            let mut world = trials::object_world(&base, &scene_path, &control, o).unwrap();
-            let pose = world.scene.objects[0].world_pose();
-            world
-                .reset_arm(&teacher::bottleneck_pose(&pose, &params))
-                .unwrap();
-            let image = world.capture().unwrap();
-            store
-                .save(&crate::memory::NewDemo {
-                    task: "grasp",
-                    object_class: Some(&o.class),
-                    bottleneck: &image,
-                    trajectory: &trajectory,
-                    control_rate_hz: 500.0,
-                })
-                .unwrap();
-        }
-        let pcfg = PerceptionConfig::load(&config).unwrap();
-        let mut embedder = Embedder::with(Perception::new(pcfg.dino(), pcfg.align()).unwrap());
-        let tag = embedder.perception().unwrap().model_tag();
-        let (demos, _) = store.for_task("grasp").unwrap();
-        assert_eq!(demos.len(), 6);
-        for o in objects.iter().filter(|o| o.role == Role::Unseen) {
-            let mut world = trials::object_world(&base, &scene_path, &control, o).unwrap();
-            world.scene.set_object_pose(0, 0.07, -0.05, 0.5).unwrap();
-            trials::coarse_start(&mut world, &params).unwrap().unwrap();
-            let live = embedder
-                .embed(&world.capture().unwrap(), DEFAULT_KIND)
-                .unwrap();
-            assert_eq!(live.kind, DEFAULT_KIND, "{}: {:?}", o.name(), live.fallback);
-            let with: Vec<(Demo, Vec<f32>)> = demos
-                .iter()
-                .map(|d| {
-                    let (e, _) = demo_embedding(d, tag, live.kind, &mut embedder).unwrap();
-                    (d.clone(), e)
-                })
-                .collect();
-            let ranked = rank(&live.values, with);
-            let got = ranked[0].demo.meta.object_class.as_deref();
-            assert_eq!(
-                got,
-                Some(o.class.as_str()),
-                "{} retrieved {got:?}: {:?}",
-                o.name(),
-                ranked.iter().map(|r| r.score).collect::<Vec<_>>()
-            );
-        }
-        // Computed once, then cached under the model and kind.
-        for d in &demos {
-            assert!(d.cached_embedding(tag, DEFAULT_KIND).is_some());
-            let (_, computed) = demo_embedding(d, tag, DEFAULT_KIND, &mut embedder).unwrap();
-            assert!(!computed);
-        }
-        // Another model's embedding is refused with the fix, not compared.
-        let err = demo_embedding(&demos[0], tag ^ 1, EmbeddingKind::ObjectCrop, &mut embedder)
-            .unwrap_err();
-        assert!(matches!(err, RetrievalError::OtherModel { .. }), "{err}");
-        assert!(err.to_string().contains("same config"), "{err}");
     }
 
     #[test]

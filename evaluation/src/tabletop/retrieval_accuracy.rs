@@ -10,12 +10,12 @@
 //! the crop's foreground patch descriptors.
 
 use super::objects::Role;
-use super::trials::{BenchSetup, coarse_start, object_world, progress_bar, sample_pose};
+use super::setup::{BenchSetup, coarse_start, object_world, progress_bar, sample_pose};
 use super::world::World;
 use super::{Options, TabletopError};
-use crate::retrieval::cosine;
-use crate::teacher::{self, TeacherParams};
 use camera_proc::RgbdImage;
+use dinobot::retrieval::cosine;
+use dinobot::teacher::{self, TeacherParams};
 use perception_proc::object_crop::{self, Fallback};
 use perception_proc::pipeline::{Perception, view_of};
 use rand::{SeedableRng, rngs::StdRng};
@@ -71,7 +71,7 @@ impl Variant {
 
     /// The column of the embedding retrieval uses by default.
     pub fn of_default() -> Variant {
-        match crate::retrieval::DEFAULT_KIND {
+        match dinobot::retrieval::DEFAULT_KIND {
             EmbeddingKind::Whole => Variant::Whole,
             EmbeddingKind::ObjectCrop => Variant::Crop,
             EmbeddingKind::ObjectPatches => Variant::ForegroundMean,
@@ -163,7 +163,7 @@ pub struct RetrievalReport {
 /// Runs the retrieval bench.
 pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, TabletopError> {
     let t0 = Instant::now();
-    let load_average = crate::bench::load_average();
+    let load_average = crate::machine::load_average();
     if opts.trials == 0 {
         return Err(TabletopError::Invalid("--trials must be at least 1".into()));
     }
@@ -236,11 +236,11 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             let live = world.capture()?;
             let views = timed(&mut embed_ms, || embed_all(&mut perception, &live))?;
             for (kind, times) in [
-                (crate::retrieval::DEFAULT_KIND, &mut default_ms),
+                (dinobot::retrieval::DEFAULT_KIND, &mut default_ms),
                 (EmbeddingKind::Whole, &mut whole_ms),
             ] {
                 timed(times, || {
-                    crate::retrieval::embed_image(&mut perception, &live, kind)
+                    dinobot::retrieval::embed_image(&mut perception, &live, kind)
                 })
                 .map_err(|e| TabletopError::Invalid(e.to_string()))?;
             }
@@ -407,7 +407,7 @@ pub fn table(r: &RetrievalReport) -> String {
     let _ = writeln!(
         s,
         "retrieval by default (supervisor task, bench tabletop's DINOBot and VINN): `{}` = {}",
-        crate::retrieval::DEFAULT_KIND.name(),
+        dinobot::retrieval::DEFAULT_KIND.name(),
         Variant::of_default().name()
     );
     let ms = |m: Option<f64>| m.map_or("-".into(), |m| format!("{m:.0} ms"));

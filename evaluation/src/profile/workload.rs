@@ -2,13 +2,13 @@
 //! with the scripted teacher when the memory has none), then, until told to stop: displace the
 //! object, put the arm back at the demo's start, set the goal and servo onto the bottleneck.
 
-use crate::client::PipelineClient;
-use crate::memory::{Demo, DemoStore};
-use crate::retrieval;
-use crate::task::{self, SimObject, Timeouts};
-use crate::teacher::{self, TeacherParams};
 use anyhow::{Context, Result};
 use camera_proc::scene::SceneObject;
+use dinobot::client::PipelineClient;
+use dinobot::memory::{Demo, DemoStore};
+use dinobot::retrieval;
+use dinobot::task::{self, SimObject, Timeouts};
+use dinobot::teacher::{self, TeacherParams};
 use nalgebra::{Isometry3, Vector3};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;

@@ -1,12 +1,12 @@
 //! Benchmarks that print figures: per-stage timing of the perception step, and single-shot
 //! alignment accuracy on rendered scenes with known motions.
 
-use crate::align::{self, AlignConfig};
-use crate::config::PerceptionConfig;
-use crate::model::Dino;
-use crate::pipeline::{Perception, PerceptionError, view_of};
-use crate::preprocess::CropMap;
 use crate::scenario::{self, Motion, ScenarioError};
+use perception_proc::align::{self, AlignConfig};
+use perception_proc::config::PerceptionConfig;
+use perception_proc::model::Dino;
+use perception_proc::pipeline::{Perception, PerceptionError, view_of};
+use perception_proc::preprocess::CropMap;
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;

@@ -11,10 +11,9 @@
 //! camera, so it never waits); if it cannot start, the load is perception_proc's own forward-
 //! pass benchmark, and the report says which load was used.
 
-use super::BenchError;
-use super::stats;
 use crate::config::{Config, ProcessSpec};
 use crate::launch;
+use evaluation::bench::{self as bench, BenchError, stats};
 use serde::Serialize;
 use shm_types::topics::Heartbeats;
 use shm_types::{Bus, Heartbeat, LoopTiming, ProcessState};
@@ -88,8 +87,8 @@ pub fn run(config_path: &std::path::Path, seconds: f64) -> Result<JitterReport, 
             "--seconds {seconds}: must be between 0.5 and 3600"
         )));
     }
-    let config = Config::load(config_path)?;
-    let load_average = super::load_average();
+    let config = Config::load(config_path).map_err(|e| BenchError::Invalid(e.to_string()))?;
+    let load_average = evaluation::machine::load_average();
     let ns = format!("bench_jitter_{}", std::process::id());
     let result = {
         let mut bench = Bench::new(config, &ns)?;
@@ -177,7 +176,8 @@ impl Bench {
     }
 
     fn start(&self, spec: &ProcessSpec) -> Result<Proc, BenchError> {
-        let child = launch::spawn(spec, &self.config, &self.namespace)?;
+        let child = launch::spawn(spec, &self.config, &self.namespace)
+            .map_err(|e| BenchError::Peer(e.to_string()))?;
         Ok(Proc {
             name: spec.name.clone(),
             child,
@@ -190,7 +190,7 @@ impl Bench {
         while let Some(sample) = self
             .heartbeats
             .receive()
-            .map_err(super::ipc_err("receiving heartbeats"))?
+            .map_err(bench::ipc_err("receiving heartbeats"))?
         {
             let hb = *sample.payload();
             self.latest.insert(hb.process.as_str().to_string(), hb);
@@ -215,7 +215,7 @@ impl Bench {
     ) -> Result<(), BenchError> {
         let start = Instant::now();
         loop {
-            super::check_interrupt()?;
+            bench::check_interrupt()?;
             self.drain()?;
             if self
                 .beat_of(proc)
@@ -262,7 +262,7 @@ impl Bench {
         let at_start = self.beat_of(&control).expect("waited for it").timing;
         let start = Instant::now();
         while start.elapsed() < length {
-            super::check_interrupt()?;
+            bench::check_interrupt()?;
             std::thread::sleep(POLL);
             self.drain()?;
             for proc in [
@@ -320,7 +320,9 @@ impl Bench {
             Err(e) => {
                 drop(perception);
                 tracing::warn!("perception_proc is not usable ({e}); loading with its bench");
+                // The supervisor binary itself runs the forward-pass bench.
                 let mut bench = spec.clone();
+                bench.exec = "supervisor".into();
                 bench.args = [
                     "--config",
                     "{config}",
@@ -334,7 +336,7 @@ impl Bench {
                 .chain(["--frames".into(), "1000000".into()])
                 .collect();
                 let load = format!(
-                    "perception_proc bench perception (forward pass in a loop; the real \
+                    "supervisor bench perception (forward pass in a loop; the real \
                      process failed: {e})"
                 );
                 Ok((self.start(&bench)?, load))

@@ -8,13 +8,13 @@
 //! packages on first use.
 
 use super::{BenchError, STAGES, Spread};
-use crate::align::AlignConfig;
-use crate::config::PerceptionConfig;
-use crate::fetch;
-use crate::pipeline::{Perception, view_of};
 use crate::scenario::{self, Motion, Trial};
 use camera_proc::RgbdImage;
 use nalgebra::{Isometry3, Matrix4};
+use perception_proc::align::AlignConfig;
+use perception_proc::config::PerceptionConfig;
+use perception_proc::fetch;
+use perception_proc::pipeline::{Perception, view_of};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -275,7 +275,7 @@ pub fn bench_vs_python(
     let folder = TempDir::new()?;
     let mut report = VsPythonReport {
         threads: config.threads,
-        load_average: load_average(),
+        load_average: crate::machine::load_average(),
         ..Default::default()
     };
     for &size in sizes {
@@ -351,7 +351,7 @@ struct RustEstimate {
 struct RustSide<'a> {
     p: &'a mut Perception,
     trials: &'a [Trial],
-    bottleneck: crate::pipeline::Bottleneck,
+    bottleneck: perception_proc::pipeline::Bottleneck,
     estimates: Vec<Option<RustEstimate>>,
     samples: Vec<[f64; 5]>,
 }
@@ -508,13 +508,6 @@ fn cosine(a: &[f32], b: &[f64]) -> f64 {
     let na = a.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
     let nb = b.iter().map(|x| x * x).sum::<f64>().sqrt();
     dot / (na * nb)
-}
-
-fn load_average() -> f64 {
-    std::fs::read_to_string("/proc/loadavg")
-        .ok()
-        .and_then(|s| s.split_whitespace().next()?.parse().ok())
-        .unwrap_or(f64::NAN)
 }
 
 // ------------------------------------------------------------------- frames on disk

@@ -13,10 +13,10 @@ pub mod recorder;
 pub mod report;
 pub mod workload;
 
-use crate::client::PipelineClient;
-use crate::memory::DemoStore;
-use crate::{Config, Supervisor};
 use anyhow::{Context, Result, bail};
+use dinobot::client::PipelineClient;
+use dinobot::memory::DemoStore;
+use dinobot::pipeline::{Launch, Running};
 use report::Analysis;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -35,8 +35,8 @@ pub struct ProfileOptions {
     pub baseline: Duration,
     /// Output folder.
     pub out: PathBuf,
-    /// Demo store (None: `[memory] dir` of the config).
-    pub store: Option<PathBuf>,
+    /// Demo store folder.
+    pub store: PathBuf,
     /// The workload's settings.
     pub workload: WorkloadOptions,
 }
@@ -65,12 +65,18 @@ pub struct Report {
     pub outputs: Vec<PathBuf>,
 }
 
-/// Runs the profile and writes its outputs; returns the report.
-pub fn run(config: Config, namespace: String, opts: &ProfileOptions) -> Result<Report> {
+/// Runs the profile on the pipeline `launch` starts (config at `config_path`, bus
+/// `namespace`) and writes its outputs; returns the report.
+pub fn run(
+    config_path: &Path,
+    namespace: String,
+    launch: Launch,
+    opts: &ProfileOptions,
+) -> Result<Report> {
     check(opts)?;
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("creating the output folder {}", opts.out.display()))?;
-    let scene_path = crate::showcase::scene_path(&config.path)
+    let scene_path = dinobot::showcase::scene_path(config_path)
         .context("the profile's workload runs on the simulator")?;
     let scene = camera_proc::Scene::load(&scene_path)?;
     let object = scene
@@ -78,12 +84,7 @@ pub fn run(config: Config, namespace: String, opts: &ProfileOptions) -> Result<R
         .first()
         .with_context(|| format!("{}: the scene has no object", scene_path.display()))?
         .clone();
-    let store_dir = match &opts.store {
-        Some(d) => d.clone(),
-        None => crate::config::memory_dir(&config.path)?,
-    };
-    let store = DemoStore::open(&store_dir)?;
-    let config_path = config.path.clone();
+    let store = DemoStore::open(&opts.store)?;
 
     let interrupted = Arc::new(AtomicBool::new(false));
     let pipeline_stop = Arc::new(AtomicBool::new(false));
@@ -95,21 +96,16 @@ pub fn run(config: Config, namespace: String, opts: &ProfileOptions) -> Result<R
         }
     })
     .context("installing the Ctrl-C / SIGTERM handler")?;
-    let (ns, flag) = (namespace.clone(), pipeline_stop.clone());
-    let pipeline = std::thread::spawn(move || Supervisor::new(config, ns, flag)?.run());
+    let pipeline = Running::start(launch, pipeline_stop);
     let session = profile_session(&namespace, &store, &object, opts, &interrupted, &pipeline);
-    pipeline_stop.store(true, Ordering::SeqCst);
-    let stopped = pipeline
-        .join()
-        .map_err(|_| anyhow::anyhow!("supervisor thread panicked"))?
-        .context("the pipeline failed")?;
+    let stopped = pipeline.stop()?;
     shm_types::bus::remove_namespace_files(&namespace);
     let shm_files_left = shm_files(&namespace);
     let (recording, intervals, workload, workload_error) = session?;
     let mut report = Report {
         format_version: 1,
         namespace,
-        config: config_path,
+        config: config_path.to_path_buf(),
         workload,
         workload_error,
         interrupted: interrupted.load(Ordering::SeqCst),
@@ -169,7 +165,7 @@ fn profile_session(
     object: &camera_proc::scene::SceneObject,
     opts: &ProfileOptions,
     interrupted: &Arc<AtomicBool>,
-    pipeline: &std::thread::JoinHandle<Result<crate::supervise::Outcome>>,
+    pipeline: &Running,
 ) -> Result<Session> {
     let t0 = Instant::now();
     let say = |msg: &str| println!("[{:6.1} s] {msg}", t0.elapsed().as_secs_f64());
@@ -177,7 +173,7 @@ fn profile_session(
     say(&format!(
         "profile: starting the pipeline in namespace `{namespace}` (first run prepares the model)"
     ));
-    wait_for_pipeline(&mut client, pipeline, interrupted)?;
+    pipeline.wait_until_up(&mut client, interrupted)?;
     say("profile: pipeline up");
     let prepared = workload::prepare(&mut client, store, &opts.workload.task, object, &say)?;
     if interrupted.load(Ordering::SeqCst) {
@@ -217,30 +213,6 @@ fn profile_session(
     let (summary, worked) = worked;
     let error = worked.err().map(|e| format!("{e:#}"));
     Ok((recording, intervals.samples, summary, error))
-}
-
-fn wait_for_pipeline(
-    client: &mut PipelineClient,
-    pipeline: &std::thread::JoinHandle<Result<crate::supervise::Outcome>>,
-    interrupted: &AtomicBool,
-) -> Result<()> {
-    let end = Instant::now() + Duration::from_secs(600);
-    let since = shm_types::monotonic_ns();
-    while Instant::now() < end {
-        if pipeline.is_finished() {
-            bail!("the pipeline stopped while starting (see the log above)");
-        }
-        if interrupted.load(Ordering::SeqCst) {
-            bail!("interrupted while the pipeline was starting; nothing to report");
-        }
-        if client
-            .embedding_after(since, Duration::from_millis(500))
-            .is_ok()
-        {
-            return Ok(());
-        }
-    }
-    bail!("perception published no embedding within 10 minutes")
 }
 
 /// The namespace's files in /dev/shm.

@@ -24,8 +24,10 @@
 pub mod cli;
 pub mod frame;
 pub mod objects;
+mod protocol;
 pub mod report;
 pub mod retrieval_accuracy;
+pub mod setup;
 pub mod trials;
 pub mod vinn;
 pub mod world;
@@ -33,8 +35,8 @@ pub mod world;
 use std::path::PathBuf;
 
 pub use objects::{BenchObject, BenchObjects, Role};
+pub use protocol::run;
 pub use report::{Report, Stats};
-pub use trials::run;
 
 /// Settings of the tabletop bench.
 #[derive(Debug, Clone)]
@@ -107,7 +109,7 @@ pub enum TabletopError {
     Perception(#[from] perception_proc::pipeline::PerceptionError),
     /// The demonstration memory failed.
     #[error(transparent)]
-    Memory(#[from] crate::memory::MemoryError),
+    Memory(#[from] dinobot::memory::MemoryError),
     /// A trajectory could not be written.
     #[error(transparent)]
     Trajectory(#[from] control_proc::trajectory::TrajectoryError),

@@ -1,0 +1,486 @@
+//! Demonstrations and trials of both methods, over the in-process [`World`]; the protocol
+//! that runs them is in `protocol`.
+
+use super::frame;
+use super::objects::{BenchObject, Role};
+use super::report::{Method, Trial};
+use super::setup::*;
+use super::vinn::{self, Vinn};
+use super::world::{self, Motion, World};
+use super::{Options, TabletopError};
+use camera_proc::RgbdImage;
+use control_proc::Settings as ControlSettings;
+use dinobot::memory::{Demo, DemoStore, NewDemo};
+use dinobot::retrieval;
+use dinobot::teacher::{self, Skill, TeacherParams};
+use indicatif::ProgressBar;
+use nalgebra::Isometry3;
+use perception_proc::object_crop::Embedded;
+use perception_proc::pacing::{Pacing, PacingConfig};
+use perception_proc::pipeline::{Bottleneck, Perception, view_of};
+use rand::{SeedableRng, rngs::StdRng};
+use shm_types::{AlignmentEstimate, EmbeddingKind, EstimateStatus, JobState, Pose};
+use std::time::Instant;
+
+/// One training demo as DINOBot keeps it.
+pub(super) struct DinoDemo {
+    demo: Demo,
+    object: usize,
+    class: String,
+    bottleneck: Bottleneck,
+    object_pose: Isometry3<f64>,
+    /// The drawn object's own frame at the demo (`frame`): the ground truth's reference.
+    frame: Isometry3<f64>,
+    /// The demo's grasp relative to `frame`.
+    grasp_relative: Isometry3<f64>,
+}
+
+/// Everything the trials share.
+pub(super) struct Bench<'a> {
+    pub(super) opts: &'a Options,
+    pub(super) objects: Vec<BenchObject>,
+    pub(super) base_scene: toml::Table,
+    pub(super) scene_path: std::path::PathBuf,
+    pub(super) control: ControlSettings,
+    pub(super) perception: Perception,
+    /// Which frames a servo perceives (`[perception] pacing`).
+    pub(super) pacing: PacingConfig,
+    pub(super) params: TeacherParams,
+    pub(super) perception_ms: Vec<f64>,
+    pub(super) bar: ProgressBar,
+}
+
+impl Bench<'_> {
+    /// A bench like this one with its own model session, for a second lane.
+    pub(super) fn beside(&self, perception: Perception) -> Self {
+        Bench {
+            objects: self.objects.clone(),
+            base_scene: self.base_scene.clone(),
+            scene_path: self.scene_path.clone(),
+            control: self.control.clone(),
+            perception,
+            perception_ms: Vec::new(),
+            bar: self.bar.clone(),
+            ..*self
+        }
+    }
+
+    /// A scene with the base scene's table, camera and arm and only bench object `i`.
+    pub(super) fn world_for(&self, i: usize) -> Result<World, TabletopError> {
+        object_world(
+            &self.base_scene,
+            &self.scene_path,
+            &self.control,
+            &self.objects[i],
+        )
+    }
+
+    /// Object position uniform in the area around the table centre, yaw uniform in range
+    /// around the demo's (0).
+    fn sample_pose(&self, rng: &mut StdRng) -> (f64, f64, f64) {
+        sample_pose(rng, self.opts)
+    }
+
+    fn place(
+        world: &mut World,
+        (x, y, yaw_deg): (f64, f64, f64),
+    ) -> Result<Isometry3<f64>, TabletopError> {
+        world.scene.set_object_pose(0, x, y, yaw_deg.to_radians())?;
+        Ok(world.scene.objects[0].world_pose())
+    }
+
+    /// The drawn object's frame of bench object `i` where `world` has it now.
+    fn frame_of(&self, world: &World, i: usize) -> Isometry3<f64> {
+        frame::object_frame(&world.scene.objects[0], self.objects[i].upright_deg)
+    }
+
+    /// The retrieval embedding both methods use ([`retrieval::DEFAULT_KIND`], as
+    /// `supervisor task` ranks by); None when the model failed on the image.
+    fn perceive_embedding(&mut self, image: &RgbdImage) -> Option<Embedded> {
+        retrieval::embed_image(&mut self.perception, image, retrieval::DEFAULT_KIND).ok()
+    }
+
+    /// `demo`'s bottleneck embedding of `kind`: cached, or computed from its bottleneck.
+    fn demo_embedding(&mut self, demo: &DinoDemo, kind: EmbeddingKind) -> Option<Vec<f32>> {
+        let tag = self.perception.model_tag();
+        if let Some(e) = demo.demo.cached_embedding(tag, kind) {
+            return Some(e);
+        }
+        let e = retrieval::embed_image(&mut self.perception, &demo.bottleneck.image, kind).ok()?;
+        demo.demo.cache_embedding(tag, kind, &e.values).ok()?;
+        Some(e.values)
+    }
+
+    /// The teacher's demo at the area centre, yaw 0: bottleneck image, features, the
+    /// recorded motion (stored in the memory buffer) and the ground-truth grasp.
+    pub(super) fn record_dino_demo(
+        &mut self,
+        world: &mut World,
+        i: usize,
+        store: &DemoStore,
+    ) -> Result<DinoDemo, TabletopError> {
+        let object_pose = Self::place(world, (0.0, 0.0, 0.0))?;
+        let bottleneck_pose = teacher::bottleneck_pose(&object_pose, &self.params);
+        world.reset_arm(&bottleneck_pose)?;
+        let image = world.capture()?;
+        let embedded = self.perceive_embedding(&image).ok_or_else(|| {
+            TabletopError::Invalid("the model gave no embedding for a bottleneck".into())
+        })?;
+        let mut motion = Motion::default();
+        let state = self.teach(world, &object_pose, &mut motion)?;
+        let frame = self.frame_of(world, i);
+        let grasp_relative = teacher::object_relative_pose(&frame, motion.gripper.closed_at)
+            .filter(|_| state == JobState::Done)
+            .ok_or_else(|| {
+                TabletopError::Invalid(format!(
+                    "the teacher's grasp on {} ended {state:?} without closing the gripper",
+                    self.objects[i].name()
+                ))
+            })?;
+        let o = &self.objects[i];
+        let demo = store.save(&NewDemo {
+            task: TASK,
+            object_class: Some(&o.class),
+            bottleneck: &image,
+            trajectory: &world::trajectory(&motion),
+            control_rate_hz: self.control.control.rate_hz,
+        })?;
+        demo.cache_embedding(self.perception.model_tag(), embedded.kind, &embedded.values)?;
+        let bottleneck = self.perception.bottleneck_from_image(image)?;
+        Ok(DinoDemo {
+            demo,
+            object: i,
+            class: o.class.clone(),
+            bottleneck,
+            object_pose,
+            frame,
+            grasp_relative,
+        })
+    }
+
+    fn teach(
+        &self,
+        world: &mut World,
+        object_pose: &Isometry3<f64>,
+        motion: &mut Motion,
+    ) -> Result<JobState, TabletopError> {
+        teach(world, &self.params, object_pose, motion)
+    }
+
+    /// The trial start: overview above the area centre, coarse localisation from depth, move
+    /// to the demo's start height over the object with the demo's tool yaw.
+    fn coarse_start(&self, world: &mut World) -> Result<Option<Isometry3<f64>>, TabletopError> {
+        coarse_start(world, &self.params)
+    }
+
+    pub(super) fn dinobot_trial(
+        &mut self,
+        world: &mut World,
+        i: usize,
+        pose: (f64, f64, f64),
+        demos: &[DinoDemo],
+    ) -> Result<Trial, TabletopError> {
+        Self::place(world, pose)?;
+        let live_frame = self.frame_of(world, i);
+        let mut trial = Trial::pending(Method::Dinobot, i);
+        if self.coarse_start(world)?.is_none() {
+            trial.outcome = "object not located in the overview".into();
+            return Ok(trial);
+        }
+        // Retrieval: the live view against every training demo's bottleneck embedding.
+        let live = world.capture()?;
+        let Some(embedded) = self.perceive_embedding(&live) else {
+            trial.outcome = "no embedding for the live view".into();
+            return Ok(trial);
+        };
+        let candidates: Vec<(Demo, Vec<f32>)> = demos
+            .iter()
+            .filter_map(|d| Some((d.demo.clone(), self.demo_embedding(d, embedded.kind)?)))
+            .collect();
+        let ranked = retrieval::rank(&embedded.values, candidates);
+        let Some(best) = ranked.first() else {
+            trial.outcome = "no demo with an embedding".into();
+            return Ok(trial);
+        };
+        let Some(demo) = demos.iter().find(|d| d.demo.meta.id == best.demo.meta.id) else {
+            trial.outcome = "retrieved an unknown demo".into();
+            return Ok(trial);
+        };
+        trial.retrieval_correct = Some(demo.class == self.objects[i].class);
+
+        // Alignment: servo on estimates from rendered frames, perception latency modelled.
+        let servo_start = world.now_ns();
+        let goal = 1000 + demo.object as u64;
+        world.start_servo(goal, self.opts.dof);
+        let mut pacing = Pacing::new(self.pacing);
+        while world.wait_for_view(&pacing) {
+            let captured_ns = world.now_ns();
+            let image = world.capture()?;
+            let t = Instant::now();
+            let out = self.perception.step(
+                Some(&demo.bottleneck),
+                &view_of(&image),
+                image.world_from_camera.as_ref(),
+            );
+            let took = t.elapsed().as_secs_f64();
+            self.perception_ms.push(took * 1e3);
+            world.advance(took, None);
+            world.deliver_estimate(estimate(&out.alignment, goal, &image), captured_ns);
+            world.paced(&mut pacing, &image, &out, self.perception.next_passes());
+        }
+        let servo_state = world.job().state;
+        trial.iterations = world.job().steps;
+        trial.servo_time_s = (world.now_ns() - servo_start) as f64 * 1e-9;
+        // Where the demo's bottleneck is relative to the drawn object, on the live object.
+        let want_bottleneck = live_frame
+            * (demo.frame.inverse() * teacher::bottleneck_pose(&demo.object_pose, &self.params));
+        let (t_err, r_err) = teacher::pose_difference(&want_bottleneck, &world.ee_pose());
+        trial.align_error_mm = Some(t_err * 1e3);
+        trial.align_error_deg = Some(r_err.to_degrees());
+        if servo_state != JobState::Done {
+            world.halt();
+            trial.outcome = format!("servo {servo_state:?}");
+            return Ok(trial);
+        }
+        // Replay the retrieved demo's recorded motion.
+        let mut motion = Motion::default();
+        let replay = world.replay(&demo.demo.trajectory_path(), Some(&mut motion))?;
+        trial.outcome = format!("replay {replay:?}");
+        self.judge(
+            &mut trial,
+            &live_frame,
+            motion.gripper.closed_at,
+            replay,
+            demos,
+            Some(demo.object),
+        );
+        Ok(trial)
+    }
+
+    /// Success from ground truth: the tool pose relative to the drawn object's frame when
+    /// the gripper closed, against a demo grasp of the object's class (see [`reference_demo`]).
+    fn judge(
+        &self,
+        trial: &mut Trial,
+        live_frame: &Isometry3<f64>,
+        ee_at_close: Option<Isometry3<f64>>,
+        state: JobState,
+        demos: &[DinoDemo],
+        retrieved: Option<usize>,
+    ) {
+        let class = &self.objects[trial.object].class;
+        let classes: Vec<(usize, &str)> =
+            demos.iter().map(|d| (d.object, d.class.as_str())).collect();
+        if let Some(k) = reference_demo(&classes, trial.object, class, retrieved) {
+            judge_trial(
+                trial,
+                &demos[k].grasp_relative,
+                live_frame,
+                ee_at_close,
+                state,
+            );
+        }
+    }
+
+    /// VINN's memory: for each training object, `vinn_demos` teacher demos from random object
+    /// poses, each starting where a trial starts (after the coarse move) and going to the
+    /// bottleneck then through the task; frames embedded every `vinn_period_s`.
+    pub(super) fn record_vinn_demos(
+        &mut self,
+        worlds: &mut [World],
+    ) -> Result<Vinn, TabletopError> {
+        let mut memory = Vinn::new();
+        let mut rng = StdRng::seed_from_u64(self.opts.seed ^ 0x5649_4e4e);
+        let train: Vec<usize> = (0..self.objects.len())
+            .filter(|&i| self.objects[i].role == Role::Train)
+            .collect();
+        for i in train {
+            for n in 0..self.opts.vinn_demos {
+                self.bar.set_message(format!(
+                    "VINN demo {}/{} on {}",
+                    n + 1,
+                    self.opts.vinn_demos,
+                    self.objects[i].name()
+                ));
+                let world = &mut worlds[i];
+                let pose = self.sample_pose(&mut rng);
+                let object_pose = Self::place(world, pose)?;
+                if self.coarse_start(world)?.is_none() {
+                    self.bar.inc(1);
+                    continue;
+                }
+                world.record_frames(self.opts.vinn_period_s);
+                let mut motion = Motion::default();
+                let to_bottleneck = teacher::bottleneck_pose(&object_pose, &self.params);
+                let approach = world.go_to(to_bottleneck, Some(&mut motion));
+                // One motion for approach and task, so frame indices stay in step with it.
+                let state = if approach == JobState::Done {
+                    self.teach(world, &object_pose, &mut motion)?
+                } else {
+                    approach
+                };
+                let frames = world.take_frames();
+                if state == JobState::Done {
+                    let cut = lift_start(&motion.samples);
+                    let frames: Vec<_> = frames.into_iter().filter(|f| f.1 < cut).collect();
+                    for (k, (image, at)) in frames.iter().enumerate() {
+                        let end = frames.get(k + 1).map_or(motion.samples.len(), |f| f.1);
+                        let Some(embedded) = self.perceive_embedding(image) else {
+                            continue;
+                        };
+                        let (twist, gripper) = mean_action(&motion.samples[(*at).min(end)..end]);
+                        memory.push(vinn::Frame {
+                            embedding: embedded.values,
+                            kind: embedded.kind,
+                            twist,
+                            gripper,
+                        });
+                    }
+                }
+                self.bar.inc(1);
+            }
+        }
+        if memory.is_empty() {
+            return Err(TabletopError::Invalid(
+                "VINN has no usable demonstration frame (every VINN demo failed)".into(),
+            ));
+        }
+        Ok(memory)
+    }
+
+    pub(super) fn vinn_trial(
+        &mut self,
+        world: &mut World,
+        i: usize,
+        pose: (f64, f64, f64),
+        memory: &Vinn,
+        demos: &[DinoDemo],
+    ) -> Result<Trial, TabletopError> {
+        Self::place(world, pose)?;
+        let live_frame = self.frame_of(world, i);
+        let mut trial = Trial::pending(Method::Vinn, i);
+        if self.coarse_start(world)?.is_none() {
+            trial.outcome = "object not located in the overview".into();
+            return Ok(trial);
+        }
+        // As long as the longest VINN demo plus a margin: VINN has no stop signal of its own.
+        let horizon_s = 1.5 * (self.vinn_horizon_s());
+        let start = world.now_ns();
+        let end = start + (horizon_s * 1e9) as u64;
+        world.start_velocity();
+        let mut motion = Motion::default();
+        let mut action = ([0.0; 6], 0.0f32);
+        let period_ns = (self.opts.vinn_period_s * 1e9) as u64;
+        while world.now_ns() < end {
+            let query_at = world.now_ns();
+            let image = world.capture()?;
+            let t = Instant::now();
+            let live = self.perceive_embedding(&image);
+            let took_ns = (t.elapsed().as_secs_f64() * 1e9) as u64;
+            trial.iterations += 1;
+            // The previous action is held (streamed) while perception works on this frame.
+            while world.now_ns() < query_at + took_ns {
+                world.send_twist(&action.0, action.1);
+                world.tick(Some(&mut motion));
+            }
+            action = match live.and_then(|e| memory.act(&e.values, e.kind, self.opts.vinn_k)) {
+                Some(a) => (a.twist, a.gripper),
+                // Unsure: zero velocity, gripper as it was.
+                None => ([0.0; 6], action.1),
+            };
+            while world.now_ns() < (query_at + period_ns).max(query_at + took_ns) {
+                world.send_twist(&action.0, action.1);
+                world.tick(Some(&mut motion));
+            }
+        }
+        world.halt();
+        world.advance(0.5, Some(&mut motion));
+        trial.servo_time_s = (world.now_ns() - start) as f64 * 1e-9;
+        trial.outcome = "policy ran its horizon".into();
+        self.judge(
+            &mut trial,
+            &live_frame,
+            motion.gripper.closed_at,
+            JobState::Done,
+            demos,
+            None,
+        );
+        Ok(trial)
+    }
+
+    /// The teacher's approach and task take about this long (the script plus a typical
+    /// approach of 2 s).
+    fn vinn_horizon_s(&self) -> f64 {
+        let script = teacher::script(Skill::Grasp, 0.03, &self.params);
+        script.duration() + 2.0
+    }
+}
+
+/// Index of the first sample that lifts with the gripper closed (the samples' length when
+/// none does). The simulator does not carry a grasped object, so on the way up the wrist sees
+/// exactly what it saw on the way down: frames of the lift would teach VINN "close and go up"
+/// for the descent's views. VINN's memory therefore ends at the grasp, which is where the
+/// task is judged.
+fn lift_start(samples: &[control_proc::TrajectorySample]) -> usize {
+    samples
+        .iter()
+        .position(|s| s.gripper > 0.5 && s.twist[2] < -1e-4)
+        .unwrap_or(samples.len())
+}
+
+/// Mean twist and gripper of a run of samples (zero for none).
+fn mean_action(samples: &[control_proc::TrajectorySample]) -> ([f64; 6], f32) {
+    if samples.is_empty() {
+        return ([0.0; 6], 0.0);
+    }
+    let n = samples.len() as f64;
+    let mut twist = [0.0; 6];
+    let mut gripper = 0.0;
+    for s in samples {
+        for (t, v) in twist.iter_mut().zip(s.twist) {
+            *t += v / n;
+        }
+        gripper += f64::from(s.gripper) / n;
+    }
+    (twist, gripper as f32)
+}
+
+/// The estimate perception would publish for this result (as perception_proc does).
+pub(crate) fn estimate(
+    alignment: &Result<
+        perception_proc::align::Alignment,
+        perception_proc::pipeline::PerceptionError,
+    >,
+    goal_id: u64,
+    image: &RgbdImage,
+) -> AlignmentEstimate {
+    let mut est = AlignmentEstimate {
+        goal_id,
+        world_from_camera: image
+            .world_from_camera
+            .map(Pose::from)
+            .unwrap_or(Pose::IDENTITY),
+        ..AlignmentEstimate::default()
+    };
+    match alignment {
+        Ok(a) => {
+            est.status = EstimateStatus::Valid;
+            est.camera_delta = Pose::from(&a.camera_delta);
+            est.residual_m = a.residual_m as f32;
+            est.inliers = a.inliers as u32;
+            est.pairs = a.pairs.len() as u32;
+            est.confidence = a.confidence();
+            // Only refined, confident estimates may end the servo (control.servo.converge_*).
+            est.stage = a.stage;
+        }
+        Err(e) => {
+            est.status = e.status();
+            est.camera_delta = Pose::IDENTITY;
+        }
+    }
+    est
+}
+
+#[cfg(test)]
+#[path = "trials_tests.rs"]
+mod tests;

@@ -1,0 +1,285 @@
+//! The tabletop trials' tests: judging, teaching and the estimate handed to control.
+
+use super::*;
+use crate::tabletop::BenchObjects;
+use camera_proc::Scene;
+use dinobot::showcase;
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use std::path::{Path, PathBuf};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn empty_trial() -> Trial {
+    Trial {
+        success: true,
+        ..Trial::pending(Method::Dinobot, 0)
+    }
+}
+
+/// The demo's own motion replayed from the right start succeeds; from a start 3 cm off
+/// (the object moved, the arm not aligned) or rotated 8 degrees it fails: the judgement
+/// looks at where the simulated arm really closed the gripper.
+#[test]
+fn success_is_judged_from_the_simulated_grasp() {
+    let scene_path = repo().join("scenes/tabletop.toml");
+    let text = std::fs::read_to_string(&scene_path).unwrap();
+    let scene = Scene::load(&scene_path).unwrap();
+    let arm = control_proc::config::parse_arm(&scene_path, &text).unwrap();
+    let mut world = World::new(scene, &arm, &control_proc::ControlConfig::default()).unwrap();
+    let params = TeacherParams::default();
+    let demo_pose = Bench::place(&mut world, (0.0, 0.0, 0.0)).unwrap();
+    world
+        .reset_arm(&teacher::bottleneck_pose(&demo_pose, &params))
+        .unwrap();
+    let mut motion = Motion::default();
+    assert_eq!(
+        teach(&mut world, &params, &demo_pose, &mut motion).unwrap(),
+        JobState::Done
+    );
+    let want = teacher::object_relative_pose(&demo_pose, motion.gripper.closed_at).unwrap();
+    let traj = tempfile::NamedTempFile::new().unwrap();
+    world::trajectory(&motion).save(traj.path()).unwrap();
+
+    let mut run = |object: (f64, f64, f64), start_of: (f64, f64, f64)| {
+        let live = Bench::place(&mut world, object).unwrap();
+        let start = Isometry3::new(
+            Vector3::new(start_of.0, start_of.1, live.translation.z),
+            Vector3::z() * start_of.2.to_radians(),
+        );
+        world
+            .reset_arm(&teacher::bottleneck_pose(&start, &params))
+            .unwrap();
+        let mut m = Motion::default();
+        let state = world.replay(traj.path(), Some(&mut m)).unwrap();
+        let mut t = empty_trial();
+        judge_trial(&mut t, &want, &live, m.gripper.closed_at, state);
+        t
+    };
+    let right = run((0.1, -0.05, 20.0), (0.1, -0.05, 20.0));
+    assert!(right.success, "{right:?}");
+    assert!(right.grasp_error_mm.unwrap() < 1.0);
+    let shifted = run((0.1, -0.05, 20.0), (0.13, -0.05, 20.0));
+    assert!(!shifted.success, "{shifted:?}");
+    assert!(
+        (shifted.grasp_error_mm.unwrap() - 30.0).abs() < 2.0,
+        "{shifted:?}"
+    );
+    let turned = run((0.1, -0.05, 20.0), (0.1, -0.05, 28.0));
+    assert!(!turned.success, "{turned:?}");
+    assert!(
+        (turned.grasp_error_deg.unwrap() - 8.0).abs() < 0.5,
+        "{turned:?}"
+    );
+    // A gripper that never closed is a failure, whatever the state.
+    let mut never = empty_trial();
+    judge_trial(&mut never, &want, &demo_pose, None, JobState::Done);
+    assert!(!never.success && never.outcome.contains("never closed"));
+}
+
+/// Diagnosis (`cargo test -p supervisor --release bias_at_truth -- --ignored
+/// --nocapture`): with the live object's frame exactly where the demo object's was and the
+/// arm at the demo's bottleneck pose, the alignment should report no motion; what it
+/// reports instead, per highest stage, is the bias the closed loop settles on.
+#[test]
+#[ignore]
+fn bias_at_truth() {
+    let config = repo().join("dinobot.toml");
+    let scene_path = showcase::scene_path(&config).unwrap();
+    let base: toml::Table = toml::from_str(&std::fs::read_to_string(&scene_path).unwrap()).unwrap();
+    let control = control_proc::config::load(&config).unwrap();
+    let pcfg = perception_proc::config::PerceptionConfig::load(&config).unwrap();
+    let mut perception = pcfg.open_session().unwrap();
+    let objects = BenchObjects::load(&repo().join("bench/tabletop_objects.toml"))
+        .unwrap()
+        .objects;
+    let params = TeacherParams::default();
+    let only = std::env::var("BIAS_ONLY").ok();
+    for (ti, t) in objects.iter().enumerate() {
+        if t.role != Role::Train {
+            continue;
+        }
+        let mut wt = object_world(&base, &scene_path, &control, t).unwrap();
+        let card_t = Bench::place(&mut wt, (0.0, 0.0, 0.0)).unwrap();
+        let frame_t = frame::object_frame(&wt.scene.objects[0], t.upright_deg);
+        let cam_pose = teacher::bottleneck_pose(&card_t, &params);
+        wt.reset_arm(&cam_pose).unwrap();
+        let b = perception
+            .bottleneck_from_image(wt.capture().unwrap())
+            .unwrap();
+        for (ui, u) in objects.iter().enumerate() {
+            if u.class != t.class || ui == ti {
+                continue;
+            }
+            if only.as_deref().is_some_and(|n| !u.name().contains(n)) {
+                continue;
+            }
+            let mut wu = object_world(&base, &scene_path, &control, u).unwrap();
+            Bench::place(&mut wu, (0.0, 0.0, 0.0)).unwrap();
+            let offset = frame::object_frame(&wu.scene.objects[0], u.upright_deg);
+            for turn in [0.0f64, 10.0, -10.0, 20.0] {
+                let spun = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.to_radians());
+                let want = Isometry3::from_parts(frame_t.translation, spun * frame_t.rotation);
+                let card = want * offset.inverse();
+                let yaw = card.rotation.euler_angles().2.to_degrees();
+                Bench::place(&mut wu, (card.translation.x, card.translation.y, yaw)).unwrap();
+                wu.reset_arm(&cam_pose).unwrap();
+                let live = wu.capture().unwrap();
+                let wfc = live.world_from_camera.unwrap();
+                let centre = wfc.inverse() * nalgebra::Point3::from(frame_t.translation.vector);
+                let vertical = wfc.rotation.inverse() * Vector3::z();
+                let mut line = format!("{} -> {} turned {turn}:", u.name(), t.name());
+                for (stage, shape) in [(0u8, false), (1, false), (2, false), (3, true)] {
+                    perception.refine.max_stage = stage;
+                    perception.shape_cue = shape;
+                    let out = perception.step(Some(&b), &view_of(&live), Some(&wfc));
+                    match out.alignment {
+                        Ok(a) => {
+                            let moved = (a.camera_delta * centre - centre).norm() * 1e3;
+                            let turned = a
+                                .camera_delta
+                                .rotation
+                                .scaled_axis()
+                                .dot(&vertical)
+                                .to_degrees();
+                            line += &format!(
+                                "  s{stage}{}->{} {moved:.1}mm {turned:.1}deg",
+                                if shape { "+shape" } else { "" },
+                                a.stage
+                            );
+                            if let Some(c) = a.shape {
+                                line += &format!(" [turn {:?}]", c.turn);
+                            }
+                        }
+                        Err(e) => line += &format!("  s{stage} err {e}"),
+                    }
+                }
+                perception.refine.max_stage = 3;
+                perception.shape_cue = true;
+                eprintln!("{line}");
+            }
+        }
+    }
+}
+
+#[test]
+fn trials_are_judged_against_the_right_demo() {
+    let demos = [(0, "apple"), (1, "apple"), (3, "pear")];
+    // A training object: its own demo, whatever was retrieved.
+    assert_eq!(reference_demo(&demos, 1, "apple", Some(0)), Some(1));
+    // Unseen: the retrieved demo when it is of the class ...
+    assert_eq!(reference_demo(&demos, 2, "apple", Some(1)), Some(1));
+    // ... else (wrong class retrieved, or VINN) the class's first.
+    assert_eq!(reference_demo(&demos, 5, "pear", Some(0)), Some(2));
+    assert_eq!(reference_demo(&demos, 2, "apple", None), Some(0));
+    assert_eq!(reference_demo(&demos, 7, "mug", None), None);
+}
+
+/// Settings out of range are refused with the flag's name, before any work.
+#[test]
+fn options_out_of_range_are_refused() {
+    assert!(check_options(&Options::default()).is_ok());
+    for (opts, flag) in [
+        (
+            Options {
+                lanes: 0,
+                ..Options::default()
+            },
+            "--lanes",
+        ),
+        (
+            Options {
+                lanes: 3,
+                ..Options::default()
+            },
+            "--lanes",
+        ),
+        (
+            Options {
+                trials: 0,
+                ..Options::default()
+            },
+            "--trials",
+        ),
+    ] {
+        let e = check_options(&opts).unwrap_err().to_string();
+        assert!(e.contains(flag), "{e}");
+    }
+}
+
+#[test]
+fn reset_opens_a_gripper_left_closed() {
+    let scene_path = repo().join("scenes/tabletop.toml");
+    let text = std::fs::read_to_string(&scene_path).unwrap();
+    let arm = control_proc::config::parse_arm(&scene_path, &text).unwrap();
+    let scene = Scene::load(&scene_path).unwrap();
+    let mut world = World::new(scene, &arm, &control_proc::ControlConfig::default()).unwrap();
+    let start = world.ee_pose();
+    world.start_velocity();
+    for _ in 0..500 {
+        world.send_twist(&[0.0; 6], 1.0);
+        world.tick(None);
+    }
+    assert!(world.tick(None).1 > 0.5, "the gripper should be closed now");
+    world.reset_arm(&start).unwrap();
+    assert_eq!(
+        world.tick(None).1,
+        0.0,
+        "reset must leave the gripper commanded open"
+    );
+}
+
+#[test]
+fn locate_finds_the_object_from_depth_alone() {
+    let scene_path = repo().join("scenes/tabletop.toml");
+    let mut scene = Scene::load(&scene_path).unwrap();
+    scene.objects.truncate(1);
+    scene.set_object_pose(0, 0.15, -0.12, 0.3).unwrap();
+    let cam = Isometry3::from_parts(
+        Translation3::new(0.0, 0.0, OVERVIEW_CAMERA_HEIGHT_M),
+        tool_down(0.0),
+    );
+    let image = crate::scenario::render(&scene, &cam).unwrap();
+    let (x, y) = locate(&image).unwrap();
+    let c = scene.objects[0].footprint_centroid().unwrap();
+    assert!((x - c[0]).hypot(y - c[1]) < 0.01, "({x}, {y}) vs {c:?}");
+    // Nothing above the table: nothing located.
+    scene.set_object_pose(0, 5.0, 5.0, 0.0).unwrap();
+    let empty = crate::scenario::render(&scene, &cam).unwrap();
+    assert_eq!(locate(&empty), None);
+}
+
+/// A whole (short) run through the real model: JSON figures in the documented shape.
+#[test]
+fn smoke_run_reports_in_the_documented_shape() {
+    let opts = Options {
+        objects: repo().join("bench/tabletop_objects.toml"),
+        trials: 1,
+        max_objects: Some(1),
+        vinn_demos: 1,
+        vinn_period_s: 0.4,
+        progress: false,
+        ..Options::default()
+    };
+    let report = crate::tabletop::run(&repo().join("dinobot.toml"), &opts).unwrap();
+    let json = serde_json::to_value(&report).unwrap();
+    for method in ["dinobot", "vinn"] {
+        for group in ["train", "unseen"] {
+            let g = &json[method][group];
+            assert!(g["success_rate"].is_f64(), "{method}.{group}: {g}");
+            assert!(g["trials"].is_u64(), "{method}.{group}: {g}");
+        }
+        assert_eq!(json[method]["train"]["trials"], 1);
+    }
+    let acc = json["retrieval_accuracy"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&acc));
+    assert_eq!(report.trials.len(), 2);
+    for t in &report.trials {
+        // Success only ever comes with a measured grasp inside the tolerance.
+        if t.success {
+            assert!(t.grasp_error_mm.unwrap() < 10.0 && t.grasp_error_deg.unwrap() < 5.0);
+        }
+    }
+    assert!(report.perception_ms_median.unwrap() > 0.0);
+}
