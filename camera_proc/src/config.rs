@@ -15,12 +15,12 @@
 //! ```
 
 use crate::dir_source::DirSource;
-use crate::noise::NoiseModel;
-use crate::render::RenderOptions;
-use crate::scene::Scene;
 use crate::sim_source::SimSource;
 use crate::source::{FrameSource, SourceError};
 use serde::Deserialize;
+use sim::noise::NoiseModel;
+use sim::render::RenderOptions;
+use sim::scene::Scene;
 use std::path::{Path, PathBuf};
 
 /// Why the configuration is unusable.

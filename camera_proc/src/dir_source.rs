@@ -1,7 +1,7 @@
-//! The `dir` source: plays back a recorded folder of RGB-D frames (see [`crate::rgbd_files`]).
+//! The `dir` source: plays back a recorded folder of RGB-D frames (see [`shm_types::rgbd`]).
 
-use crate::rgbd_files::{RgbdFileError, list_frames, load_rgbd};
 use crate::source::{FrameSource, RobotView, SourceError};
+use shm_types::rgbd::{RgbdFileError, list_frames, load_rgbd};
 use shm_types::{RgbdFrame, Stage};
 use std::path::{Path, PathBuf};
 

@@ -1,10 +1,10 @@
 //! The simulator source: renders the scene from the camera pose of the latest robot state.
 
-use crate::noise::{NoiseModel, SensorNoise};
-use crate::render::{RenderOptions, render_with};
-use crate::scene::Scene;
 use crate::source::{FrameSource, RobotView, SourceError};
 use shm_types::{FRAME_MAX_HEIGHT, FRAME_MAX_WIDTH, Pose, RgbdFrame, Stage};
+use sim::noise::{NoiseModel, SensorNoise};
+use sim::render::{RenderOptions, render_with};
+use sim::scene::Scene;
 
 /// Renders frames of a [`Scene`].
 #[derive(Debug)]

@@ -27,13 +27,13 @@ impl RobotView {
 pub enum SourceError {
     /// The simulator scene is unusable.
     #[error(transparent)]
-    Scene(#[from] crate::scene::SceneError),
+    Scene(#[from] sim::scene::SceneError),
     /// Rendering failed.
     #[error(transparent)]
-    Render(#[from] crate::render::RenderError),
+    Render(#[from] sim::render::RenderError),
     /// Reading recorded frames failed.
     #[error(transparent)]
-    Files(#[from] crate::rgbd_files::RgbdFileError),
+    Files(#[from] shm_types::rgbd::RgbdFileError),
     /// A recorded folder was played to its end and looping is off.
     #[error("playback of `{0}` finished (set `loop = true` in [camera] to repeat)")]
     Finished(std::path::PathBuf),

@@ -1,6 +1,8 @@
 //! The camera process end to end: it publishes frames at its rate with heartbeats, renders
 //! from the robot state it receives, obeys SetObjectPose and exits on Shutdown.
 
+// The simulator's scene fixtures, shared with its own tests.
+#[path = "../../sim/tests/common/mod.rs"]
 mod common;
 
 use common::{apple_scene_text, top_down};

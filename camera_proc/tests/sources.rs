@@ -1,16 +1,20 @@
 //! Frame sources: the simulator fills frames from a robot pose, recordings round-trip through
 //! the folder format, and broken recordings are rejected with the files named.
 
+// The simulator's scene fixtures, shared with its own tests.
+#[path = "../../sim/tests/common/mod.rs"]
 mod common;
 
 use camera_proc::dir_source::DirSource;
-use camera_proc::noise::NoiseModel;
-use camera_proc::rgbd_files::{frame_paths, list_frames, load_rgbd_files};
 use camera_proc::sim_source::SimSource;
-use camera_proc::{DirWriter, FrameSource, RenderOptions, RgbdImage, RobotView, load_rgbd};
+use camera_proc::{FrameSource, RobotView};
 use common::{apple_scene_text, scene_from, top_down};
 use nalgebra::{Isometry3, Vector3};
+use shm_types::rgbd::{frame_paths, list_frames, load_rgbd_files};
+use shm_types::{DirWriter, RgbdImage, load_rgbd};
 use shm_types::{RgbdFrame, Stage};
+use sim::RenderOptions;
+use sim::noise::NoiseModel;
 
 fn new_frame() -> Box<RgbdFrame> {
     let mut slot = Box::<RgbdFrame>::new_zeroed();

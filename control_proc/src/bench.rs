@@ -5,13 +5,13 @@
 use crate::config::Settings;
 use crate::controller::Controller;
 use crate::events::EventSink;
-use crate::geometry::pose_from_xyz_rpy_deg;
 use crate::process::{ControlLoop, Ports};
 use crate::realtime;
-use crate::sim::SimArm;
 use hdrhistogram::Histogram;
+use motion::geometry::pose_from_xyz_rpy_deg;
 use serde::Serialize;
 use shm_types::{Bus, JobState, monotonic_ns};
+use sim::SimArm;
 
 /// What the benchmark measured.
 #[derive(Debug, Clone, Serialize)]
@@ -83,7 +83,7 @@ pub fn run(settings: &Settings, seconds: f64) -> anyhow::Result<BenchReport> {
         crate::stop_signal::install()?;
         let bus = Bus::with_namespace("control_bench", &namespace, false)?;
         let ports = Ports::open(&bus)?;
-        let arm = SimArm::new(&settings.arm);
+        let arm = settings.arm.sim_arm();
         let limits = crate::robot::Robot::limits(&arm);
         let ee_from_camera = settings.arm.ee_from_camera.isometry();
         let controller = Controller::new(cfg, limits, ee_from_camera, EventSink::to_log().0)?;

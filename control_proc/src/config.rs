@@ -1,7 +1,8 @@
 //! The `[control]` table of `dinobot.toml` and the `[arm]` table of the simulator scene file,
 //! both read with `deny_unknown_fields` so a typo is an error, not a silent default.
 
-use crate::geometry::pose_from_xyz_rpy_deg;
+use motion::Limits;
+use motion::geometry::pose_from_xyz_rpy_deg;
 use nalgebra::{Isometry3, Vector3};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -116,30 +117,6 @@ pub struct ArmParams {
 
 fn default_gripper_speed() -> f64 {
     2.0
-}
-
-/// Motion limits of an arm, as the controller needs them (SI units, radians).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Limits {
-    /// Linear speed limit, m/s.
-    pub linear_speed: f64,
-    /// Angular speed limit, rad/s.
-    pub angular_speed: f64,
-    /// Linear acceleration limit, m/s^2.
-    pub linear_accel: f64,
-    /// Angular acceleration limit, rad/s^2.
-    pub angular_accel: f64,
-    /// Workspace box lower corner.
-    pub workspace_min: Vector3<f64>,
-    /// Workspace box upper corner.
-    pub workspace_max: Vector3<f64>,
-}
-
-impl Limits {
-    /// Whether `p` lies in the workspace box.
-    pub fn contains(&self, p: &Vector3<f64>) -> bool {
-        (0..3).all(|i| p[i] >= self.workspace_min[i] && p[i] <= self.workspace_max[i])
-    }
 }
 
 impl ArmParams {
@@ -410,7 +387,7 @@ impl ServoConfig {
 
     /// Whether the arm at `current` is within `converge_mm` / `converge_deg` of `target`.
     pub fn at_target(&self, current: &Isometry3<f64>, target: &Isometry3<f64>) -> bool {
-        let (lin, ang) = crate::geometry::pose_error(current, target);
+        let (lin, ang) = motion::geometry::pose_error(current, target);
         lin.norm() * 1e3 < self.converge_mm && ang.norm().to_degrees() < self.converge_deg
     }
 

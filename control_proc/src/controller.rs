@@ -5,14 +5,15 @@
 //! Nothing here allocates after [`Controller::new`]: jobs hold plain values, the replay
 //! buffer comes preallocated from the loader thread, and log lines leave as `Copy` events.
 
-use crate::config::{ControlConfig, Limits, ServoConfig, UnsureCount};
+use crate::config::{ControlConfig, ServoConfig, UnsureCount};
 use crate::events::{Event, EventSink};
-use crate::geometry::split;
 use crate::laws::{Dof, PoseLaw, correction_size, servo_target};
-use crate::limits::TwistLimiter;
 use crate::replay::{Loaded, ReplayBuffer, ReplayLoader, sample_at};
 use crate::robot::{Robot, RobotReading};
 use crate::watchdog::{Freshness, Watchdog};
+use motion::Limits;
+use motion::geometry::split;
+use motion::limits::TwistLimiter;
 use nalgebra::{Isometry3, Vector6};
 use shm_types::{
     AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, JobFailure, JobState, Stage,
@@ -729,7 +730,7 @@ impl Controller {
         };
         self.mode = ControlMode::GoToPose;
         let (current, target) = (reading.world_from_ee, *target);
-        let (lin, ang) = crate::geometry::pose_error(&current, &target);
+        let (lin, ang) = motion::geometry::pose_error(&current, &target);
         let within = lin.norm() * 1e3 < self.cfg.goto.tolerance_mm
             && ang.norm().to_degrees() < self.cfg.goto.tolerance_deg;
         let settled = within && is_settled(reading);

@@ -1,8 +1,8 @@
 //! Control laws: the capped proportional pose law shared by go-to-pose and servoing, and the
 //! servo target implied by an alignment estimate.
 
-use crate::config::Limits;
-use crate::geometry::{join, pose_error, yaw_about_z};
+use motion::Limits;
+use motion::geometry::{join, pose_error, yaw_about_z};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3, Vector6};
 
 /// Proportional law toward a pose, capped in speed and shaped so the arm can always stop
@@ -127,7 +127,7 @@ pub fn correction_size(delta: &Isometry3<f64>) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::pose_from_xyz_rpy_deg;
+    use motion::geometry::pose_from_xyz_rpy_deg;
 
     fn limits() -> Limits {
         Limits {

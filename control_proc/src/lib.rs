@@ -3,8 +3,10 @@
 //! limits it and sends it, with a watchdog that stops the arm whenever an input goes stale.
 //!
 //! The reusable parts live here so benchmarks can run the same controller against the
-//! simulated arm in-process: [`robot::Robot`] and [`sim::SimArm`], [`controller::Controller`],
-//! [`laws`], [`watchdog`], [`timing`] and [`trajectory::Trajectory`]. [`process`] wires them to
+//! simulated arm in-process: [`robot::Robot`] (the simulator's arm behind it in
+//! [`sim_robot`]), [`controller::Controller`],
+//! [`laws`], [`watchdog`] and [`timing`]; the motion maths and trajectories are the `motion`
+//! crate's. [`process`] wires them to
 //! shared memory; [`block_pool`] keeps the loop off the system allocator and [`handoff`] and
 //! [`stop_signal`] off locks.
 
@@ -13,22 +15,17 @@ pub mod block_pool;
 pub mod config;
 pub mod controller;
 pub mod events;
-pub mod geometry;
 pub mod handoff;
 pub mod laws;
-pub mod limits;
 pub mod process;
 pub mod realtime;
 pub mod replay;
 pub mod robot;
-pub mod sim;
+pub mod sim_robot;
 pub mod stop_signal;
 pub mod timing;
-pub mod trajectory;
 pub mod watchdog;
 
-pub use config::{ArmParams, ControlConfig, Limits, Settings};
+pub use config::{ArmParams, ControlConfig, Settings};
 pub use controller::{Controller, JobStatus, Output};
 pub use robot::{Robot, RobotError, RobotReading};
-pub use sim::SimArm;
-pub use trajectory::{Trajectory, TrajectorySample};

@@ -7,8 +7,8 @@ use control_proc::controller::Controller;
 use control_proc::events::EventSink;
 use control_proc::process::{ControlLoop, Ports};
 use control_proc::robot::Robot;
-use control_proc::sim::SimArm;
-use control_proc::{bench, config, geometry, realtime, stop_signal, timing};
+use control_proc::{bench, config, realtime, stop_signal, timing};
+use motion::geometry;
 use shm_types::{Bus, monotonic_ns};
 use std::alloc::System;
 use std::path::PathBuf;
@@ -89,7 +89,7 @@ fn run_process(config_path: PathBuf, name: &str, goal: Option<&str>) -> anyhow::
         cfg.watchdog_ms,
         settings.scene_path.display()
     );
-    let mut arm = SimArm::new(&settings.arm);
+    let mut arm = settings.arm.sim_arm();
     arm.start().context("starting the sim arm")?;
     if let Some(g) = &goal
         && !arm.limits().contains(&g.translation.vector)

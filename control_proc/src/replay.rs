@@ -3,7 +3,7 @@
 //! over; the loop plays it and hands it back.
 
 use crate::handoff::{self, Receiver, Sender, TrySendError};
-use crate::trajectory::{Trajectory, TrajectorySample};
+use motion::trajectory::{Trajectory, TrajectorySample};
 use shm_types::{FixedStr, JobFailure};
 use std::path::Path;
 

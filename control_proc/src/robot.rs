@@ -1,7 +1,7 @@
 //! The robot backend interface the control loop drives. Every call is made from the loop
 //! thread, once per cycle, and must neither block for long nor allocate.
 
-use crate::config::Limits;
+use motion::Limits;
 use nalgebra::{Isometry3, Vector6};
 
 /// Why a backend call failed. Plain data, so the hot loop can carry it without allocating.

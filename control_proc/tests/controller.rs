@@ -3,14 +3,16 @@
 
 use control_proc::config::{self, ArmParams, ControlConfig};
 use control_proc::events::{Event, EventSink};
-use control_proc::geometry::{pose_from_xyz_rpy_deg, split};
 use control_proc::handoff::Receiver;
-use control_proc::{Controller, Robot, SimArm, Trajectory, TrajectorySample};
+use control_proc::{Controller, Robot};
+use motion::geometry::{pose_from_xyz_rpy_deg, split};
+use motion::{Trajectory, TrajectorySample};
 use nalgebra::{Isometry3, Vector6};
 use shm_types::{
     AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, FixedStr, JobState, Pose, Stage,
     SupervisorCommand, Trace, TwistCommand,
 };
+use sim::SimArm;
 use std::path::Path;
 
 const ARM: &str = r#"
@@ -43,7 +45,7 @@ impl Rig {
 
     fn with_config(cfg: ControlConfig) -> Self {
         let params = arm_params();
-        let arm = SimArm::new(&params);
+        let arm = params.sim_arm();
         let (sink, events) = EventSink::channel();
         let ctl = Controller::new(&cfg, arm.limits(), arm.ee_from_camera(), sink).unwrap();
         Self {

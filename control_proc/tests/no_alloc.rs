@@ -13,7 +13,8 @@ use control_proc::block_pool::{self, BlockPool};
 use control_proc::config::{self, ControlConfig};
 use control_proc::events::EventSink;
 use control_proc::process::{ControlLoop, Ports};
-use control_proc::{Controller, Robot, SimArm, Trajectory, TrajectorySample};
+use control_proc::{Controller, Robot};
+use motion::{Trajectory, TrajectorySample};
 use shm_types::topics::{Alignments, Commands, Heartbeats, RobotStates, TwistCommands};
 use shm_types::{
     AlignmentEstimate, Bus, CommandKind, ControlMode, EstimateStatus, FixedStr, JobState, Pose,
@@ -148,7 +149,7 @@ fn ipc_cycles_make_no_system_allocations_once_the_pool_serves_the_loop() {
     let heartbeats = tester.subscriber::<Heartbeats>().unwrap();
 
     let params = config::parse_arm(Path::new("scene.toml"), ARM).unwrap();
-    let arm = SimArm::new(&params);
+    let arm = params.sim_arm();
     let cfg = ControlConfig {
         rate_hz: 1000.0,
         replay_max_samples: 1000,
@@ -167,7 +168,7 @@ fn ipc_cycles_make_no_system_allocations_once_the_pool_serves_the_loop() {
     let _ = states.receive();
     let _ = heartbeats.receive();
 
-    let target = control_proc::geometry::pose_from_xyz_rpy_deg([0.05, 0.0, 0.4], [180.0, 0.0, 5.0]);
+    let target = motion::geometry::pose_from_xyz_rpy_deg([0.05, 0.0, 0.4], [180.0, 0.0, 5.0]);
     // (cycle, command) script, one mode after another.
     let script = [
         (
@@ -328,14 +329,14 @@ fn controller_and_sim_arm_cycles_do_not_allocate() {
     .unwrap();
     let traj = traj_path.to_str().unwrap().to_string();
     let params = config::parse_arm(Path::new("scene.toml"), ARM).unwrap();
-    let mut arm = SimArm::new(&params);
+    let mut arm = params.sim_arm();
     let cfg = ControlConfig {
         replay_max_samples: 1000,
         ..ControlConfig::default()
     };
     let (sink, events) = EventSink::channel();
     let mut ctl = Controller::new(&cfg, arm.limits(), arm.ee_from_camera(), sink).unwrap();
-    let target = control_proc::geometry::pose_from_xyz_rpy_deg([0.05, 0.0, 0.4], [180.0, 0.0, 5.0]);
+    let target = motion::geometry::pose_from_xyz_rpy_deg([0.05, 0.0, 0.4], [180.0, 0.0, 5.0]);
     let script = [
         (
             10,

@@ -2,10 +2,10 @@
 //! frames and embeddings. Used by the demo recorder, the task runner and the main demo.
 
 use anyhow::{Context, Result, bail};
-use camera_proc::RgbdImage;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use nalgebra::Isometry3;
+use shm_types::RgbdImage;
 use shm_types::bus::Ipc;
 use shm_types::topics::{Commands, Embeddings, Frames, RobotStates};
 use shm_types::{

@@ -1,6 +1,6 @@
 //! The DINOBot application on top of the process pipeline: the demonstration memory, retrieval
-//! of the demo for a task, the task runner (retrieve, align, replay), the simulator's scripted
-//! teacher, the operator-driven recorder, and the main demo. The command line and the
+//! of the demo for a task, the task runner (retrieve, align, replay), demo recording by the
+//! simulator's scripted teacher or by an operator, and the main demo. The command line and the
 //! evaluation harness both use it through [`retrieval::Embedder::new`] and the pipeline client.
 
 pub mod client;
@@ -10,4 +10,3 @@ pub mod pipeline;
 pub mod retrieval;
 pub mod showcase;
 pub mod task;
-pub mod teacher;

@@ -14,10 +14,10 @@
 //! complete, so a crash mid-write leaves a hidden folder that loading ignores and the next
 //! open of the store removes; a demo folder that exists is whole.
 
-use camera_proc::rgbd_files::{RgbdImage, load_rgbd, save_rgbd};
-use control_proc::trajectory::Trajectory;
+use motion::trajectory::Trajectory;
 use serde::{Deserialize, Serialize};
 use shm_types::EmbeddingKind;
+use shm_types::rgbd::{RgbdImage, load_rgbd, save_rgbd};
 use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -421,7 +421,7 @@ fn sync_dir(dir: &Path) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use control_proc::trajectory::TrajectorySample;
+    use motion::trajectory::TrajectorySample;
     use shm_types::Intrinsics;
 
     fn image() -> RgbdImage {

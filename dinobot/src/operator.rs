@@ -7,7 +7,7 @@ use crate::client::{PipelineClient, twist_at_rest};
 use crate::memory::{Demo, DemoStore, NewDemo};
 use crate::task::{Recorder, Timeouts};
 use anyhow::{Result, bail};
-use control_proc::trajectory::{Trajectory, TrajectorySample};
+use motion::trajectory::{Trajectory, TrajectorySample};
 use shm_types::topics::TwistCommands;
 use shm_types::{
     CommandKind, JobState, RobotState, Stage, SupervisorCommand, TwistCommand, monotonic_ns,
@@ -174,7 +174,7 @@ pub fn jog(
         }
     }
     let after = client.wait_at_rest(Duration::from_secs(5))?;
-    let (moved_m, turned_rad) = crate::teacher::pose_difference(
+    let (moved_m, turned_rad) = sim::teacher::pose_difference(
         &now.world_from_ee.to_isometry(),
         &after.world_from_ee.to_isometry(),
     );

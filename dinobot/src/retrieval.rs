@@ -6,11 +6,11 @@
 //! to the whole frame) has it computed from its stored bottleneck on first use and cached.
 
 use crate::memory::{Demo, MemoryError};
-use camera_proc::RgbdImage;
 use perception_proc::config::PerceptionConfig;
 use perception_proc::object_crop::{self, Embedded};
 use perception_proc::pipeline::{Perception, PerceptionError, view_of};
 use shm_types::EmbeddingKind;
+use shm_types::RgbdImage;
 use std::path::{Path, PathBuf};
 
 pub use perception_proc::object_crop::DEFAULT_KIND;

@@ -6,11 +6,11 @@ use crate::client::PipelineClient;
 use crate::memory::DemoStore;
 use crate::pipeline::{Launch, Running};
 use crate::task::{self, AlignOptions, SimObject, Timeouts};
-use crate::teacher::{self, Skill, TeacherParams};
 use anyhow::{Context, Result, bail};
-use camera_proc::Scene;
 use nalgebra::{Isometry3, Vector3};
 use rand::{Rng, SeedableRng};
+use sim::Scene;
+use sim::teacher::{self, Skill, TeacherParams};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -133,7 +133,7 @@ pub fn run(
 fn teach_and_repeat(
     client: &mut PipelineClient,
     store: &DemoStore,
-    object: &camera_proc::scene::SceneObject,
+    object: &sim::scene::SceneObject,
     opts: &ShowcaseOptions,
     embedder: &mut crate::retrieval::Embedder,
     say: &dyn Fn(&str),

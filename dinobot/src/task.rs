@@ -4,10 +4,9 @@
 use crate::client::PipelineClient;
 use crate::memory::{Demo, DemoStore, NewDemo};
 use crate::retrieval::{self, Embedder, Ranked, RetrievalError};
-use crate::teacher::{self, GripperEdges, Skill, TeacherParams};
 use anyhow::{Context, Result, bail};
-use control_proc::trajectory::{Trajectory, TrajectorySample};
 use iceoryx2::port::subscriber::Subscriber;
+use motion::trajectory::{Trajectory, TrajectorySample};
 use nalgebra::Isometry3;
 use shm_types::bus::Ipc;
 use shm_types::topics::{Alignments, Heartbeats};
@@ -15,6 +14,7 @@ use shm_types::{
     AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, Heartbeat, JobFailure, JobState,
     RobotState, Stage, SupervisorCommand, monotonic_ns,
 };
+use sim::teacher::{self, GripperEdges, Skill, TeacherParams};
 use std::time::{Duration, Instant};
 
 /// The process that aligns (command address and heartbeat name).

@@ -6,8 +6,9 @@
 //! motion `M`, so object points obey `P_live = C⁻¹ M C P_bottleneck`: the true `camera_delta`
 //! is `C⁻¹ M C`.
 
-use camera_proc::{RgbdImage, Scene};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use shm_types::RgbdImage;
+use sim::Scene;
 use std::path::Path;
 
 /// Objects used in tests and benches: (class, first image, another image of the class, width m).
@@ -37,10 +38,10 @@ pub const OBJECTS: &[(&str, &str, &str, f64)] = &[
 pub enum ScenarioError {
     /// The scene failed to load (e.g. clip-art could not be fetched).
     #[error("scene: {0}")]
-    Scene(#[from] camera_proc::scene::SceneError),
+    Scene(#[from] sim::scene::SceneError),
     /// The renderer failed.
     #[error("render: {0}")]
-    Render(#[from] camera_proc::render::RenderError),
+    Render(#[from] sim::render::RenderError),
 }
 
 /// A one-object tabletop scene with `image` (an `openclipart:` path below `png/`) at (x, y, yaw).
@@ -88,7 +89,7 @@ pub fn render(
     let cam = &scene.camera;
     let n = cam.width as usize * cam.height as usize;
     let (mut rgb, mut depth) = (vec![0u8; n * 3], vec![0u16; n]);
-    camera_proc::render(scene, world_from_camera, &mut rgb, &mut depth)?;
+    sim::render(scene, world_from_camera, &mut rgb, &mut depth)?;
     Ok(RgbdImage {
         width: cam.width,
         height: cam.height,

@@ -3,28 +3,28 @@
 //! patches outlined.
 
 use anyhow::{Context, Result};
-use camera_proc::RgbdImage;
 use image::{Rgb, RgbImage};
 use perception_proc::align::{self, Alignment, PreparedView};
 use perception_proc::config::PerceptionConfig;
 use perception_proc::pipeline::{BOTTLENECK_STEM, view_of};
+use shm_types::RgbdImage;
 use std::path::Path;
 
 /// Loads `bottleneck.*` from `dir`, or else its first recorded frame.
 fn load_any(dir: &Path) -> Result<RgbdImage> {
     if dir.join(format!("{BOTTLENECK_STEM}.json")).is_file() {
-        return camera_proc::load_rgbd(dir, BOTTLENECK_STEM)
+        return shm_types::load_rgbd(dir, BOTTLENECK_STEM)
             .with_context(|| format!("loading {}", dir.display()));
     }
-    let stems = camera_proc::rgbd_files::list_frames(dir)
-        .with_context(|| format!("listing {}", dir.display()))?;
+    let stems =
+        shm_types::rgbd::list_frames(dir).with_context(|| format!("listing {}", dir.display()))?;
     let first = stems.first().with_context(|| {
         format!(
             "`{}` holds no RGB-D frame (*.json + *.rgb.png + *.depth.png)",
             dir.display()
         )
     })?;
-    camera_proc::load_rgbd(dir, first).with_context(|| format!("loading {}/{first}", dir.display()))
+    shm_types::load_rgbd(dir, first).with_context(|| format!("loading {}/{first}", dir.display()))
 }
 
 /// Aligns `live` to `bottleneck` and writes the picture to `out`; returns a summary line.

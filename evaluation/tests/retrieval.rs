@@ -12,8 +12,8 @@ use shm_types::EmbeddingKind;
 /// demo from before embedding kinds), so it is computed from the bottleneck and cached.
 #[test]
 fn retrieval_picks_the_same_class_demo_of_a_small_fixed_set() {
-    use dinobot::teacher::{self, TeacherParams};
     use evaluation::tabletop::{BenchObjects, Role, setup};
+    use sim::teacher::{self, TeacherParams};
     let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let config = repo.join("dinobot.toml");
     let scene_path = dinobot::showcase::scene_path(&config).unwrap();
@@ -25,8 +25,8 @@ fn retrieval_picks_the_same_class_demo_of_a_small_fixed_set() {
     let params = TeacherParams::default();
     let store_dir = tempfile::tempdir().unwrap();
     let store = dinobot::memory::DemoStore::open(store_dir.path()).unwrap();
-    let trajectory = control_proc::trajectory::Trajectory {
-        samples: vec![control_proc::trajectory::TrajectorySample {
+    let trajectory = motion::trajectory::Trajectory {
+        samples: vec![motion::trajectory::TrajectorySample {
             t: 0.0,
             twist: [0.0; 6],
             gripper: 0.0,
@@ -34,7 +34,7 @@ fn retrieval_picks_the_same_class_demo_of_a_small_fixed_set() {
     };
     for o in objects.iter().filter(|o| o.role == Role::Train) {
         let mut world = setup::object_world(&base, &scene_path, &control, o).unwrap();
-        let pose = world.scene.objects[0].world_pose();
+        let pose = world.sim.scene.objects[0].world_pose();
         world
             .reset_arm(&teacher::bottleneck_pose(&pose, &params))
             .unwrap();
@@ -56,7 +56,11 @@ fn retrieval_picks_the_same_class_demo_of_a_small_fixed_set() {
     assert_eq!(demos.len(), 6);
     for o in objects.iter().filter(|o| o.role == Role::Unseen) {
         let mut world = setup::object_world(&base, &scene_path, &control, o).unwrap();
-        world.scene.set_object_pose(0, 0.07, -0.05, 0.5).unwrap();
+        world
+            .sim
+            .scene
+            .set_object_pose(0, 0.07, -0.05, 0.5)
+            .unwrap();
         setup::coarse_start(&mut world, &params).unwrap().unwrap();
         let live = embedder
             .embed(&world.capture().unwrap(), DEFAULT_KIND)

@@ -22,7 +22,7 @@ fn main() -> anyhow::Result<()> {
     for (name, img) in [("bottleneck", &t.bottleneck), ("live", &t.live)] {
         let dir = out.join(name);
         std::fs::create_dir_all(&dir)?;
-        camera_proc::save_rgbd(&dir, "bottleneck", img)?;
+        shm_types::save_rgbd(&dir, "bottleneck", img)?;
     }
     println!("truth camera_delta: {:?}", t.truth);
     Ok(())

@@ -295,7 +295,7 @@ fn copy_frame(frame: &RgbdFrame) -> LiveFrame {
     trace.stamp(Stage::Received);
     LiveFrame {
         trace,
-        image: camera_proc::RgbdImage::from_frame(frame),
+        image: shm_types::RgbdImage::from_frame(frame),
         world_from_camera: frame.world_from_camera.to_isometry(),
     }
 }

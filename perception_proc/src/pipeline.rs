@@ -17,9 +17,9 @@ use crate::photometric::{self, PhotoParams};
 use crate::preprocess::CropMap;
 use crate::rigid::{Dof, FitError};
 use crate::window::{self, Foreground, Sight};
-use camera_proc::RgbdImage;
 use nalgebra::Isometry3;
 use shm_types::EstimateStatus;
+use shm_types::RgbdImage;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -277,7 +277,7 @@ impl Perception {
     /// Loads the bottleneck of demo folder `dir`, reusing its cached features (whole frame
     /// and object crop) when they were computed by this model at this input size.
     pub fn load_bottleneck(&mut self, dir: &Path) -> Result<Bottleneck, PerceptionError> {
-        let image = camera_proc::load_rgbd(dir, BOTTLENECK_STEM).map_err(|e| {
+        let image = shm_types::load_rgbd(dir, BOTTLENECK_STEM).map_err(|e| {
             PerceptionError::Bottleneck {
                 dir: dir.to_path_buf(),
                 reason: e.to_string(),

@@ -8,8 +8,8 @@
 use crate::align::Alignment;
 use crate::object_crop::{self, Fallback};
 use crate::pipeline::{Bottleneck, Perception, StepTiming, view_of};
-use camera_proc::RgbdImage;
 use nalgebra::Isometry3;
+use shm_types::RgbdImage;
 use shm_types::{EmbeddingKind, EstimateStatus, Trace};
 use std::path::PathBuf;
 use std::sync::mpsc::{self, Receiver, Sender};

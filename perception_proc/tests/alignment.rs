@@ -182,7 +182,7 @@ fn camera_motion_gives_its_inverse_as_camera_delta() {
     }
 }
 
-fn view_err(p: &mut Perception, live: &camera_proc::RgbdImage) -> PerceptionError {
+fn view_err(p: &mut Perception, live: &shm_types::RgbdImage) -> PerceptionError {
     let t = apple_moved(0.0, 0.0, 0.0);
     let b = p.bottleneck_from_image(t.bottleneck).unwrap();
     p.step(Some(&b), &view_of(live), live.world_from_camera.as_ref())
@@ -344,7 +344,7 @@ fn bottleneck_features_are_cached_next_to_the_demo() {
     let (_, image, _, width) = scenario::OBJECTS[0];
     let scene = scenario::tabletop(image, width, 0.0, 0.0, 0.0, 1).unwrap();
     let img = scenario::render(&scene, &scene.start_camera_pose()).unwrap();
-    camera_proc::save_rgbd(dir.path(), "bottleneck", &img).unwrap();
+    shm_types::save_rgbd(dir.path(), "bottleneck", &img).unwrap();
     let mut p = perception();
     let first = p.load_bottleneck(dir.path()).unwrap();
     let cache = p.cache_path(dir.path());

@@ -2,7 +2,6 @@
 //! embed the object, and a view without depth or without anything above the table falls
 //! back to the whole frame's CLS, saying why.
 
-use camera_proc::RgbdImage;
 use evaluation::scenario;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use perception_proc::align::AlignConfig;
@@ -10,6 +9,7 @@ use perception_proc::model::DinoOptions;
 use perception_proc::object_crop::{DEFAULT_KIND, Embedded, Fallback, embed};
 use perception_proc::pipeline::{Perception, view_of};
 use shm_types::EmbeddingKind;
+use shm_types::RgbdImage;
 
 fn perception() -> Perception {
     Perception::new(DinoOptions::default(), AlignConfig::default()).expect("model")

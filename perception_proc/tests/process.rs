@@ -39,7 +39,7 @@ fn process_aligns_frames_to_the_commanded_goal() {
     .unwrap();
     let demo = dir.path().join("demo");
     std::fs::create_dir_all(&demo).unwrap();
-    camera_proc::save_rgbd(&demo, "bottleneck", &trial.bottleneck).unwrap();
+    shm_types::save_rgbd(&demo, "bottleneck", &trial.bottleneck).unwrap();
 
     let bus = Bus::with_namespace("perception_test_driver", &namespace, true).unwrap();
     let frames = bus.publisher::<Frames>().unwrap();

@@ -434,7 +434,7 @@ mod demos {
             } => {
                 let store = store(config, dir)?;
                 let ns = namespace_for_client(config, ns)?;
-                let scene = camera_proc::Scene::load(&dinobot::showcase::scene_path(config)?)?;
+                let scene = sim::Scene::load(&dinobot::showcase::scene_path(config)?)?;
                 let obj = scene
                     .objects
                     .get(object)

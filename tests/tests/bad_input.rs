@@ -99,7 +99,7 @@ fn a_recorded_folder_with_mismatched_sizes_is_rejected() {
     let env = TestEnv::new("baddir");
     let dir = env.dir.path().join("rec");
     std::fs::create_dir_all(&dir).unwrap();
-    let img = camera_proc::rgbd_files::RgbdImage {
+    let img = shm_types::rgbd::RgbdImage {
         width: 4,
         height: 3,
         intrinsics: shm_types::Intrinsics {
@@ -115,7 +115,7 @@ fn a_recorded_folder_with_mismatched_sizes_is_rejected() {
         world_from_ee: None,
         seq: 1,
     };
-    camera_proc::rgbd_files::save_rgbd(&dir, "000001", &img).unwrap();
+    shm_types::rgbd::save_rgbd(&dir, "000001", &img).unwrap();
     // Overwrite the depth image with one of another size.
     let depth = image::ImageBuffer::<image::Luma<u16>, _>::from_raw(2, 2, vec![500u16; 4]).unwrap();
     depth.save(dir.join("000001.depth.png")).unwrap();

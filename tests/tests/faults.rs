@@ -8,7 +8,6 @@
 //! The tests of this file share the 2 cores one at a time: their figures are about deadlines.
 
 use dinobot::client::PipelineClient;
-use dinobot::teacher::{self, TeacherParams};
 use evaluation::tabletop::report::median;
 use iceoryx2::port::publisher::Publisher;
 use nalgebra::Vector3;
@@ -18,6 +17,7 @@ use shm_types::{
     AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, ProcessState, RgbdFrame, Stage,
     SupervisorCommand,
 };
+use sim::teacher::{self, TeacherParams};
 use std::collections::BTreeMap;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
@@ -79,8 +79,7 @@ impl Bench {
         })
         .unwrap();
         let demo_dir = p.record_demo("grasp").unwrap();
-        let scene =
-            camera_proc::Scene::load(&dinobot::showcase::scene_path(&p.config).unwrap()).unwrap();
+        let scene = sim::Scene::load(&dinobot::showcase::scene_path(&p.config).unwrap()).unwrap();
         let demo_pose = scene.objects[0].world_pose();
         let client = PipelineClient::connect(&p.env.namespace, "test-client").unwrap();
         let watch = Watch::start(&p.env).unwrap();

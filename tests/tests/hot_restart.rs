@@ -5,9 +5,9 @@
 //! so the servo resumes and the task (align, then replay) succeeds.
 
 use dinobot::client::PipelineClient;
-use dinobot::teacher::{self, TeacherParams};
 use nalgebra::Vector3;
 use shm_types::{ControlMode, EstimateStatus, JobState};
+use sim::teacher::{self, TeacherParams};
 use std::time::{Duration, Instant};
 use tests::*;
 
@@ -53,8 +53,7 @@ fn perception_restarted_during_alignment_is_survived_and_the_task_succeeds() {
     )
     .unwrap();
 
-    let scene =
-        camera_proc::Scene::load(&dinobot::showcase::scene_path(&p.config).unwrap()).unwrap();
+    let scene = sim::Scene::load(&dinobot::showcase::scene_path(&p.config).unwrap()).unwrap();
     let demo_pose = scene.objects[0].world_pose();
     let mut client = PipelineClient::connect(&p.env.namespace, "test-client").unwrap();
     let watch = Watch::start(&p.env).unwrap();

@@ -396,7 +396,7 @@ pub fn bench_perception(
 /// The crop window `map` of `live` through the whole network and the lean one, in turns.
 fn crop_pass(
     dino: &mut Dino,
-    live: &camera_proc::RgbdImage,
+    live: &shm_types::RgbdImage,
     map: CropMap,
     n: usize,
 ) -> Result<CropPassTiming, BenchError> {

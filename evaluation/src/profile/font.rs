@@ -16,7 +16,7 @@ const FONT_FILE: &str = "usr/share/fonts/truetype/dejavu/DejaVuSans.ttf";
 pub enum FontError {
     /// No cache folder.
     #[error("font: {0}")]
-    Cache(#[from] camera_proc::cache::CacheError),
+    Cache(#[from] sim::cache::CacheError),
     /// A step of the fetch failed.
     #[error(
         "font: {step} failed: {detail}\n  fix: install `{FONT_PACKAGE}` (apt-get install \
@@ -46,7 +46,7 @@ fn locate() -> Result<PathBuf, FontError> {
     if system.is_file() {
         return Ok(system);
     }
-    let root = camera_proc::cache::cache_root()?;
+    let root = sim::cache::cache_root()?;
     let done = root.join("fonts-dejavu");
     let cached = done.join(FONT_FILE);
     if cached.is_file() {

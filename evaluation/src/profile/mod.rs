@@ -78,7 +78,7 @@ pub fn run(
         .with_context(|| format!("creating the output folder {}", opts.out.display()))?;
     let scene_path = dinobot::showcase::scene_path(config_path)
         .context("the profile's workload runs on the simulator")?;
-    let scene = camera_proc::Scene::load(&scene_path)?;
+    let scene = sim::Scene::load(&scene_path)?;
     let object = scene
         .objects
         .first()
@@ -162,7 +162,7 @@ type Session = (
 fn profile_session(
     namespace: &str,
     store: &DemoStore,
-    object: &camera_proc::scene::SceneObject,
+    object: &sim::scene::SceneObject,
     opts: &ProfileOptions,
     interrupted: &Arc<AtomicBool>,
     pipeline: &Running,

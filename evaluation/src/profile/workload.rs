@@ -3,16 +3,16 @@
 //! object, put the arm back at the demo's start, set the goal and servo onto the bottleneck.
 
 use anyhow::{Context, Result};
-use camera_proc::scene::SceneObject;
 use dinobot::client::PipelineClient;
 use dinobot::memory::{Demo, DemoStore};
 use dinobot::retrieval;
 use dinobot::task::{self, SimObject, Timeouts};
-use dinobot::teacher::{self, TeacherParams};
 use nalgebra::{Isometry3, Vector3};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use shm_types::{CommandKind, FixedStr, JobState, SupervisorCommand};
+use sim::scene::SceneObject;
+use sim::teacher::{self, TeacherParams};
 use std::time::{Duration, Instant};
 
 /// How the object is displaced between servos.

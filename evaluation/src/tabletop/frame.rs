@@ -12,10 +12,10 @@
 //! the handle's opening lies to its right; an apple's is its body's mirror axis, pointed at
 //! its stem (`perception_proc::mirror`).
 
-use camera_proc::scene::SceneObject;
 use nalgebra::{Isometry3, Vector3};
+use sim::scene::SceneObject;
 
-/// World pose of the drawn object on card `obj`: at its footprint centroid on the top face,
+/// Rig pose of the drawn object on card `obj`: at its footprint centroid on the top face,
 /// turned by `upright_deg` from the card's yaw. The card's own pose when it has no footprint.
 pub fn object_frame(obj: &SceneObject, upright_deg: f64) -> Isometry3<f64> {
     let [x, y] = obj.footprint_centroid().unwrap_or([obj.x, obj.y]);
@@ -98,7 +98,7 @@ mod tests {
         }
     }
     use crate::tabletop::BenchObjects;
-    use camera_proc::Scene;
+    use sim::Scene;
     use std::path::Path;
 
     fn repo() -> std::path::PathBuf {

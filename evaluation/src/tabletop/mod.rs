@@ -27,10 +27,10 @@ pub mod objects;
 mod protocol;
 pub mod report;
 pub mod retrieval_accuracy;
+pub mod rig;
 pub mod setup;
 pub mod trials;
 pub mod vinn;
-pub mod world;
 
 use std::path::PathBuf;
 
@@ -97,7 +97,7 @@ pub enum TabletopError {
     Invalid(String),
     /// The scene could not be built.
     #[error(transparent)]
-    Scene(#[from] camera_proc::scene::SceneError),
+    Scene(#[from] sim::scene::SceneError),
     /// The control settings could not be read.
     #[error(transparent)]
     Control(#[from] control_proc::config::ConfigError),
@@ -112,5 +112,5 @@ pub enum TabletopError {
     Memory(#[from] dinobot::memory::MemoryError),
     /// A trajectory could not be written.
     #[error(transparent)]
-    Trajectory(#[from] control_proc::trajectory::TrajectoryError),
+    Trajectory(#[from] motion::trajectory::TrajectoryError),
 }

@@ -4,14 +4,14 @@
 
 use super::objects::Role;
 use super::report::{self, Method, Report, Settings, Trial};
+use super::rig::Rig;
 use super::setup::{BenchSetup, START, check_options, progress_bar, sample_pose};
 use super::trials::{Bench, DinoDemo};
 use super::vinn::Vinn;
-use super::world::World;
 use super::{Options, TabletopError};
 use dinobot::memory::DemoStore;
-use dinobot::teacher::{Skill, TeacherParams};
 use rand::{SeedableRng, rngs::StdRng};
+use sim::teacher::{Skill, TeacherParams};
 use std::path::Path;
 use std::time::Instant;
 
@@ -120,7 +120,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
 /// One lane of trials: a bench (its own model session) and its worlds, one per object.
 struct Lane<'a> {
     bench: Bench<'a>,
-    worlds: Vec<World>,
+    worlds: Vec<Rig>,
 }
 
 impl<'a> Lane<'a> {

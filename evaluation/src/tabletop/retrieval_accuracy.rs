@@ -10,17 +10,17 @@
 //! the crop's foreground patch descriptors.
 
 use super::objects::Role;
+use super::rig::Rig;
 use super::setup::{BenchSetup, coarse_start, object_world, progress_bar, sample_pose};
-use super::world::World;
 use super::{Options, TabletopError};
-use camera_proc::RgbdImage;
 use dinobot::retrieval::cosine;
-use dinobot::teacher::{self, TeacherParams};
 use perception_proc::object_crop::{self, Fallback};
 use perception_proc::pipeline::{Perception, view_of};
 use rand::{SeedableRng, rngs::StdRng};
 use serde::Serialize;
 use shm_types::EmbeddingKind;
+use shm_types::RgbdImage;
+use sim::teacher::{self, TeacherParams};
 use std::fmt::Write;
 use std::path::Path;
 use std::time::Instant;
@@ -227,7 +227,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         };
         for (n, &(x, y, yaw)) in poses.iter().enumerate() {
             bar.set_message(format!("trial {}/{} on {}", n + 1, opts.trials, o.name()));
-            world.scene.set_object_pose(0, x, y, yaw.to_radians())?;
+            world.sim.scene.set_object_pose(0, x, y, yaw.to_radians())?;
             if coarse_start(world, &params)?.is_none() {
                 row.not_started += 1;
                 bar.inc(1);
@@ -283,9 +283,9 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
 
 /// The demo's bottleneck view of the world's object placed at the table centre, yaw 0 (as
 /// `bench tabletop` records its demos).
-fn bottleneck_image(world: &mut World, params: &TeacherParams) -> Result<RgbdImage, TabletopError> {
-    world.scene.set_object_pose(0, 0.0, 0.0, 0.0)?;
-    let pose = world.scene.objects[0].world_pose();
+fn bottleneck_image(world: &mut Rig, params: &TeacherParams) -> Result<RgbdImage, TabletopError> {
+    world.sim.scene.set_object_pose(0, 0.0, 0.0, 0.0)?;
+    let pose = world.sim.scene.objects[0].world_pose();
     world.reset_arm(&teacher::bottleneck_pose(&pose, params))?;
     world.capture()
 }

@@ -3,17 +3,18 @@
 
 use super::objects::{BenchObject, BenchObjects, Role};
 use super::report::Trial;
-use super::world::{Motion, World};
+use super::rig::{Motion, Rig};
 use super::{Options, TabletopError};
-use camera_proc::{RgbdImage, Scene};
 use control_proc::Settings as ControlSettings;
 use dinobot::showcase;
-use dinobot::teacher::{self, Skill, TeacherParams};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use perception_proc::pipeline::Perception;
 use rand::{Rng, rngs::StdRng};
 use shm_types::JobState;
+use shm_types::RgbdImage;
+use sim::Scene;
+use sim::teacher::{self, Skill, TeacherParams};
 use std::path::{Path, PathBuf};
 
 /// The task the protocol teaches.
@@ -163,7 +164,7 @@ pub(crate) fn sample_pose(rng: &mut StdRng, opts: &Options) -> (f64, f64, f64) {
 /// to the demo's start height over the object with the demo's tool yaw. None when the
 /// object is not located or the arm does not get there.
 pub fn coarse_start(
-    world: &mut World,
+    world: &mut Rig,
     params: &TeacherParams,
 ) -> Result<Option<Isometry3<f64>>, TabletopError> {
     let rot = tool_down(0.0);
@@ -195,9 +196,9 @@ pub fn object_world(
     scene_path: &Path,
     control: &ControlSettings,
     o: &BenchObject,
-) -> Result<World, TabletopError> {
+) -> Result<Rig, TabletopError> {
     let scene = object_scene(base_scene, scene_path, o)?;
-    World::new(scene, &control.arm, &control.control)
+    Rig::new(scene, &control.arm, &control.control)
 }
 
 /// The base scene (its table, camera and arm) with `o` as its only object, at the table
@@ -244,7 +245,7 @@ pub fn reference_demo(
 /// Plays the teacher's grasp script from where the arm is, recording what the arm did into
 /// `motion`; returns how the replay ended.
 pub fn teach(
-    world: &mut World,
+    world: &mut Rig,
     params: &TeacherParams,
     object_pose: &Isometry3<f64>,
     motion: &mut Motion,
@@ -281,7 +282,7 @@ pub fn judge_trial(
     trial.success = state == JobState::Done && g.within_tolerance;
 }
 
-/// World (x, y) of the centroid of the depth points standing above the table plane (z = 0)
+/// Rig (x, y) of the centroid of the depth points standing above the table plane (z = 0)
 /// by more than [`LOCATE_MIN_HEIGHT_M`]; None when too few (object not in view).
 pub fn locate(image: &RgbdImage) -> Option<(f64, f64)> {
     let wfc = image.world_from_camera?;

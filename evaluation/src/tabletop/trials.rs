@@ -1,25 +1,25 @@
-//! Demonstrations and trials of both methods, over the in-process [`World`]; the protocol
+//! Demonstrations and trials of both methods, over the in-process [`Rig`]; the protocol
 //! that runs them is in `protocol`.
 
 use super::frame;
 use super::objects::{BenchObject, Role};
 use super::report::{Method, Trial};
+use super::rig::{self, Motion, Rig};
 use super::setup::*;
 use super::vinn::{self, Vinn};
-use super::world::{self, Motion, World};
 use super::{Options, TabletopError};
-use camera_proc::RgbdImage;
 use control_proc::Settings as ControlSettings;
 use dinobot::memory::{Demo, DemoStore, NewDemo};
 use dinobot::retrieval;
-use dinobot::teacher::{self, Skill, TeacherParams};
 use indicatif::ProgressBar;
 use nalgebra::Isometry3;
 use perception_proc::object_crop::Embedded;
 use perception_proc::pacing::{Pacing, PacingConfig};
 use perception_proc::pipeline::{Bottleneck, Perception, view_of};
 use rand::{SeedableRng, rngs::StdRng};
+use shm_types::RgbdImage;
 use shm_types::{AlignmentEstimate, EmbeddingKind, EstimateStatus, JobState, Pose};
+use sim::teacher::{self, Skill, TeacherParams};
 use std::time::Instant;
 
 /// One training demo as DINOBot keeps it.
@@ -66,7 +66,7 @@ impl Bench<'_> {
     }
 
     /// A scene with the base scene's table, camera and arm and only bench object `i`.
-    pub(super) fn world_for(&self, i: usize) -> Result<World, TabletopError> {
+    pub(super) fn world_for(&self, i: usize) -> Result<Rig, TabletopError> {
         object_world(
             &self.base_scene,
             &self.scene_path,
@@ -82,16 +82,19 @@ impl Bench<'_> {
     }
 
     fn place(
-        world: &mut World,
+        world: &mut Rig,
         (x, y, yaw_deg): (f64, f64, f64),
     ) -> Result<Isometry3<f64>, TabletopError> {
-        world.scene.set_object_pose(0, x, y, yaw_deg.to_radians())?;
-        Ok(world.scene.objects[0].world_pose())
+        world
+            .sim
+            .scene
+            .set_object_pose(0, x, y, yaw_deg.to_radians())?;
+        Ok(world.sim.scene.objects[0].world_pose())
     }
 
     /// The drawn object's frame of bench object `i` where `world` has it now.
-    fn frame_of(&self, world: &World, i: usize) -> Isometry3<f64> {
-        frame::object_frame(&world.scene.objects[0], self.objects[i].upright_deg)
+    fn frame_of(&self, world: &Rig, i: usize) -> Isometry3<f64> {
+        frame::object_frame(&world.sim.scene.objects[0], self.objects[i].upright_deg)
     }
 
     /// The retrieval embedding both methods use ([`retrieval::DEFAULT_KIND`], as
@@ -115,7 +118,7 @@ impl Bench<'_> {
     /// recorded motion (stored in the memory buffer) and the ground-truth grasp.
     pub(super) fn record_dino_demo(
         &mut self,
-        world: &mut World,
+        world: &mut Rig,
         i: usize,
         store: &DemoStore,
     ) -> Result<DinoDemo, TabletopError> {
@@ -142,7 +145,7 @@ impl Bench<'_> {
             task: TASK,
             object_class: Some(&o.class),
             bottleneck: &image,
-            trajectory: &world::trajectory(&motion),
+            trajectory: &rig::trajectory(&motion),
             control_rate_hz: self.control.control.rate_hz,
         })?;
         demo.cache_embedding(self.perception.model_tag(), embedded.kind, &embedded.values)?;
@@ -160,7 +163,7 @@ impl Bench<'_> {
 
     fn teach(
         &self,
-        world: &mut World,
+        world: &mut Rig,
         object_pose: &Isometry3<f64>,
         motion: &mut Motion,
     ) -> Result<JobState, TabletopError> {
@@ -169,13 +172,13 @@ impl Bench<'_> {
 
     /// The trial start: overview above the area centre, coarse localisation from depth, move
     /// to the demo's start height over the object with the demo's tool yaw.
-    fn coarse_start(&self, world: &mut World) -> Result<Option<Isometry3<f64>>, TabletopError> {
+    fn coarse_start(&self, world: &mut Rig) -> Result<Option<Isometry3<f64>>, TabletopError> {
         coarse_start(world, &self.params)
     }
 
     pub(super) fn dinobot_trial(
         &mut self,
-        world: &mut World,
+        world: &mut Rig,
         i: usize,
         pose: (f64, f64, f64),
         demos: &[DinoDemo],
@@ -285,10 +288,7 @@ impl Bench<'_> {
     /// VINN's memory: for each training object, `vinn_demos` teacher demos from random object
     /// poses, each starting where a trial starts (after the coarse move) and going to the
     /// bottleneck then through the task; frames embedded every `vinn_period_s`.
-    pub(super) fn record_vinn_demos(
-        &mut self,
-        worlds: &mut [World],
-    ) -> Result<Vinn, TabletopError> {
+    pub(super) fn record_vinn_demos(&mut self, worlds: &mut [Rig]) -> Result<Vinn, TabletopError> {
         let mut memory = Vinn::new();
         let mut rng = StdRng::seed_from_u64(self.opts.seed ^ 0x5649_4e4e);
         let train: Vec<usize> = (0..self.objects.len())
@@ -350,7 +350,7 @@ impl Bench<'_> {
 
     pub(super) fn vinn_trial(
         &mut self,
-        world: &mut World,
+        world: &mut Rig,
         i: usize,
         pose: (f64, f64, f64),
         memory: &Vinn,
@@ -421,7 +421,7 @@ impl Bench<'_> {
 /// exactly what it saw on the way down: frames of the lift would teach VINN "close and go up"
 /// for the descent's views. VINN's memory therefore ends at the grasp, which is where the
 /// task is judged.
-fn lift_start(samples: &[control_proc::TrajectorySample]) -> usize {
+fn lift_start(samples: &[motion::TrajectorySample]) -> usize {
     samples
         .iter()
         .position(|s| s.gripper > 0.5 && s.twist[2] < -1e-4)
@@ -429,7 +429,7 @@ fn lift_start(samples: &[control_proc::TrajectorySample]) -> usize {
 }
 
 /// Mean twist and gripper of a run of samples (zero for none).
-fn mean_action(samples: &[control_proc::TrajectorySample]) -> ([f64; 6], f32) {
+fn mean_action(samples: &[motion::TrajectorySample]) -> ([f64; 6], f32) {
     if samples.is_empty() {
         return ([0.0; 6], 0.0);
     }

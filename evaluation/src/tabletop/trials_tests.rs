@@ -2,9 +2,9 @@
 
 use super::*;
 use crate::tabletop::BenchObjects;
-use camera_proc::Scene;
 use dinobot::showcase;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use sim::Scene;
 use std::path::{Path, PathBuf};
 
 fn repo() -> PathBuf {
@@ -27,7 +27,7 @@ fn success_is_judged_from_the_simulated_grasp() {
     let text = std::fs::read_to_string(&scene_path).unwrap();
     let scene = Scene::load(&scene_path).unwrap();
     let arm = control_proc::config::parse_arm(&scene_path, &text).unwrap();
-    let mut world = World::new(scene, &arm, &control_proc::ControlConfig::default()).unwrap();
+    let mut world = Rig::new(scene, &arm, &control_proc::ControlConfig::default()).unwrap();
     let params = TeacherParams::default();
     let demo_pose = Bench::place(&mut world, (0.0, 0.0, 0.0)).unwrap();
     world
@@ -40,7 +40,7 @@ fn success_is_judged_from_the_simulated_grasp() {
     );
     let want = teacher::object_relative_pose(&demo_pose, motion.gripper.closed_at).unwrap();
     let traj = tempfile::NamedTempFile::new().unwrap();
-    world::trajectory(&motion).save(traj.path()).unwrap();
+    rig::trajectory(&motion).save(traj.path()).unwrap();
 
     let mut run = |object: (f64, f64, f64), start_of: (f64, f64, f64)| {
         let live = Bench::place(&mut world, object).unwrap();
@@ -102,7 +102,7 @@ fn bias_at_truth() {
         }
         let mut wt = object_world(&base, &scene_path, &control, t).unwrap();
         let card_t = Bench::place(&mut wt, (0.0, 0.0, 0.0)).unwrap();
-        let frame_t = frame::object_frame(&wt.scene.objects[0], t.upright_deg);
+        let frame_t = frame::object_frame(&wt.sim.scene.objects[0], t.upright_deg);
         let cam_pose = teacher::bottleneck_pose(&card_t, &params);
         wt.reset_arm(&cam_pose).unwrap();
         let b = perception
@@ -117,7 +117,7 @@ fn bias_at_truth() {
             }
             let mut wu = object_world(&base, &scene_path, &control, u).unwrap();
             Bench::place(&mut wu, (0.0, 0.0, 0.0)).unwrap();
-            let offset = frame::object_frame(&wu.scene.objects[0], u.upright_deg);
+            let offset = frame::object_frame(&wu.sim.scene.objects[0], u.upright_deg);
             for turn in [0.0f64, 10.0, -10.0, 20.0] {
                 let spun = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.to_radians());
                 let want = Isometry3::from_parts(frame_t.translation, spun * frame_t.rotation);
@@ -214,7 +214,7 @@ fn reset_opens_a_gripper_left_closed() {
     let text = std::fs::read_to_string(&scene_path).unwrap();
     let arm = control_proc::config::parse_arm(&scene_path, &text).unwrap();
     let scene = Scene::load(&scene_path).unwrap();
-    let mut world = World::new(scene, &arm, &control_proc::ControlConfig::default()).unwrap();
+    let mut world = Rig::new(scene, &arm, &control_proc::ControlConfig::default()).unwrap();
     let start = world.ee_pose();
     world.start_velocity();
     for _ in 0..500 {

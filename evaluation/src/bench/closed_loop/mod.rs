@@ -2,7 +2,7 @@
 //! it says so? Each trial puts the arm at the goal's bottleneck pose offset by up to ±10 cm
 //! and ±45° of yaw and servos until the controller claims convergence or gives up.
 //!
-//! It runs in simulated time through the tabletop bench's [`World`]: the renderer for the
+//! It runs in simulated time through the tabletop bench's [`Rig`]: the renderer for the
 //! wrist view, the real perception (DINOv2 through ONNX Runtime, every stage) for each
 //! estimate, and the same `Controller` and `SimArm` control_proc runs; the clock advances by
 //! the measured perception time before an estimate reaches the controller. Ground truth is
@@ -19,21 +19,21 @@ pub mod report;
 
 use crate::bench::perception::ClosedLoopVariant;
 use crate::tabletop::frame;
+use crate::tabletop::rig::Rig;
 use crate::tabletop::setup::progress_bar;
 use crate::tabletop::trials::estimate;
-use crate::tabletop::world::World;
 use crate::tabletop::{BenchObject, BenchObjects, TabletopError};
-use camera_proc::Scene;
 use control_proc::Settings as ControlSettings;
 use control_proc::config::UnsureCount;
 use control_proc::laws;
-use dinobot::teacher::{self, TeacherParams};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use perception_proc::pacing::{Pacing, PacingConfig};
 use perception_proc::pipeline::{Bottleneck, Perception, RefineConfig, view_of};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use report::{Case, Report, Settings, TrialRecord};
 use shm_types::{EstimateStatus, JobFailure, JobState};
+use sim::Scene;
+use sim::teacher::{self, TeacherParams};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -184,7 +184,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
         let mut cfg = control.control.clone();
         cfg.servo.converge_min_stage = plan.converge_min_stage;
         for i in 0..subjects.len() {
-            let mut world = World::new(subjects[i].scene.clone(), &control.arm, &cfg)?;
+            let mut world = Rig::new(subjects[i].scene.clone(), &control.arm, &cfg)?;
             for case in [Case::SameObject, Case::SameClass] {
                 let goal = match case {
                     Case::SameObject => i,
@@ -318,13 +318,13 @@ fn subject(
     perception: &mut Perception,
 ) -> Result<Subject, TabletopError> {
     let scene = scene_with(base, &object)?;
-    let mut world = World::new(scene.clone(), &control.arm, &control.control)?;
-    let object_pose = world.scene.objects[0].world_pose();
+    let mut world = Rig::new(scene.clone(), &control.arm, &control.control)?;
+    let object_pose = world.sim.scene.objects[0].world_pose();
     let bottleneck_pose = teacher::bottleneck_pose(&object_pose, params);
     world.reset_arm(&bottleneck_pose)?;
     let image = world.capture()?;
     let bottleneck = perception.bottleneck_from_image(image)?;
-    let frame = frame::object_frame(&world.scene.objects[0], object.upright_deg);
+    let frame = frame::object_frame(&world.sim.scene.objects[0], object.upright_deg);
     Ok(Subject {
         demo: Demo {
             name: object.name(),
@@ -399,7 +399,7 @@ impl UnsureRun {
 
 /// One servo run on `subject`'s object towards `goal`'s demo, from `start`.
 fn trial(
-    world: &mut World,
+    world: &mut Rig,
     perception: &mut Perception,
     subject: &Subject,
     (goal_index, goal): (usize, &Demo),
@@ -408,9 +408,12 @@ fn trial(
     pacing: PacingConfig,
 ) -> Result<TrialRecord, TabletopError> {
     let (x, y, yaw_deg) = start.object;
-    world.scene.set_object_pose(0, x, y, yaw_deg.to_radians())?;
-    world.scene.set_table_texture_offset(start.table_offset);
-    let live_frame = frame::object_frame(&world.scene.objects[0], subject.object.upright_deg);
+    world
+        .sim
+        .scene
+        .set_object_pose(0, x, y, yaw_deg.to_radians())?;
+    world.sim.scene.set_table_texture_offset(start.table_offset);
+    let live_frame = frame::object_frame(&world.sim.scene.objects[0], subject.object.upright_deg);
     let want = live_frame * (goal.frame.inverse() * goal.bottleneck_pose);
     world.reset_arm(&offset_pose(&want, start.arm))?;
     let (t0_mm, t0_deg) = teacher::pose_difference(&want, &world.ee_pose());
@@ -512,7 +515,7 @@ fn trial(
 /// controller's convergence test (the rule a confirming controller would apply; see
 /// [`report::TrialRecord::confirmed`]). Its perception time is not part of the trial's.
 fn confirm(
-    world: &mut World,
+    world: &mut Rig,
     perception: &mut Perception,
     goal: &Demo,
     servo: &control_proc::config::ServoConfig,

@@ -9,13 +9,13 @@
 
 use super::{BenchError, STAGES, Spread};
 use crate::scenario::{self, Motion, Trial};
-use camera_proc::RgbdImage;
 use nalgebra::{Isometry3, Matrix4};
 use perception_proc::align::AlignConfig;
 use perception_proc::config::PerceptionConfig;
 use perception_proc::fetch;
 use perception_proc::pipeline::{Perception, view_of};
 use serde_json::{Value, json};
+use shm_types::RgbdImage;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

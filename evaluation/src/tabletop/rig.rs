@@ -1,17 +1,20 @@
-//! The closed loop in-process, in simulated time: the scene (renderer), the simulated arm and
-//! the same `Controller` control_proc runs, stepped at the control rate. Nothing here sleeps:
+//! The closed loop in-process, in simulated time: the simulator's world (scene, arm, wrist
+//! camera, clock) and the same `Controller` control_proc runs, stepped at the control rate. Nothing here sleeps:
 //! time advances by control periods, and perception latency is modelled by the caller
 //! advancing the clock by the measured step time before handing an estimate over.
 
 use super::TabletopError;
-use camera_proc::{RgbdImage, Scene};
 use control_proc::events::EventSink;
-use control_proc::{ControlConfig, Controller, Robot, SimArm, Trajectory, TrajectorySample};
-use dinobot::teacher::GripperEdges;
+use control_proc::{ControlConfig, Controller, Robot};
+use motion::{Trajectory, TrajectorySample};
 use nalgebra::{Isometry3, Vector6};
 use perception_proc::pacing::{Pacing, StepCost};
 use perception_proc::pipeline::StepOutput;
+use shm_types::RgbdImage;
 use shm_types::{AlignmentEstimate, CommandKind, JobState, Stage, SupervisorCommand};
+use sim::Scene;
+use sim::teacher::GripperEdges;
+use sim::world::World;
 
 /// Simulated seconds to hold still with the gripper commanded open after a reset (the sim
 /// gripper moves at 2 strokes per second).
@@ -31,19 +34,13 @@ pub struct Motion {
     pub gripper: GripperEdges,
 }
 
-/// Scene + arm + controller + simulated clock.
-pub struct World {
-    /// The rendered scene (object poses are ground truth).
-    pub scene: Scene,
-    arm: SimArm,
+/// The simulated world + controller.
+pub struct Rig {
+    /// The simulated world: scene, arm, camera and clock (object poses are ground truth).
+    pub sim: World,
     controller: Controller,
     cfg: ControlConfig,
-    ee_from_camera: Isometry3<f64>,
-    now_ns: u64,
     job_id: u64,
-    frame_seq: u64,
-    rgb: Vec<u8>,
-    depth: Vec<u16>,
     frames: Option<FrameRecorder>,
 }
 
@@ -54,84 +51,56 @@ struct FrameRecorder {
     taken: Vec<(RgbdImage, usize)>,
 }
 
-impl World {
+impl Rig {
     /// A world at rest with the arm at the scene's start pose.
     pub fn new(
         scene: Scene,
         arm: &control_proc::ArmParams,
         cfg: &ControlConfig,
     ) -> Result<Self, TabletopError> {
-        let sim = SimArm::new(arm);
-        let ee_from_camera = sim.ee_from_camera();
-        let controller =
-            Controller::new(cfg, arm.limits(), ee_from_camera, EventSink::discarding())
-                .map_err(|e| TabletopError::Invalid(format!("starting the controller: {e}")))?;
-        let n = scene.camera.width as usize * scene.camera.height as usize;
+        let sim = World::new(scene, &arm.sim_spec());
+        let controller = Controller::new(
+            cfg,
+            arm.limits(),
+            sim.ee_from_camera(),
+            EventSink::discarding(),
+        )
+        .map_err(|e| TabletopError::Invalid(format!("starting the controller: {e}")))?;
         Ok(Self {
-            scene,
-            arm: sim,
+            sim,
             controller,
             cfg: cfg.clone(),
-            ee_from_camera,
-            // Stamps of 0 mean "not stamped" in a trace: start the clock at one second.
-            now_ns: 1_000_000_000,
             job_id: 0,
-            frame_seq: 0,
-            rgb: vec![0; n * 3],
-            depth: vec![0; n],
             frames: None,
         })
     }
 
     /// Simulated time, ns.
     pub fn now_ns(&self) -> u64 {
-        self.now_ns
+        self.sim.now_ns()
     }
 
     /// World-from-ee now.
     pub fn ee_pose(&self) -> Isometry3<f64> {
-        self.arm.pose()
+        self.sim.ee_pose()
     }
 
     /// The hand-eye extrinsic.
     pub fn ee_from_camera(&self) -> Isometry3<f64> {
-        self.ee_from_camera
+        self.sim.ee_from_camera()
     }
 
-    /// Share of object `index`'s footprint (opaque texels, sampled) that the wrist camera
-    /// sees from the arm's current pose: ground truth for "was the object in view at all",
-    /// without rendering. 0 for an unknown index.
+    /// Share of object `index`'s footprint the wrist camera sees (see
+    /// [`World::object_in_view`]).
     pub fn object_in_view(&self, index: usize) -> f64 {
-        let Some(obj) = self.scene.objects.get(index) else {
-            return 0.0;
-        };
-        let camera_from_world = (self.arm.pose() * self.ee_from_camera).inverse();
-        let cam = &self.scene.camera;
-        let (w, h) = (obj.texture.width(), obj.texture.height());
-        // About 64 x 64 samples, whatever the image's resolution.
-        let step = (w.max(h) / 64).max(1);
-        let (mut seen, mut total) = (0usize, 0usize);
-        for ty in (0..h).step_by(step) {
-            for tx in (0..w).step_by(step) {
-                if obj.texture.alpha_at(tx, ty) <= 0.5 {
-                    continue;
-                }
-                total += 1;
-                let [x, y] = obj.texel_to_world(tx as f64 + 0.5, ty as f64 + 0.5);
-                let p = camera_from_world * nalgebra::Point3::new(x, y, obj.height);
-                let inside = cam.intrinsics.project(&p).is_some_and(|(u, v)| {
-                    // Pixel centres at integers: the image spans -0.5 .. size - 0.5.
-                    let within = |c: f64, size: u32| c >= -0.5 && c < size as f64 - 0.5;
-                    within(u, cam.width) && within(v, cam.height)
-                });
-                seen += usize::from(inside);
-            }
-        }
-        if total == 0 {
-            0.0
-        } else {
-            seen as f64 / total as f64
-        }
+        self.sim.object_in_view(index)
+    }
+
+    /// Renders the wrist camera's view from the arm's current pose.
+    pub fn capture(&mut self) -> Result<RgbdImage, TabletopError> {
+        self.sim
+            .capture()
+            .map_err(|e| TabletopError::Invalid(format!("rendering the wrist view: {e}")))
     }
 
     /// The controller's job.
@@ -153,8 +122,8 @@ impl World {
         let mut cmd = SupervisorCommand::new("control", CommandKind::ResetArm);
         cmd.pose = pose.into();
         self.controller
-            .handle_command(&cmd, self.now_ns, &mut self.arm);
-        let at = self.arm.pose();
+            .handle_command(&cmd, self.sim.now_ns(), &mut self.sim.arm);
+        let at = self.sim.arm.pose();
         if (at.translation.vector - pose.translation.vector).norm() > 1e-9 {
             return Err(TabletopError::Invalid(format!(
                 "the arm cannot be put at {:?} (outside the scene's [arm] workspace?)",
@@ -164,8 +133,8 @@ impl World {
         // Open the gripper a previous run left closed (the controller keeps its last gripper
         // command across jobs): a zero twist with the gripper open, held until it is open.
         self.start_velocity();
-        let end = self.now_ns + (OPEN_GRIPPER_S * 1e9) as u64;
-        while self.now_ns < end {
+        let end = self.sim.now_ns() + (OPEN_GRIPPER_S * 1e9) as u64;
+        while self.sim.now_ns() < end {
             self.send_twist(&[0.0; 6], 0.0);
             self.tick(None);
         }
@@ -173,52 +142,26 @@ impl World {
         Ok(())
     }
 
-    /// Renders the wrist camera's view from the arm's current pose.
-    pub fn capture(&mut self) -> Result<RgbdImage, TabletopError> {
-        let world_from_ee = self.arm.pose();
-        let world_from_camera = world_from_ee * self.ee_from_camera;
-        camera_proc::render(
-            &self.scene,
-            &world_from_camera,
-            &mut self.rgb,
-            &mut self.depth,
-        )
-        .map_err(|e| TabletopError::Invalid(format!("rendering the wrist view: {e}")))?;
-        let cam = &self.scene.camera;
-        self.frame_seq += 1;
-        Ok(RgbdImage {
-            width: cam.width,
-            height: cam.height,
-            intrinsics: cam.intrinsics,
-            depth_scale: 0.001,
-            rgb: self.rgb.clone(),
-            depth: self.depth.clone(),
-            world_from_camera: Some(world_from_camera),
-            world_from_ee: Some(world_from_ee),
-            seq: self.frame_seq,
-        })
-    }
-
     /// One control period: controller step, arm step, clock forward. Returns the executed
     /// twist and gripper command.
     pub fn tick(&mut self, motion: Option<&mut Motion>) -> (Vector6<f64>, f32) {
         let dt = self.period_s();
-        let reading = match self.arm.read() {
+        let reading = match self.sim.arm.read() {
             Ok(r) => r,
             Err(_) => unreachable!("the sim arm always reads"),
         };
-        let out = self.controller.step(&reading, self.now_ns, dt);
-        let _ = self.arm.command(&out.twist, out.gripper, dt);
-        let executed = self.arm.twist();
+        let out = self.controller.step(&reading, self.sim.now_ns(), dt);
+        let _ = self.sim.arm.command(&out.twist, out.gripper, dt);
+        let executed = self.sim.arm.twist();
         if self
             .frames
             .as_ref()
-            .is_some_and(|f| self.now_ns >= f.next_ns)
+            .is_some_and(|f| self.sim.now_ns() >= f.next_ns)
         {
             let at = motion.as_ref().map_or(0, |m| m.samples.len());
             if let Ok(image) = self.capture() {
                 let f = self.frames.as_mut().expect("checked above");
-                f.next_ns = self.now_ns + f.period_ns;
+                f.next_ns = self.sim.now_ns() + f.period_ns;
                 f.taken.push((image, at));
             }
         }
@@ -229,9 +172,9 @@ impl World {
                 twist: std::array::from_fn(|i| executed[i]),
                 gripper: out.gripper,
             });
-            m.gripper.observe(out.gripper, self.arm.pose());
+            m.gripper.observe(out.gripper, self.sim.arm.pose());
         }
-        self.now_ns += self.cfg.period_ns();
+        self.sim.advance_clock(self.cfg.period_ns());
         (out.twist, out.gripper)
     }
 
@@ -244,8 +187,8 @@ impl World {
     }
 
     fn run_job(&mut self, mut motion: Option<&mut Motion>) -> JobState {
-        let end = self.now_ns + (JOB_LIMIT_S * 1e9) as u64;
-        while self.controller.job().state == JobState::Running && self.now_ns < end {
+        let end = self.sim.now_ns() + (JOB_LIMIT_S * 1e9) as u64;
+        while self.controller.job().state == JobState::Running && self.sim.now_ns() < end {
             self.tick(motion.as_deref_mut());
             // The replay loader is a real thread: give it the core while it reads the file.
             if self.controller.mode() == shm_types::ControlMode::Replay
@@ -260,7 +203,7 @@ impl World {
     /// Moves to `target` with the controller's go-to law; returns how the job ended.
     pub fn go_to(&mut self, target: Isometry3<f64>, motion: Option<&mut Motion>) -> JobState {
         let id = self.next_job();
-        if !self.controller.go_to(target, id, self.now_ns) {
+        if !self.controller.go_to(target, id, self.sim.now_ns()) {
             return JobState::Failed;
         }
         self.run_job(motion)
@@ -282,7 +225,7 @@ impl World {
             )));
         }
         self.controller
-            .handle_command(&cmd, self.now_ns, &mut self.arm);
+            .handle_command(&cmd, self.sim.now_ns(), &mut self.sim.arm);
         Ok(self.run_job(motion))
     }
 
@@ -292,12 +235,12 @@ impl World {
         cmd.arg = goal_id;
         cmd.mode = dof;
         self.controller
-            .handle_command(&cmd, self.now_ns, &mut self.arm);
+            .handle_command(&cmd, self.sim.now_ns(), &mut self.sim.arm);
     }
 
     /// World-from-camera now.
     pub fn camera_pose(&self) -> Isometry3<f64> {
-        self.arm.pose() * self.ee_from_camera
+        self.sim.camera_pose()
     }
 
     /// Lets the arm move one camera frame at a time until `pacing` finds the wrist view worth
@@ -305,7 +248,7 @@ impl World {
     pub fn wait_for_view(&mut self, pacing: &Pacing) -> bool {
         let period_s = 1.0 / camera_proc::config::CameraConfig::default().rate_hz;
         while self.job().state == JobState::Running {
-            if pacing.worth_perceiving(&self.camera_pose(), self.now_ns) {
+            if pacing.worth_perceiving(&self.camera_pose(), self.sim.now_ns()) {
                 return true;
             }
             self.advance(period_s, None);
@@ -326,18 +269,18 @@ impl World {
         if let Some(from) = image.world_from_camera.as_ref() {
             let asked = out.alignment.as_ref().ok().map(|a| &a.camera_delta);
             let cost = StepCost::of(&out.timing, next_passes);
-            pacing.perceived(from, asked, self.now_ns, cost);
+            pacing.perceived(from, asked, self.sim.now_ns(), cost);
         }
     }
 
     /// Hands an estimate of a frame captured at `captured_ns` to the controller, stamped as
     /// published now (after the caller advanced the clock by the perception time).
     pub fn deliver_estimate(&mut self, mut est: AlignmentEstimate, captured_ns: u64) {
-        est.trace.seq = self.frame_seq;
+        est.trace.seq = self.sim.frame_seq();
         est.trace.stamps_ns[Stage::Captured as usize] = captured_ns;
-        est.trace.stamps_ns[Stage::Processed as usize] = self.now_ns;
-        est.trace.stamps_ns[Stage::ResultPublished as usize] = self.now_ns;
-        self.controller.handle_estimate(&est, self.now_ns);
+        est.trace.stamps_ns[Stage::Processed as usize] = self.sim.now_ns();
+        est.trace.stamps_ns[Stage::ResultPublished as usize] = self.sim.now_ns();
+        self.controller.handle_estimate(&est, self.sim.now_ns());
     }
 
     /// Starts velocity mode (twists streamed by a policy).
@@ -345,32 +288,32 @@ impl World {
         let mut cmd = SupervisorCommand::new("control", CommandKind::VelocityMode);
         cmd.arg = self.next_job();
         self.controller
-            .handle_command(&cmd, self.now_ns, &mut self.arm);
+            .handle_command(&cmd, self.sim.now_ns(), &mut self.sim.arm);
     }
 
     /// Streams one twist command, stamped now.
     pub fn send_twist(&mut self, twist: &[f64; 6], gripper: f32) {
         let mut cmd = shm_types::TwistCommand {
-            trace: shm_types::Trace::new(self.now_ns),
+            trace: shm_types::Trace::new(self.sim.now_ns()),
             twist: *twist,
             gripper,
         };
-        cmd.trace.stamps_ns[Stage::Published as usize] = self.now_ns;
-        self.controller.handle_twist(&cmd, self.now_ns);
+        cmd.trace.stamps_ns[Stage::Published as usize] = self.sim.now_ns();
+        self.controller.handle_twist(&cmd, self.sim.now_ns());
     }
 
     /// Stops any job (zero velocity from the next tick).
     pub fn halt(&mut self) {
         let cmd = SupervisorCommand::new("control", CommandKind::Halt);
         self.controller
-            .handle_command(&cmd, self.now_ns, &mut self.arm);
+            .handle_command(&cmd, self.sim.now_ns(), &mut self.sim.arm);
     }
 
     /// From now on, takes a wrist frame every `period_s` of simulated time while ticking.
     pub fn record_frames(&mut self, period_s: f64) {
         self.frames = Some(FrameRecorder {
             period_ns: (period_s.max(1e-3) * 1e9) as u64,
-            next_ns: self.now_ns,
+            next_ns: self.sim.now_ns(),
             taken: Vec::new(),
         });
     }
@@ -392,22 +335,24 @@ pub fn trajectory(motion: &Motion) -> Trajectory {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dinobot::teacher::{self, TeacherParams};
     use nalgebra::{Translation3, Vector3};
+    use sim::teacher::{self, TeacherParams};
     use std::path::Path;
 
-    fn world() -> World {
+    fn world() -> Rig {
         let repo = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
         let scene = Scene::load(&repo.join("scenes/tabletop.toml")).unwrap();
         let control = control_proc::config::load(&repo.join("dinobot.toml")).unwrap();
-        World::new(scene, &control.arm, &control.control).unwrap()
+        Rig::new(scene, &control.arm, &control.control).unwrap()
     }
 
     #[test]
     fn the_object_is_in_view_above_it_and_out_of_view_far_from_it() {
         let mut w = world();
-        let above =
-            teacher::bottleneck_pose(&w.scene.objects[0].world_pose(), &TeacherParams::default());
+        let above = teacher::bottleneck_pose(
+            &w.sim.scene.objects[0].world_pose(),
+            &TeacherParams::default(),
+        );
         w.reset_arm(&above).unwrap();
         assert_eq!(w.object_in_view(0), 1.0);
         // The camera sits 6 cm off the tool axis, towards world -y (the tool looks down):

@@ -2,9 +2,9 @@
 
 mod common;
 
-use camera_proc::{RenderOptions, Scene, render, render_with};
 use common::{apple_scene_text, buffers, scene_from, top_down};
 use nalgebra::{Isometry3, Point3, Vector3};
+use sim::{RenderOptions, Scene, render, render_with};
 
 const CAMERA_HEIGHT: f64 = 0.40;
 

@@ -4,9 +4,10 @@
 //! `cargo bench -p camera_proc`; set `RENDER_PREVIEW=/tmp/x` to also save the first frame as
 //! `/tmp/x.rgb.png` + `.depth.png` + `.json`.
 
-use camera_proc::noise::{NoiseModel, SensorNoise};
-use camera_proc::{RenderOptions, RgbdImage, Scene, render_with, save_rgbd};
 use nalgebra::{Isometry3, Vector3};
+use shm_types::{RgbdImage, save_rgbd};
+use sim::noise::{NoiseModel, SensorNoise};
+use sim::{RenderOptions, Scene, render_with};
 use std::path::Path;
 use std::time::Instant;
 

@@ -1,9 +1,33 @@
-//! Velocity and acceleration limiting of twists: the one place that decides how fast a twist
-//! may change, used by the controller (what it sends) and the simulated arm (what it can do).
+//! An arm's motion limits, and velocity and acceleration limiting of twists: the one place
+//! that decides how fast a twist may change, used by the controller (what it sends) and the
+//! simulated arm (what it can do).
 
-use crate::config::Limits;
 use crate::geometry::{join, split};
 use nalgebra::{Vector3, Vector6};
+
+/// Motion limits of an arm, as the controller needs them (SI units, radians).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Linear speed limit, m/s.
+    pub linear_speed: f64,
+    /// Angular speed limit, rad/s.
+    pub angular_speed: f64,
+    /// Linear acceleration limit, m/s^2.
+    pub linear_accel: f64,
+    /// Angular acceleration limit, rad/s^2.
+    pub angular_accel: f64,
+    /// Workspace box lower corner.
+    pub workspace_min: Vector3<f64>,
+    /// Workspace box upper corner.
+    pub workspace_max: Vector3<f64>,
+}
+
+impl Limits {
+    /// Whether `p` lies in the workspace box.
+    pub fn contains(&self, p: &Vector3<f64>) -> bool {
+        (0..3).all(|i| p[i] >= self.workspace_min[i] && p[i] <= self.workspace_max[i])
+    }
+}
 
 /// Shapes a stream of desired twists into one that respects speed and acceleration limits.
 #[derive(Debug, Clone)]

@@ -5,9 +5,9 @@
 //! `S.json` (size, intrinsics, depth scale, optional poses). Each file is written to a
 //! temporary name and renamed, metadata last, so a frame whose `.json` exists is complete.
 
+use crate::{FRAME_MAX_HEIGHT, FRAME_MAX_WIDTH, Intrinsics, Pose, RgbdFrame};
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
-use shm_types::{FRAME_MAX_HEIGHT, FRAME_MAX_WIDTH, Intrinsics, Pose, RgbdFrame};
 use std::path::{Path, PathBuf};
 
 /// Why RGB-D files could not be read or written.

@@ -2,9 +2,9 @@
 
 mod common;
 
-use camera_proc::Scene;
-use camera_proc::scene::SceneError;
 use common::{APPLE, apple_scene_text, fake_path, scene_from};
+use sim::Scene;
+use sim::scene::SceneError;
 
 fn error_of(text: &str) -> String {
     match Scene::from_toml(text, &fake_path()) {

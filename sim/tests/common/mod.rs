@@ -2,8 +2,8 @@
 
 #![allow(dead_code)]
 
-use camera_proc::Scene;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use sim::Scene;
 use std::path::{Path, PathBuf};
 
 /// The apple used everywhere (fetched into the cache on first use).

@@ -1,11 +1,23 @@
 //! The simulated arm: integrates end-effector twists exactly on SE(3) within speed,
 //! acceleration and workspace limits, with a gripper that moves at a finite speed.
 
-use crate::config::{ArmParams, Limits};
-use crate::geometry::{join, se3_exp, split};
-use crate::limits::TwistLimiter;
-use crate::robot::{Robot, RobotError, RobotReading};
+use motion::Limits;
+use motion::geometry::{join, se3_exp, split};
+use motion::limits::TwistLimiter;
 use nalgebra::{Isometry3, Vector6};
+
+/// What the simulated arm is: where it starts, where its camera sits, how fast it may move.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmSpec {
+    /// World-from-ee pose it starts at.
+    pub start_pose: Isometry3<f64>,
+    /// End-effector-from-camera extrinsic.
+    pub ee_from_camera: Isometry3<f64>,
+    /// Speed, acceleration and workspace limits.
+    pub limits: Limits,
+    /// Gripper speed in strokes per second.
+    pub gripper_speed: f64,
+}
 
 /// A kinematic arm that does what it is told as far as its limits allow.
 #[derive(Debug, Clone)]
@@ -21,15 +33,15 @@ pub struct SimArm {
 }
 
 impl SimArm {
-    /// An arm at the scene's start pose, at rest, gripper open.
-    pub fn new(params: &ArmParams) -> Self {
+    /// An arm at its start pose, at rest, gripper open.
+    pub fn new(spec: &ArmSpec) -> Self {
         Self {
-            pose: params.start_pose.isometry(),
-            ee_from_camera: params.ee_from_camera.isometry(),
-            drive: TwistLimiter::new(params.limits()),
+            pose: spec.start_pose,
+            ee_from_camera: spec.ee_from_camera,
+            drive: TwistLimiter::new(spec.limits),
             gripper: 0.0,
             gripper_target: 0.0,
-            gripper_speed: params.gripper_speed,
+            gripper_speed: spec.gripper_speed,
             clamped: false,
             clamp_count: 0,
         }
@@ -102,82 +114,59 @@ impl SimArm {
     }
 }
 
-impl Robot for SimArm {
-    fn backend(&self) -> &'static str {
-        "sim"
+impl SimArm {
+    /// Whether the workspace boundary stopped the arm in the last step.
+    pub fn clamped(&self) -> bool {
+        self.clamped
     }
 
-    fn start(&mut self) -> Result<(), RobotError> {
-        Ok(())
-    }
-
-    fn read(&mut self) -> Result<RobotReading, RobotError> {
-        Ok(RobotReading {
-            world_from_ee: self.pose,
-            ee_twist: self.drive.current(),
-            gripper: self.gripper,
-            workspace_clamped: self.clamped,
-        })
-    }
-
-    fn command(&mut self, twist: &Vector6<f64>, gripper: f32, dt: f64) -> Result<(), RobotError> {
-        self.step(twist, gripper, dt);
-        Ok(())
-    }
-
-    fn ee_from_camera(&self) -> Isometry3<f64> {
+    /// The end-effector-from-camera extrinsic.
+    pub fn ee_from_camera(&self) -> Isometry3<f64> {
         self.ee_from_camera
     }
 
-    fn limits(&self) -> Limits {
+    /// Its limits.
+    pub fn limits(&self) -> Limits {
         *self.drive.limits()
     }
 
-    fn teleport(&mut self, pose: &Isometry3<f64>) -> Result<(), RobotError> {
+    /// Puts the arm at `pose`, at rest (the simulator's reset); refuses a pose that is not
+    /// finite or lies outside the workspace.
+    pub fn teleport(&mut self, pose: &Isometry3<f64>) -> Result<(), &'static str> {
         let finite = pose.translation.vector.iter().all(|v| v.is_finite())
             && pose.rotation.coords.iter().all(|v| v.is_finite());
         if !finite {
-            return Err(RobotError::Rejected("teleport pose is not finite"));
+            return Err("teleport pose is not finite");
         }
         if !self.drive.limits().contains(&pose.translation.vector) {
-            return Err(RobotError::Rejected(
-                "teleport pose is outside the workspace",
-            ));
+            return Err("teleport pose is outside the workspace");
         }
         self.pose = *pose;
         self.drive.set_current(Vector6::zeros());
         self.clamped = false;
         Ok(())
     }
-
-    fn stop(&mut self) {}
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-    use crate::config::{LimitSpec, PoseSpec, WorkspaceSpec};
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
-    pub(crate) fn params() -> ArmParams {
-        ArmParams {
-            start_pose: PoseSpec {
-                xyz: [0.0, 0.0, 0.45],
-                rpy_deg: [180.0, 0.0, 0.0],
-            },
-            ee_from_camera: PoseSpec {
-                xyz: [0.0; 3],
-                rpy_deg: [0.0; 3],
-            },
-            workspace: WorkspaceSpec {
-                min: [-0.5, -0.5, 0.05],
-                max: [0.5, 0.5, 0.8],
-            },
-            limits: LimitSpec {
-                linear_mps: 0.5,
-                angular_dps: 2f64.to_degrees(),
-                linear_accel_mps2: 2.0,
-                angular_accel_dps2: 8f64.to_degrees(),
+    fn params() -> ArmSpec {
+        ArmSpec {
+            start_pose: Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, 0.45),
+                UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+            ),
+            ee_from_camera: Isometry3::identity(),
+            limits: Limits {
+                linear_speed: 0.5,
+                angular_speed: 2.0,
+                linear_accel: 2.0,
+                angular_accel: 8.0,
+                workspace_min: Vector3::new(-0.5, -0.5, 0.05),
+                workspace_max: Vector3::new(0.5, 0.5, 0.8),
             },
             gripper_speed: 2.0,
         }
@@ -247,7 +236,7 @@ pub(crate) mod tests {
         let mut seen = false;
         for _ in 0..2000 {
             arm.step(&down, 0.0, 0.002);
-            seen |= arm.read().unwrap().workspace_clamped;
+            seen |= arm.clamped();
         }
         assert!(seen && arm.clamp_count() > 0);
         assert!((arm.pose().translation.z - 0.05).abs() < 1e-12);

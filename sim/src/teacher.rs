@@ -2,7 +2,7 @@
 //! starts (the bottleneck pose) and what motion performs the task, so demonstrations are
 //! reproducible. A real arm has an operator instead; the recorder does not care which.
 
-use control_proc::trajectory::{Trajectory, TrajectorySample};
+use motion::trajectory::{Trajectory, TrajectorySample};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 /// Tasks the teacher knows.
