@@ -4,8 +4,8 @@
 //! Layout of one demo, `<root>/<id>/`:
 //! - `meta.json`: [`DemoMeta`] (task, object class, time, intrinsics, control rate, version)
 //! - `bottleneck.rgb.png`, `bottleneck.depth.png`, `bottleneck.json`: the bottleneck
-//!   observation in `camera_proc`'s RGB-D file format
-//! - `trajectory.bin`: `control_proc`'s trajectory file (bincode)
+//!   observation in `shm_types::rgbd`'s RGB-D file format
+//! - `trajectory.bin`: `motion`'s trajectory file (bincode)
 //! - `embedding-<model tag>-<kind>.f32`: the bottleneck's retrieval embeddings, keyed by the
 //!   model and the embedding kind (`whole`, `crop`, ...; a demo from before kinds has only
 //!   `embedding-<model tag>.f32`, its whole-frame CLS)

@@ -1,4 +1,4 @@
-//! Rendered alignment trials with known ground truth (camera_proc's simulator): one object on
+//! Rendered alignment trials with known ground truth (the `sim` crate's renderer): one object on
 //! the textured table, seen top-down from the arm's start pose, then moved by a known planar
 //! motion (or swapped for another object of its class).
 //!

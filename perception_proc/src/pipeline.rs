@@ -23,7 +23,7 @@ use shm_types::RgbdImage;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// File stem of the bottleneck observation inside a demo folder (camera_proc's format:
+/// File stem of the bottleneck observation inside a demo folder (`shm_types::rgbd`'s format:
 /// `bottleneck.rgb.png`, `bottleneck.depth.png`, `bottleneck.json`).
 pub const BOTTLENECK_STEM: &str = "bottleneck";
 

@@ -1,4 +1,4 @@
-//! Alignment on rendered scenes at known poses (camera_proc's renderer, real ONNX Runtime).
+//! Alignment on rendered scenes at known poses (the simulator's renderer, real ONNX Runtime).
 //!
 //! Tolerances, at the default 224 input: one patch covers about 2.2 cm of the table from
 //! 0.43 m (30 frame pixels at fx = 615); best-buddy matches are patch-level, refined below the

@@ -1,5 +1,5 @@
 //! The font the plots' text is drawn with: DejaVu Sans from the system, or from the Debian
-//! package `fonts-dejavu-core` fetched into the cache on first use (the way camera_proc
+//! package `fonts-dejavu-core` fetched into the cache on first use (the way the simulator
 //! fetches its clip-art). Nothing fetched is committed.
 
 use std::fs;

@@ -7,6 +7,14 @@
 //! Python side runs in a virtual environment under the asset cache, created with pinned
 //! packages on first use.
 
+mod env;
+mod frames;
+
+pub use env::ensure_python;
+use env::run_python;
+pub use frames::npy_bytes;
+use frames::write_frames;
+
 use super::{BenchError, STAGES, Spread};
 use crate::scenario::{self, Motion, Trial};
 use nalgebra::{Isometry3, Matrix4};
@@ -15,11 +23,8 @@ use perception_proc::config::PerceptionConfig;
 use perception_proc::fetch;
 use perception_proc::pipeline::{Perception, view_of};
 use serde_json::{Value, json};
-use shm_types::RgbdImage;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
-use std::process::Command;
 
 /// The reference script, in the repository's `benchmarks` folder.
 pub const SCRIPT: &str = concat!(
@@ -272,7 +277,13 @@ pub fn bench_vs_python(
     }
     let python = ensure_python()?;
     let trials = render_trials()?;
-    let folder = TempDir::new()?;
+    let folder = tempfile::Builder::new()
+        .prefix("dinobot-vs-python-")
+        .tempdir()
+        .map_err(|source| BenchError::Write {
+            path: std::env::temp_dir(),
+            source,
+        })?;
     let mut report = VsPythonReport {
         threads: config.threads,
         load_average: crate::machine::load_average(),
@@ -508,270 +519,6 @@ fn cosine(a: &[f32], b: &[f64]) -> f64 {
     let na = a.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
     let nb = b.iter().map(|x| x * x).sum::<f64>().sqrt();
     dot / (na * nb)
-}
-
-// ------------------------------------------------------------------- frames on disk
-
-/// A folder removed when dropped.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new() -> Result<Self, BenchError> {
-        let path = std::env::temp_dir().join(format!(
-            "dinobot-vs-python-{}-{}",
-            std::process::id(),
-            std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_nanos())
-        ));
-        std::fs::create_dir_all(&path).map_err(|source| BenchError::Write {
-            path: path.clone(),
-            source,
-        })?;
-        Ok(Self(path))
-    }
-
-    fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// A `.npy` file (format 1.0): C-order array of `descr` (`|u1`, `<u2`) and `shape`.
-pub fn npy_bytes(descr: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
-    let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
-    let shape = match dims.len() {
-        1 => format!("({},)", dims[0]),
-        _ => format!("({})", dims.join(", ")),
-    };
-    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
-    // Magic (6) + version (2) + length (2) + header + newline, padded to 64 bytes.
-    let unpadded = 10 + header.len() + 1;
-    header.push_str(&" ".repeat(unpadded.next_multiple_of(64) - unpadded));
-    header.push('\n');
-    let mut out = Vec::with_capacity(10 + header.len() + data.len());
-    out.extend_from_slice(b"\x93NUMPY\x01\x00");
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out.extend_from_slice(data);
-    out
-}
-
-fn write_file(path: &Path, bytes: &[u8]) -> Result<(), BenchError> {
-    std::fs::write(path, bytes).map_err(|source| BenchError::Write {
-        path: path.to_path_buf(),
-        source,
-    })
-}
-
-/// `STEM.rgb.npy` (H x W x 3 u8), `STEM.depth.npy` (H x W u16) and the image's camera.
-fn write_image(dir: &Path, stem: &str, image: &RgbdImage) -> Result<Value, BenchError> {
-    let (w, h) = (image.width as usize, image.height as usize);
-    write_file(
-        &dir.join(format!("{stem}.rgb.npy")),
-        &npy_bytes("|u1", &[h, w, 3], &image.rgb),
-    )?;
-    let depth: Vec<u8> = image.depth.iter().flat_map(|d| d.to_le_bytes()).collect();
-    write_file(
-        &dir.join(format!("{stem}.depth.npy")),
-        &npy_bytes("<u2", &[h, w], &depth),
-    )?;
-    let pose = image
-        .world_from_camera
-        .unwrap_or_else(Isometry3::identity)
-        .to_homogeneous();
-    let k = image.intrinsics;
-    Ok(json!({
-        "stem": stem,
-        "depth_scale": image.depth_scale,
-        "intrinsics": {"fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy},
-        "world_from_camera": pose.transpose().as_slice(),
-    }))
-}
-
-fn write_frames(
-    dir: &Path,
-    trials: &[Trial],
-    model: &Path,
-    size: usize,
-    threads: usize,
-    n_frames: usize,
-    align: &AlignConfig,
-) -> Result<(), BenchError> {
-    let bottleneck = write_image(dir, "bottleneck", &trials[0].bottleneck)?;
-    let live = trials
-        .iter()
-        .enumerate()
-        .map(|(i, t)| write_image(dir, &format!("live{i}"), &t.live))
-        .collect::<Result<Vec<_>, _>>()?;
-    let spec = json!({
-        "model": model, "input_size": size, "threads": threads.max(1),
-        "frames": n_frames, "warmup": WARMUP, "rounds": ROUNDS,
-        "bottleneck": bottleneck, "live": live,
-        "align": serde_json::to_value(align).expect("AlignConfig serialises"),
-    });
-    write_file(
-        &dir.join("frames.json"),
-        serde_json::to_string_pretty(&spec)
-            .expect("JSON values serialise")
-            .as_bytes(),
-    )
-}
-
-// ------------------------------------------------------------------- Python side
-
-/// The reference environment's interpreter, created under the asset cache on first use
-/// (`python3 -m venv`, then `pip install` of [`requirements`]); a marker file records what
-/// was installed, so a changed pin reinstalls.
-pub fn ensure_python() -> Result<PathBuf, BenchError> {
-    let dir = fetch::cache_dir().join("python").join("venv");
-    let python = dir.join("bin").join("python");
-    let marker = dir.join("dinobot-requirements.txt");
-    let wanted = requirements().join("\n");
-    if python.is_file() && std::fs::read_to_string(&marker).is_ok_and(|m| m.trim() == wanted) {
-        return Ok(python);
-    }
-    let base = std::env::var(PYTHON_ENV).unwrap_or_else(|_| "python3".into());
-    eprintln!(
-        "setting up the Python reference environment in {} (first use: {} -m venv, pip install {}) ...",
-        dir.display(),
-        base,
-        requirements().join(" ")
-    );
-    if dir.exists() {
-        // A half-made environment (no marker) is made again, not patched.
-        std::fs::remove_dir_all(&dir).map_err(|source| BenchError::Write {
-            path: dir.clone(),
-            source,
-        })?;
-    }
-    let venv = Command::new(&base).arg("-m").arg("venv").arg(&dir).output();
-    check_command(venv, &format!("`{base} -m venv {}`", dir.display()), || {
-        format!(
-            "install python3 with its venv module (Debian: python3-venv) or point ${PYTHON_ENV} at one"
-        )
-    })?;
-    let pip = Command::new(&python)
-        .args(["-m", "pip", "install", "--disable-pip-version-check", "-q"])
-        .args(requirements())
-        .status();
-    let ok = pip.as_ref().is_ok_and(|s| s.success());
-    if !ok {
-        return Err(BenchError::Python(format!(
-            "pip install {} into {} failed ({}). Fix: check that PyPI is reachable (pip's own \
-             message is above), then run the bench again",
-            requirements().join(" "),
-            dir.display(),
-            match pip {
-                Ok(s) => s.to_string(),
-                Err(e) => e.to_string(),
-            }
-        )));
-    }
-    write_file(&marker, wanted.as_bytes())?;
-    eprintln!("Python reference environment ready");
-    Ok(python)
-}
-
-fn check_command(
-    out: std::io::Result<std::process::Output>,
-    what: &str,
-    fix: impl FnOnce() -> String,
-) -> Result<(), BenchError> {
-    match out {
-        Ok(o) if o.status.success() => Ok(()),
-        Ok(o) => Err(BenchError::Python(format!(
-            "{what} failed ({}): {}. Fix: {}",
-            o.status,
-            String::from_utf8_lossy(&o.stderr).trim(),
-            fix()
-        ))),
-        Err(e) => Err(BenchError::Python(format!(
-            "{what} could not start: {e}. Fix: {}",
-            fix()
-        ))),
-    }
-}
-
-/// Runs the reference on `frames`, calling `between(r)` before each of its [`ROUNDS`]
-/// shares (after its warm-up), and returns its JSON report.
-fn run_python(
-    python: &Path,
-    frames: &Path,
-    out: &Path,
-    mut between: impl FnMut(usize),
-) -> Result<Value, BenchError> {
-    use std::io::{BufRead, BufReader, Write};
-    let script = Path::new(SCRIPT);
-    if !script.is_file() {
-        return Err(BenchError::Python(format!(
-            "the reference script `{}` is missing: run the bench from a checkout of the repository",
-            script.display()
-        )));
-    }
-    let what = format!("`{} {}`", python.display(), script.display());
-    let mut child = Command::new(python)
-        .arg(script)
-        .arg(frames)
-        .arg(out)
-        .stdin(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .map_err(|e| BenchError::Python(format!("cannot start {what}: {e}")))?;
-    let mut stdin = child.stdin.take().expect("stdin is piped");
-    let mut lines = BufReader::new(child.stdout.take().expect("stdout is piped")).lines();
-    let mut expect = |word: &str| -> Result<(), BenchError> {
-        match lines.next() {
-            Some(Ok(line)) if line.trim() == word => Ok(()),
-            other => Err(BenchError::Python(format!(
-                "{what} said {other:?} where `{word}` was expected; its message is above"
-            ))),
-        }
-    };
-    let mut rounds = || -> Result<(), BenchError> {
-        expect("ready")?;
-        for r in 0..ROUNDS {
-            between(r);
-            writeln!(stdin, "go")
-                .and_then(|()| stdin.flush())
-                .map_err(|e| BenchError::Python(format!("{what} stopped reading: {e}")))?;
-            expect("done")?;
-        }
-        Ok(())
-    };
-    let outcome = rounds();
-    if outcome.is_err() {
-        // It failed or hangs: do not wait on it.
-        let _ = child.kill();
-    }
-    let status = child.wait();
-    outcome?;
-    match status {
-        Ok(s) if s.success() => {}
-        Ok(s) => {
-            return Err(BenchError::Python(format!(
-                "{what} failed ({s}); its message is above"
-            )));
-        }
-        Err(e) => return Err(BenchError::Python(format!("waiting for {what}: {e}"))),
-    }
-    let text = std::fs::read_to_string(out).map_err(|e| {
-        BenchError::Python(format!(
-            "reading the reference's output {}: {e}",
-            out.display()
-        ))
-    })?;
-    serde_json::from_str(&text).map_err(|e| {
-        BenchError::Python(format!(
-            "the reference's output {} is not JSON: {e}",
-            out.display()
-        ))
-    })
 }
 
 #[cfg(test)]
