@@ -2,10 +2,10 @@
 //! refined (crop) stage return, with the true motion, on rendered pairs.
 //! `cargo run --release -p perception_proc --example small_motions [same|other]`
 
-use perception_proc::align::AlignConfig;
 use perception_proc::model::DinoOptions;
 use perception_proc::pipeline::{Perception, view_of};
 use perception_proc::scenario::{self, Motion};
+use perception_proc::view::AlignConfig;
 
 fn main() -> anyhow::Result<()> {
     let same = std::env::args().nth(1).as_deref() != Some("other");

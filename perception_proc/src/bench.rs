@@ -1,12 +1,13 @@
 //! Benchmarks that print figures: per-stage timing of the perception step, and single-shot
 //! alignment accuracy on rendered scenes with known motions.
 
-use crate::align::{self, AlignConfig};
+use crate::align;
 use crate::config::PerceptionConfig;
 use crate::model::Dino;
 use crate::pipeline::{Perception, PerceptionError, view_of};
 use crate::preprocess::CropMap;
 use crate::scenario::{self, Motion, ScenarioError};
+use crate::view::{self, AlignConfig};
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
@@ -613,7 +614,7 @@ pub fn bench_alignment(
                         };
                         let entry = row.classes.entry(class.to_string()).or_default();
                         let case = if same { &mut entry.0 } else { &mut entry.1 };
-                        let result = align::prepare_view(
+                        let result = view::prepare_view(
                             features.clone(),
                             &live_view,
                             trial.live.world_from_camera.as_ref(),

@@ -42,11 +42,11 @@
 //! artificial_delay_ms = 0       # fault tests: extra latency per frame
 //! ```
 
-use crate::align::{AlignConfig, ForegroundMode};
 use crate::model::{DinoOptions, Provider};
 use crate::pacing::PacingConfig;
 use crate::pipeline::RefineConfig;
 use crate::rigid::Dof;
+use crate::view::{AlignConfig, ForegroundMode};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 

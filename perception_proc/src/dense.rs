@@ -8,9 +8,9 @@
 //! as zero (the dead zone). The sampled descriptor map varies continuously with the warp, so
 //! its minimum moves with the object however small the motion.
 
-use crate::align::PreparedView;
 use crate::preprocess::CropMap;
 use crate::rigid::{self, FitError};
+use crate::view::PreparedView;
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 
 /// Levenberg-Marquardt settings.

@@ -4,36 +4,59 @@
 //!
 //! - [`model::prepare_model`] / [`model::Dino`]: fetch + edit the ONNX graph once, run it
 //!   (and the graph cut after the descriptor block, for the crop's pass).
-//! - [`pipeline::Perception`]: model + [`align::AlignConfig`]; `load_bottleneck(dir)` (features
+//! - [`pipeline::Perception`]: model + [`view::AlignConfig`]; `load_bottleneck(dir)` (features
 //!   cached next to the demo), `step(bottleneck, live, world_from_camera)` -> CLS + alignment.
-//! - [`align`]: foreground, matching and the fit; `camera_delta` convention in its docs.
 //! - Coarse to fine (`AlignConfig::refine`, in `pipeline`): once the whole-frame estimate
 //!   (stage 0) is small, the bottleneck's object crop is re-imaged at full input size in both
 //!   views and matched again (stage 1), refined by [`dense`] feature-metric alignment
 //!   (stage 2) and, for the same object only, by [`photometric`] alignment (stage 3).
-//! - [`window`]: the coarse pass's square, slid onto the object the depth shows.
 //! - [`pacing`]: which frames a servo perceives (none the arm has not yet moved on from).
 //! - [`mod@bench`]: `bench_perception`, `bench_alignment` (printed tables and JSON).
 //! - [`scenario`]: rendered trials with ground truth, for tests and benches.
+//!
+//! # Layers of the alignment
+//!
+//! Each module imports only from the layers below it.
+//!
+//! 1. [`numeric`]: median, parabola peak, k-means, the Euclidean distance transform.
+//!    Beside it, [`rigid`] (RANSAC rigid fits) and [`matching`] (best buddies, diversity).
+//! 2. [`geometry`] (depth lookup, support plane), [`silhouette`] (object cells of a region),
+//!    [`window`] (what depth shows above the table; the coarse pass's square).
+//! 3. [`view`]: prepared views ([`view::PreparedView`]), the alignment settings and errors.
+//! 4. [`coarse`]: matching and the rigid fit of two prepared views.
+//! 5. [`dense`], then [`photometric`]: the refinement stages.
+//! 6. [`cues`]: the object-shape cues from depth outlines (handle openings, major axes,
+//!    mirror axes), behind one interface ([`cues::outline_near`], [`cues::with_shape`]).
+//! 7. [`align`]: the estimate ([`align::Alignment`], its confidence, its shared-memory form);
+//!    then [`crop_follow`], [`feature_cache`] and [`pipeline`], which runs the stages; above
+//!    it [`object_crop`] and [`worker`].
+//!
+//! The model side ([`fetch`], [`graph_edit`], [`preprocess`], [`model`]) stands apart: the
+//! alignment reads only its [`model::Features`] and [`preprocess::CropMap`].
 
 pub mod align;
 pub mod bench;
+pub mod coarse;
 pub mod config;
+pub mod crop_follow;
+pub mod cues;
 pub mod dense;
+pub mod feature_cache;
 pub mod fetch;
 pub mod geometry;
 pub mod graph_edit;
 pub mod matching;
-pub mod mirror;
 pub mod model;
+pub mod numeric;
 pub mod object_crop;
-pub mod opening;
 pub mod pacing;
 pub mod photometric;
 pub mod pipeline;
 pub mod preprocess;
 pub mod rigid;
 pub mod scenario;
+pub mod silhouette;
+pub mod view;
 pub mod visualize;
 pub mod window;
 pub mod wire;

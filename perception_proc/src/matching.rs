@@ -2,6 +2,7 @@
 //! then a diversity selection so the pairs spread over the object.
 
 use crate::model::Features;
+use crate::numeric;
 use ndarray::{Array2, ArrayView2};
 use rand::Rng;
 
@@ -111,7 +112,7 @@ pub fn diverse(
         row.slice_mut(ndarray::s![d..])
             .assign(&ndarray::ArrayView1::from(&b.descriptor(p.b)[part.clone()]));
     }
-    let labels = kmeans(&x, k, 8, rng);
+    let labels = numeric::kmeans(&x, k, 8, rng);
     let mut best: Vec<Option<usize>> = vec![None; k];
     for (i, &l) in labels.iter().enumerate() {
         if best[l].is_none_or(|j| pairs[i].saliency > pairs[j].saliency) {
@@ -177,60 +178,6 @@ pub fn log_binned(f: &Features, keep: &[bool]) -> Features {
         descriptors,
         ..f.clone()
     }
-}
-
-fn sq_dist(a: ndarray::ArrayView1<f32>, b: ndarray::ArrayView1<f32>) -> f32 {
-    a.iter().zip(b.iter()).map(|(x, y)| (x - y) * (x - y)).sum()
-}
-
-/// Cluster labels of the rows of `x`.
-fn kmeans(x: &Array2<f32>, k: usize, rounds: usize, rng: &mut impl Rng) -> Vec<usize> {
-    let n = x.nrows();
-    let mut centres = Array2::<f32>::zeros((k, x.ncols()));
-    centres.row_mut(0).assign(&x.row(rng.random_range(0..n)));
-    let mut d2: Vec<f32> = (0..n).map(|i| sq_dist(x.row(i), centres.row(0))).collect();
-    for c in 1..k {
-        let total: f32 = d2.iter().sum();
-        let mut pick = rng.random::<f32>() * total;
-        let mut chosen = n - 1;
-        for (i, d) in d2.iter().enumerate() {
-            pick -= d;
-            if pick <= 0.0 {
-                chosen = i;
-                break;
-            }
-        }
-        centres.row_mut(c).assign(&x.row(chosen));
-        for (i, d) in d2.iter_mut().enumerate() {
-            *d = d.min(sq_dist(x.row(i), centres.row(c)));
-        }
-    }
-    let mut labels = vec![0usize; n];
-    for _ in 0..rounds {
-        for (i, l) in labels.iter_mut().enumerate() {
-            *l = (0..k)
-                .map(|c| (c, sq_dist(x.row(i), centres.row(c))))
-                .fold(
-                    (0, f32::INFINITY),
-                    |b, (c, d)| if d < b.1 { (c, d) } else { b },
-                )
-                .0;
-        }
-        let mut sums = Array2::<f32>::zeros(centres.dim());
-        let mut counts = vec![0usize; k];
-        for (i, &l) in labels.iter().enumerate() {
-            let mut row = sums.row_mut(l);
-            row += &x.row(i);
-            counts[l] += 1;
-        }
-        for (c, &count) in counts.iter().enumerate() {
-            if count > 0 {
-                let mean = &sums.row(c) / count as f32;
-                centres.row_mut(c).assign(&mean);
-            }
-        }
-    }
-    labels
 }
 
 #[cfg(test)]

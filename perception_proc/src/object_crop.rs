@@ -11,11 +11,11 @@
 //! is the frame) the embedding falls back to the whole frame's CLS, and says so: its
 //! [`EmbeddingKind`] is then `Whole`, so it is only ever compared with whole-frame embeddings.
 
-use crate::align::{self, AlignConfig, AlignError, PreparedView};
 use crate::geometry::{Plane, RgbdView};
 use crate::model::{Features, normalise};
 use crate::pipeline::{CROP_MARGIN, Perception, PerceptionError};
 use crate::preprocess::CropMap;
+use crate::view::{self, AlignConfig, AlignError, PreparedView};
 use nalgebra::Isometry3;
 use shm_types::EmbeddingKind;
 
@@ -90,14 +90,14 @@ fn foreground_config(perception: &Perception) -> AlignConfig {
 }
 
 /// The object's window in a view whose whole-frame `features` are computed: the alignment's
-/// foreground and [`align::object_window`] with its margin.
+/// foreground and [`view::object_window`] with its margin.
 pub fn find_window(
     perception: &Perception,
     features: &Features,
     rgbd: &RgbdView<'_>,
     world_from_camera: Option<&Isometry3<f64>>,
 ) -> Result<Result<ObjectWindow, Fallback>, PerceptionError> {
-    let view = match align::prepare_view(
+    let view = match view::prepare_view(
         features.clone(),
         rgbd,
         world_from_camera,
@@ -119,7 +119,7 @@ fn window_of(
 ) -> Result<ObjectWindow, Fallback> {
     // As the alignment's crop: never finer than one frame pixel per model pixel.
     let min_side = size as f64;
-    align::object_window(view, rgbd.width, rgbd.height, CROP_MARGIN, min_side)
+    view::object_window(view, rgbd.width, rgbd.height, CROP_MARGIN, min_side)
         .map(|map| ObjectWindow {
             map,
             plane: view.plane,
@@ -218,7 +218,7 @@ pub fn foreground_mean(
     world_from_camera: Option<&Isometry3<f64>>,
     window: &ObjectWindow,
 ) -> Option<Vec<f32>> {
-    let view = align::prepare_view_on(
+    let view = view::prepare_view_on(
         crop.clone(),
         rgbd,
         world_from_camera,

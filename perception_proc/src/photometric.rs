@@ -9,10 +9,10 @@
 //! motion stays within a patch of where the feature stages put it; otherwise the caller keeps
 //! the feature estimate.
 
-use crate::align::{AlignConfig, PreparedView};
 use crate::dense::{Pair2, Warp, procrustes_2d};
 use crate::geometry::RgbdView;
 use crate::rigid::{self, FitError};
+use crate::view::{AlignConfig, PreparedView};
 use nalgebra::{Isometry3, Matrix3, Point3, Unit, Vector3};
 
 /// Settings.

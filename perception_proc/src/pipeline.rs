@@ -8,14 +8,19 @@
 //! stages refine it. Each stage that fails leaves the previous one's estimate; only refined
 //! stages may end the servo (control's `converge_min_stage`).
 
-use crate::align::{self, AlignConfig, AlignError, Alignment, PreparedView};
+use crate::align::{self, Alignment};
+use crate::coarse;
+use crate::crop_follow::{CROP_FOLLOW_FRAMES, CROP_FOLLOW_MAX_TURN_DEG, CropFollow};
+use crate::cues::{self, Shape};
 use crate::dense::{self, DenseParams};
+use crate::feature_cache::{encode_features, read_features};
 use crate::fetch;
-use crate::geometry::{Plane, RgbdView, Shape};
+use crate::geometry::RgbdView;
 use crate::model::{Dino, DinoOptions, FeatureTiming, Features, ModelError};
 use crate::photometric::{self, PhotoParams};
 use crate::preprocess::CropMap;
 use crate::rigid::{Dof, FitError};
+use crate::view::{self, AlignConfig, AlignError, PreparedView};
 use crate::window::{self, Foreground, Sight};
 use camera_proc::RgbdImage;
 use nalgebra::Isometry3;
@@ -174,7 +179,7 @@ pub struct Perception {
     /// Refinement stages and gates.
     pub refine: RefineConfig,
     /// Correct refined estimates that are not pixel-aligned (stage < 3) by the objects'
-    /// outlines from depth (`align::with_shape`): centroid for translation, major axis for
+    /// outlines from depth ([`cues::with_shape`]): centroid for translation, major axis for
     /// the yaw of elongated objects.
     pub shape_cue: bool,
     /// What the last refined estimate leaves for the next frame to image only the crop.
@@ -305,7 +310,7 @@ impl Perception {
         let map = self.window_on(&rgbd, foreground.as_ref());
         let features = self.cached_features(&rgbd, map, cache)?;
         let cfg = &self.config;
-        let view = align::prepare_view(
+        let view = view::prepare_view(
             features,
             &rgbd,
             image.world_from_camera.as_ref(),
@@ -318,7 +323,7 @@ impl Perception {
                 self.dino.open_lean()?;
                 let crop_cache = cache.map(|c| c.with_extension("crop.bin"));
                 let features = self.cached_features(&rgbd, window, crop_cache.as_deref())?;
-                Some(align::prepare_view_on(
+                Some(view::prepare_view_on(
                     features,
                     &rgbd,
                     image.world_from_camera.as_ref(),
@@ -331,7 +336,7 @@ impl Perception {
         };
         let outline = fine.as_ref().and_then(|f| {
             let plane = f.plane?;
-            outline_near(&rgbd, &plane, f, self.config.min_height_m)
+            cues::outline_near(&rgbd, &plane, f, self.config.min_height_m)
         });
         Ok(Bottleneck {
             view,
@@ -348,14 +353,14 @@ impl Perception {
     fn crop_config(&self) -> AlignConfig {
         let mut cfg = self.config.clone();
         if self.dino.options().lean_crop {
-            cfg.foreground = align::ForegroundMode::Depth;
+            cfg.foreground = view::ForegroundMode::Depth;
         }
         cfg
     }
 
     fn crop_window(&self, view: &PreparedView, rgbd: &RgbdView<'_>) -> Option<CropMap> {
         let min_side = MIN_CROP_SCALE * self.dino.options().input_size as f64;
-        align::object_window(view, rgbd.width, rgbd.height, CROP_MARGIN, min_side)
+        view::object_window(view, rgbd.width, rgbd.height, CROP_MARGIN, min_side)
     }
 
     /// Features of window `map`, from `cache` when it holds them for this map's size.
@@ -450,9 +455,14 @@ impl Perception {
                 .or_else(|e| look_on_failure(e, b, &sight, self.config.search_height_m)),
         };
         self.follow = match (bottleneck, whole, world_from_camera, &alignment) {
-            (Some(b), Some(whole), Some(seen_from), Ok(a)) => {
-                CropFollow::after_whole_frame(b, whole, live, seen_from, a, &self.config)
-            }
+            (Some(b), Some(whole), Some(seen_from), Ok(a)) => CropFollow::after_whole_frame(
+                b.fine.as_ref(),
+                whole,
+                live,
+                seen_from,
+                a,
+                &self.config,
+            ),
             _ => None,
         };
         timing.total_ms = ms(t0);
@@ -472,13 +482,13 @@ impl Perception {
         timing: &mut StepTiming,
     ) -> Result<Alignment, PerceptionError> {
         let t = Instant::now();
-        let view = align::prepare_view(features, live, world_from_camera, &self.config, "live")?;
-        let matches = align::correspond(&bottleneck.view, &view, &self.config);
+        let view = view::prepare_view(features, live, world_from_camera, &self.config, "live")?;
+        let matches = coarse::correspond(&bottleneck.view, &view, &self.config);
         timing.matching_ms = ms(t);
         let t = Instant::now();
-        let coarse = align::fit(&bottleneck.view, &view, &matches?, &self.config);
+        let fit = coarse::fit(&bottleneck.view, &view, &matches?, &self.config);
         timing.fit_ms = ms(t);
-        let coarse = coarse?.shortened(align::MATCH_MAX_STEP_M);
+        let coarse = Alignment::from(fit?).shortened(align::MATCH_MAX_STEP_M);
         let refining = self.config.refine && self.refine.max_stage >= 1;
         let Some(fine) = bottleneck.fine.as_ref().filter(|_| refining) else {
             return Ok(coarse);
@@ -520,7 +530,7 @@ impl Perception {
         timing.preprocess_ms += ft.preprocess_ms;
         timing.inference_ms += ft.inference_ms;
         timing.passes += 1;
-        let view = align::prepare_view_on(
+        let view = view::prepare_view_on(
             features,
             live,
             world_from_camera,
@@ -528,8 +538,8 @@ impl Perception {
             &self.crop_config(),
             "live crop",
         )?;
-        let matches = align::correspond(fine, &view, &self.config)?;
-        let mut a = align::fit(fine, &view, &matches, &self.config)?;
+        let matches = coarse::correspond(fine, &view, &self.config)?;
+        let mut a = Alignment::from(coarse::fit(fine, &view, &matches, &self.config)?);
         if a.inliers < self.refine.min_inliers {
             // Too thin to be called refined (and so allowed to end the servo).
             return Err(AlignError::Fit(FitError::NoConsensus {
@@ -584,51 +594,10 @@ impl Perception {
     }
 }
 
-/// Region around the bottleneck crop whose depth outlines the object: the crop grown by
-/// this factor, so that the refinement's residual motion keeps the object inside.
-const SHAPE_REGION: f64 = 1.6;
-/// The region tried when the object runs out of the first, centred on the part of it the
-/// first saw: another object of the class can be larger than the bottleneck's crop says (a
-/// mug whose handle sticks out further), and the estimate that placed the crop is off by
-/// as much as the two objects differ.
-const SHAPE_REGION_WIDE: f64 = 2.2;
-/// Object pixels (sampled) an outline needs to be trusted.
-const SHAPE_MIN_PIXELS: usize = 200;
-
-/// The object's outline above `plane` in the region around crop `fine`'s window, when it
-/// lies whole inside it or inside the wider region around what the first one saw.
-fn outline_near(
-    view: &RgbdView<'_>,
-    plane: &crate::geometry::Plane,
-    fine: &PreparedView,
-    min_height: f64,
-) -> Option<Shape> {
-    let map = fine.features.map;
-    let side = map.scale * map.size as f64;
-    let within = |grown: f64, (cx, cy): (f64, f64)| {
-        let half = side * grown / 2.0;
-        let region = (cx - half, cx + half, cy - half, cy + half);
-        crate::geometry::shape_in(
-            view,
-            plane,
-            &fine.vertical,
-            region,
-            min_height,
-            SHAPE_MIN_PIXELS,
-        )
-    };
-    let first = within(SHAPE_REGION, (map.x0 + side / 2.0, map.y0 + side / 2.0))?;
-    if first.whole() {
-        return Some(first);
-    }
-    let seen = view.intrinsics.project(&first.centroid)?;
-    within(SHAPE_REGION_WIDE, seen).filter(Shape::whole)
-}
-
-/// Applies the object-level cue (`align::with_shape`) to a refined estimate, from both
+/// Applies the object-level cue ([`cues::with_shape`]) to a refined estimate, from both
 /// views' outlines.
 fn shape_correct(a: &mut Alignment, b: &Shape, l: &Shape, live_view: &PreparedView) {
-    let (delta, cue) = align::with_shape(&a.camera_delta, b, l, &live_view.vertical);
+    let (delta, cue) = cues::with_shape(&a.camera_delta, b, l, &live_view.vertical);
     a.camera_delta = delta;
     a.shape = Some(cue);
 }
@@ -672,137 +641,6 @@ fn look_on_failure(
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
-}
-
-const MAGIC: &[u8; 8] = b"DBFEAT1\0";
-
-fn encode_features(f: &Features) -> Vec<u8> {
-    let mut out =
-        Vec::with_capacity(16 + 4 * (f.cls.len() + f.descriptors.len() + f.saliency.len()));
-    out.extend_from_slice(MAGIC);
-    for v in [f.grid as u32, f.dim as u32, f.map.size as u32] {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    for v in f.cls.iter().chain(&f.descriptors).chain(&f.saliency) {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out
-}
-
-/// Cached features if the file exists, is intact and matches `map`; anything else is a miss.
-fn read_features(path: &Path, map: CropMap) -> Option<Features> {
-    let bytes = std::fs::read(path).ok()?;
-    decode_features(&bytes, map)
-}
-
-fn decode_features(bytes: &[u8], map: CropMap) -> Option<Features> {
-    let body = bytes.strip_prefix(MAGIC.as_slice())?;
-    let word = |i: usize| -> Option<u32> {
-        Some(u32::from_le_bytes(
-            body.get(i * 4..i * 4 + 4)?.try_into().ok()?,
-        ))
-    };
-    let (grid, dim, size) = (word(0)? as usize, word(1)? as usize, word(2)? as usize);
-    if size != map.size || grid != map.grid() || dim == 0 {
-        return None;
-    }
-    let floats: Vec<f32> = body[12..]
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
-        .collect();
-    let n = grid * grid;
-    if floats.len() != dim + n * dim + n || body[12..].len() % 4 != 0 {
-        return None;
-    }
-    Some(Features {
-        grid,
-        dim,
-        cls: floats[..dim].to_vec(),
-        descriptors: floats[dim..dim + n * dim].to_vec(),
-        saliency: floats[dim + n * dim..].to_vec(),
-        map,
-    })
-}
-
-/// Frames in a row that may image only the crop before a whole frame is imaged again: the
-/// support plane is carried along by the camera's motion meanwhile, and a whole frame
-/// re-finds it (and its coarse estimate rechecks that the object is where the crop looks).
-pub const CROP_FOLLOW_FRAMES: u32 = 4;
-/// A crop-only frame may follow a refined estimate that still turns the object by up to this,
-/// degrees. Wider than the refinement's own gate ([`RefineConfig::below_deg`]), which judges a
-/// coarse estimate blind to most of the turn; the refined estimate has measured this one, and
-/// a turn about the object keeps it inside its crop.
-pub const CROP_FOLLOW_MAX_TURN_DEG: f64 = 30.0;
-
-/// After a refined estimate the arm is close, so the next frame may skip the whole-frame
-/// pass and image only the bottleneck crop's window (the refinement's own view): one model
-/// run less per step. Whole frames resume when that fails or after [`CROP_FOLLOW_FRAMES`].
-#[derive(Debug, Clone)]
-struct CropFollow {
-    /// The goal it follows: its crop's CLS (the same cached features give the same values).
-    goal_cls: Vec<f32>,
-    /// The last whole-frame live view, whose support plane the crop stage reuses...
-    whole: PreparedView,
-    /// ...and the camera pose it was seen from (world from camera).
-    whole_from: Isometry3<f64>,
-    /// The last refined estimate...
-    last: Alignment,
-    /// ...and the camera pose of its frame.
-    last_from: Isometry3<f64>,
-    /// Crop-only frames since the last whole frame.
-    frames: u32,
-}
-
-impl CropFollow {
-    /// What a whole frame leaves when its estimate `a` is refined: the live view prepared from
-    /// the frame's `features` (for its support plane), the estimate and the camera pose.
-    fn after_whole_frame(
-        bottleneck: &Bottleneck,
-        features: Features,
-        live: &RgbdView<'_>,
-        seen_from: &Isometry3<f64>,
-        a: &Alignment,
-        cfg: &AlignConfig,
-    ) -> Option<Self> {
-        let fine = bottleneck.fine.as_ref().filter(|_| a.stage >= 1)?;
-        let whole = align::prepare_view(features, live, Some(seen_from), cfg, "live").ok()?;
-        whole.plane?;
-        Some(Self {
-            goal_cls: fine.features.cls.clone(),
-            whole,
-            whole_from: *seen_from,
-            last: a.clone(),
-            last_from: *seen_from,
-            frames: 0,
-        })
-    }
-
-    /// The remaining motion the last estimate predicts for a camera now at `now` (object
-    /// centre metres, radians), as [`Alignment::motion_size`] measures it.
-    fn predicted_motion(&self, now: &Isometry3<f64>) -> (f64, f64) {
-        let mut predicted = self.last.clone();
-        predicted.camera_delta = now.inverse() * self.last_from * self.last.camera_delta;
-        predicted.motion_size()
-    }
-
-    /// The last whole-frame view as seen from a camera now at `now`: its support plane and
-    /// the vertical carried into this camera's frame.
-    fn whole_view_from(&self, now: &Isometry3<f64>) -> PreparedView {
-        let mut view = self.whole.clone();
-        let now_from_then = now.inverse() * self.whole_from;
-        view.plane = view.plane.map(|p| carry_plane(&p, &now_from_then));
-        view.vertical = now.rotation.inverse() * nalgebra::Vector3::z_axis();
-        view
-    }
-}
-
-/// `plane` of one camera frame in another, `now_from_then` mapping the first's points
-/// into the second's.
-fn carry_plane(plane: &Plane, now_from_then: &Isometry3<f64>) -> Plane {
-    // n.p + d = 0 in the old frame and p_old = R^T (p_now - t).
-    let normal = now_from_then.rotation * plane.normal;
-    let d = plane.d - normal.dot(&now_from_then.translation.vector);
-    Plane { normal, d }
 }
 
 impl Perception {
@@ -862,71 +700,12 @@ impl Perception {
         let four = self.config.dof == Dof::Four;
         let outlines = match (&bottleneck.outline, view.plane) {
             (Some(b), Some(plane)) if four && a.photometric.is_none() => {
-                outline_near(live, &plane, fine, self.config.min_height_m).map(|l| (*b, l))
+                cues::outline_near(live, &plane, fine, self.config.min_height_m).map(|l| (*b, l))
             }
             _ => None,
         };
         if let Some((b, l)) = outlines.as_ref().filter(|_| self.shape_cue) {
             shape_correct(a, b, l, view);
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_carried_plane_keeps_the_heights_of_world_points() {
-        use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
-        // A table 0.45 m below a camera looking down, seen again after a move and a turn.
-        let looking_down = |x: f64, y: f64, z: f64, yaw: f64| {
-            Isometry3::from_parts(
-                Translation3::new(x, y, z),
-                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
-                    * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
-            )
-        };
-        let then = looking_down(0.0, 0.0, 0.45, 0.0);
-        let now = looking_down(0.03, -0.02, 0.40, 0.3);
-        let table = Plane {
-            normal: -Vector3::z_axis(),
-            d: 0.45,
-        };
-        let carried = carry_plane(&table, &(now.inverse() * then));
-        for world in [Point3::new(0.1, 0.0, 0.0), Point3::new(-0.05, 0.2, 0.03)] {
-            let h_then = table.height(&(then.inverse() * world));
-            let h_now = carried.height(&(now.inverse() * world));
-            assert!((h_then - world.z).abs() < 1e-12, "{h_then}");
-            assert!((h_now - world.z).abs() < 1e-12, "{h_now}");
-        }
-    }
-
-    #[test]
-    fn feature_cache_round_trips_and_rejects_mismatch() {
-        let map = CropMap::centred(28, 28, 28);
-        let f = Features {
-            grid: 2,
-            dim: 3,
-            cls: vec![1.0, 2.0, 3.0],
-            descriptors: (0..12).map(|i| i as f32).collect(),
-            saliency: vec![0.1, 0.2, 0.3, 0.4],
-            map,
-        };
-        let bytes = encode_features(&f);
-        let g = decode_features(&bytes, map).unwrap();
-        assert_eq!(
-            (g.cls, g.descriptors, g.saliency),
-            (f.cls.clone(), f.descriptors.clone(), f.saliency.clone())
-        );
-        assert!(
-            decode_features(&bytes[..bytes.len() - 4], map).is_none(),
-            "truncated file is a miss"
-        );
-        assert!(
-            decode_features(&bytes, CropMap::centred(56, 56, 56)).is_none(),
-            "other size is a miss"
-        );
-        assert!(decode_features(b"garbage", map).is_none());
     }
 }

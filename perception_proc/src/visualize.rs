@@ -2,9 +2,10 @@
 //! (inliers green, outliers red), and below each the saliency map with the foreground
 //! patches outlined.
 
-use crate::align::{self, Alignment, PreparedView};
+use crate::align::{self, Alignment};
 use crate::config::PerceptionConfig;
 use crate::pipeline::{BOTTLENECK_STEM, Perception, view_of};
+use crate::view::{self, PreparedView};
 use anyhow::{Context, Result};
 use camera_proc::RgbdImage;
 use image::{Rgb, RgbImage};
@@ -39,7 +40,7 @@ pub fn visualize(
     let l_img = load_any(live)?;
     let b = p.bottleneck_from_image(b_img.clone())?;
     let (features, _) = p.features(&view_of(&l_img))?;
-    let l = align::prepare_view(
+    let l = view::prepare_view(
         features,
         &view_of(&l_img),
         l_img.world_from_camera.as_ref(),

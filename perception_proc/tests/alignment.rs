@@ -14,11 +14,12 @@
 //! 12.8°, other apple see the test output.
 
 use nalgebra::{Isometry3, Vector3};
-use perception_proc::align::{self, AlignConfig, AlignError};
+use perception_proc::align;
 use perception_proc::model::DinoOptions;
 use perception_proc::pipeline::{Perception, PerceptionError, view_of};
 use perception_proc::rigid::Dof;
 use perception_proc::scenario::{self, Motion};
+use perception_proc::view::{self, AlignConfig, AlignError};
 use std::sync::{Mutex, OnceLock};
 
 fn perception() -> std::sync::MutexGuard<'static, Perception> {
@@ -369,7 +370,7 @@ fn estimate_is_finite_and_planar_in_4dof() {
     let t = apple_moved(0.03, 0.01, 10.0);
     let mut p = perception();
     let b = p.bottleneck_from_image(t.bottleneck).unwrap();
-    let live = align::prepare_view(
+    let live = view::prepare_view(
         p.features(&view_of(&t.live)).unwrap().0,
         &view_of(&t.live),
         t.live.world_from_camera.as_ref(),

@@ -4,11 +4,11 @@
 
 use camera_proc::RgbdImage;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
-use perception_proc::align::AlignConfig;
 use perception_proc::model::DinoOptions;
 use perception_proc::object_crop::{DEFAULT_KIND, Embedded, Fallback, embed};
 use perception_proc::pipeline::{Perception, view_of};
 use perception_proc::scenario;
+use perception_proc::view::AlignConfig;
 use shm_types::EmbeddingKind;
 
 fn perception() -> Perception {

@@ -8,10 +8,11 @@
 //! Tolerances asserted: refined within 1.5 mm and 0.5 degree; coarse at least 1 degree off
 //! for motions of 2 degrees or more (the dead zone this stage exists for).
 
-use perception_proc::align::{AlignConfig, TurnCue};
+use perception_proc::cues::TurnCue;
 use perception_proc::model::DinoOptions;
 use perception_proc::pipeline::{Perception, view_of};
 use perception_proc::scenario::{self, Motion, Trial};
+use perception_proc::view::AlignConfig;
 use std::sync::{Mutex, OnceLock};
 
 fn perception() -> std::sync::MutexGuard<'static, Perception> {

@@ -8,11 +8,11 @@
 //! packages on first use.
 
 use super::{BenchError, STAGES, Spread};
-use crate::align::AlignConfig;
 use crate::config::PerceptionConfig;
 use crate::fetch;
 use crate::pipeline::{Perception, view_of};
 use crate::scenario::{self, Motion, Trial};
+use crate::view::AlignConfig;
 use camera_proc::RgbdImage;
 use nalgebra::{Isometry3, Matrix4};
 use serde_json::{Value, json};

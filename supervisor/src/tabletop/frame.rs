@@ -10,7 +10,7 @@
 //! `upright_deg` follows a stated rule per class, measured from the image (the tests check
 //! the file against it): a pear's up is its footprint's major axis; a mug's is turned so that
 //! the handle's opening lies to its right; an apple's is its body's mirror axis, pointed at
-//! its stem (`perception_proc::mirror`).
+//! its stem (`perception_proc::cues::mirror`).
 
 use camera_proc::scene::SceneObject;
 use nalgebra::{Isometry3, Vector3};
@@ -28,7 +28,7 @@ pub fn object_frame(obj: &SceneObject, upright_deg: f64) -> Isometry3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use perception_proc::opening::Silhouette;
+    use perception_proc::silhouette::Silhouette;
 
     // The rules the bench file's `upright_deg` follow, measured from the images.
 
@@ -65,21 +65,21 @@ mod tests {
         Some((angle.to_degrees().rem_euclid(180.0), ratio))
     }
 
-    /// Direction from the footprint's centroid to its handle's opening (`perception_proc::
+    /// Direction from the footprint's centroid to its handle's opening (`perception_proc::cues::
     /// opening::handle` on the alpha > 0.5 texels), degrees from world x in (-180, 180]. None
     /// without such an opening.
     fn footprint_handle(obj: &SceneObject) -> Option<f64> {
-        let opening = perception_proc::opening::handle(&texels(obj))?;
+        let opening = perception_proc::cues::opening::handle(&texels(obj))?;
         let [x, y] = obj.texel_to_world(opening.centre.0 + 0.5, opening.centre.1 + 0.5);
         let [cx, cy] = obj.footprint_centroid()?;
         Some((y - cy).atan2(x - cx).to_degrees())
     }
 
-    /// The footprint's mirror axis, pointed at its protrusions (`perception_proc::mirror::
+    /// The footprint's mirror axis, pointed at its protrusions (`perception_proc::cues::mirror::
     /// mirror_axis` on the alpha > 0.5 texels), degrees from world x in (-180, 180]. None
     /// without one.
     fn footprint_mirror(obj: &SceneObject) -> Option<f64> {
-        let axis = perception_proc::mirror::mirror_axis(&texels(obj))?;
+        let axis = perception_proc::cues::mirror::mirror_axis(&texels(obj))?;
         let (c, d) = (axis.centre, axis.direction);
         let [x0, y0] = obj.texel_to_world(c.0 + 0.5, c.1 + 0.5);
         let [x1, y1] = obj.texel_to_world(c.0 + 0.5 + d.0, c.1 + 0.5 + d.1);

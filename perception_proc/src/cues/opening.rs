@@ -5,16 +5,7 @@
 //! it encloses a gap through which depth sees the table, and the direction from the outline's
 //! centroid to that gap is the mug's own frame, the same for any mug.
 
-/// Which cells of a sampled region belong to the object (row-major, `width` x `height`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Silhouette {
-    /// Cells per row.
-    pub width: usize,
-    /// Rows.
-    pub height: usize,
-    /// Whether each cell is the object.
-    pub object: Vec<bool>,
-}
+use crate::silhouette::Silhouette;
 
 /// An enclosed opening of a [`Silhouette`].
 #[derive(Debug, Clone, Copy, PartialEq)]

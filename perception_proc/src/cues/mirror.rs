@@ -7,7 +7,8 @@
 //! stem tells up from down. The body is what a morphological opening by a disc keeps
 //! ([`BODY_OPENING`]); the protrusions are what it removes.
 
-use crate::opening::Silhouette;
+use crate::numeric;
+use crate::silhouette::Silhouette;
 
 /// Radius of the disc the body is opened with, as a share of the outline's radius of
 /// gyration: wide enough to remove a stem and a leaf, narrow enough to keep the body's own
@@ -68,7 +69,7 @@ pub fn mirror_axis(silhouette: &Silhouette) -> Option<MirrorAxis> {
     let low = search.value(best);
     // The peak of the negated asymmetry is its minimum.
     let (before, after) = (search.value(best - 1), search.value(best + 1));
-    let shift = crate::align::parabola_peak(Some(-before as f32), -low as f32, Some(-after as f32));
+    let shift = numeric::parabola_peak(Some(-before as f32), -low as f32, Some(-after as f32));
     let angle = (pointing - MIRROR_SEARCH_DEG + best as f64 + shift).to_radians();
     let high = search.at.iter().flatten().copied().fold(low, f64::max);
     Some(MirrorAxis {
@@ -157,96 +158,17 @@ fn opened(silhouette: &Silhouette, radius: f64) -> Vec<bool> {
         }
     }
     let r2 = radius * radius;
-    let core: Vec<bool> = squared_distances(&background, pw, ph)
+    let core: Vec<bool> = numeric::squared_distances(&background, pw, ph)
         .into_iter()
         .map(|d| d > r2)
         .collect();
-    let near_core = squared_distances(&core, pw, ph);
+    let near_core = numeric::squared_distances(&core, pw, ph);
     (0..w * h)
         .map(|i| {
             let (x, y) = (i % w, i / w);
             silhouette.object[i] && near_core[(y + 1) * pw + x + 1] <= r2
         })
         .collect()
-}
-
-/// Squared Euclidean distance from each cell to the nearest set cell (infinite when none is
-/// set), exact, in two passes of the lower envelope of parabolas (Felzenszwalb and
-/// Huttenlocher, 2012). Hand-written: imageproc's distance transforms are L1 / L-inf, and
-/// this is the only image operation perception needs that `image` lacks.
-fn squared_distances(set: &[bool], width: usize, height: usize) -> Vec<f64> {
-    let mut d: Vec<f64> = set
-        .iter()
-        .map(|&s| if s { 0.0 } else { f64::INFINITY })
-        .collect();
-    let mut envelope = Envelope::default();
-    let mut line = Vec::new();
-    for x in 0..width {
-        line.clear();
-        line.extend((0..height).map(|y| d[y * width + x]));
-        for (y, v) in envelope.of(&line).iter().enumerate() {
-            d[y * width + x] = *v;
-        }
-    }
-    for row in d.chunks_mut(width) {
-        line.clear();
-        line.extend_from_slice(row);
-        row.copy_from_slice(envelope.of(&line));
-    }
-    d
-}
-
-/// One dimension of [`squared_distances`], its buffers kept from line to line.
-#[derive(Default)]
-struct Envelope {
-    /// The parabolas of the envelope (their feet)...
-    feet: Vec<usize>,
-    /// ...where each starts to be lowest...
-    starts: Vec<f64>,
-    /// ...and the result.
-    out: Vec<f64>,
-}
-
-impl Envelope {
-    /// `out[q] = min_p (q - p)^2 + f[p]`.
-    fn of(&mut self, f: &[f64]) -> &[f64] {
-        let (feet, starts, out) = (&mut self.feet, &mut self.starts, &mut self.out);
-        feet.clear();
-        starts.clear();
-        out.clear();
-        for (q, &fq) in f.iter().enumerate().filter(|(_, v)| v.is_finite()) {
-            let qf = q as f64;
-            while let Some(&p) = feet.last() {
-                let pf = p as f64;
-                let s = ((fq + qf * qf) - (f[p] + pf * pf)) / (2.0 * (qf - pf));
-                if s <= *starts.last().expect("one start per foot") {
-                    feet.pop();
-                    starts.pop();
-                } else {
-                    feet.push(q);
-                    starts.push(s);
-                    break;
-                }
-            }
-            if feet.is_empty() {
-                feet.push(q);
-                starts.push(f64::NEG_INFINITY);
-            }
-        }
-        if feet.is_empty() {
-            out.resize(f.len(), f64::INFINITY);
-            return out;
-        }
-        let mut k = 0;
-        for q in 0..f.len() {
-            while k + 1 < feet.len() && starts[k + 1] < q as f64 {
-                k += 1;
-            }
-            let p = feet[k];
-            out.push((q as f64 - p as f64).powi(2) + f[p]);
-        }
-        out
-    }
 }
 
 /// A set of cells, as a grid and a list, for sampling its mirror images.
@@ -397,25 +319,6 @@ mod tests {
         assert_eq!(
             mirror_axis(&grid(&|x, y| x.abs() < 30.0 && y.abs() < 30.0)),
             None
-        );
-    }
-
-    #[test]
-    fn distances_are_euclidean() {
-        let (w, h) = (7, 5);
-        let mut set = vec![false; w * h];
-        set[2 * w + 1] = true;
-        let d = squared_distances(&set, w, h);
-        for y in 0..h {
-            for x in 0..w {
-                let e = (x as f64 - 1.0).powi(2) + (y as f64 - 2.0).powi(2);
-                assert_eq!(d[y * w + x], e, "({x}, {y})");
-            }
-        }
-        assert!(
-            squared_distances(&[false; 4], 2, 2)
-                .iter()
-                .all(|d| d.is_infinite())
         );
     }
 }
