@@ -15,6 +15,7 @@ use crate::photometric::PhotoFit;
 use crate::view::{AlignConfig, AlignError, PreparedView};
 use crate::window::Foreground;
 use nalgebra::{Isometry3, Point3, Vector3};
+use shm_types::{AlignmentEstimate, EstimateStatus, Pose};
 
 /// One alignment result.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +61,24 @@ impl From<CoarseFit> for Alignment {
             dense: None,
             photometric: None,
             shape: None,
+        }
+    }
+}
+
+impl From<&Alignment> for AlignmentEstimate {
+    /// The valid estimate shared memory carries for `a`; the trace, the goal and the capture
+    /// pose are the caller's to fill in.
+    fn from(a: &Alignment) -> Self {
+        AlignmentEstimate {
+            status: EstimateStatus::Valid,
+            camera_delta: Pose::from(&a.camera_delta),
+            residual_m: a.residual_m as f32,
+            inliers: a.inliers as u32,
+            pairs: a.pairs.len() as u32,
+            // Only refined, confident estimates may end the servo (control.servo.converge_*).
+            stage: a.stage,
+            confidence: a.confidence(),
+            ..AlignmentEstimate::default()
         }
     }
 }
@@ -219,6 +238,23 @@ mod tests {
     };
     use crate::matching::PatchPair;
     use nalgebra::{Translation3, Unit, UnitQuaternion};
+
+    /// Shared memory carries the estimate's move, figures and stage, marked valid.
+    #[test]
+    fn an_alignment_becomes_a_valid_estimate_with_its_figures() {
+        let a = Alignment {
+            camera_delta: Isometry3::translation(0.01, -0.02, 0.03),
+            residual_m: 0.002,
+            inliers: 5,
+            stage: 2,
+            ..seek_move()
+        };
+        let est = AlignmentEstimate::from(&a);
+        assert_eq!(est.status, EstimateStatus::Valid);
+        assert_eq!(est.camera_delta, Pose::from(&a.camera_delta));
+        assert_eq!((est.inliers, est.pairs, est.stage), (5, 0, 2));
+        assert_eq!((est.residual_m, est.confidence), (0.002, a.confidence()));
+    }
 
     /// A long matched move becomes a step of [`MATCH_MAX_STEP_M`] in the same direction with
     /// the same turn; a short one is left as it is.

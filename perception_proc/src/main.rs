@@ -422,28 +422,21 @@ fn publish(r: &FrameResult, ports: &Ports, tag: u64) {
         }
         let _ = ports.embeddings_ready.notify();
     }
+    let est = match &r.alignment {
+        Ok(a) => AlignmentEstimate::from(a),
+        // No transform leaves this process without a Valid status; identity otherwise.
+        Err((status, _)) => AlignmentEstimate {
+            status: *status,
+            camera_delta: Pose::IDENTITY,
+            ..AlignmentEstimate::default()
+        },
+    };
     let mut est = AlignmentEstimate {
         trace: r.trace,
         goal_id: r.goal_id,
         world_from_camera: Pose::from(&r.world_from_camera),
-        ..AlignmentEstimate::default()
+        ..est
     };
-    match &r.alignment {
-        Ok(a) => {
-            est.status = shm_types::EstimateStatus::Valid;
-            est.camera_delta = Pose::from(&a.camera_delta);
-            est.residual_m = a.residual_m as f32;
-            est.inliers = a.inliers as u32;
-            est.pairs = a.pairs.len() as u32;
-            est.confidence = a.confidence();
-            est.stage = a.stage;
-        }
-        Err((status, _)) => {
-            // No transform leaves this process without a Valid status; identity otherwise.
-            est.status = *status;
-            est.camera_delta = Pose::IDENTITY;
-        }
-    }
     est.trace.stamp(Stage::ResultPublished);
     if let Err(err) = ports.alignments.send_copy(est) {
         tracing::warn!("alignment not sent: {err:?}");

@@ -18,7 +18,7 @@ use perception_proc::object_crop::Embedded;
 use perception_proc::pacing::{Pacing, PacingConfig};
 use perception_proc::pipeline::{Bottleneck, Perception, view_of};
 use rand::{Rng, SeedableRng, rngs::StdRng};
-use shm_types::{AlignmentEstimate, EmbeddingKind, EstimateStatus, JobState, Pose};
+use shm_types::{AlignmentEstimate, EmbeddingKind, JobState, Pose};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -951,31 +951,22 @@ pub(crate) fn estimate(
     goal_id: u64,
     image: &RgbdImage,
 ) -> AlignmentEstimate {
-    let mut est = AlignmentEstimate {
+    let est = match alignment {
+        Ok(a) => AlignmentEstimate::from(a),
+        Err(e) => AlignmentEstimate {
+            status: e.status(),
+            camera_delta: Pose::IDENTITY,
+            ..AlignmentEstimate::default()
+        },
+    };
+    AlignmentEstimate {
         goal_id,
         world_from_camera: image
             .world_from_camera
             .map(Pose::from)
             .unwrap_or(Pose::IDENTITY),
-        ..AlignmentEstimate::default()
-    };
-    match alignment {
-        Ok(a) => {
-            est.status = EstimateStatus::Valid;
-            est.camera_delta = Pose::from(&a.camera_delta);
-            est.residual_m = a.residual_m as f32;
-            est.inliers = a.inliers as u32;
-            est.pairs = a.pairs.len() as u32;
-            est.confidence = a.confidence();
-            // Only refined, confident estimates may end the servo (control.servo.converge_*).
-            est.stage = a.stage;
-        }
-        Err(e) => {
-            est.status = e.status();
-            est.camera_delta = Pose::IDENTITY;
-        }
+        ..est
     }
-    est
 }
 
 /// World (x, y) of the centroid of the depth points standing above the table plane (z = 0)
