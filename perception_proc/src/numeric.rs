@@ -2,6 +2,8 @@
 //! median, the sub-sample peak of a parabola, k-means clustering and the exact Euclidean
 //! distance transform. The bottom layer: it imports nothing of this crate.
 
+use image::GrayImage;
+use imageproc::distance_transform::euclidean_squared_distance_transform;
 use ndarray::Array2;
 use rand::Rng;
 
@@ -86,82 +88,14 @@ pub(crate) fn kmeans(x: &Array2<f32>, k: usize, rounds: usize, rng: &mut impl Rn
     labels
 }
 
-/// Squared Euclidean distance from each cell to the nearest set cell (infinite when none is
-/// set), exact, in two passes of the lower envelope of parabolas (Felzenszwalb and
-/// Huttenlocher, 2012).
+/// Squared Euclidean distance from each cell of a `width x height` grid to the nearest set
+/// cell (infinite when none is set), exact: imageproc's transform (Felzenszwalb and
+/// Huttenlocher's lower envelope of parabolas) on the grid as an image.
 pub(crate) fn squared_distances(set: &[bool], width: usize, height: usize) -> Vec<f64> {
-    let mut d: Vec<f64> = set
-        .iter()
-        .map(|&s| if s { 0.0 } else { f64::INFINITY })
-        .collect();
-    let mut envelope = Envelope::default();
-    let mut line = Vec::new();
-    for x in 0..width {
-        line.clear();
-        line.extend((0..height).map(|y| d[y * width + x]));
-        for (y, v) in envelope.of(&line).iter().enumerate() {
-            d[y * width + x] = *v;
-        }
-    }
-    for row in d.chunks_mut(width) {
-        line.clear();
-        line.extend_from_slice(row);
-        row.copy_from_slice(envelope.of(&line));
-    }
-    d
-}
-
-/// One dimension of [`squared_distances`], its buffers kept from line to line.
-#[derive(Default)]
-struct Envelope {
-    /// The parabolas of the envelope (their feet)...
-    feet: Vec<usize>,
-    /// ...where each starts to be lowest...
-    starts: Vec<f64>,
-    /// ...and the result.
-    out: Vec<f64>,
-}
-
-impl Envelope {
-    /// `out[q] = min_p (q - p)^2 + f[p]`.
-    fn of(&mut self, f: &[f64]) -> &[f64] {
-        let (feet, starts, out) = (&mut self.feet, &mut self.starts, &mut self.out);
-        feet.clear();
-        starts.clear();
-        out.clear();
-        for (q, &fq) in f.iter().enumerate().filter(|(_, v)| v.is_finite()) {
-            let qf = q as f64;
-            while let Some(&p) = feet.last() {
-                let pf = p as f64;
-                let s = ((fq + qf * qf) - (f[p] + pf * pf)) / (2.0 * (qf - pf));
-                if s <= *starts.last().expect("one start per foot") {
-                    feet.pop();
-                    starts.pop();
-                } else {
-                    feet.push(q);
-                    starts.push(s);
-                    break;
-                }
-            }
-            if feet.is_empty() {
-                feet.push(q);
-                starts.push(f64::NEG_INFINITY);
-            }
-        }
-        if feet.is_empty() {
-            out.resize(f.len(), f64::INFINITY);
-            return out;
-        }
-        let mut k = 0;
-        for q in 0..f.len() {
-            while k + 1 < feet.len() && starts[k + 1] < q as f64 {
-                k += 1;
-            }
-            let p = feet[k];
-            out.push((q as f64 - p as f64).powi(2) + f[p]);
-        }
-        out
-    }
+    let cells = set.iter().map(|&s| u8::from(s)).collect();
+    let image =
+        GrayImage::from_raw(width as u32, height as u32, cells).expect("one grid cell per pixel");
+    euclidean_squared_distance_transform(&image).into_raw()
 }
 
 #[cfg(test)]

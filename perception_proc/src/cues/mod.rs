@@ -13,7 +13,7 @@ pub mod mirror;
 pub mod opening;
 mod outline;
 
-pub use outline::{Handle, Mirror, SHAPE_MAX_CUT, Shape, outline_near, shape_in};
+pub use outline::{Handle, Mirror, SHAPE_MAX_CUT, Shape, outline_near};
 
 use nalgebra::{Isometry3, Unit, UnitQuaternion, Vector3};
 

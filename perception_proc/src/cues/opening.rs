@@ -46,6 +46,7 @@ pub fn handle(silhouette: &Silhouette) -> Option<Opening> {
 }
 
 /// Every 4-connected run of non-object cells that does not reach the region's border.
+// Hand-written: imageproc 0.27's connected_components took 5.7x its CPU time (250 x 250 mug).
 pub fn enclosed(silhouette: &Silhouette) -> Vec<Opening> {
     let (w, h) = (silhouette.width, silhouette.height);
     let mut seen: Vec<bool> = silhouette.object.clone();
