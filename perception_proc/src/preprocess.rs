@@ -185,6 +185,7 @@ fn check_frame(
 
 /// Resizes the square window of `map` (which must lie inside the frame, as
 /// [`CropMap::window`] makes it) to `map.size x map.size`, as [`resize_square`] does.
+// Hand-written: fast_image_resize 6 (F32x3) took 0.69x its time but is not bit-identical.
 pub fn resize_window(
     rgb: &[u8],
     width: usize,
