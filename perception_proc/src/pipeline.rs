@@ -594,14 +594,6 @@ impl Perception {
     }
 }
 
-/// Applies the object-level cue ([`cues::with_shape`]) to a refined estimate, from both
-/// views' outlines.
-fn shape_correct(a: &mut Alignment, b: &Shape, l: &Shape, live_view: &PreparedView) {
-    let (delta, cue) = cues::with_shape(&a.camera_delta, b, l, &live_view.vertical);
-    a.camera_delta = delta;
-    a.shape = Some(cue);
-}
-
 /// A move from depth in place of a failed match, when the failure is a matter of view, not
 /// of the object: an [`align::seek`] when the frame's edge cuts the object off, an
 /// [`align::search`] when depth shows the table and nothing on it; the error otherwise.
@@ -688,7 +680,9 @@ impl Perception {
         Some(a)
     }
 
-    /// The corrections after the refinement of a crop: the outlines' shape cue.
+    /// The corrections after the refinement of a crop: the outlines' shape cue, the one
+    /// place a step consults [`cues`]. Only for 4-DOF estimates that are not pixel-aligned
+    /// (the cue turns about the vertical; a photometric fit is finer than the outlines).
     fn correct_refined(
         &mut self,
         a: &mut Alignment,
@@ -697,15 +691,23 @@ impl Perception {
         view: &PreparedView,
         live: &RgbdView<'_>,
     ) {
-        let four = self.config.dof == Dof::Four;
-        let outlines = match (&bottleneck.outline, view.plane) {
-            (Some(b), Some(plane)) if four && a.photometric.is_none() => {
-                cues::outline_near(live, &plane, fine, self.config.min_height_m).map(|l| (*b, l))
-            }
-            _ => None,
+        let wanted = self.shape_cue && self.config.dof == Dof::Four && a.photometric.is_none();
+        let (true, Some(outline), Some(plane)) = (wanted, &bottleneck.outline, view.plane) else {
+            return;
         };
-        if let Some((b, l)) = outlines.as_ref().filter(|_| self.shape_cue) {
-            shape_correct(a, b, l, view);
+        let min_height = self.config.min_height_m;
+        let corrected = cues::correct(
+            &a.camera_delta,
+            outline,
+            live,
+            &plane,
+            fine,
+            min_height,
+            &view.vertical,
+        );
+        if let Some((delta, cue)) = corrected {
+            a.camera_delta = delta;
+            a.shape = Some(cue);
         }
     }
 }

@@ -4,9 +4,10 @@
 //! translation, and the yaw comes from the handles' openings ([`opening`]), the major axes
 //! ([`axes`]) or the bodies' mirror axes ([`mirror`]).
 //!
-//! The aligner consults this module in one place, through one interface: [`outline_near`]
-//! outlines each view's object and [`with_shape`] corrects an estimate by the two outlines
-//! (its [`ShapeCue`] says what it changed and how sure it is).
+//! The aligner consults this module through one interface: [`outline_near`] outlines the
+//! bottleneck's object once, when its crop is prepared, and [`correct`] corrects each
+//! refined estimate by that outline and the live view's (its [`ShapeCue`] says what it
+//! changed and how sure it is).
 
 pub mod axes;
 pub mod mirror;
@@ -15,7 +16,26 @@ mod outline;
 
 pub use outline::{Handle, Mirror, SHAPE_MAX_CUT, Shape, outline_near};
 
+use crate::geometry::{Plane, RgbdView};
+use crate::view::PreparedView;
 use nalgebra::{Isometry3, Unit, UnitQuaternion, Vector3};
+
+/// Estimate `delta` corrected by the outlines ([`with_shape`]): the bottleneck's `outline`
+/// and the live object's, outlined above `plane` around crop `fine`'s window in `live` as
+/// [`outline_near`] does; `vertical` is the live camera's. None when the live view shows no
+/// whole outline there.
+pub fn correct(
+    delta: &Isometry3<f64>,
+    outline: &Shape,
+    live: &RgbdView<'_>,
+    plane: &Plane,
+    fine: &PreparedView,
+    min_height: f64,
+    vertical: &Unit<Vector3<f64>>,
+) -> Option<(Isometry3<f64>, ShapeCue)> {
+    let seen = outline_near(live, plane, fine, min_height)?;
+    Some(with_shape(delta, outline, &seen, vertical))
+}
 
 /// What the object-level cue changed in a refined estimate.
 #[derive(Debug, Clone, Copy, PartialEq)]
