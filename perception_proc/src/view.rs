@@ -177,8 +177,7 @@ pub fn prepare_view_on(
     rgbd.validate()?;
     let map = features.map;
     let grid = features.grid;
-    let n = features.patches();
-    let centres: Vec<(f64, f64)> = (0..n)
+    let centres: Vec<(f64, f64)> = (0..features.patches())
         .map(|i| map.patch_centre(i / grid, i % grid))
         .collect();
     let points: Vec<Option<Point3<f64>>> = centres
@@ -188,54 +187,11 @@ pub fn prepare_view_on(
     if points.iter().all(Option::is_none) {
         return Err(AlignError::NoDepth(which));
     }
-    // Depth samples spread over each patch: the plane fit's input and the height test's.
-    let step = map.patch_pixels() / SAMPLES as f64;
-    let samples: Vec<Vec<Point3<f64>>> = centres
-        .iter()
-        .map(|&(u, v)| {
-            let mut s = Vec::with_capacity(SAMPLES * SAMPLES);
-            for j in 0..SAMPLES {
-                for i in 0..SAMPLES {
-                    let du = (i as f64 + 0.5 - SAMPLES as f64 / 2.0) * step;
-                    let dv = (j as f64 + 0.5 - SAMPLES as f64 / 2.0) * step;
-                    s.extend(rgbd.point_near(u + du, v + dv, 0));
-                }
-            }
-            s
-        })
-        .collect();
+    let samples = patch_samples(rgbd, &centres, map.patch_pixels());
     let all: Vec<Point3<f64>> = samples.iter().flatten().copied().collect();
     let median_z = median(all.iter().map(|p| p.z).collect()).unwrap_or(0.5);
-    let mut rng = StdRng::seed_from_u64(cfg.seed);
-    let plane_tol = (0.01 * median_z).max(0.004);
-    let plane =
-        known_plane.or_else(|| geometry::dominant_plane(&all, plane_tol, 150, 0.3, &mut rng));
-    let above = |s: &Vec<Point3<f64>>| match &plane {
-        Some(pl) => {
-            let up = s.iter().filter(|p| pl.height(p) > cfg.min_height_m).count();
-            !s.is_empty() && up * 2 >= s.len()
-        }
-        // No dominant plane: the object fills the view, every patch with depth counts.
-        None => !s.is_empty(),
-    };
-    let mask: Vec<bool> = (0..n)
-        .map(|i| {
-            let depth_ok = above(&samples[i]);
-            // A lean pass has no saliency: nothing is salient (its views use depth alone).
-            let salient = || {
-                features
-                    .saliency
-                    .get(i)
-                    .is_some_and(|&s| s > cfg.saliency_threshold)
-            };
-            let fg = match cfg.foreground {
-                ForegroundMode::Depth => depth_ok,
-                ForegroundMode::Saliency => salient(),
-                ForegroundMode::Both => depth_ok && salient(),
-            };
-            fg && points[i].is_some()
-        })
-        .collect();
+    let plane = known_plane.or_else(|| support_plane(&all, median_z, cfg.seed));
+    let mask = foreground_mask(&features, &samples, &points, plane.as_ref(), cfg);
     if !mask.iter().any(|&m| m) {
         return Err(AlignError::NoForeground(which));
     }
@@ -269,6 +225,74 @@ pub fn prepare_view_on(
         vertical,
         depth: rgbd.depth_map(),
     })
+}
+
+/// Depth samples spread over each patch ([`SAMPLES`] per side, `patch_pixels` wide, around
+/// its centre): the plane fit's input and the height test's.
+fn patch_samples(
+    rgbd: &RgbdView<'_>,
+    centres: &[(f64, f64)],
+    patch_pixels: f64,
+) -> Vec<Vec<Point3<f64>>> {
+    let step = patch_pixels / SAMPLES as f64;
+    let offset = |k: usize| (k as f64 + 0.5 - SAMPLES as f64 / 2.0) * step;
+    centres
+        .iter()
+        .map(|&(u, v)| {
+            let mut s = Vec::with_capacity(SAMPLES * SAMPLES);
+            for j in 0..SAMPLES {
+                for i in 0..SAMPLES {
+                    s.extend(rgbd.point_near(u + offset(i), v + offset(j), 0));
+                }
+            }
+            s
+        })
+        .collect()
+}
+
+/// The dominant plane of the depth samples `all`, to a tolerance that grows with the
+/// samples' median depth `median_z` (depth noise does).
+fn support_plane(all: &[Point3<f64>], median_z: f64, seed: u64) -> Option<Plane> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let plane_tol = (0.01 * median_z).max(0.004);
+    geometry::dominant_plane(all, plane_tol, 150, 0.3, &mut rng)
+}
+
+/// Which patches may be matched: those with a point that pass `cfg.foreground`'s tests
+/// (most of their depth samples above `plane`, saliency above the threshold).
+fn foreground_mask(
+    features: &Features,
+    samples: &[Vec<Point3<f64>>],
+    points: &[Option<Point3<f64>>],
+    plane: Option<&Plane>,
+    cfg: &AlignConfig,
+) -> Vec<bool> {
+    let above = |s: &Vec<Point3<f64>>| match plane {
+        Some(pl) => {
+            let up = s.iter().filter(|p| pl.height(p) > cfg.min_height_m).count();
+            !s.is_empty() && up * 2 >= s.len()
+        }
+        // No dominant plane: the object fills the view, every patch with depth counts.
+        None => !s.is_empty(),
+    };
+    (0..points.len())
+        .map(|i| {
+            let depth_ok = above(&samples[i]);
+            // A lean pass has no saliency: nothing is salient (its views use depth alone).
+            let salient = || {
+                features
+                    .saliency
+                    .get(i)
+                    .is_some_and(|&s| s > cfg.saliency_threshold)
+            };
+            let fg = match cfg.foreground {
+                ForegroundMode::Depth => depth_ok,
+                ForegroundMode::Saliency => salient(),
+                ForegroundMode::Both => depth_ok && salient(),
+            };
+            fg && points[i].is_some()
+        })
+        .collect()
 }
 
 /// The square crop, re-imaged at `view`'s input size, that holds its foreground with a
