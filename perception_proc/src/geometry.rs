@@ -1,4 +1,4 @@
-//! Pixels to 3D: hole-robust depth lookup, the support plane, and the per-patch foreground.
+//! Pixels to 3D: hole-robust depth lookup and the support plane.
 
 use nalgebra::{Point3, Unit, Vector3};
 use rand::Rng;
