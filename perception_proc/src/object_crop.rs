@@ -175,7 +175,7 @@ pub fn crop_features(
 }
 
 /// CLS of the object's window with every pixel that is not the object (no depth, or not
-/// above the support plane by the foreground height) painted [`MASK_GREY`].
+/// above the support plane by the foreground height) painted `MASK_GREY`.
 pub fn masked_crop_cls(
     perception: &mut Perception,
     rgbd: &RgbdView<'_>,

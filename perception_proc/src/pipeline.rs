@@ -204,7 +204,7 @@ impl Perception {
     /// Forward passes the next step towards the same goal is expected to run: 1 for a
     /// crop-only step (the last estimate was refined and small enough to follow) or for a
     /// whole frame that stays coarse (the last estimate was coarse and more than
-    /// [`FAR_FROM_REFINING`] times the refinement's gates), else 2: a whole frame that may
+    /// `FAR_FROM_REFINING` times the refinement's gates), else 2: a whole frame that may
     /// image the crop too. Pacing budgets its wait by it.
     pub fn next_passes(&self) -> u32 {
         let below = |(m, rad): (f64, f64), below_m: f64, below_deg: f64| {
