@@ -4,9 +4,10 @@
 
 use anyhow::{Context, Result};
 use image::{Rgb, RgbImage};
-use perception_proc::align::{self, Alignment, PreparedView};
+use perception_proc::align::{self, Alignment};
 use perception_proc::config::PerceptionConfig;
 use perception_proc::pipeline::{BOTTLENECK_STEM, view_of};
+use perception_proc::view::{self, PreparedView};
 use shm_types::RgbdImage;
 use std::path::Path;
 
@@ -39,7 +40,7 @@ pub fn visualize(
     let l_img = load_any(live)?;
     let b = p.bottleneck_from_image(b_img.clone())?;
     let (features, _) = p.features(&view_of(&l_img))?;
-    let l = align::prepare_view(
+    let l = view::prepare_view(
         features,
         &view_of(&l_img),
         l_img.world_from_camera.as_ref(),

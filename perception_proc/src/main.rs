@@ -16,7 +16,7 @@ use perception_proc::model::ModelError;
 use perception_proc::pacing::{Pacing, StepCost};
 use perception_proc::pipeline::PerceptionError;
 use perception_proc::worker::{self, Event, FrameResult, Health, Job, LiveFrame};
-use perception_proc::{affinity, model};
+use perception_proc::{affinity, align, model};
 use shm_types::bus::Ipc;
 use shm_types::topics::{Alignments, Commands, Embeddings, Frames, Heartbeats, RobotStates};
 use shm_types::{
@@ -350,28 +350,13 @@ fn publish(r: &FrameResult, ports: &Ports, tag: u64) {
         }
         let _ = ports.embeddings_ready.notify();
     }
+    let est = align::estimate_of(r.alignment.as_ref().map_err(|(status, _)| *status));
     let mut est = AlignmentEstimate {
         trace: r.trace,
         goal_id: r.goal_id,
         world_from_camera: Pose::from(&r.world_from_camera),
-        ..AlignmentEstimate::default()
+        ..est
     };
-    match &r.alignment {
-        Ok(a) => {
-            est.status = shm_types::EstimateStatus::Valid;
-            est.camera_delta = Pose::from(&a.camera_delta);
-            est.residual_m = a.residual_m as f32;
-            est.inliers = a.inliers as u32;
-            est.pairs = a.pairs.len() as u32;
-            est.confidence = a.confidence();
-            est.stage = a.stage;
-        }
-        Err((status, _)) => {
-            // No transform leaves this process without a Valid status; identity otherwise.
-            est.status = *status;
-            est.camera_delta = Pose::IDENTITY;
-        }
-    }
     est.trace.stamp(Stage::ResultPublished);
     if let Err(err) = ports.alignments.send_copy(est) {
         tracing::warn!("alignment not sent: {err:?}");

@@ -4,10 +4,10 @@
 
 use evaluation::scenario;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
-use perception_proc::align::AlignConfig;
 use perception_proc::model::DinoOptions;
 use perception_proc::object_crop::{DEFAULT_KIND, Embedded, Fallback, embed};
 use perception_proc::pipeline::{Perception, view_of};
+use perception_proc::view::AlignConfig;
 use shm_types::EmbeddingKind;
 use shm_types::RgbdImage;
 

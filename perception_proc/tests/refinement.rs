@@ -9,9 +9,10 @@
 //! for motions of 2 degrees or more (the dead zone this stage exists for).
 
 use evaluation::scenario::{self, Motion, Trial};
-use perception_proc::align::{AlignConfig, TurnCue};
+use perception_proc::cues::TurnCue;
 use perception_proc::model::DinoOptions;
 use perception_proc::pipeline::{Perception, view_of};
+use perception_proc::view::AlignConfig;
 use std::sync::{Mutex, OnceLock};
 
 fn perception() -> std::sync::MutexGuard<'static, Perception> {

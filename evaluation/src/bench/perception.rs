@@ -2,11 +2,12 @@
 //! alignment accuracy on rendered scenes with known motions.
 
 use crate::scenario::{self, Motion, ScenarioError};
-use perception_proc::align::{self, AlignConfig};
+use perception_proc::align;
 use perception_proc::config::PerceptionConfig;
 use perception_proc::model::Dino;
 use perception_proc::pipeline::{Perception, PerceptionError, view_of};
 use perception_proc::preprocess::CropMap;
+use perception_proc::view::{self, AlignConfig};
 use rand::{Rng, SeedableRng};
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
@@ -613,7 +614,7 @@ pub fn bench_alignment(
                         };
                         let entry = row.classes.entry(class.to_string()).or_default();
                         let case = if same { &mut entry.0 } else { &mut entry.1 };
-                        let result = align::prepare_view(
+                        let result = view::prepare_view(
                             features.clone(),
                             &live_view,
                             trial.live.world_from_camera.as_ref(),

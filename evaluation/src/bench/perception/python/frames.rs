@@ -4,7 +4,7 @@ use super::{ROUNDS, WARMUP};
 use crate::bench::perception::BenchError;
 use crate::scenario::Trial;
 use nalgebra::Isometry3;
-use perception_proc::align::AlignConfig;
+use perception_proc::view::AlignConfig;
 use serde_json::{Value, json};
 use shm_types::RgbdImage;
 use std::path::Path;
