@@ -23,39 +23,8 @@ use crate::source::{FrameSource, SourceError};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
-/// Why the configuration is unusable.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("cannot read config `{path}`: {reason}")]
-    Read {
-        /// Config file.
-        path: PathBuf,
-        /// OS error.
-        reason: std::io::Error,
-    },
-    /// Malformed TOML, unknown key, wrong type.
-    #[error("config `{path}`: {message}")]
-    Parse {
-        /// Config file.
-        path: PathBuf,
-        /// toml's message (names the key).
-        message: String,
-    },
-    /// A value is out of range or a needed key is missing.
-    #[error("config `{path}`: `{field}` {problem}")]
-    Invalid {
-        /// Config file.
-        path: PathBuf,
-        /// Dotted key.
-        field: &'static str,
-        /// What is wrong.
-        problem: String,
-    },
-    /// The source could not be built.
-    #[error(transparent)]
-    Source(#[from] SourceError),
-}
+/// Why the configuration is unusable: every process's one config error.
+pub use node::config::ConfigError;
 
 /// Which backend produces frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
@@ -92,12 +61,6 @@ pub struct CameraConfig {
     /// Colour supersampling factor.
     #[serde(default = "one")]
     pub supersample: u32,
-}
-
-/// The one table of the config file this process owns; the others are other processes'.
-#[derive(Deserialize)]
-struct CameraSection {
-    camera: Option<CameraConfig>,
 }
 
 fn default_rate() -> f64 {
@@ -139,63 +102,41 @@ impl Config {
     /// Reads `[camera]` (strictly) and `[sim] scene` from the config file; other tables
     /// belong to other processes and are ignored.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|reason| ConfigError::Read {
-            path: path.to_path_buf(),
-            reason,
-        })?;
-        Self::from_toml(&text, path)
+        Self::from_toml(&node::config::read(path)?, path)
     }
 
     /// Parses config text as if it were the file at `path`.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let parse = |message: String| ConfigError::Parse {
-            path: path.to_path_buf(),
-            message,
-        };
-        let invalid = |field, problem: String| ConfigError::Invalid {
-            path: path.to_path_buf(),
-            field,
-            problem,
-        };
-        let root: toml::Table = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
+        let invalid = |key, problem: &str| Err(ConfigError::invalid(path, key, problem));
         let base = path.parent().unwrap_or(Path::new("."));
-        // Parsed from the text, not from the table: only then does toml's error quote the
-        // offending line and key (`rate_hz = "fast"`), not just the type it expected.
-        let section: CameraSection = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
-        let mut camera = section.camera.unwrap_or_default();
+        let mut camera: CameraConfig =
+            node::config::table(path, text, "camera")?.unwrap_or_default();
         if !(camera.rate_hz.is_finite() && camera.rate_hz > 0.0 && camera.rate_hz <= 1000.0) {
-            return Err(invalid(
-                "camera.rate_hz",
-                format!("must be in (0, 1000] Hz, got {}", camera.rate_hz),
-            ));
+            let problem = format!("must be in (0, 1000] Hz, got {}", camera.rate_hz);
+            return invalid("camera.rate_hz", &problem);
         }
         if !(1..=4).contains(&camera.supersample) {
-            return Err(invalid(
-                "camera.supersample",
-                format!("must be 1..=4, got {}", camera.supersample),
-            ));
+            let problem = format!("must be 1..=4, got {}", camera.supersample);
+            return invalid("camera.supersample", &problem);
         }
         camera.dir = camera.dir.map(|d| base.join(d));
-        let scene = match root.get("sim").and_then(|s| s.get("scene")) {
+        // `[sim]` holds other processes' keys too: only `scene` is read, leniently.
+        let sim: Option<toml::Value> = node::config::table(path, text, "sim")?;
+        let scene = match sim.as_ref().and_then(|s| s.get("scene")) {
             Some(toml::Value::String(s)) => Some(base.join(s)),
             Some(other) => {
-                return Err(invalid(
-                    "sim.scene",
-                    format!("must be a path string, got {other}"),
-                ));
+                return invalid("sim.scene", &format!("must be a path string, got {other}"));
             }
             None => None,
         };
         match (camera.source, &camera.dir, &scene) {
-            (SourceKind::Dir, None, _) => Err(invalid(
-                "camera.dir",
-                "is required when camera.source = \"dir\"".into(),
-            )),
-            (SourceKind::Sim, _, None) => Err(invalid(
+            (SourceKind::Dir, None, _) => {
+                invalid("camera.dir", "is required when camera.source = \"dir\"")
+            }
+            (SourceKind::Sim, _, None) => invalid(
                 "sim.scene",
-                "is required when camera.source = \"sim\" (e.g. scene = \"scenes/tabletop.toml\")"
-                    .into(),
-            )),
+                "is required when camera.source = \"sim\" (e.g. scene = \"scenes/tabletop.toml\")",
+            ),
             _ => Ok(Self {
                 path: path.to_path_buf(),
                 camera,
@@ -205,7 +146,7 @@ impl Config {
     }
 
     /// Builds the configured frame source.
-    pub fn build_source(&self) -> Result<Box<dyn FrameSource>, ConfigError> {
+    pub fn build_source(&self) -> Result<Box<dyn FrameSource>, SourceError> {
         let c = &self.camera;
         Ok(match c.source {
             SourceKind::Sim => {

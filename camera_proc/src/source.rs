@@ -62,7 +62,7 @@ pub enum SourceError {
 /// A camera backend. The camera process calls `start` once, `capture` at its rate and `stop`
 /// on the way out; the frame passed to `capture` is a loaned shared-memory sample whose
 /// header is initialised and whose pixels must all be overwritten.
-pub trait FrameSource {
+pub trait FrameSource: Send {
     /// Short name for logs and heartbeats ("sim", "dir").
     fn name(&self) -> &'static str;
 

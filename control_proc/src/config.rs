@@ -6,36 +6,8 @@ use nalgebra::{Isometry3, Vector3};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
-/// Why the configuration could not be used.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// A file could not be read.
-    #[error("cannot read {path}: {source}")]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// A file is not valid TOML for its tables.
-    #[error("{path}: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// What toml/serde said, with the offending key.
-        message: String,
-    },
-    /// A value is out of its range.
-    #[error("{path}: {field}: {message}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// The key, e.g. `arm.max_linear_speed`.
-        field: &'static str,
-        /// What is wrong and how to fix it.
-        message: String,
-    },
-}
+/// Why the configuration could not be used: every process's one config error.
+pub use node::config::ConfigError;
 
 /// A pose in a TOML file: position in metres, roll/pitch/yaw in degrees (`Rz Ry Rx`).
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
@@ -157,11 +129,7 @@ impl ArmParams {
 
     /// Checks ranges; `path` names the scene file in the error.
     pub fn validate(&self, path: &Path) -> Result<(), ConfigError> {
-        let invalid = |field, message: String| ConfigError::Invalid {
-            path: path.to_path_buf(),
-            field,
-            message,
-        };
+        let invalid = |field: &str, message: String| ConfigError::invalid(path, field, message);
         let positive = [
             ("arm.limits.linear_mps", self.limits.linear_mps),
             ("arm.limits.angular_dps", self.limits.angular_dps),
@@ -517,11 +485,7 @@ impl ControlConfig {
 
     /// Checks ranges; `path` names the config file in the error.
     pub fn validate(&self, path: &Path) -> Result<(), ConfigError> {
-        let invalid = |field, message: String| ConfigError::Invalid {
-            path: path.to_path_buf(),
-            field,
-            message,
-        };
+        let invalid = |field: &str, message: String| ConfigError::invalid(path, field, message);
         if self.backend != "sim" {
             return Err(invalid(
                 "control.backend",
@@ -661,15 +625,6 @@ impl ControlConfig {
     }
 }
 
-/// The parts of `dinobot.toml` this process reads; other tables belong to other processes.
-#[derive(Debug, Deserialize)]
-struct GraphFile {
-    #[serde(default)]
-    control: Option<ControlConfig>,
-    #[serde(default)]
-    sim: Option<SimTable>,
-}
-
 /// `[sim]` is shared with the camera process, so only `scene` is read and the rest ignored.
 #[derive(Debug, Deserialize)]
 struct SimTable {
@@ -693,28 +648,18 @@ pub struct Settings {
     pub scene_path: PathBuf,
 }
 
-fn read(path: &Path) -> Result<String, ConfigError> {
-    std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-        path: path.to_path_buf(),
-        source,
-    })
-}
-
-fn parse<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T, ConfigError> {
-    toml::from_str(text).map_err(|e| ConfigError::Parse {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })
-}
+use node::config::{parse, read};
 
 /// Parses the `[arm]` table of a scene file's text.
 pub fn parse_arm(path: &Path, text: &str) -> Result<ArmParams, ConfigError> {
     let scene: SceneFile = parse(path, text)?;
-    let arm = scene.arm.ok_or_else(|| ConfigError::Invalid {
-        path: path.to_path_buf(),
-        field: "arm",
-        message: "the scene has no [arm] table (start_pose, ee_from_camera, workspace, limits)"
-            .into(),
+    let arm = scene.arm.ok_or_else(|| {
+        ConfigError::invalid(
+            path,
+            "arm",
+            "is missing: the scene has no [arm] table (start_pose, ee_from_camera, workspace, \
+             limits)",
+        )
     })?;
     arm.validate(path)?;
     Ok(arm)
@@ -723,17 +668,18 @@ pub fn parse_arm(path: &Path, text: &str) -> Result<ArmParams, ConfigError> {
 /// Reads `[control]` from the config and `[arm]` from the scene it names; the scene path is
 /// relative to the config file's folder.
 pub fn load(config_path: &Path) -> Result<Settings, ConfigError> {
-    let graph: GraphFile = parse(config_path, &read(config_path)?)?;
-    let control = graph.control.unwrap_or_default();
+    let text = read(config_path)?;
+    let control: ControlConfig =
+        node::config::table(config_path, &text, "control")?.unwrap_or_default();
     control.validate(config_path)?;
-    let scene_rel = graph
-        .sim
-        .and_then(|s| s.scene)
-        .ok_or_else(|| ConfigError::Invalid {
-            path: config_path.to_path_buf(),
-            field: "sim.scene",
-            message: "the sim backend needs `[sim] scene = \"scenes/tabletop.toml\"`".into(),
-        })?;
+    let sim: Option<SimTable> = node::config::table(config_path, &text, "sim")?;
+    let scene_rel = sim.and_then(|s| s.scene).ok_or_else(|| {
+        ConfigError::invalid(
+            config_path,
+            "sim.scene",
+            "is missing: the sim backend needs `[sim] scene = \"scenes/tabletop.toml\"`",
+        )
+    })?;
     let folder = config_path.parent().unwrap_or_else(|| Path::new("."));
     let scene_path = folder.join(scene_rel);
     let arm = parse_arm(&scene_path, &read(&scene_path)?)?;

@@ -32,7 +32,7 @@ struct Cli {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Process name: heartbeats carry it and commands are addressed to it.
-    #[arg(long, default_value = "control")]
+    #[arg(long, default_value = node::names::CONTROL)]
     name: String,
     /// Move to this world-from-ee pose at start: x,y,z (m),roll,pitch,yaw (deg).
     #[arg(long, value_name = "X,Y,Z,ROLL,PITCH,YAW", allow_hyphen_values = true)]
@@ -176,12 +176,7 @@ fn bench_settings(
 
 fn main() -> anyhow::Result<()> {
     ALLOCATOR.prefault();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    node::logging::init();
     let cli = Cli::parse();
     match cli.command {
         None => {

@@ -4,6 +4,13 @@
 //! iceoryx2's per-sample block comes from [`crate::block_pool`] (the binary's global
 //! allocator), which [`ControlLoop::run`] turns on for its thread. The no-allocation test
 //! drives [`ControlLoop`].
+//!
+//! Why this loop is not a `node::Runner` node like camera and perception: the runner sleeps
+//! in iceoryx2's `Node::wait`, which takes the signal handler's process-wide lock on every
+//! call, and builds each heartbeat's detail as a `String`; a 500 Hz `SCHED_FIFO` loop may do
+//! neither. So control uses the scaffold's pieces around its own timed loop: the one config
+//! error (`node::config`), the heartbeat builder (allocation-free), the process names, the
+//! logging, and SIGINT/SIGTERM as a lock-free flag ([`crate::stop_signal`]).
 
 use crate::block_pool;
 use crate::controller::Controller;
@@ -14,6 +21,7 @@ use crate::timing::{CycleStart, LoopStats, Metronome};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use nalgebra::Vector6;
+use node::HeartbeatBuilder;
 use shm_types::topics::{Alignments, Commands, Heartbeats, RobotStates, TwistCommands};
 use shm_types::{
     AlignmentEstimate, Bus, BusError, ControlMode, FixedStr, Heartbeat, Pose, ProcessState,
@@ -67,13 +75,13 @@ impl StackText {
         }
     }
 
-    fn fixed(&self) -> FixedStr<96> {
-        // Cut at a char boundary: FixedStr::new does, given a valid prefix.
+    /// The text, cut at a char boundary.
+    fn as_str(&self) -> &str {
         let mut end = self.len;
         while std::str::from_utf8(&self.buf[..end]).is_err() {
             end -= 1;
         }
-        FixedStr::new(std::str::from_utf8(&self.buf[..end]).unwrap_or(""))
+        std::str::from_utf8(&self.buf[..end]).unwrap_or("")
     }
 }
 
@@ -103,14 +111,13 @@ impl AppliedTrace {
 /// The fixed-rate control loop of one process.
 pub struct ControlLoop<R: Robot> {
     name: FixedStr<32>,
-    pid: u32,
+    beats: HeartbeatBuilder,
     ports: Ports,
     robot: R,
     controller: Controller,
     metronome: Metronome,
     stats: LoopStats,
     seq: u64,
-    heartbeat_seq: u64,
     heartbeat_period_ns: u64,
     next_heartbeat_ns: u64,
     cycles_at_heartbeat: u64,
@@ -138,14 +145,13 @@ impl<R: Robot> ControlLoop<R> {
         let now = monotonic_ns();
         Self {
             name: FixedStr::new(name),
-            pid: std::process::id(),
+            beats: HeartbeatBuilder::new(name),
             ports,
             robot,
             controller,
             metronome: Metronome::starting_at(period_ns, now + period_ns),
             stats: LoopStats::new(period_ns),
             seq: 0,
-            heartbeat_seq: 0,
             heartbeat_period_ns: (1e9 / heartbeat_hz) as u64,
             next_heartbeat_ns: now,
             cycles_at_heartbeat: 0,
@@ -370,21 +376,10 @@ impl<R: Robot> ControlLoop<R> {
             timing.jitter_p99_ns / 1000,
             timing.missed_deadlines
         );
-        self.heartbeat_seq += 1;
         let Ok(sample) = self.ports.heartbeat.loan_uninit() else {
             return self.fault("loaning a heartbeat sample failed");
         };
-        let mut trace = Trace::new(self.heartbeat_seq);
-        trace.stamp(Stage::Published);
-        let hb = Heartbeat {
-            trace,
-            process: self.name,
-            pid: self.pid,
-            state,
-            rate_hz: rate as f32,
-            timing,
-            detail: detail.fixed(),
-        };
+        let hb = self.beats.beat(state, rate as f32, timing, detail.as_str());
         if sample.write_payload(hb).send().is_err() {
             self.fault("sending a heartbeat failed");
         }

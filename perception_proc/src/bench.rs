@@ -198,7 +198,7 @@ pub fn run(config: &PerceptionConfig, kind: &BenchKind) -> Result<(), BenchError
     Ok(())
 }
 
-/// Median and 90th percentile.
+/// Median and 90th percentile, as [`node::stats`] defines them.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Spread {
     /// Median.
@@ -210,18 +210,10 @@ pub struct Spread {
 impl Spread {
     /// Of a sample (NaN for an empty one).
     pub fn of(values: &[f64]) -> Self {
-        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-        if v.is_empty() {
-            return Self {
-                median: f64::NAN,
-                p90: f64::NAN,
-            };
-        }
-        v.sort_by(f64::total_cmp);
-        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        let v = values.iter().copied();
         Self {
-            median: at(0.5),
-            p90: at(0.9),
+            median: node::stats::median(v.clone()).unwrap_or(f64::NAN),
+            p90: node::stats::percentile(v, 90.0).unwrap_or(f64::NAN),
         }
     }
 }
@@ -245,6 +237,8 @@ pub struct PerceptionReport {
     pub sizes: BTreeMap<usize, SizeTiming>,
     /// Intra-op threads used.
     pub threads: usize,
+    /// The execution provider the model ran on (`cpu` after a fallback).
+    pub provider: &'static str,
     /// Median cost of copying the full last-block attention out at 448 (`[1, 6, 1025, 1025]`
     /// f32), the copy the in-graph slicing avoids, ms.
     pub attention_copy_448_ms: f64,
@@ -270,8 +264,8 @@ impl PerceptionReport {
     /// A printable table.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "perception step per frame, ms (median / p90), {} ORT threads\n",
-            self.threads
+            "perception step per frame, ms (median / p90), {} ORT threads, provider {}\n",
+            self.threads, self.provider
         );
         let _ = writeln!(
             s,
@@ -321,6 +315,7 @@ impl PerceptionReport {
         json!({
             "sizes": sizes,
             "threads": self.threads,
+            "provider": self.provider,
             "attention_copy_448_ms": self.attention_copy_448_ms,
             "crop_pass": crop_pass,
         })
@@ -353,6 +348,7 @@ pub fn bench_perception(
         let mut opts = config.dino();
         opts.input_size = size;
         let mut p = Perception::new(opts, config.align())?;
+        report.provider = p.dino().provider().name();
         let b = p.bottleneck_from_image(trial.bottleneck.clone())?;
         let live = view_of(&trial.live);
         let mut samples: Vec<[f64; 5]> = Vec::new();
@@ -497,15 +493,17 @@ pub struct AlignmentReport {
     pub rows: Vec<AlignmentRow>,
     /// Trials per object and case.
     pub trials: usize,
+    /// The execution provider the model ran on (`cpu` after a fallback).
+    pub provider: &'static str,
 }
 
 impl AlignmentReport {
     /// A printable table.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "single-shot alignment, {} trials per object and case (motion: x, y within ±10 cm, yaw within ±45°)\n\
+            "single-shot alignment, {} trials per object and case (motion: x, y within ±10 cm, yaw within ±45°), provider {}\n\
              errors at the object centre: median / p90 translation mm, median / p90 rotation deg, failures\n",
-            self.trials
+            self.trials, self.provider
         );
         for row in &self.rows {
             let (same, class) = row.totals();
@@ -563,7 +561,7 @@ impl AlignmentReport {
             .first()
             .map(AlignmentRow::totals)
             .unwrap_or_default();
-        json!({"same_object": head.0.json(), "same_class": head.1.json(), "trials": self.trials, "configs": rows})
+        json!({"same_object": head.0.json(), "same_class": head.1.json(), "trials": self.trials, "provider": self.provider, "configs": rows})
     }
 }
 
@@ -584,6 +582,7 @@ pub fn bench_alignment(
         let mut opts = config.dino();
         opts.input_size = size;
         let mut p = Perception::new(opts, config.align())?;
+        report.provider = p.dino().provider().name();
         let mut rows: Vec<AlignmentRow> = pairs
             .iter()
             .map(|&k| AlignmentRow {

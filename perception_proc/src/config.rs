@@ -39,6 +39,9 @@
 //! pacing_max_gap_ms = 350       # ...unless the next estimate would come later than this
 //!                               # after the last (keep below control's estimate_timeout_ms)
 //! frame_timeout_ms = 100        # longest blocking wait between frames
+//! embedding = "crop_patch_mean" # retrieval embedding: "crop_patch_mean" (mean of the object's
+//!                               # patch descriptors in a crop around it), "crop_cls" (that
+//!                               # crop's CLS) or "cls" (the whole frame's CLS)
 //! artificial_delay_ms = 0       # fault tests: extra latency per frame
 //! ```
 
@@ -48,47 +51,39 @@ use crate::pacing::PacingConfig;
 use crate::pipeline::RefineConfig;
 use crate::rigid::Dof;
 use serde::Deserialize;
+use shm_types::EmbeddingKind;
 use std::path::{Path, PathBuf};
 
-/// Why the configuration is unusable.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// Unreadable file.
-    #[error("cannot read config `{path}`: {source}")]
-    Read {
-        /// File.
-        path: PathBuf,
-        /// OS error.
-        source: std::io::Error,
-    },
-    /// Malformed TOML or an unknown key.
-    #[error("config `{path}`: [perception]: {message}")]
-    Parse {
-        /// File.
-        path: PathBuf,
-        /// toml's message (names the key).
-        message: String,
-    },
-    /// A value out of range.
-    #[error("config `{path}`: `perception.{field}` {problem}")]
-    Invalid {
-        /// File.
-        path: PathBuf,
-        /// Key.
-        field: &'static str,
-        /// What is allowed.
-        problem: String,
-    },
+/// Why the configuration is unusable: every process's one config error.
+pub use node::config::ConfigError;
+
+/// Which retrieval embedding perception publishes (and retrieval compares demos by).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EmbeddingSetting {
+    /// The mean of the object's patch descriptors in a crop around it
+    /// ([`EmbeddingKind::ObjectPatches`]).
+    #[default]
+    CropPatchMean,
+    /// The CLS token of that crop ([`EmbeddingKind::ObjectCrop`]).
+    CropCls,
+    /// The CLS token of the whole frame ([`EmbeddingKind::Whole`]).
+    Cls,
+}
+
+impl EmbeddingSetting {
+    /// The embedding kind it names.
+    pub fn kind(self) -> EmbeddingKind {
+        match self {
+            Self::CropPatchMean => EmbeddingKind::ObjectPatches,
+            Self::CropCls => EmbeddingKind::ObjectCrop,
+            Self::Cls => EmbeddingKind::Whole,
+        }
+    }
 }
 
 /// CPU numbers a `cpu_affinity` may name (the kernel's CPU_SETSIZE).
 pub const MAX_CPUS: usize = 1024;
-
-/// The one table of the config file this process owns; the others are other processes'.
-#[derive(Deserialize)]
-struct PerceptionSection {
-    perception: Option<PerceptionConfig>,
-}
 
 /// The `[perception]` table, every key optional.
 #[derive(Debug, Clone, Deserialize)]
@@ -162,6 +157,8 @@ pub struct PerceptionConfig {
     pub frame_timeout_ms: u64,
     /// Extra latency per frame (fault tests), ms.
     pub artificial_delay_ms: u64,
+    /// The retrieval embedding published while no goal is set.
+    pub embedding: EmbeddingSetting,
 }
 
 impl Default for PerceptionConfig {
@@ -205,6 +202,7 @@ impl Default for PerceptionConfig {
             pacing_max_gap_ms: p.max_gap_ms,
             frame_timeout_ms: 100,
             artificial_delay_ms: 0,
+            embedding: EmbeddingSetting::default(),
         }
     }
 }
@@ -212,23 +210,12 @@ impl Default for PerceptionConfig {
 impl PerceptionConfig {
     /// Reads `[perception]` from the config file (absent table = defaults).
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_toml(&text, path)
+        Self::from_toml(&node::config::read(path)?, path)
     }
 
     /// Parses config text as if it were the file at `path`.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let parse = |message: String| ConfigError::Parse {
-            path: path.to_path_buf(),
-            message,
-        };
-        // Parsed from the text, not from a sub-table: only then does toml's error quote the
-        // offending line and key, not just the type it expected.
-        let section: PerceptionSection = toml::from_str(text).map_err(|e| parse(e.to_string()))?;
-        let mut cfg = section.perception.unwrap_or_default();
+        let mut cfg: Self = node::config::table(path, text, "perception")?.unwrap_or_default();
         let base = path.parent().unwrap_or(Path::new("."));
         cfg.ort_library = cfg.ort_library.map(|p| base.join(p));
         cfg.validate(path)?;
@@ -236,12 +223,12 @@ impl PerceptionConfig {
     }
 
     fn validate(&self, path: &Path) -> Result<(), ConfigError> {
-        let bad = |field, problem: String| {
-            Err(ConfigError::Invalid {
-                path: path.to_path_buf(),
-                field,
+        let bad = |field: &str, problem: String| {
+            Err(ConfigError::invalid(
+                path,
+                format!("perception.{field}"),
                 problem,
-            })
+            ))
         };
         if self.input_size == 0 || !self.input_size.is_multiple_of(14) || self.input_size > 1008 {
             return bad(
@@ -313,11 +300,11 @@ impl PerceptionConfig {
 
     fn validate_affinity(&self, path: &Path) -> Result<(), ConfigError> {
         let bad = |problem: String| {
-            Err(ConfigError::Invalid {
-                path: path.to_path_buf(),
-                field: "cpu_affinity",
+            Err(ConfigError::invalid(
+                path,
+                "perception.cpu_affinity",
                 problem,
-            })
+            ))
         };
         // Whether the CPUs exist is for the process to find out when it applies them.
         if let Some(c) = self.cpu_affinity.iter().find(|&&c| c >= MAX_CPUS) {
@@ -338,12 +325,12 @@ impl PerceptionConfig {
     }
 
     fn validate_refinement(&self, path: &Path) -> Result<(), ConfigError> {
-        let bad = |field, problem: String| {
-            Err(ConfigError::Invalid {
-                path: path.to_path_buf(),
-                field,
+        let bad = |field: &str, problem: String| {
+            Err(ConfigError::invalid(
+                path,
+                format!("perception.{field}"),
                 problem,
-            })
+            ))
         };
         if self.max_stage > 3 {
             return bad(
@@ -497,6 +484,24 @@ mod tests {
     }
 
     #[test]
+    fn the_embedding_key_names_each_kind() {
+        let p = Path::new("d.toml");
+        let kind = |t: &str| {
+            PerceptionConfig::from_toml(&format!("[perception]\n{t}\n"), p)
+                .unwrap()
+                .embedding
+                .kind()
+        };
+        assert_eq!(kind(""), crate::object_crop::DEFAULT_KIND);
+        assert_eq!(
+            kind("embedding = \"crop_patch_mean\""),
+            EmbeddingKind::ObjectPatches
+        );
+        assert_eq!(kind("embedding = \"crop_cls\""), EmbeddingKind::ObjectCrop);
+        assert_eq!(kind("embedding = \"cls\""), EmbeddingKind::Whole);
+    }
+
+    #[test]
     fn bad_values_name_the_key() {
         let p = Path::new("d.toml");
         for (text, key) in [
@@ -515,6 +520,7 @@ mod tests {
             ("search_height_m = -0.1", "search_height_m"),
             ("pacing_progress = 1.0", "pacing_progress"),
             ("pacing_max_gap_ms = 0", "pacing_max_gap_ms"),
+            ("embedding = \"mean\"", "crop_patch_mean"),
         ] {
             let err =
                 PerceptionConfig::from_toml(&format!("[perception]\n{text}\n"), p).unwrap_err();

@@ -5,28 +5,31 @@
 //! Tools: `perception_proc prepare-model`, `perception_proc bench perception|alignment`,
 //! `perception_proc visualize --bottleneck DIR --live DIR --out match.png`.
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Context as _, Result, anyhow};
 use clap::{Parser, Subcommand};
-use iceoryx2::port::listener::ListenerWaitError;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use node::heartbeat::Rate;
+use node::task::{Context, Health, Next, Node, Runner};
 use perception_proc::config::PerceptionConfig;
 use perception_proc::graph_edit::Heads;
 use perception_proc::model::ModelError;
 use perception_proc::pacing::{Pacing, StepCost};
 use perception_proc::pipeline::{Perception, PerceptionError};
-use perception_proc::worker::{self, Event, FrameResult, Health, Job, LiveFrame};
+use perception_proc::worker::{self, Event, FrameResult, Job, LiveFrame};
 use perception_proc::{bench, model, visualize};
-use shm_types::bus::Ipc;
-use shm_types::topics::{Alignments, Commands, Embeddings, Frames, Heartbeats, RobotStates};
+use shm_types::bus::{Audience, Ipc};
+use shm_types::topics::{Alignments, Embeddings, Frames, RobotStates};
 use shm_types::{
-    AlignmentEstimate, Bus, CommandKind, EMBEDDING_MAX_DIM, Embedding, FixedStr, Heartbeat,
-    JobState, Pose, ProcessState, RgbdFrame, RobotState, Stage, SupervisorCommand,
+    AlignmentEstimate, CommandKind, EMBEDDING_MAX_DIM, Embedding, JobState, Pose, RgbdFrame,
+    RobotState, Stage, SupervisorCommand,
 };
-use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::mpsc::RecvTimeoutError;
+use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// Command line.
@@ -37,7 +40,7 @@ struct Args {
     #[arg(long, global = true)]
     config: Option<PathBuf>,
     /// Process name: node name, heartbeat name and command address.
-    #[arg(long, default_value = "perception")]
+    #[arg(long, default_value = node::names::PERCEPTION)]
     name: String,
     #[command(subcommand)]
     command: Option<Tool>,
@@ -70,7 +73,6 @@ enum Tool {
     },
 }
 
-const HEARTBEAT_PERIOD: Duration = Duration::from_millis(100);
 /// Without a camera frame for this long perception reports Degraded: at 30 Hz that is
 /// 15 frames, far beyond scheduling hiccups on a loaded machine.
 const FRAME_STALL: Duration = Duration::from_millis(500);
@@ -87,12 +89,7 @@ fn main() -> ExitCode {
 }
 
 fn run_cli() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .init();
+    node::logging::init();
     let args = Args::parse();
     let config = match &args.config {
         Some(path) => PerceptionConfig::load(path)?,
@@ -138,11 +135,15 @@ fn prepare(config: &PerceptionConfig, block: Option<usize>) -> Result<()> {
 }
 
 struct Ports {
+    frames: Subscriber<Ipc, RgbdFrame, ()>,
+    frames_ready: Listener<Ipc>,
+    states: Subscriber<Ipc, RobotState, ()>,
     alignments: Publisher<Ipc, AlignmentEstimate, ()>,
     alignments_ready: Notifier<Ipc>,
     embeddings: Publisher<Ipc, Embedding, ()>,
     embeddings_ready: Notifier<Ipc>,
-    heartbeats: Publisher<Ipc, Heartbeat, ()>,
+    /// Who subscribes to the embeddings: without a goal, frames are perceived only for them.
+    embedding_audience: Audience<Embeddings>,
 }
 
 /// Keeps this thread, and every thread started after it (ONNX Runtime's pool, the worker),
@@ -189,134 +190,260 @@ fn pin_process(cpus: &[usize]) -> Result<()> {
 
 fn run(name: &str, path: &std::path::Path, config: PerceptionConfig) -> Result<()> {
     pin_process(&config.cpu_affinity)?;
-    let bus = Bus::new(name, true)?;
+    let mut runner = Runner::open(name)?;
+    // Fetching (first use) and loading the model takes seconds to minutes: the runner beats
+    // `Starting` meanwhile, so the supervisor sees a process preparing, not a hung one.
+    let (dino, align, refine) = (config.dino(), config.align(), config.refinement());
+    let context = format!("perception `{name}` with config `{}`", path.display());
+    let Some(mut perception) = runner.prepare("loading the model", move || {
+        let mut perception = Perception::new(dino, align)
+            .map_err(with_fix)
+            .context(context)?;
+        perception.refine = refine;
+        Ok(perception)
+    })?
+    else {
+        return Ok(());
+    };
+
+    let bus = runner.bus();
     let ports = Ports {
+        frames: bus.subscriber::<Frames>()?,
+        frames_ready: bus.listener::<Frames>()?,
+        states: bus.subscriber::<RobotStates>()?,
         alignments: bus.publisher::<Alignments>()?,
         alignments_ready: bus.notifier::<Alignments>()?,
         embeddings: bus.publisher::<Embeddings>()?,
         embeddings_ready: bus.notifier::<Embeddings>()?,
-        heartbeats: bus.publisher::<Heartbeats>()?,
+        embedding_audience: bus.audience::<Embeddings>()?,
     };
-    let frames = bus.subscriber::<Frames>()?;
-    let frames_ready = bus.listener::<Frames>()?;
-    let commands = bus.subscriber::<Commands>()?;
-    let states = bus.subscriber::<RobotStates>()?;
-    let mut servoing = false;
-    let mut status = Status::new(name);
-    status.beat(&ports, ProcessState::Starting, "loading model");
-
-    let mut perception = Perception::new(config.dino(), config.align())
-        .map_err(with_fix)
-        .with_context(|| format!("perception `{name}` with config `{}`", path.display()))?;
-    perception.refine = config.refinement();
-    let tag = perception.model_tag();
-    let (jobs, events, worker) = worker::spawn(
-        perception,
-        Duration::from_millis(config.artificial_delay_ms),
-    );
     tracing::info!(
-        "perception `{name}`: {}px, {} threads, on `{}`",
+        "perception `{name}`: {}px, {} threads, on `{}`, provider `{}`",
         config.input_size,
         config.threads,
-        bus.service_name::<Frames>()
+        bus.service_name::<Frames>(),
+        perception.dino().provider().name()
     );
-    status.detail = format!("{}px, no goal, waiting for frames", config.input_size);
+    let mut node = PerceptionNode::new(perception, ports, &config);
+    runner.run(&mut node)
+}
 
-    let mut busy = false;
-    let mut pending: Option<Box<LiveFrame>> = None;
-    let mut pacing = Pacing::new(config.pacing());
-    let mut health = Health::new(FRAME_STALL, Instant::now());
-    let mut next_beat = Instant::now();
-    let frame_timeout = Duration::from_millis(config.frame_timeout_ms.max(1));
-    'main: loop {
-        if !bus.sleep(Duration::ZERO) {
-            tracing::info!("termination signal received");
-            break;
-        }
-        while let Some(sample) = commands.receive().map_err(|e| anyhow!("commands: {e:?}"))? {
-            match command_job(name, sample.payload()) {
-                Some(Ok(job)) => {
-                    // The last estimate's move belongs to the old goal.
-                    pacing.reset();
-                    jobs.send(job)
-                        .map_err(|_| anyhow!("perception worker stopped"))?
-                }
-                Some(Err(())) => break 'main,
-                None => {}
-            }
-        }
+/// The perception process between steps: the model runs on a worker thread; this one feeds
+/// it the newest frame and publishes what it sends back.
+struct PerceptionNode {
+    ports: Ports,
+    jobs: Option<Sender<Job>>,
+    events: Receiver<Event>,
+    worker: Option<JoinHandle<()>>,
+    tag: u64,
+    size: usize,
+    provider: &'static str,
+    frame_timeout: Duration,
+    busy: bool,
+    pending: Option<Box<LiveFrame>>,
+    servoing: bool,
+    pacing: Pacing,
+    health: worker::Health,
+    goal: Option<u64>,
+    /// Whether a goal or a listener asks for frames: otherwise the model is idle.
+    wanted: bool,
+    done: Rate,
+    detail: String,
+    last_error: Option<String>,
+}
+
+impl Node for PerceptionNode {
+    fn step(&mut self, _ctx: &Context, until: Instant) -> Result<Next> {
         // Only the newest frame matters: drain, keep the last.
-        while let Some(sample) = frames.receive().map_err(|e| anyhow!("frames: {e:?}"))? {
-            pending = Some(Box::new(copy_frame(sample.payload())));
-            health.frame_arrived(Instant::now());
+        while let Some(sample) = self
+            .ports
+            .frames
+            .receive()
+            .map_err(|e| anyhow!("frames: {e:?}"))?
+        {
+            self.pending = Some(Box::new(copy_frame(sample.payload())));
+            self.health.frame_arrived(Instant::now());
         }
-        while let Some(sample) = states.receive().map_err(|e| anyhow!("states: {e:?}"))? {
-            servoing = is_servoing(sample.payload());
+        while let Some(sample) = self
+            .ports
+            .states
+            .receive()
+            .map_err(|e| anyhow!("states: {e:?}"))?
+        {
+            self.servoing = is_servoing(sample.payload());
         }
+        // Idle is idle: with no goal and nobody subscribed to the embeddings, the model does
+        // not run (a frame waits as `pending` for the next goal or subscriber).
+        self.wanted = self.goal.is_some() || self.ports.embedding_audience.subscribers() > 0;
         // While control servos, a frame the arm has not yet moved on from is dropped (see
         // `pacing`); otherwise (no robot, another job) every frame is perceived.
-        if !busy
-            && let Some(frame) = pending.take()
-            && (!servoing
-                || pacing.worth_perceiving(&frame.world_from_camera, shm_types::monotonic_ns()))
+        if !self.busy
+            && self.wanted
+            && let Some(frame) = self.pending.take()
+            && (!self.servoing
+                || self
+                    .pacing
+                    .worth_perceiving(&frame.world_from_camera, shm_types::monotonic_ns()))
         {
-            jobs.send(Job::Frame(frame))
-                .map_err(|_| anyhow!("perception worker stopped"))?;
-            busy = true;
+            self.send(Job::Frame(frame))?;
+            self.busy = true;
         }
-        if Instant::now() >= next_beat {
-            match health.degraded(Instant::now()) {
-                Some(why) => status.beat(&ports, ProcessState::Degraded, &why),
-                None => status.beat(&ports, ProcessState::Running, ""),
-            }
-            next_beat = Instant::now() + HEARTBEAT_PERIOD;
-        }
-        let wait = next_beat
+        let wait = until
             .saturating_duration_since(Instant::now())
-            .min(frame_timeout);
-        if busy {
-            match events.recv_timeout(wait) {
-                Ok(event) => {
-                    busy &= !handle_event(
-                        event,
-                        &ports,
-                        &mut status,
-                        &mut health,
-                        &mut pacing,
-                        tag,
-                        config.input_size,
-                    )
-                }
+            .min(self.frame_timeout);
+        if self.busy {
+            match self.events.recv_timeout(wait) {
+                Ok(event) => self.handle_event(event),
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => {
                     return Err(anyhow!("perception worker died"));
                 }
             }
         } else {
-            match frames_ready.timed_wait(|_| {}, wait) {
+            match self.ports.frames_ready.timed_wait(|_| {}, wait) {
                 Ok(_) => {}
                 // Any handled signal (a SIGCONT after a SIGSTOP) cuts the wait short; the
-                // loop's `bus.sleep` check tells a real stop request apart, as for the camera.
+                // runner's sleep tells a real stop request apart.
                 Err(ListenerWaitError::InterruptSignal) => {}
                 Err(e) => return Err(anyhow!("frames listener: {e:?}")),
             }
         }
-        while let Ok(event) = events.try_recv() {
-            busy &= !handle_event(
-                event,
-                &ports,
-                &mut status,
-                &mut health,
-                &mut pacing,
-                tag,
-                config.input_size,
+        while let Ok(event) = self.events.try_recv() {
+            self.handle_event(event);
+        }
+        Ok(Next::Now)
+    }
+
+    fn on_command(&mut self, _ctx: &Context, cmd: &SupervisorCommand) -> Result<()> {
+        let job = match cmd.kind {
+            CommandKind::SetGoal => {
+                tracing::info!("goal {} <- `{}`", cmd.arg, cmd.path);
+                Job::SetGoal {
+                    id: cmd.arg,
+                    dir: PathBuf::from(cmd.path.as_str()),
+                }
+            }
+            CommandKind::ClearGoal => {
+                tracing::info!("goal cleared");
+                self.goal = None;
+                Job::ClearGoal
+            }
+            _ => return Ok(()),
+        };
+        // The last estimate's move belongs to the old goal.
+        self.pacing.reset();
+        self.send(job)
+    }
+
+    fn health(&mut self) -> Health {
+        let rate = self.done.hz();
+        let provider = self.provider;
+        if !self.wanted && !self.busy {
+            let detail = format!(
+                "{provider}: {}px idle: no goal, no embedding subscriber",
+                self.size
             );
+            return Health::running(rate, detail);
+        }
+        match self.health.degraded(Instant::now()) {
+            Some(why) => Health::degraded(rate, format!("{provider}: {why}")),
+            None => Health::running(rate, format!("{provider}: {}", self.detail)),
         }
     }
-    status.beat(&ports, ProcessState::Stopping, "stopping");
-    drop(jobs);
-    let _ = worker.join();
-    Ok(())
+
+    fn stop(&mut self) {
+        // Dropping the job sender ends the worker after its current frame.
+        self.jobs = None;
+        if let Some(worker) = self.worker.take() {
+            let _ = worker.join();
+        }
+    }
+}
+
+impl PerceptionNode {
+    fn new(mut perception: Perception, ports: Ports, config: &PerceptionConfig) -> Self {
+        let tag = perception.model_tag();
+        let provider = perception.dino().provider().name();
+        let (jobs, events, worker) = worker::spawn(
+            perception,
+            Duration::from_millis(config.artificial_delay_ms),
+            config.embedding.kind(),
+        );
+        Self {
+            ports,
+            jobs: Some(jobs),
+            events,
+            worker: Some(worker),
+            tag,
+            size: config.input_size,
+            provider,
+            frame_timeout: Duration::from_millis(config.frame_timeout_ms.max(1)),
+            busy: false,
+            pending: None,
+            servoing: false,
+            pacing: Pacing::new(config.pacing()),
+            health: worker::Health::new(FRAME_STALL, Instant::now()),
+            goal: None,
+            wanted: false,
+            done: Rate::default(),
+            detail: format!("{}px, no goal, waiting for frames", config.input_size),
+            last_error: None,
+        }
+    }
+
+    fn send(&self, job: Job) -> Result<()> {
+        self.jobs
+            .as_ref()
+            .and_then(|jobs| jobs.send(job).ok())
+            .ok_or_else(|| anyhow!("perception worker stopped"))
+    }
+
+    /// Publishes what the worker reports.
+    fn handle_event(&mut self, event: Event) {
+        match event {
+            Event::Goal { id, error: None } => self.goal = Some(id),
+            Event::Goal { id, error: Some(e) } => {
+                tracing::warn!("goal {id} rejected: {e}");
+                self.goal = None;
+                self.last_error = Some(format!("goal {id}: {e}"));
+            }
+            Event::Frame(result) => {
+                publish(&result, &self.ports, self.tag);
+                let asked = result.alignment.as_ref().ok().map(|a| &a.camera_delta);
+                let cost = StepCost::of(&result.timing, result.next_passes);
+                let now = shm_types::monotonic_ns();
+                self.pacing
+                    .perceived(&result.world_from_camera, asked, now, cost);
+                self.frame_done(&result);
+                self.health.frame_done(&result);
+                self.busy = false;
+            }
+        }
+    }
+
+    fn frame_done(&mut self, r: &FrameResult) {
+        self.done.tick();
+        let t = &r.timing;
+        let goal = self
+            .goal
+            .map_or("no goal".to_string(), |g| format!("goal {g}"));
+        let result = match &r.alignment {
+            Ok(a) => format!(
+                "{}/{} inl {:.1}mm",
+                a.inliers,
+                a.pairs.len(),
+                a.residual_m * 1e3
+            ),
+            Err((s, _)) => format!("{s:?}"),
+        };
+        self.detail = format!(
+            "{}px {goal} {result} | {:.0}ms (inf {:.0})",
+            self.size, t.total_ms, t.inference_ms
+        );
+        if let Err((_, e)) = &r.alignment {
+            self.last_error = Some(e.clone());
+        }
+    }
 }
 
 /// Adds what to do to the one failure whose message comes from ONNX Runtime alone: a model
@@ -335,28 +462,6 @@ fn with_fix(e: PerceptionError) -> anyhow::Error {
     }
 }
 
-/// The job a command asks for: `None` to ignore, `Err` for shutdown.
-fn command_job(name: &str, cmd: &SupervisorCommand) -> Option<Result<Job, ()>> {
-    if !cmd.is_for(name) {
-        return None;
-    }
-    match cmd.kind {
-        CommandKind::Shutdown => Some(Err(())),
-        CommandKind::SetGoal => {
-            tracing::info!("goal {} <- `{}`", cmd.arg, cmd.path);
-            Some(Ok(Job::SetGoal {
-                id: cmd.arg,
-                dir: PathBuf::from(cmd.path.as_str()),
-            }))
-        }
-        CommandKind::ClearGoal => {
-            tracing::info!("goal cleared");
-            Some(Ok(Job::ClearGoal))
-        }
-        _ => None,
-    }
-}
-
 /// Whether control is running a servo job (on perception's estimates).
 fn is_servoing(state: &RobotState) -> bool {
     state.job_kind == CommandKind::StartServo && state.job_state == JobState::Running
@@ -369,40 +474,6 @@ fn copy_frame(frame: &RgbdFrame) -> LiveFrame {
         trace,
         image: camera_proc::RgbdImage::from_frame(frame),
         world_from_camera: frame.world_from_camera.to_isometry(),
-    }
-}
-
-/// Publishes what the worker reports; returns true when it finished a frame.
-fn handle_event(
-    event: Event,
-    ports: &Ports,
-    status: &mut Status,
-    health: &mut Health,
-    pacing: &mut Pacing,
-    tag: u64,
-    size: usize,
-) -> bool {
-    match event {
-        Event::Goal { id, error: None } => {
-            status.goal = Some(id);
-            false
-        }
-        Event::Goal { id, error: Some(e) } => {
-            tracing::warn!("goal {id} rejected: {e}");
-            status.goal = None;
-            status.last_error = Some(format!("goal {id}: {e}"));
-            false
-        }
-        Event::Frame(result) => {
-            publish(&result, ports, tag);
-            let asked = result.alignment.as_ref().ok().map(|a| &a.camera_delta);
-            let cost = StepCost::of(&result.timing, result.next_passes);
-            let now = shm_types::monotonic_ns();
-            pacing.perceived(&result.world_from_camera, asked, now, cost);
-            status.frame_done(&result, size);
-            health.frame_done(&result);
-            true
-        }
     }
 }
 
@@ -449,80 +520,4 @@ fn publish(r: &FrameResult, ports: &Ports, tag: u64) {
         tracing::warn!("alignment not sent: {err:?}");
     }
     let _ = ports.alignments_ready.notify();
-}
-
-/// Heartbeat bookkeeping.
-struct Status {
-    name: String,
-    seq: u64,
-    done: VecDeque<Instant>,
-    goal: Option<u64>,
-    detail: String,
-    last_error: Option<String>,
-}
-
-impl Status {
-    fn new(name: &str) -> Self {
-        Self {
-            name: name.into(),
-            seq: 0,
-            done: VecDeque::new(),
-            goal: None,
-            detail: String::new(),
-            last_error: None,
-        }
-    }
-
-    fn frame_done(&mut self, r: &FrameResult, size: usize) {
-        self.done.push_back(Instant::now());
-        let t = &r.timing;
-        let goal = self
-            .goal
-            .map_or("no goal".to_string(), |g| format!("goal {g}"));
-        let result = match &r.alignment {
-            Ok(a) => format!(
-                "{}/{} inl {:.1}mm",
-                a.inliers,
-                a.pairs.len(),
-                a.residual_m * 1e3
-            ),
-            Err((s, _)) => format!("{s:?}"),
-        };
-        self.detail = format!(
-            "{size}px {goal} {result} | {:.0}ms (inf {:.0})",
-            t.total_ms, t.inference_ms
-        );
-        if let Err((_, e)) = &r.alignment {
-            self.last_error = Some(e.clone());
-        }
-    }
-
-    fn beat(&mut self, ports: &Ports, state: ProcessState, detail: &str) {
-        let now = Instant::now();
-        while self
-            .done
-            .front()
-            .is_some_and(|t| now.duration_since(*t) > Duration::from_secs(1))
-        {
-            self.done.pop_front();
-        }
-        self.seq += 1;
-        let mut hb = Heartbeat {
-            trace: shm_types::Trace::new(self.seq),
-            process: FixedStr::new(&self.name),
-            pid: std::process::id(),
-            state,
-            rate_hz: self.done.len() as f32,
-            detail: FixedStr::new(if detail.is_empty() {
-                &self.detail
-            } else {
-                detail
-            }),
-            ..Heartbeat::default()
-        };
-        hb.trace.stamp(Stage::Published);
-        if let Err(e) = ports.heartbeats.send_copy(hb) {
-            tracing::warn!("heartbeat not sent: {e:?}");
-        }
-    }
 }

@@ -80,10 +80,12 @@ pub enum Event {
     },
 }
 
-/// Starts the worker with a ready model. `delay` is added to every frame (fault tests).
+/// Starts the worker with a ready model. `delay` is added to every frame (fault tests);
+/// without a goal, frames are embedded as `kind` (`[perception] embedding`).
 pub fn spawn(
     mut perception: Perception,
     delay: Duration,
+    kind: EmbeddingKind,
 ) -> (Sender<Job>, Receiver<Event>, JoinHandle<()>) {
     let (job_tx, job_rx) = mpsc::channel::<Job>();
     let (event_tx, event_rx) = mpsc::channel::<Event>();
@@ -119,7 +121,7 @@ pub fn spawn(
                         }
                         let r = match &goal {
                             Some(g) => process(&mut perception, g, *frame),
-                            None => embed_only(&mut perception, *frame, &mut fallback),
+                            None => embed_only(&mut perception, *frame, kind, &mut fallback),
                         };
                         Event::Frame(Box::new(r))
                     }
@@ -160,6 +162,7 @@ fn process(perception: &mut Perception, goal: &(u64, Bottleneck), frame: LiveFra
 fn embed_only(
     perception: &mut Perception,
     frame: LiveFrame,
+    kind: EmbeddingKind,
     fallback: &mut Option<Fallback>,
 ) -> FrameResult {
     let t0 = Instant::now();
@@ -195,7 +198,6 @@ fn embed_only(
     timing.preprocess_ms = ft.preprocess_ms;
     timing.inference_ms = ft.inference_ms;
     let wfc = Some(&frame.world_from_camera);
-    let kind = object_crop::DEFAULT_KIND;
     let embedded = object_crop::embed(perception, &features, &view, wfc, kind);
     timing.total_ms = ms_since(t0);
     let no_goal = Err((EstimateStatus::NoGoal, "no goal set".to_string()));

@@ -39,9 +39,8 @@ const MOTIONS: [(f64, f64, f64); 6] = [
     (-0.05, -0.05, 5.0),
 ];
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+fn median(v: Vec<f64>) -> f64 {
+    node::stats::median(v).unwrap_or(f64::NAN)
 }
 
 /// The first apple at the table centre in the bottleneck, moved by (dx, dy, yaw) in the live

@@ -2,7 +2,7 @@
 //! (python onnxruntime on the original graph's internal tensors, see
 //! `fixtures/make_model_fixture.py`).
 
-use perception_proc::model::{Dino, DinoOptions};
+use perception_proc::model::{Dino, DinoOptions, Provider};
 use perception_proc::preprocess::{CropMap, test_pattern};
 
 fn reference() -> serde_json::Value {
@@ -18,9 +18,24 @@ fn floats(v: &serde_json::Value) -> Vec<f32> {
 }
 
 fn cosine(a: &[f32], b: &[f32]) -> f32 {
-    let dot: f32 = a.iter().zip(b).map(|(x, y)| x * y).sum();
-    let n = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
-    dot / (n(a) * n(b))
+    node::stats::cosine(a, b) as f32
+}
+
+/// The runtime fetched here is ONNX Runtime's CPU build: a GPU provider asked for cannot be
+/// registered, so the session runs on the CPU, warns why, and says so (the heartbeat and the
+/// bench reports show `provider()`).
+#[test]
+fn a_gpu_provider_that_cannot_be_used_falls_back_to_the_cpu_and_says_so() {
+    for asked in [Provider::Cuda, Provider::Tensorrt] {
+        let options = DinoOptions {
+            provider: asked,
+            ..DinoOptions::default()
+        };
+        let dino = Dino::new(options).expect("model and runtime");
+        assert_eq!(dino.provider(), Provider::Cpu, "asked for {asked:?}");
+    }
+    let dino = Dino::new(DinoOptions::default()).expect("model and runtime");
+    assert_eq!(dino.provider(), Provider::Cpu);
 }
 
 #[test]

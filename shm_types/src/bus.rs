@@ -54,6 +54,20 @@ pub struct Bus {
     namespace: String,
 }
 
+/// The subscribers of one topic (see [`Bus::audience`]).
+pub struct Audience<T: Topic> {
+    service: publish_subscribe::PortFactory<Ipc, T::Payload, ()>,
+}
+
+impl<T: Topic> Audience<T> {
+    /// Subscribers connected now, in every process (a killed one counts until the next node
+    /// created cleans it up).
+    pub fn subscribers(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory as _;
+        self.service.dynamic_config().number_of_subscribers()
+    }
+}
+
 impl Bus {
     /// Creates a node called `name` in the namespace from [`NAMESPACE_ENV`].
     ///
@@ -171,6 +185,14 @@ impl Bus {
             .max_loaned_samples(2)
             .create()
             .map_err(|e| self.port_err::<T>("publisher", format!("{e:?}")))
+    }
+
+    /// Who listens on topic `T`: a publisher whose output costs work asks it before doing
+    /// the work.
+    pub fn audience<T: Topic>(&self) -> Result<Audience<T>, BusError> {
+        Ok(Audience {
+            service: self.service::<T>()?,
+        })
     }
 
     /// A subscriber on topic `T`.

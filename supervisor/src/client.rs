@@ -262,12 +262,15 @@ impl PipelineClient {
 
     /// Commands zero velocity and drops any job.
     pub fn halt(&self) -> Result<()> {
-        self.send(SupervisorCommand::new("control", CommandKind::Halt))
+        self.send(SupervisorCommand::new(
+            node::names::CONTROL,
+            CommandKind::Halt,
+        ))
     }
 
     /// Moves the arm to `world_from_ee` with the scripted law.
     pub fn go_to(&mut self, world_from_ee: &Isometry3<f64>, timeout: Duration) -> Result<()> {
-        let mut cmd = SupervisorCommand::new("control", CommandKind::GoToPose);
+        let mut cmd = SupervisorCommand::new(node::names::CONTROL, CommandKind::GoToPose);
         cmd.pose = Pose::from(world_from_ee);
         let out = self.run_job(cmd, false, timeout, |_| {})?;
         match out.state {
@@ -279,7 +282,7 @@ impl PipelineClient {
     /// Simulator only: teleports the arm to `world_from_ee` at rest, and waits until the
     /// state says it is there.
     pub fn reset_arm(&mut self, world_from_ee: &Isometry3<f64>) -> Result<()> {
-        let mut cmd = SupervisorCommand::new("control", CommandKind::ResetArm);
+        let mut cmd = SupervisorCommand::new(node::names::CONTROL, CommandKind::ResetArm);
         cmd.pose = Pose::from(world_from_ee);
         self.send(cmd)?;
         let goal = *world_from_ee;
@@ -293,7 +296,7 @@ impl PipelineClient {
 
     /// Simulator only: places object `index` at (`x`, `y`) with `yaw` (radians).
     pub fn set_object_pose(&self, index: usize, x: f64, y: f64, yaw: f64) -> Result<()> {
-        let mut cmd = SupervisorCommand::new("camera", CommandKind::SetObjectPose);
+        let mut cmd = SupervisorCommand::new(node::names::CAMERA, CommandKind::SetObjectPose);
         cmd.arg = index as u64;
         cmd.pose = Pose::from(Isometry3::new(
             nalgebra::Vector3::new(x, y, 0.0),

@@ -15,34 +15,9 @@ pub const MAX_NAME_LEN: usize = 32;
 /// Top-level tables every process may read besides its own.
 const SHARED_TABLES: &[&str] = &["pipeline", "process", "memory", "sim"];
 
-/// Why a config file was rejected.
-#[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("cannot read config `{path}`: {error}")]
-    Read {
-        /// The file.
-        path: PathBuf,
-        /// The OS error.
-        error: std::io::Error,
-    },
-    /// TOML syntax error, or a field with the wrong type or an unknown key.
-    #[error("invalid config `{path}`: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// What toml/serde said, with the offending field.
-        message: String,
-    },
-    /// A semantic rule was broken.
-    #[error("invalid config `{path}`: {message}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// Which field is wrong and how to fix it.
-        message: String,
-    },
-}
+/// Why a config file was rejected: every process's one config error (the process graph's
+/// rules come as [`ConfigError::Rule`]).
+pub use node::config::ConfigError;
 
 /// When a process that exited is started again.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -122,7 +97,8 @@ pub struct ProcessSpec {
     #[serde(default = "default_heartbeat_timeout_ms")]
     pub heartbeat_timeout_ms: u64,
     /// Time from spawn to the first heartbeat before the start counts as failed, ms
-    /// (generous for processes that load a model).
+    /// (generous for processes that load a model); also the start-up grace of a process
+    /// whose heartbeats say `Starting` (see `policy::hang`).
     #[serde(default = "default_startup_timeout_ms")]
     pub startup_timeout_ms: u64,
     /// Whether giving up on this process stops the whole pipeline (e.g. control).
@@ -216,10 +192,7 @@ struct OwnTables {
 impl Config {
     /// Reads and validates `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Read {
-            path: path.to_path_buf(),
-            error,
-        })?;
+        let text = node::config::read(path)?;
         // Children resolve relative paths against the config's folder, so give them an
         // absolute path: the supervisor does not change its working directory for them.
         let abs = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
@@ -228,10 +201,7 @@ impl Config {
 
     /// Parses config text; `path` is only used in messages and for `{config}`.
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let parse_err = |message: String| ConfigError::Parse {
-            path: path.to_path_buf(),
-            message,
-        };
+        let parse_err = |message: String| ConfigError::parse(path, message);
         let table: toml::Table = toml::from_str(text).map_err(|e| parse_err(e.to_string()))?;
         let own: toml::Table = table
             .iter()
@@ -241,10 +211,7 @@ impl Config {
         let own: OwnTables = own
             .try_into()
             .map_err(|e: toml::de::Error| parse_err(e.to_string()))?;
-        let invalid = |message: String| ConfigError::Invalid {
-            path: path.to_path_buf(),
-            message,
-        };
+        let invalid = |message: String| ConfigError::rule(path, message);
         validate(&own).map_err(invalid)?;
         let start_order = graph::start_order(&own.process).map_err(|e| match e {
             GraphError::UnknownDependency { .. } | GraphError::Cycle(_) => invalid(e.to_string()),
@@ -280,16 +247,16 @@ pub fn check_peers(path: &Path) -> Result<(), ConfigError> {
     };
     let timeout_ms = control.control.servo.estimate_timeout_ms as f64;
     if perception.pacing && perception.pacing_max_gap_ms >= timeout_ms {
-        return Err(ConfigError::Invalid {
-            path: path.to_path_buf(),
-            message: format!(
+        return Err(ConfigError::rule(
+            path,
+            format!(
                 "`perception.pacing_max_gap_ms` ({}) must be below \
                  `control.servo.estimate_timeout_ms` ({timeout_ms}): control halts the arm \
                  when estimates come further apart than that. Lower the first, or set \
                  `perception.pacing = false`",
                 perception.pacing_max_gap_ms
             ),
-        });
+        ));
     }
     Ok(())
 }
@@ -394,7 +361,7 @@ fn default_namespace() -> String {
     shm_types::bus::DEFAULT_NAMESPACE.to_string()
 }
 fn default_halt_target() -> String {
-    "control".into()
+    node::names::CONTROL.into()
 }
 fn default_halt_timeout_ms() -> u64 {
     500

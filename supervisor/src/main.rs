@@ -224,13 +224,7 @@ fn run_cli() -> anyhow::Result<()> {
         // SAFETY: single-threaded here, before any thread or child exists.
         unsafe { std::env::set_var("RUST_LOG", "warn") };
     }
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    node::logging::init();
     // iceoryx2 warns on every start that it uses its default config; that is intended here.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     match cli.command {

@@ -66,7 +66,7 @@ pub fn record(
     let mut decided = Verdict::Record;
     let started = Instant::now();
     client.run_open_job(
-        SupervisorCommand::new("control", CommandKind::VelocityMode),
+        SupervisorCommand::new(node::names::CONTROL, CommandKind::VelocityMode),
         Duration::from_secs(5),
         |s| {
             rec.take(s);
@@ -159,7 +159,7 @@ pub fn jog(
     } else {
         let mut failed = None;
         client.run_open_job(
-            SupervisorCommand::new("control", CommandKind::VelocityMode),
+            SupervisorCommand::new(node::names::CONTROL, CommandKind::VelocityMode),
             Duration::from_secs(5),
             |_| {},
             || {

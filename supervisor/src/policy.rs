@@ -1,6 +1,7 @@
 //! Whether, and after how long, a process that ended is started again.
 
 use crate::config::{ProcessSpec, RestartPolicy};
+use shm_types::ProcessState;
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
@@ -123,6 +124,47 @@ impl RestartTracker {
     }
 }
 
+/// Why a running process counts as hung, or `None` while it is not. `since_spawn` is how long
+/// ago it was started; `last_beat` its last heartbeat's state and age.
+///
+/// - Before its first heartbeat it has `startup_timeout` to send one.
+/// - While its last heartbeat says `Starting` (fetching or loading a model), silence is
+///   allowed up to `startup_timeout` after the spawn: the start-up grace. Beyond it, a
+///   process still starting must beat like any other.
+/// - Otherwise `heartbeat_timeout` of silence is a hang.
+///
+/// Exactly at a timeout is not yet a hang.
+pub fn hang(
+    since_spawn: Duration,
+    last_beat: Option<(ProcessState, Duration)>,
+    heartbeat_timeout: Duration,
+    startup_timeout: Duration,
+) -> Option<String> {
+    let ms = |d: Duration| d.as_millis();
+    match last_beat {
+        None if since_spawn > startup_timeout => Some(format!(
+            "no first heartbeat within startup_timeout_ms = {}",
+            ms(startup_timeout)
+        )),
+        None => None,
+        Some((ProcessState::Starting, _)) if since_spawn <= startup_timeout => None,
+        Some((state, silence)) if silence > heartbeat_timeout => Some(format!(
+            "no heartbeat for {} ms (timeout {} ms){}",
+            ms(silence),
+            ms(heartbeat_timeout),
+            if state == ProcessState::Starting {
+                format!(
+                    ", still starting after startup_timeout_ms = {}",
+                    ms(startup_timeout)
+                )
+            } else {
+                String::new()
+            }
+        )),
+        Some(_) => None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -231,5 +273,48 @@ mod tests {
             t.decide(&failed(), Instant::now()),
             Decision::GiveUp { restarts: 0 }
         );
+    }
+
+    #[test]
+    fn a_silent_process_is_hung_only_past_its_timeout() {
+        let (hb, up) = (ms(1000), ms(10_000));
+        let running = |silence| Some((ProcessState::Running, ms(silence)));
+        assert_eq!(
+            hang(ms(60_000), running(1000), hb, up),
+            None,
+            "exactly at the timeout"
+        );
+        let why = hang(ms(60_000), running(1001), hb, up).unwrap();
+        assert!(
+            why.contains("no heartbeat for 1001 ms (timeout 1000 ms)"),
+            "{why}"
+        );
+        assert_eq!(
+            hang(ms(10_000), None, hb, up),
+            None,
+            "exactly at the startup timeout"
+        );
+        let why = hang(ms(10_001), None, hb, up).unwrap();
+        assert!(why.contains("startup_timeout_ms = 10000"), "{why}");
+    }
+
+    #[test]
+    fn a_process_still_starting_has_the_startup_grace_then_must_beat() {
+        let (hb, up) = (ms(3000), ms(120_000));
+        // The first run's perception fetching the model: silent for longer than its
+        // heartbeat timeout, but within the start-up window.
+        let starting = |silence| Some((ProcessState::Starting, ms(silence)));
+        assert_eq!(hang(ms(9000), starting(3017), hb, up), None);
+        assert_eq!(hang(ms(120_000), starting(100_000), hb, up), None);
+        let why = hang(ms(120_001), starting(3001), hb, up).unwrap();
+        assert!(why.contains("still starting"), "{why}");
+        assert_eq!(
+            hang(ms(300_000), starting(100), hb, up),
+            None,
+            "still beating"
+        );
+        // Once it reported Running, the heartbeat timeout applies at once.
+        let running = Some((ProcessState::Running, ms(3017)));
+        assert!(hang(ms(9000), running, hb, up).is_some());
     }
 }

@@ -77,6 +77,15 @@ impl Embedder {
         Ok(self.perception.as_mut().expect("opened above"))
     }
 
+    /// The embedding kind perception publishes and retrieval ranks by: `[perception]
+    /// embedding` of the config ([`DEFAULT_KIND`] for an embedder on an open model).
+    pub fn kind(&self) -> Result<EmbeddingKind, RetrievalError> {
+        if self.config.as_os_str().is_empty() {
+            return Ok(DEFAULT_KIND);
+        }
+        Ok(PerceptionConfig::load(&self.config)?.embedding.kind())
+    }
+
     /// The `kind` embedding of `image` (one forward pass, two for the crop kinds).
     pub fn embed(
         &mut self,
@@ -144,25 +153,14 @@ pub fn demo_embedding(
 pub struct Ranked {
     /// The demo.
     pub demo: Demo,
-    /// Cosine similarity of the CLS embeddings, in [-1, 1].
+    /// Cosine similarity of the embeddings ([`node::stats::cosine`]), in [-1, 1].
     pub score: f32,
 }
 
-/// Cosine similarity; 0 for mismatched lengths or zero vectors (never NaN).
+/// Cosine similarity of two embeddings ([`node::stats::cosine`]: 0, never NaN, for
+/// mismatched lengths, zero vectors or non-finite values).
 pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
-    if a.len() != b.len() || a.is_empty() {
-        return 0.0;
-    }
-    let (mut ab, mut aa, mut bb) = (0f64, 0f64, 0f64);
-    for (x, y) in a.iter().zip(b) {
-        ab += f64::from(*x) * f64::from(*y);
-        aa += f64::from(*x) * f64::from(*x);
-        bb += f64::from(*y) * f64::from(*y);
-    }
-    if aa <= 0.0 || bb <= 0.0 || !ab.is_finite() {
-        return 0.0;
-    }
-    (ab / (aa.sqrt() * bb.sqrt())) as f32
+    node::stats::cosine(a, b) as f32
 }
 
 /// The demos ranked best first. Each comes with its embedding; demos of another task must
@@ -200,15 +198,6 @@ mod tests {
                 duration_s: 0.0,
             },
         }
-    }
-
-    #[test]
-    fn cosine_is_safe_and_correct() {
-        assert!((cosine(&[1.0, 0.0], &[1.0, 0.0]) - 1.0).abs() < 1e-6);
-        assert!(cosine(&[1.0, 0.0], &[0.0, 1.0]).abs() < 1e-6);
-        assert_eq!(cosine(&[0.0, 0.0], &[1.0, 0.0]), 0.0);
-        assert_eq!(cosine(&[1.0], &[1.0, 0.0]), 0.0);
-        assert_eq!(cosine(&[f32::NAN, 1.0], &[1.0, 1.0]), 0.0);
     }
 
     /// The real model on a small fixed set: the tabletop bench's training demos (two per

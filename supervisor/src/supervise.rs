@@ -269,17 +269,15 @@ impl Supervisor {
     fn check_hung(&mut self, i: usize, now: Instant) {
         let slot = &self.slots[i];
         let Some(run) = slot.run() else { return };
-        let why = match run.last_beat {
-            Some((_, at)) if now.duration_since(at) > slot.spec.heartbeat_timeout() => format!(
-                "no heartbeat for {} ms (timeout {} ms)",
-                now.duration_since(at).as_millis(),
-                slot.spec.heartbeat_timeout_ms
-            ),
-            None if now.duration_since(run.spawned) > slot.spec.startup_timeout() => format!(
-                "no first heartbeat within startup_timeout_ms = {}",
-                slot.spec.startup_timeout_ms
-            ),
-            _ => return,
+        let Some(why) = crate::policy::hang(
+            now.duration_since(run.spawned),
+            run.last_beat
+                .as_ref()
+                .map(|(hb, at)| (hb.state, now.duration_since(*at))),
+            slot.spec.heartbeat_timeout(),
+            slot.spec.startup_timeout(),
+        ) else {
+            return;
         };
         tracing::warn!(process = %slot.spec.name, pid = run.child.id(), %why, "process hung; killing it");
         let Phase::Running(run) = &mut self.slots[i].phase else {

@@ -18,7 +18,7 @@ use shm_types::{
 use std::time::{Duration, Instant};
 
 /// The process that aligns (command address and heartbeat name).
-const PERCEPTION: &str = "perception";
+use node::names::PERCEPTION;
 
 /// How long to wait for each phase.
 #[derive(Debug, Clone, Copy)]
@@ -97,7 +97,7 @@ pub fn replay_and_record(
     trajectory_file: &std::path::Path,
     timeout: Duration,
 ) -> Result<(Recording, JobState)> {
-    let mut cmd = SupervisorCommand::new("control", CommandKind::StartReplay);
+    let mut cmd = SupervisorCommand::new(node::names::CONTROL, CommandKind::StartReplay);
     cmd.path = shm_types::FixedStr::new(&trajectory_file.to_string_lossy());
     if cmd.path.as_str().len() != trajectory_file.as_os_str().len() {
         bail!(
@@ -257,7 +257,7 @@ pub fn run_stage(
     set_goal.path = shm_types::FixedStr::new(&retrieved.demo.dir.to_string_lossy());
     let mut keeper = GoalKeeper::new(client, set_goal)?;
     keeper.send(client)?;
-    let mut servo = SupervisorCommand::new("control", CommandKind::StartServo);
+    let mut servo = SupervisorCommand::new(node::names::CONTROL, CommandKind::StartServo);
     servo.arg = goal;
     servo.mode = align.dof;
     progress(&format!(
@@ -346,11 +346,13 @@ fn retrieve(
         .wait_at_rest(Duration::from_secs(10))?
         .world_from_ee
         .to_isometry();
+    // The kind `[perception] embedding` sets: a live embedding of another kind fell back.
+    let wanted = embedder.kind()?;
     let mut live = client.embedding_after(shm_types::monotonic_ns(), timeouts.perception)?;
-    if live.kind != retrieval::DEFAULT_KIND {
-        live = look_wider(client, &here, live, timeouts, progress)?;
+    if live.kind != wanted {
+        live = look_wider(client, &here, live, wanted, timeouts, progress)?;
     }
-    if live.kind != retrieval::DEFAULT_KIND {
+    if live.kind != wanted {
         progress(&format!(
             "retrieve: perception sent a `{}` embedding (no object crop in view), ranking by it",
             live.kind.name()
@@ -420,6 +422,7 @@ fn look_wider(
     client: &mut PipelineClient,
     here: &Isometry3<f64>,
     first: shm_types::Embedding,
+    wanted: shm_types::EmbeddingKind,
     timeouts: &Timeouts,
     progress: &mut dyn FnMut(&str),
 ) -> Result<shm_types::Embedding> {
@@ -437,7 +440,7 @@ fn look_wider(
         return Ok(first);
     }
     let wider = client.embedding_after(monotonic_ns(), timeouts.perception)?;
-    if wider.kind != retrieval::DEFAULT_KIND {
+    if wider.kind != wanted {
         client.go_to(here, Duration::from_secs(10))?;
     }
     Ok(wider)

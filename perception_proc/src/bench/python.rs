@@ -143,6 +143,8 @@ pub struct VsPythonReport {
     pub sizes: BTreeMap<usize, SizeComparison>,
     /// ONNX Runtime intra-op threads, both sides.
     pub threads: usize,
+    /// The execution provider the Rust side's model ran on (`cpu` after a fallback).
+    pub provider: &'static str,
     /// Versions on the Python side.
     pub python_versions: String,
     /// 1-minute load average when the run started.
@@ -154,8 +156,9 @@ impl VsPythonReport {
     pub fn table(&self) -> String {
         let mut s = format!(
             "perception step per frame, Rust vs Python reference (numpy + onnxruntime), ms median / p90\n\
-             same model, same frames, {} ORT threads each; Python: {}; load average {:.2}\n",
-            self.threads, self.python_versions, self.load_average
+             same model, same frames, {} ORT threads each, Rust provider {}; Python: {}; load \
+             average {:.2}\n",
+            self.threads, self.provider, self.python_versions, self.load_average
         );
         let _ = writeln!(
             s,
@@ -254,7 +257,8 @@ impl VsPythonReport {
             .values()
             .next()
             .map_or(f64::NAN, SizeComparison::ratio);
-        json!({"ratio_vs_python": head, "threads": self.threads, "python": self.python_versions,
+        json!({"ratio_vs_python": head, "threads": self.threads, "provider": self.provider,
+               "python": self.python_versions,
                "load_average": self.load_average, "agree_mm": AGREE_MM, "agree_deg": AGREE_DEG,
                "sizes": sizes})
     }
@@ -287,6 +291,7 @@ pub fn bench_vs_python(
             ..config.align()
         };
         let mut p = Perception::new(opts, align.clone())?;
+        report.provider = p.dino().provider().name();
         let model = p.dino().model().path.clone();
         write_frames(
             folder.path(),
@@ -493,21 +498,11 @@ fn compare(
                 rust_err: r.camera_delta.as_ref().map(err),
                 python_err: p.as_ref().map(err),
                 candidates: (r.candidates, e["candidates"].as_u64().map(|c| c as usize)),
-                cls_cosine: cosine(&r.cls, &py_cls),
+                cls_cosine: node::stats::cosine(&r.cls, &py_cls),
                 python_error: e["error"].as_str().map(str::to_string),
             }
         })
         .collect())
-}
-
-fn cosine(a: &[f32], b: &[f64]) -> f64 {
-    if a.len() != b.len() || a.is_empty() {
-        return f64::NAN;
-    }
-    let dot: f64 = a.iter().zip(b).map(|(x, y)| f64::from(*x) * y).sum();
-    let na = a.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>().sqrt();
-    let nb = b.iter().map(|x| x * x).sum::<f64>().sqrt();
-    dot / (na * nb)
 }
 
 fn load_average() -> f64 {

@@ -17,7 +17,7 @@ use crate::config::{Config, ProcessSpec};
 use crate::launch;
 use serde::Serialize;
 use shm_types::topics::Heartbeats;
-use shm_types::{Bus, Heartbeat, LoopTiming, ProcessState};
+use shm_types::{Bus, Embedding, Heartbeat, LoopTiming, ProcessState};
 use std::collections::HashMap;
 use std::process::Child;
 use std::time::{Duration, Instant};
@@ -147,6 +147,8 @@ struct Bench {
     namespace: String,
     heartbeats: iceoryx2::port::subscriber::Subscriber<shm_types::bus::Ipc, Heartbeat, ()>,
     latest: HashMap<String, Heartbeat>,
+    /// Perception, the load, runs its model only for a subscriber to its embeddings.
+    _embeddings: iceoryx2::port::subscriber::Subscriber<shm_types::bus::Ipc, Embedding, ()>,
     _bus: Bus,
 }
 
@@ -159,6 +161,7 @@ impl Bench {
             namespace: namespace.to_string(),
             heartbeats,
             latest: HashMap::new(),
+            _embeddings: bus.subscriber::<shm_types::topics::Embeddings>()?,
             _bus: bus,
         })
     }
@@ -256,7 +259,7 @@ impl Bench {
         camera: &mut Proc,
         mut perception: Option<&mut Proc>,
     ) -> Result<PhaseReport, BenchError> {
-        let spec = self.spec("control")?;
+        let spec = self.spec(node::names::CONTROL)?;
         let mut control = self.start(&spec)?;
         self.wait_until(&mut control, spec.startup_timeout(), "running", |_| true)?;
         let at_start = self.beat_of(&control).expect("waited for it").timing;
@@ -301,7 +304,7 @@ impl Bench {
 
     /// Starts the load: the real perception_proc, else its forward-pass benchmark.
     fn start_load(&mut self, camera: &Proc) -> Result<(Proc, String), BenchError> {
-        let spec = self.spec("perception")?;
+        let spec = self.spec(node::names::PERCEPTION)?;
         let mut perception = self.start(&spec)?;
         let flat_out = "processing frames";
         match self.wait_until(&mut perception, spec.startup_timeout(), flat_out, |hb| {
@@ -347,7 +350,7 @@ impl Bench {
         length: Duration,
         load_average: f64,
     ) -> Result<JitterReport, BenchError> {
-        let camera_spec = self.spec("camera")?;
+        let camera_spec = self.spec(node::names::CAMERA)?;
         let mut camera = self.start(&camera_spec)?;
         self.wait_until(
             &mut camera,

@@ -356,13 +356,14 @@ pub fn summary(r: &Report) -> String {
     let p = &a.perception;
     let _ = writeln!(
         s,
-        "perception: {} from the estimates' stamps ({} in its heartbeats); {} estimates ({} valid), {} embeddings",
+        "perception: {} from the estimates' stamps ({} in its heartbeats); {} estimates ({} valid), {} embeddings; provider {}",
         p.rate_hz.map_or("-".into(), |h| format!("{h:.1} Hz")),
         p.heartbeat_rate_hz
             .map_or("-".into(), |h| format!("{h:.1} Hz")),
         p.estimates,
         p.valid_estimates,
-        p.embeddings
+        p.embeddings,
+        p.provider.as_deref().unwrap_or("-")
     );
     control_summary(&mut s, a);
     if r.shm_files_left.is_empty() {

@@ -173,6 +173,8 @@ pub struct PerceptionFigures {
     pub valid_estimates: usize,
     /// Embeddings received.
     pub embeddings: usize,
+    /// The execution provider perception's model ran on, from its last heartbeat.
+    pub provider: Option<String>,
 }
 
 /// Control-loop timing over one window, from control's heartbeats.
@@ -380,11 +382,11 @@ impl Percentiles {
         }
         let mut v = values.to_vec();
         v.sort_by(f64::total_cmp);
-        let rank = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        let rank = |p: f64| node::stats::percentile_of_sorted(&v, p);
         Some(Self {
-            p50: rank(0.5),
-            p90: rank(0.9),
-            p99: rank(0.99),
+            p50: rank(50.0)?,
+            p90: rank(90.0)?,
+            p99: rank(99.0)?,
             max: v[v.len() - 1],
             mean: v.iter().sum::<f64>() / v.len() as f64,
         })
@@ -447,18 +449,24 @@ fn perception_figures(rec: &Recording) -> PerceptionFigures {
         (Some(&a), Some(&b)) if b > a => Some((published.len() - 1) as f64 / secs(b - a)),
         _ => None,
     };
-    let beats: Vec<f64> = rec
-        .beats
-        .iter()
-        .filter(|b| b.phase == Phase::Attached && b.process.as_str() == "perception")
-        .map(|b| b.rate_hz as f64)
-        .collect();
+    let attached = || {
+        rec.beats
+            .iter()
+            .filter(|b| b.phase == Phase::Attached && b.process.as_str() == node::names::PERCEPTION)
+    };
+    let beats: Vec<f64> = attached().map(|b| b.rate_hz as f64).collect();
+    // Perception's detail line starts with the provider in use: `cpu: 224px goal 3 ...`.
+    let provider = attached()
+        .next_back()
+        .and_then(|b| b.detail.as_str().split_once(": "))
+        .map(|(p, _)| p.to_string());
     PerceptionFigures {
         rate_hz,
         heartbeat_rate_hz: Percentiles::of(&beats).map(|p| p.p50),
         estimates: rec.estimates.len(),
         valid_estimates: rec.estimates.iter().filter(|e| e.valid).count(),
         embeddings: rec.embeddings.len(),
+        provider,
     }
 }
 

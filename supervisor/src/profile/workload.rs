@@ -191,7 +191,10 @@ pub fn servo_loop(
         Ok(())
     })();
     let halted = client.halt();
-    let cleared = client.send(SupervisorCommand::new("perception", CommandKind::ClearGoal));
+    let cleared = client.send(SupervisorCommand::new(
+        node::names::PERCEPTION,
+        CommandKind::ClearGoal,
+    ));
     summary.description = format!(
         "simulator: demo `{}`{}; object displaced up to +-{:.0} cm / +-{:.0} deg (seed {}), arm \
          reset to the demo's start, {}-DOF servo to the bottleneck, repeated: {} servos \
@@ -241,7 +244,7 @@ fn servo_once(
     stop: &dyn Fn() -> bool,
 ) -> Result<(JobState, u32)> {
     let goal = client.job_id();
-    let mut set_goal = SupervisorCommand::new("perception", CommandKind::SetGoal);
+    let mut set_goal = SupervisorCommand::new(node::names::PERCEPTION, CommandKind::SetGoal);
     set_goal.arg = goal;
     set_goal.path = FixedStr::new(&demo.dir.to_string_lossy());
     if set_goal.path.as_str().len() != demo.dir.as_os_str().len() {
@@ -251,7 +254,7 @@ fn servo_once(
         );
     }
     client.send(set_goal)?;
-    let mut servo = SupervisorCommand::new("control", CommandKind::StartServo);
+    let mut servo = SupervisorCommand::new(node::names::CONTROL, CommandKind::StartServo);
     servo.arg = goal;
     servo.mode = dof;
     client.drain_states(|_| {})?;

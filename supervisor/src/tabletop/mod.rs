@@ -96,12 +96,9 @@ pub enum TabletopError {
     /// The scene could not be built.
     #[error(transparent)]
     Scene(#[from] camera_proc::scene::SceneError),
-    /// The control settings could not be read.
+    /// The control or perception settings could not be read.
     #[error(transparent)]
-    Control(#[from] control_proc::config::ConfigError),
-    /// The perception settings could not be read.
-    #[error(transparent)]
-    PerceptionConfig(#[from] perception_proc::config::ConfigError),
+    Config(#[from] node::config::ConfigError),
     /// The model or alignment failed to start.
     #[error(transparent)]
     Perception(#[from] perception_proc::pipeline::PerceptionError),

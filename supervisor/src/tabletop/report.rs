@@ -83,20 +83,8 @@ pub struct Stats {
     pub servo_time_s_median: Option<f64>,
 }
 
-/// Median of finite values; None when there are none.
-pub fn median(values: impl IntoIterator<Item = f64>) -> Option<f64> {
-    let mut v: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    Some(if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    })
-}
+/// Median of the finite values ([`node::stats::median`]).
+pub use node::stats::median;
 
 impl Stats {
     /// Figures of `trials`.
@@ -161,6 +149,8 @@ pub struct Settings {
     pub vinn_k: usize,
     /// Model input size.
     pub input_size: usize,
+    /// The execution provider the model ran on (`cpu` after a fallback).
+    pub provider: &'static str,
     /// How the arm starts each trial.
     pub start: String,
     /// Success tolerance, mm and degrees.
@@ -252,8 +242,8 @@ pub fn table(r: &Report) -> String {
     let _ = writeln!(
         out,
         "tabletop protocol (simulated): {} trials per object and method, seed {}, input {}, \
-         objects from {}; load average {:.2} at start",
-        s.trials, s.seed, s.input_size, s.objects_file, r.load_average
+         provider {}, objects from {}; load average {:.2} at start",
+        s.trials, s.seed, s.input_size, s.provider, s.objects_file, r.load_average
     );
     let _ = writeln!(out, "start: {}", s.start);
     let _ = writeln!(
@@ -341,14 +331,6 @@ mod tests {
     }
 
     #[test]
-    fn median_handles_even_odd_and_empty() {
-        assert_eq!(median([3.0, 1.0, 2.0]), Some(2.0));
-        assert_eq!(median([4.0, 1.0, 2.0, 3.0]), Some(2.5));
-        assert_eq!(median([f64::NAN]), None);
-        assert_eq!(median(std::iter::empty()), None);
-    }
-
-    #[test]
     fn groups_rates_and_json_shape() {
         let objects = vec![
             ("a".to_string(), "apple".to_string(), Role::Train),
@@ -384,6 +366,7 @@ mod tests {
                 vinn_demos: 10,
                 vinn_k: 5,
                 input_size: 224,
+                provider: "cpu",
                 start: "x".into(),
                 tolerance_mm: 10.0,
                 tolerance_deg: 5.0,

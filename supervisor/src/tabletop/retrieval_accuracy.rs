@@ -147,6 +147,8 @@ pub struct RetrievalReport {
     pub seed: u64,
     /// Model input size.
     pub input_size: usize,
+    /// The execution provider the model ran on (`cpu` after a fallback).
+    pub provider: &'static str,
     /// Median forward-pass-and-embed time of one view, every variant, ms.
     pub embed_ms_median: Option<f64>,
     /// Median time of one live view's default retrieval embedding alone, ms (what
@@ -273,6 +275,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         trials: opts.trials,
         seed: opts.seed,
         input_size: pcfg.input_size,
+        provider: perception.dino().provider().name(),
         embed_ms_median: super::report::median(embed_ms),
         default_ms_median: super::report::median(default_ms),
         whole_ms_median: super::report::median(whole_ms),
@@ -359,8 +362,8 @@ pub fn table(r: &RetrievalReport) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "retrieval accuracy on the tabletop trials' start frames ({} trials per object, seed {}, {} px input)",
-        r.trials, r.seed, r.input_size
+        "retrieval accuracy on the tabletop trials' start frames ({} trials per object, seed {}, {} px input, provider {})",
+        r.trials, r.seed, r.input_size, r.provider
     );
     let _ = write!(s, "{:<28} {:<6} {:<6}", "object", "class", "role");
     for v in Variant::ALL {

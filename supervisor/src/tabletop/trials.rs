@@ -219,6 +219,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
             vinn_demos: opts.vinn_demos,
             vinn_k: opts.vinn_k,
             input_size: pcfg.input_size,
+            provider: bench.perception.dino().provider().name(),
             start: START.into(),
             tolerance_mm: Skill::Grasp.tolerance().0 * 1e3,
             tolerance_deg: Skill::Grasp.tolerance().1,

@@ -150,7 +150,7 @@ impl World {
 
     /// Puts the arm at `pose` at rest, gripper open (the simulator's reset).
     pub fn reset_arm(&mut self, pose: &Isometry3<f64>) -> Result<(), TabletopError> {
-        let mut cmd = SupervisorCommand::new("control", CommandKind::ResetArm);
+        let mut cmd = SupervisorCommand::new(node::names::CONTROL, CommandKind::ResetArm);
         cmd.pose = pose.into();
         self.controller
             .handle_command(&cmd, self.now_ns, &mut self.arm);
@@ -272,7 +272,7 @@ impl World {
         path: &std::path::Path,
         motion: Option<&mut Motion>,
     ) -> Result<JobState, TabletopError> {
-        let mut cmd = SupervisorCommand::new("control", CommandKind::StartReplay);
+        let mut cmd = SupervisorCommand::new(node::names::CONTROL, CommandKind::StartReplay);
         cmd.arg = self.next_job();
         cmd.path = shm_types::FixedStr::new(&path.to_string_lossy());
         if cmd.path.as_str().len() != path.as_os_str().len() {
@@ -288,7 +288,7 @@ impl World {
 
     /// Starts a servo job on `goal_id` in `dof` (4 or 6).
     pub fn start_servo(&mut self, goal_id: u64, dof: u32) {
-        let mut cmd = SupervisorCommand::new("control", CommandKind::StartServo);
+        let mut cmd = SupervisorCommand::new(node::names::CONTROL, CommandKind::StartServo);
         cmd.arg = goal_id;
         cmd.mode = dof;
         self.controller
@@ -342,7 +342,7 @@ impl World {
 
     /// Starts velocity mode (twists streamed by a policy).
     pub fn start_velocity(&mut self) {
-        let mut cmd = SupervisorCommand::new("control", CommandKind::VelocityMode);
+        let mut cmd = SupervisorCommand::new(node::names::CONTROL, CommandKind::VelocityMode);
         cmd.arg = self.next_job();
         self.controller
             .handle_command(&cmd, self.now_ns, &mut self.arm);
@@ -361,7 +361,7 @@ impl World {
 
     /// Stops any job (zero velocity from the next tick).
     pub fn halt(&mut self) {
-        let cmd = SupervisorCommand::new("control", CommandKind::Halt);
+        let cmd = SupervisorCommand::new(node::names::CONTROL, CommandKind::Halt);
         self.controller
             .handle_command(&cmd, self.now_ns, &mut self.arm);
     }

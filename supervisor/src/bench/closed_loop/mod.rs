@@ -134,6 +134,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
     }
     let mut perception = Perception::new(pcfg.dino(), pcfg.align())?;
     perception.refine = pcfg.refinement();
+    let provider = perception.dino().provider().name();
     let configured = Plan {
         max_stage: perception.refine.max_stage,
         converge_min_stage: control.control.servo.converge_min_stage,
@@ -237,6 +238,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
             seed: opts.seed,
             input_size: pcfg.input_size,
             threads: pcfg.threads,
+            provider,
             max_offset_mm: MAX_OFFSET_M * 1e3,
             max_yaw_deg: MAX_YAW_DEG,
             converge_mm: control.control.servo.converge_mm,

@@ -184,7 +184,7 @@ impl TrialRecord {
     }
 }
 
-/// Median and 90th percentile (None for no values).
+/// Median and 90th percentile (None for no values), as [`node::stats`] defines them.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
 pub struct Spread {
     /// Median.
@@ -196,15 +196,10 @@ pub struct Spread {
 impl Spread {
     /// Of the finite values.
     pub fn of(values: impl Iterator<Item = f64>) -> Option<Self> {
-        let mut v: Vec<f64> = values.filter(|x| x.is_finite()).collect();
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_by(f64::total_cmp);
-        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        let v: Vec<f64> = values.collect();
         Some(Self {
-            median: at(0.5),
-            p90: at(0.9),
+            median: node::stats::median(v.iter().copied())?,
+            p90: node::stats::percentile(v, 90.0)?,
         })
     }
 }
@@ -409,6 +404,8 @@ pub struct Settings {
     pub input_size: usize,
     /// ONNX Runtime threads.
     pub threads: usize,
+    /// The execution provider the model ran on (`cpu` after a fallback).
+    pub provider: &'static str,
     /// Largest start offset along x and y, mm.
     pub max_offset_mm: f64,
     /// Largest start yaw, degrees.
@@ -481,14 +478,15 @@ impl Report {
         let s = &self.settings;
         let mut out = format!(
             "closed-loop alignment, 4-DOF, simulated: {} trials per object and case, objects {}, \
-             starts within ±{:.0} mm and ±{:.0}°, input {}, {} ORT threads; wall {:.0} s, \
-             load average {:.2} at start\n",
+             starts within ±{:.0} mm and ±{:.0}°, input {}, {} ORT threads, provider {}; wall \
+             {:.0} s, load average {:.2} at start\n",
             s.trials,
             s.objects.join(", "),
             s.max_offset_mm,
             s.max_yaw_deg,
             s.input_size,
             s.threads,
+            s.provider,
             self.wall_s,
             self.load_average
         );
@@ -782,9 +780,9 @@ mod tests {
     }
 
     #[test]
-    fn spread_is_nearest_rank_and_empty_is_none() {
+    fn spread_is_the_median_and_the_nearest_rank_p90_and_empty_is_none() {
         let s = Spread::of((1..=10).map(f64::from)).unwrap();
-        assert_eq!((s.median, s.p90), (6.0, 9.0));
+        assert_eq!((s.median, s.p90), (5.5, 9.0));
         assert!(Spread::of(std::iter::empty()).is_none());
         assert!(Spread::of([f64::NAN].into_iter()).is_none());
     }
