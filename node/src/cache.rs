@@ -151,7 +151,12 @@ pub fn write_atomic(target: &Path, bytes: &[u8]) -> Result<(), CacheError> {
 
 /// Runs one step of a fetch of `asset`; a failure carries the command, its stderr and `fix`.
 pub fn run_step(asset: &str, fix: &str, cmd: &mut Command) -> Result<(), CacheError> {
-    let step = format!("{cmd:?}");
+    // The command line as a user would type it (`python3 -m pip download ...`).
+    let step = std::iter::once(cmd.get_program())
+        .chain(cmd.get_args())
+        .map(|a| a.to_string_lossy())
+        .collect::<Vec<_>>()
+        .join(" ");
     let fail = |detail: String| CacheError::Fetch {
         asset: asset.to_string(),
         step: step.clone(),

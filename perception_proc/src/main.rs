@@ -300,7 +300,13 @@ impl Node for PerceptionNode {
                 }
             }
         } else {
-            match self.ports.frames_ready.timed_wait(|_| {}, wait) {
+            // A zero timeout is no wait: only `try_wait` returns at once without a frame.
+            let woken = if wait.is_zero() {
+                self.ports.frames_ready.try_wait(|_| {})
+            } else {
+                self.ports.frames_ready.timed_wait(|_| {}, wait)
+            };
+            match woken {
                 Ok(_) => {}
                 // Any handled signal (a SIGCONT after a SIGSTOP) cuts the wait short; the
                 // runner's sleep tells a real stop request apart.

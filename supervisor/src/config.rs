@@ -98,7 +98,8 @@ pub struct ProcessSpec {
     pub heartbeat_timeout_ms: u64,
     /// Time from spawn to the first heartbeat before the start counts as failed, ms
     /// (generous for processes that load a model); also the start-up grace of a process
-    /// whose heartbeats say `Starting` (see `policy::hang`).
+    /// whose heartbeats say `Starting` (see `policy::hang`), which is not up until they
+    /// say something else.
     #[serde(default = "default_startup_timeout_ms")]
     pub startup_timeout_ms: u64,
     /// Whether giving up on this process stops the whole pipeline (e.g. control).

@@ -241,13 +241,14 @@ impl Supervisor {
             return;
         }
         let now = Instant::now();
-        if run.up_since.is_none() {
+        // Up means ready: a process still preparing (`Starting`) keeps its dependents waiting.
+        if run.up_since.is_none() && hb.state != shm_types::ProcessState::Starting {
             run.up_since = Some(now);
             tracing::info!(
                 process = %slot.spec.name,
                 pid = hb.pid,
                 startup_ms = now.duration_since(run.spawned).as_millis() as u64,
-                "process up (first heartbeat)"
+                "process up (first heartbeat past Starting)"
             );
         }
         run.last_beat = Some((hb, now));

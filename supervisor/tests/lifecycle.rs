@@ -183,6 +183,11 @@ struct Beater {
 
 impl Beater {
     fn start(ns: &str, name: &str, pid: u32) -> Self {
+        Self::start_as(ns, name, pid, ProcessState::Running)
+    }
+
+    /// Beats reporting `state`.
+    fn start_as(ns: &str, name: &str, pid: u32, state: ProcessState) -> Self {
         let on = Arc::new(AtomicBool::new(true));
         let pid = Arc::new(AtomicU32::new(pid));
         let (ns, name, flag, shared_pid) =
@@ -197,7 +202,7 @@ impl Beater {
                     trace: shm_types::Trace::new(seq),
                     process: FixedStr::new(&name),
                     pid: shared_pid.load(Ordering::SeqCst),
-                    state: ProcessState::Running,
+                    state,
                     rate_hz: 10.0,
                     detail: FixedStr::new("beating from the test"),
                     ..Heartbeat::default()
@@ -314,6 +319,40 @@ fn dependents_wait_for_the_first_heartbeat_and_silence_means_hung() {
     );
     assert_eq!(proc_row(&s, "a")["state"], "starting");
     beater.stop();
+}
+
+/// A first run's perception fetching its model: it says `Starting`, so it is not up (its
+/// dependents wait) and its silence is not a hang until `startup_timeout_ms` has passed.
+#[test]
+fn a_process_still_starting_is_not_up_and_may_fall_silent_within_its_startup_timeout() {
+    let deps = "[[process]]\nname = \"a\"\nexec = \"sleep\"\nargs = [\"600\"]\n\
+                startup_timeout_ms = 60000\nheartbeat_timeout_ms = 300\nbackoff_ms = 50\n\
+                [[process]]\nname = \"b\"\nexec = \"sleep\"\nargs = [\"600\"]\n\
+                depends_on = [\"a\"]\nstartup_timeout_ms = 60000\n";
+    let p = Pipeline::start("grace", deps);
+    let pid = p.pid_of("a");
+    let mut beater = Beater::start_as(&p.ns, "a", pid, ProcessState::Starting);
+    let s = p.wait_for("a reporting Starting", Duration::from_secs(5), |s| {
+        proc_row(s, "a")["reported"] == "starting"
+    });
+    assert_eq!(proc_row(&s, "a")["state"], "starting", "Starting is not up");
+    assert_eq!(proc_row(&s, "b")["state"], "waiting");
+    // Silent, still Starting (the fetch blocks): four heartbeat timeouts pass.
+    beater.stop();
+    std::thread::sleep(Duration::from_millis(1200));
+    let s = p.status().unwrap();
+    let a = proc_row(&s, "a");
+    assert_eq!(
+        a["pid"].as_u64(),
+        Some(u64::from(pid)),
+        "killed while starting: {a}"
+    );
+    assert_eq!(a["restarts"], 0);
+    // Ready: up, and b starts.
+    let _running = Beater::start(&p.ns, "a", pid);
+    p.wait_for("a up and b started", Duration::from_secs(5), |s| {
+        proc_row(s, "a")["state"] == "up" && proc_row(s, "b")["pid"].is_u64()
+    });
 }
 
 #[test]
