@@ -241,13 +241,14 @@ impl Supervisor {
             return;
         }
         let now = Instant::now();
-        if run.up_since.is_none() {
+        // Up means ready: a process still preparing (`Starting`) keeps its dependents waiting.
+        if run.up_since.is_none() && hb.state != shm_types::ProcessState::Starting {
             run.up_since = Some(now);
             tracing::info!(
                 process = %slot.spec.name,
                 pid = hb.pid,
                 startup_ms = now.duration_since(run.spawned).as_millis() as u64,
-                "process up (first heartbeat)"
+                "process up (first heartbeat past Starting)"
             );
         }
         run.last_beat = Some((hb, now));
@@ -269,17 +270,15 @@ impl Supervisor {
     fn check_hung(&mut self, i: usize, now: Instant) {
         let slot = &self.slots[i];
         let Some(run) = slot.run() else { return };
-        let why = match run.last_beat {
-            Some((_, at)) if now.duration_since(at) > slot.spec.heartbeat_timeout() => format!(
-                "no heartbeat for {} ms (timeout {} ms)",
-                now.duration_since(at).as_millis(),
-                slot.spec.heartbeat_timeout_ms
-            ),
-            None if now.duration_since(run.spawned) > slot.spec.startup_timeout() => format!(
-                "no first heartbeat within startup_timeout_ms = {}",
-                slot.spec.startup_timeout_ms
-            ),
-            _ => return,
+        let Some(why) = crate::policy::hang(
+            now.duration_since(run.spawned),
+            run.last_beat
+                .as_ref()
+                .map(|(hb, at)| (hb.state, now.duration_since(*at))),
+            slot.spec.heartbeat_timeout(),
+            slot.spec.startup_timeout(),
+        ) else {
+            return;
         };
         tracing::warn!(process = %slot.spec.name, pid = run.child.id(), %why, "process hung; killing it");
         let Phase::Running(run) = &mut self.slots[i].phase else {
