@@ -2,6 +2,9 @@
 //!
 //! - [`median`]: the middle of the finite values; for an even count, the mean of the two
 //!   middle ones.
+//! - [`upper_median`]: the upper of the two middle values for an even count, found by
+//!   selection in place: for the per-frame point sets of alignment, where a sort per call
+//!   would cost more and averaging the two middle values buys nothing.
 //! - [`percentile`]: nearest rank over the finite values: the smallest value with at least
 //!   `p` % of the values at or below it (so `percentile(v, 100.0)` is the largest).
 //! - [`cosine`]: cosine similarity in `[-1, 1]`, accumulated in `f64`; `0` (never NaN) when
@@ -34,6 +37,25 @@ pub fn median(values: impl IntoIterator<Item = f64>) -> Option<f64> {
         _ if n % 2 == 1 => Some(v[n / 2]),
         _ => Some(0.5 * (v[n / 2 - 1] + v[n / 2])),
     }
+}
+
+/// Median of `values` by selection, the upper of the two middle ones for an even count; None
+/// when empty. Reorders `values`; NaN sorts last ([`f64::total_cmp`]).
+///
+/// ```
+/// use node::stats::upper_median;
+/// assert_eq!(upper_median(&mut [3.0, 1.0, 2.0]), Some(2.0));
+/// assert_eq!(upper_median(&mut [4.0, 1.0, 2.0, 3.0]), Some(3.0));
+/// assert_eq!(upper_median(&mut []), None);
+/// ```
+#[must_use]
+pub fn upper_median(values: &mut [f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mid = values.len() / 2;
+    values.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(values[mid])
 }
 
 /// The `p`-th percentile (`p` in `[0, 100]`, clamped) of the finite values, nearest rank.

@@ -16,7 +16,8 @@
 //!
 //! Each module imports only from the layers below it.
 //!
-//! 1. [`numeric`]: median, parabola peak, k-means, the Euclidean distance transform.
+//! 1. [`numeric`]: parabola peak, k-means, the Euclidean distance transform (medians are
+//!    `node::stats`').
 //!    Beside it, [`rigid`] (RANSAC rigid fits) and [`matching`] (best buddies, diversity).
 //! 2. [`geometry`] (depth lookup, support plane), [`silhouette`] (object cells of a region),
 //!    [`window`] (what depth shows above the table; the coarse pass's square).

@@ -1,21 +1,11 @@
 //! Numeric helpers the alignment layers share, with no knowledge of views or objects: the
-//! median, the sub-sample peak of a parabola, k-means clustering and the exact Euclidean
+//! sub-sample peak of a parabola, k-means clustering and the exact Euclidean
 //! distance transform. The bottom layer: it imports nothing of this crate.
 
 use image::GrayImage;
 use imageproc::distance_transform::euclidean_squared_distance_transform;
 use ndarray::Array2;
 use rand::Rng;
-
-/// Median (upper for an even count); None when empty.
-pub(crate) fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mid = v.len() / 2;
-    v.select_nth_unstable_by(mid, f64::total_cmp);
-    Some(v[mid])
-}
 
 /// Sub-patch offset of a peak from similarities at -1, 0, +1: the vertex of the parabola
 /// through them, `(l - r) / (2 (l - 2c + r))`, positive towards the larger right neighbour,

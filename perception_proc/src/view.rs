@@ -7,10 +7,10 @@
 use crate::geometry::{self, DepthMap, Plane, RgbdView, ViewError};
 use crate::matching;
 use crate::model::Features;
-use crate::numeric::median;
 use crate::preprocess::CropMap;
 use crate::rigid::{Dof, FitError};
 use nalgebra::{Isometry3, Point3, Unit, Vector3};
+use node::stats::upper_median;
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use shm_types::EstimateStatus;
@@ -189,7 +189,7 @@ pub fn prepare_view_on(
     }
     let samples = patch_samples(rgbd, &centres, map.patch_pixels());
     let all: Vec<Point3<f64>> = samples.iter().flatten().copied().collect();
-    let median_z = median(all.iter().map(|p| p.z).collect()).unwrap_or(0.5);
+    let median_z = upper_median(&mut all.iter().map(|p| p.z).collect::<Vec<_>>()).unwrap_or(0.5);
     let plane = known_plane.or_else(|| support_plane(&all, median_z, cfg.seed));
     let mask = foreground_mask(&features, &samples, &points, plane.as_ref(), cfg);
     if !mask.iter().any(|&m| m) {
@@ -203,15 +203,13 @@ pub fn prepare_view_on(
     } else {
         features
     };
-    let fg_z = median(
-        points
-            .iter()
-            .zip(&mask)
-            .filter(|(_, m)| **m)
-            .filter_map(|(p, _)| p.map(|p| p.z))
-            .collect(),
-    )
-    .unwrap_or(median_z);
+    let mut fg_zs: Vec<f64> = points
+        .iter()
+        .zip(&mask)
+        .filter(|(_, m)| **m)
+        .filter_map(|(p, _)| p.map(|p| p.z))
+        .collect();
+    let fg_z = upper_median(&mut fg_zs).unwrap_or(median_z);
     let vertical = world_from_camera
         .map(|t| t.rotation.inverse() * Vector3::z_axis())
         .unwrap_or_else(Vector3::z_axis);

@@ -130,7 +130,7 @@ fn support_plane(view: &RgbdView<'_>, seed: u64) -> Option<Plane> {
             points.extend(view.point_near(x as f64, y as f64, 0));
         }
     }
-    let median_z = crate::numeric::median(points.iter().map(|p| p.z).collect())?;
+    let median_z = node::stats::upper_median(&mut points.iter().map(|p| p.z).collect::<Vec<_>>())?;
     // The same tolerance the alignment's own plane fit uses.
     let tolerance = (0.01 * median_z).max(0.004);
     let mut rng = StdRng::seed_from_u64(seed);
