@@ -23,6 +23,9 @@
 //! refine = true                 # coarse to fine: re-image a crop around the object (stage 1)
 //! lean_crop = true              # the crop's pass stops at the descriptor block (no CLS or
 //!                               # saliency; the crop's foreground is depth above the table)
+//! outline_cues = true           # refined estimates on another object of the class corrected by
+//!                               # the depth outlines (handles, major axes, mirror axes: shapes
+//!                               # of mugs, pears, apples); false = the DINO features alone
 //! search_height_m = 0.65        # nothing on the table in view: raise the camera this high
 //!                               # above it to look wider (0 = no search)
 //! max_stage = 3                 # highest stage run: 0 coarse, 1 crop, 2 dense, 3 photometric
@@ -127,6 +130,9 @@ pub struct PerceptionConfig {
     pub refine: bool,
     /// The crop's pass runs the network only up to the descriptor block.
     pub lean_crop: bool,
+    /// Refined estimates that are not photometric are corrected by the objects' depth
+    /// outlines (`cues`): rules shaped for handles, elongated and mirror-symmetric bodies.
+    pub outline_cues: bool,
     /// Camera height above the table a search for an unseen object rises to, metres (0: none).
     pub search_height_m: f64,
     /// Highest refinement stage run (0..=3).
@@ -187,6 +193,7 @@ impl Default for PerceptionConfig {
             log_binned: a.log_binned,
             refine: a.refine,
             lean_crop: d.lean_crop,
+            outline_cues: true,
             search_height_m: a.search_height_m,
             max_stage: r.max_stage,
             refine_below_mm: r.below_m * 1e3,
@@ -374,6 +381,7 @@ impl PerceptionConfig {
     pub fn open_session(&self) -> Result<Perception, PerceptionError> {
         let mut perception = Perception::new(self.dino(), self.align())?;
         perception.refine = self.refinement();
+        perception.shape_cue = self.outline_cues;
         Ok(perception)
     }
 
@@ -478,6 +486,16 @@ mod tests {
         assert!((r.below_m - 0.005).abs() < 1e-12);
         assert_eq!(r.photo.min_zncc, 0.8);
         assert_eq!(r.dense, RefineConfig::default().dense);
+    }
+
+    #[test]
+    fn outline_cues_are_on_by_default_and_can_be_switched_off() {
+        let p = Path::new("d.toml");
+        assert!(PerceptionConfig::from_toml("", p).unwrap().outline_cues);
+        let text = "[perception]\noutline_cues = false\n";
+        assert!(!PerceptionConfig::from_toml(text, p).unwrap().outline_cues);
+        let err = PerceptionConfig::from_toml("[perception]\noutline_cues = 1\n", p).unwrap_err();
+        assert!(err.to_string().contains("outline_cues"), "{err}");
     }
 
     #[test]
