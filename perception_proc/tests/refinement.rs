@@ -146,8 +146,6 @@ fn no_motion_refines_to_no_motion() {
 fn the_next_steps_passes_are_foretold() {
     let (_, image, _, width) = scenario::OBJECTS[1];
     let mut p = perception();
-    // A placement no other test uses: a crop left to follow from another test's goal would
-    // make the first step crop-only.
     let motion = Motion {
         dx: 0.004,
         dy: 0.0,
@@ -157,6 +155,10 @@ fn the_next_steps_passes_are_foretold() {
     let b = p.bottleneck_from_image(t.bottleneck.clone()).unwrap();
     let live = view_of(&t.live);
     let seen_from = t.live.world_from_camera.as_ref();
+    // The session is shared: a step without a goal forgets the crop another test's last
+    // estimate left to follow (the mug sub-patch test uses this placement too), which would
+    // make the first step crop-only.
+    let _ = p.step(None, &live, seen_from);
     let first = p.step(Some(&b), &live, seen_from);
     assert!(first.alignment.as_ref().unwrap().stage >= 1);
     assert_eq!(first.timing.passes, 2, "the whole frame, then the crop");
