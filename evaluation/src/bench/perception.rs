@@ -231,6 +231,14 @@ pub struct SizeTiming {
     pub frames: usize,
 }
 
+/// A session of `config`'s model and alignment settings at input `size`, without the
+/// refinement keys: the single-shot benches time and judge one frame's step as configured.
+fn single_shot_session(config: &PerceptionConfig, size: usize) -> Result<Perception, BenchError> {
+    let mut opts = config.dino();
+    opts.input_size = size;
+    Ok(Perception::new(opts, config.align())?)
+}
+
 /// Result of [`bench_perception`].
 #[derive(Debug, Clone, Default)]
 pub struct PerceptionReport {
@@ -346,9 +354,7 @@ pub fn bench_perception(
         ..Default::default()
     };
     for &size in sizes {
-        let mut opts = config.dino();
-        opts.input_size = size;
-        let mut p = Perception::new(opts, config.align())?;
+        let mut p = single_shot_session(config, size)?;
         report.provider = p.dino().provider().name();
         let b = p.bottleneck_from_image(trial.bottleneck.clone())?;
         let live = view_of(&trial.live);
@@ -580,9 +586,7 @@ pub fn bench_alignment(
         ..Default::default()
     };
     for &size in sizes {
-        let mut opts = config.dino();
-        opts.input_size = size;
-        let mut p = Perception::new(opts, config.align())?;
+        let mut p = single_shot_session(config, size)?;
         report.provider = p.dino().provider().name();
         let mut rows: Vec<AlignmentRow> = pairs
             .iter()
