@@ -75,27 +75,6 @@ impl Rig {
         })
     }
 
-    /// Simulated time, ns.
-    pub fn now_ns(&self) -> u64 {
-        self.sim.now_ns()
-    }
-
-    /// World-from-ee now.
-    pub fn ee_pose(&self) -> Isometry3<f64> {
-        self.sim.ee_pose()
-    }
-
-    /// The hand-eye extrinsic.
-    pub fn ee_from_camera(&self) -> Isometry3<f64> {
-        self.sim.ee_from_camera()
-    }
-
-    /// Share of object `index`'s footprint the wrist camera sees (see
-    /// [`World::object_in_view`]).
-    pub fn object_in_view(&self, index: usize) -> f64 {
-        self.sim.object_in_view(index)
-    }
-
     /// Renders the wrist camera's view from the arm's current pose.
     pub fn capture(&mut self) -> Result<RgbdImage, TabletopError> {
         self.sim
@@ -238,17 +217,12 @@ impl Rig {
             .handle_command(&cmd, self.sim.now_ns(), &mut self.sim.arm);
     }
 
-    /// World-from-camera now.
-    pub fn camera_pose(&self) -> Isometry3<f64> {
-        self.sim.camera_pose()
-    }
-
     /// Lets the arm move one camera frame at a time until `pacing` finds the wrist view worth
     /// a forward pass; false when the job ended meanwhile.
     pub fn wait_for_view(&mut self, pacing: &Pacing) -> bool {
         let period_s = 1.0 / camera_proc::config::CameraConfig::default().rate_hz;
         while self.job().state == JobState::Running {
-            if pacing.worth_perceiving(&self.camera_pose(), self.sim.now_ns()) {
+            if pacing.worth_perceiving(&self.sim.camera_pose(), self.sim.now_ns()) {
                 return true;
             }
             self.advance(period_s, None);
@@ -354,17 +328,17 @@ mod tests {
             &TeacherParams::default(),
         );
         w.reset_arm(&above).unwrap();
-        assert_eq!(w.object_in_view(0), 1.0);
+        assert_eq!(w.sim.object_in_view(0), 1.0);
         // The camera sits 6 cm off the tool axis, towards world -y (the tool looks down):
         // 9 cm more that way puts the apple 15 cm off the image centre, where the view
         // (12.5 cm each side of it, 0.32 m above the apple) cuts it.
         let edge = Translation3::from(Vector3::new(0.0, -0.09, 0.0)) * above;
         w.reset_arm(&edge).unwrap();
-        let part = w.object_in_view(0);
+        let part = w.sim.object_in_view(0);
         assert!(part > 0.05 && part < 0.95, "partly in view: {part}");
         let far = Translation3::from(Vector3::new(0.0, 0.30, 0.0)) * above;
         w.reset_arm(&far).unwrap();
-        assert_eq!(w.object_in_view(0), 0.0);
-        assert_eq!(w.object_in_view(7), 0.0, "no such object");
+        assert_eq!(w.sim.object_in_view(0), 0.0);
+        assert_eq!(w.sim.object_in_view(7), 0.0, "no such object");
     }
 }

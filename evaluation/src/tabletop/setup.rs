@@ -168,7 +168,7 @@ pub fn coarse_start(
     params: &TeacherParams,
 ) -> Result<Option<Isometry3<f64>>, TabletopError> {
     let rot = tool_down(0.0);
-    let cam_offset = rot * world.ee_from_camera().translation.vector;
+    let cam_offset = rot * world.sim.ee_from_camera().translation.vector;
     let overview = Isometry3::from_parts(
         Translation3::new(
             -cam_offset.x,

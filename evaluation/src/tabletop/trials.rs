@@ -212,12 +212,12 @@ impl Bench<'_> {
         trial.retrieval_correct = Some(demo.class == self.objects[i].class);
 
         // Alignment: servo on estimates from rendered frames, perception latency modelled.
-        let servo_start = world.now_ns();
+        let servo_start = world.sim.now_ns();
         let goal = 1000 + demo.object as u64;
         world.start_servo(goal, self.opts.dof);
         let mut pacing = Pacing::new(self.pacing);
         while world.wait_for_view(&pacing) {
-            let captured_ns = world.now_ns();
+            let captured_ns = world.sim.now_ns();
             let image = world.capture()?;
             let t = Instant::now();
             let out = self.perception.step(
@@ -233,11 +233,11 @@ impl Bench<'_> {
         }
         let servo_state = world.job().state;
         trial.iterations = world.job().steps;
-        trial.servo_time_s = (world.now_ns() - servo_start) as f64 * 1e-9;
+        trial.servo_time_s = (world.sim.now_ns() - servo_start) as f64 * 1e-9;
         // Where the demo's bottleneck is relative to the drawn object, on the live object.
         let want_bottleneck = live_frame
             * (demo.frame.inverse() * teacher::bottleneck_pose(&demo.object_pose, &self.params));
-        let (t_err, r_err) = teacher::pose_difference(&want_bottleneck, &world.ee_pose());
+        let (t_err, r_err) = teacher::pose_difference(&want_bottleneck, &world.sim.ee_pose());
         trial.align_error_mm = Some(t_err * 1e3);
         trial.align_error_deg = Some(r_err.to_degrees());
         if servo_state != JobState::Done {
@@ -365,21 +365,21 @@ impl Bench<'_> {
         }
         // As long as the longest VINN demo plus a margin: VINN has no stop signal of its own.
         let horizon_s = 1.5 * (self.vinn_horizon_s());
-        let start = world.now_ns();
+        let start = world.sim.now_ns();
         let end = start + (horizon_s * 1e9) as u64;
         world.start_velocity();
         let mut motion = Motion::default();
         let mut action = ([0.0; 6], 0.0f32);
         let period_ns = (self.opts.vinn_period_s * 1e9) as u64;
-        while world.now_ns() < end {
-            let query_at = world.now_ns();
+        while world.sim.now_ns() < end {
+            let query_at = world.sim.now_ns();
             let image = world.capture()?;
             let t = Instant::now();
             let live = self.perceive_embedding(&image);
             let took_ns = (t.elapsed().as_secs_f64() * 1e9) as u64;
             trial.iterations += 1;
             // The previous action is held (streamed) while perception works on this frame.
-            while world.now_ns() < query_at + took_ns {
+            while world.sim.now_ns() < query_at + took_ns {
                 world.send_twist(&action.0, action.1);
                 world.tick(Some(&mut motion));
             }
@@ -388,14 +388,14 @@ impl Bench<'_> {
                 // Unsure: zero velocity, gripper as it was.
                 None => ([0.0; 6], action.1),
             };
-            while world.now_ns() < (query_at + period_ns).max(query_at + took_ns) {
+            while world.sim.now_ns() < (query_at + period_ns).max(query_at + took_ns) {
                 world.send_twist(&action.0, action.1);
                 world.tick(Some(&mut motion));
             }
         }
         world.halt();
         world.advance(0.5, Some(&mut motion));
-        trial.servo_time_s = (world.now_ns() - start) as f64 * 1e-9;
+        trial.servo_time_s = (world.sim.now_ns() - start) as f64 * 1e-9;
         trial.outcome = "policy ran its horizon".into();
         self.judge(
             &mut trial,

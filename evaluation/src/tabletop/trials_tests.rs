@@ -215,7 +215,7 @@ fn reset_opens_a_gripper_left_closed() {
     let arm = control_proc::config::parse_arm(&scene_path, &text).unwrap();
     let scene = Scene::load(&scene_path).unwrap();
     let mut world = Rig::new(scene, &arm, &control_proc::ControlConfig::default()).unwrap();
-    let start = world.ee_pose();
+    let start = world.sim.ee_pose();
     world.start_velocity();
     for _ in 0..500 {
         world.send_twist(&[0.0; 6], 1.0);

@@ -418,23 +418,23 @@ fn trial(
     let live_frame = frame::object_frame(&world.sim.scene.objects[0], subject.object.upright_deg);
     let want = live_frame * (goal.frame.inverse() * goal.bottleneck_pose);
     world.reset_arm(&offset_pose(&want, start.arm))?;
-    let (t0_mm, t0_deg) = teacher::pose_difference(&want, &world.ee_pose());
+    let (t0_mm, t0_deg) = teacher::pose_difference(&want, &world.sim.ee_pose());
     let goal_id = GOAL_ID_BASE + goal_index as u64;
-    let servo_start = world.now_ns();
+    let servo_start = world.sim.now_ns();
     world.start_servo(goal_id, 4);
     let mut rec = TrialRecord {
         object: subject.object.name(),
         goal: goal.name.clone(),
         start_error_mm: t0_mm * 1e3,
         start_error_deg: t0_deg.to_degrees(),
-        start_in_view: world.object_in_view(0),
+        start_in_view: world.sim.object_in_view(0),
         ..TrialRecord::default()
     };
     let mut unsure = UnsureRun::default();
     let mut pacing = Pacing::new(pacing);
     let mut last_delivered_ns = None;
     while world.wait_for_view(&pacing) {
-        let captured_ns = world.now_ns();
+        let captured_ns = world.sim.now_ns();
         let image = world.capture()?;
         let (cpu0, t) = (process_cpu_s(), Instant::now());
         let out = perception.step(
@@ -462,7 +462,7 @@ fn trial(
             rec.last_confidence = Some(est.confidence);
             rec.last_estimate_mm = Some(m * 1e3);
             rec.last_estimate_deg = Some(rad.to_degrees());
-            unsure.see(servo, (est.stage, est.confidence), world.now_ns());
+            unsure.see(servo, (est.stage, est.confidence), world.sim.now_ns());
         } else {
             *rec.invalid_estimates
                 .entry(format!("{:?}", est.status))
@@ -477,17 +477,17 @@ fn trial(
             est.confidence,
             rec.last_estimate_mm.unwrap_or(f64::NAN),
             rec.last_estimate_deg.unwrap_or(f64::NAN),
-            teacher::pose_difference(&want, &world.ee_pose()).0 * 1e3,
-            teacher::pose_difference(&want, &world.ee_pose())
+            teacher::pose_difference(&want, &world.sim.ee_pose()).0 * 1e3,
+            teacher::pose_difference(&want, &world.sim.ee_pose())
                 .1
                 .to_degrees(),
             took * 1e3,
             out.timing.passes,
             perception.next_passes(),
-            (world.now_ns() - servo_start) as f64 * 1e-9,
+            (world.sim.now_ns() - servo_start) as f64 * 1e-9,
         );
-        if let Some(then) = last_delivered_ns.replace(world.now_ns()) {
-            let gap_s = (world.now_ns() - then) as f64 * 1e-9;
+        if let Some(then) = last_delivered_ns.replace(world.sim.now_ns()) {
+            let gap_s = (world.sim.now_ns() - then) as f64 * 1e-9;
             rec.longest_estimate_gap_s = rec.longest_estimate_gap_s.max(gap_s);
             rec.late_estimates += u32::from(gap_s * 1e3 >= servo.estimate_timeout_ms as f64);
         }
@@ -502,8 +502,8 @@ fn trial(
     let failure = world.job().failure;
     rec.failure = (failure != JobFailure::None).then(|| failure.name().to_string());
     rec.steps = world.job().steps;
-    rec.servo_s = (world.now_ns() - servo_start) as f64 * 1e-9;
-    let (t_err, r_err) = teacher::pose_difference(&want, &world.ee_pose());
+    rec.servo_s = (world.sim.now_ns() - servo_start) as f64 * 1e-9;
+    let (t_err, r_err) = teacher::pose_difference(&want, &world.sim.ee_pose());
     rec.translation_mm = t_err * 1e3;
     rec.yaw_deg = r_err.to_degrees();
     world.halt();
@@ -534,7 +534,7 @@ fn confirm(
     let Some(world_from_camera) = image.world_from_camera else {
         return Ok(false);
     };
-    let ee_from_camera = world.ee_from_camera();
+    let ee_from_camera = world.sim.ee_from_camera();
     let target = laws::servo_target(
         &world_from_camera,
         &a.camera_delta,
