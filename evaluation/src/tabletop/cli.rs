@@ -1,12 +1,13 @@
 //! The `supervisor bench tabletop` flags.
 
 use super::Options;
+use super::objects::SplitChoice;
 use std::path::PathBuf;
 
 /// The flags every tabletop bench takes: which objects, how many trials, where they go.
 #[derive(Debug, Clone, clap::Args)]
 pub struct TrialArgs {
-    /// Bench object file (TOML `[[object]]` list: class, image, width, height, role).
+    /// Bench object file (TOML `[[object]]` list: class, image, width, height, role, up, symmetry, split).
     #[arg(long, default_value = "bench/tabletop_objects.toml")]
     pub objects: PathBuf,
     /// Trials per object (and method).
@@ -15,7 +16,11 @@ pub struct TrialArgs {
     /// Seed of the object poses (the same poses in every tabletop bench).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Only the first N objects of the file.
+    /// Which part of the object set: `dev` (tuned on), `test` (run only to measure a
+    /// finished change) or `all`.
+    #[arg(long, value_enum, default_value_t = SplitChoice::Dev)]
+    pub split: SplitChoice,
+    /// Only the first N objects of the file (of the split's).
     #[arg(long)]
     pub max_objects: Option<usize>,
     /// Side of the square placement area, cm.
@@ -41,6 +46,7 @@ impl TrialArgs {
             seed: self.seed,
             area_m: self.area_cm / 100.0,
             max_yaw_deg: self.max_yaw_deg,
+            split: self.split,
             max_objects: self.max_objects,
             progress: !self.quiet,
             ..Options::default()

@@ -4,37 +4,62 @@
 //! off that centre and lean (`pear_01` leans about 23° right, `green_pear_01` 33° left). A grasp
 //! judged in card frames would call a correct alignment onto another pear wrong by that lean.
 //! So every object's frame is its footprint's centroid (alpha > 0.5, measured from the image)
-//! turned by the bench file's `upright_deg` (the drawn object's up against the image's up).
-//! For the same object both offsets cancel: same-object judgements are unchanged.
+//! turned by the drawn object's up, which the bench file annotates by hand (`up`: two points
+//! placed on the image, following the class's rule stated in words in the file). For the same
+//! object both offsets cancel: same-object judgements are unchanged.
 //!
-//! `upright_deg` follows a stated rule per class, measured from the image (the tests check
-//! the file against it): a pear's up is its footprint's major axis; a mug's is turned so that
-//! the handle's opening lies to its right; an apple's is its body's mirror axis, pointed at
-//! its stem (`perception_proc::cues::mirror`).
+//! The annotation is never computed by the code under test: the tests below check it against
+//! an independent measurement (the footprint's second moments), not against the outline cues.
 
-use nalgebra::{Isometry3, Vector3};
+use super::objects::{BenchObject, Symmetry};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use sim::scene::SceneObject;
 
-/// Rig pose of the drawn object on card `obj`: at its footprint centroid on the top face,
-/// turned by `upright_deg` from the card's yaw. The card's own pose when it has no footprint.
-pub fn object_frame(obj: &SceneObject, upright_deg: f64) -> Isometry3<f64> {
+/// Rig pose of the drawn object `bench` on card `obj`: at its footprint centroid on the top
+/// face, turned by its annotated up from the card's yaw. The card's own pose when it has no
+/// footprint.
+pub fn object_frame(obj: &SceneObject, bench: &BenchObject) -> Isometry3<f64> {
     let [x, y] = obj.footprint_centroid().unwrap_or([obj.x, obj.y]);
+    let upright = bench.upright_deg(obj.texture.width(), obj.texture.height());
     Isometry3::new(
         Vector3::new(x, y, obj.height),
-        Vector3::z() * (obj.yaw + upright_deg.to_radians()),
+        Vector3::z() * (obj.yaw + upright.to_radians()),
     )
+}
+
+/// The poses `frame` is indistinguishable from under `symmetry` (itself first).
+pub fn symmetric_frames(frame: &Isometry3<f64>, symmetry: Symmetry) -> Vec<Isometry3<f64>> {
+    symmetry
+        .yaw_offsets()
+        .into_iter()
+        .map(|yaw| frame * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw))
+        .collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use perception_proc::silhouette::Silhouette;
+    use crate::tabletop::BenchObjects;
+    use sim::Scene;
+    use std::path::Path;
 
-    // The rules the bench file's `upright_deg` follow, measured from the images.
+    /// Classes whose rule runs the up along the drawing's elongation, and the one whose up is
+    /// square to it (a hat drawn from the side: the brim is the long side). Lemons are in
+    /// neither: their leaves pull the footprint's axis off the fruit's.
+    const ALONG: &[&str] = &[
+        "pear",
+        "hammer",
+        "scissors",
+        "magnifier",
+        "guitar",
+        "pencil",
+        "bottle",
+    ];
+    const ACROSS: &[&str] = &["hat"];
 
-    /// Major axis of the footprint in the world, degrees from world x in [0, 180), and the
-    /// ratio of its principal standard deviations (1: round, so no axis to speak of). None
-    /// without a footprint.
+    /// The footprint's major axis, degrees from world x in [0, 180), and the ratio of its
+    /// principal standard deviations (1: round, no axis to speak of), from the second moments
+    /// of the alpha > 0.5 texels. None without a footprint.
     fn footprint_axis(obj: &SceneObject) -> Option<(f64, f64)> {
         let (w, h) = (obj.texture.width(), obj.texture.height());
         let (mut n, mut sx, mut sy, mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
@@ -65,48 +90,12 @@ mod tests {
         Some((angle.to_degrees().rem_euclid(180.0), ratio))
     }
 
-    /// Direction from the footprint's centroid to its handle's opening (`perception_proc::cues::
-    /// opening::handle` on the alpha > 0.5 texels), degrees from world x in (-180, 180]. None
-    /// without such an opening.
-    fn footprint_handle(obj: &SceneObject) -> Option<f64> {
-        let opening = perception_proc::cues::opening::handle(&texels(obj))?;
-        let [x, y] = obj.texel_to_world(opening.centre.0 + 0.5, opening.centre.1 + 0.5);
-        let [cx, cy] = obj.footprint_centroid()?;
-        Some((y - cy).atan2(x - cx).to_degrees())
-    }
-
-    /// The footprint's mirror axis, pointed at its protrusions (`perception_proc::cues::mirror::
-    /// mirror_axis` on the alpha > 0.5 texels), degrees from world x in (-180, 180]. None
-    /// without one.
-    fn footprint_mirror(obj: &SceneObject) -> Option<f64> {
-        let axis = perception_proc::cues::mirror::mirror_axis(&texels(obj))?;
-        let (c, d) = (axis.centre, axis.direction);
-        let [x0, y0] = obj.texel_to_world(c.0 + 0.5, c.1 + 0.5);
-        let [x1, y1] = obj.texel_to_world(c.0 + 0.5 + d.0, c.1 + 0.5 + d.1);
-        Some((y1 - y0).atan2(x1 - x0).to_degrees())
-    }
-
-    /// The card's alpha > 0.5 texels.
-    fn texels(obj: &SceneObject) -> Silhouette {
-        let (w, h) = (obj.texture.width(), obj.texture.height());
-        Silhouette {
-            width: w,
-            height: h,
-            object: (0..w * h)
-                .map(|i| obj.texture.alpha_at(i % w, i / w) > 0.5)
-                .collect(),
-        }
-    }
-    use crate::tabletop::BenchObjects;
-    use sim::Scene;
-    use std::path::Path;
-
     fn repo() -> std::path::PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
     }
 
     /// The bench file's objects as scene cards at yaw `yaw_deg`, in file order.
-    fn cards(yaw_deg: f64) -> Vec<(crate::tabletop::BenchObject, SceneObject)> {
+    fn cards(yaw_deg: f64) -> Vec<(BenchObject, SceneObject)> {
         let bench = BenchObjects::load(&repo().join("bench/tabletop_objects.toml")).unwrap();
         let scene_path = repo().join("scenes/tabletop.toml");
         let mut table: toml::Table =
@@ -128,80 +117,132 @@ mod tests {
         bench.objects.into_iter().zip(scene.objects).collect()
     }
 
-    /// Each elongated drawing's annotated up is its footprint's major axis (within 1°), and
-    /// the frame turns with the card: the annotation is a measurement, not a fudge.
+    /// Signed difference of two axis directions, degrees in [-90, 90).
+    fn axis_offset(a: f64, b: f64) -> f64 {
+        (a - b + 90.0).rem_euclid(180.0) - 90.0
+    }
+
+    /// Every elongated drawing of a class whose rule runs along (or square to) its
+    /// elongation has its hand-placed up within 8° of its footprint's major axis (or of its
+    /// perpendicular), and the frame turns with the card: the annotation agrees with an
+    /// independent measurement, in every placement.
     #[test]
-    fn annotated_uprights_are_the_footprints_axes() {
-        let mut elongated = 0;
+    fn hand_placed_ups_agree_with_the_footprints_moments() {
+        let mut checked = 0;
         for yaw in [0.0, 30.0] {
             for (o, card) in cards(yaw) {
                 let (axis, ratio) = footprint_axis(&card).unwrap();
-                if ratio < 1.2 || o.class != "pear" {
+                let turn = if ALONG.contains(&o.class.as_str()) {
+                    0.0
+                } else if ACROSS.contains(&o.class.as_str()) {
+                    90.0
+                } else {
+                    continue;
+                };
+                if ratio < 1.5 {
                     continue;
                 }
-                elongated += 1;
-                let want = (90.0 + o.upright_deg + yaw).rem_euclid(180.0);
-                let off = (axis - want + 90.0).rem_euclid(180.0) - 90.0;
-                assert!(off.abs() < 1.0, "{}: axis {axis:.1} vs {want:.1}", o.name());
-                let f = object_frame(&card, o.upright_deg);
-                let turned = f.rotation.euler_angles().2.to_degrees();
-                let d = (turned - (yaw + o.upright_deg) + 180.0).rem_euclid(360.0) - 180.0;
+                checked += 1;
+                let f = object_frame(&card, &o);
+                let up = f.rotation.euler_angles().2.to_degrees() + 90.0;
+                let off = axis_offset(up, axis + turn);
+                assert!(
+                    off.abs() < 8.0,
+                    "{}: up {up:.1}°, axis {axis:.1}°",
+                    o.name()
+                );
+                let upright = o.upright_deg(card.texture.width(), card.texture.height());
+                let d = (up - 90.0 - (yaw + upright) + 180.0).rem_euclid(360.0) - 180.0;
                 assert!(d.abs() < 1e-9, "{}", o.name());
             }
         }
-        assert!(elongated >= 6, "the pears should all be elongated");
+        assert!(checked >= 30, "only {checked} drawings checked");
     }
 
-    /// Each mug's annotated up puts its handle's opening to its right (within 1.5°); the
-    /// other drawings enclose no opening of a handle's size, and the frame turns with the card.
+    /// The hand-placed points lie within the drawing's opaque bounding box (padded by 4 %
+    /// of the image): a point elsewhere marks nothing of it. (A rule may mark a spot between
+    /// parts, such as the middle of a pair of blade tips, so not every point is opaque.)
     #[test]
-    fn annotated_uprights_of_mugs_put_their_handles_right() {
-        let mut mugs = 0;
-        for yaw in [0.0, 30.0] {
-            for (o, card) in cards(yaw) {
-                let handle = footprint_handle(&card);
-                if o.class != "mug" {
-                    assert_eq!(handle, None, "{}", o.name());
-                    continue;
-                }
-                mugs += 1;
-                let handle = handle.unwrap_or_else(|| panic!("{} has no handle", o.name()));
-                let off = (handle - (o.upright_deg + yaw) + 180.0).rem_euclid(360.0) - 180.0;
-                assert!(off.abs() < 1.5, "{}: handle at {handle:.1}°", o.name());
+    fn hand_placed_points_lie_on_the_drawing() {
+        for (o, card) in cards(0.0) {
+            let Some(points) = o.up else { continue };
+            let (w, h) = (card.texture.width(), card.texture.height());
+            let opaque: Vec<(usize, usize)> = (0..h)
+                .flat_map(|ty| (0..w).map(move |tx| (tx, ty)))
+                .filter(|&(tx, ty)| card.texture.alpha_at(tx, ty) > 0.5)
+                .collect();
+            let (u_lo, u_hi) = min_max(opaque.iter().map(|p| (p.0 as f64 + 0.5) / w as f64));
+            let (v_lo, v_hi) = min_max(opaque.iter().map(|p| (p.1 as f64 + 0.5) / h as f64));
+            for [u, v] in points {
+                let pad = 0.04;
+                let inside = (u_lo - pad..=u_hi + pad).contains(&u)
+                    && (v_lo - pad..=v_hi + pad).contains(&v);
+                assert!(inside, "{}: ({u}, {v}) is off the drawing", o.name());
             }
         }
-        assert_eq!(mugs, 6, "three mugs, two yaws");
     }
 
-    /// Each apple's annotated up is its body's mirror axis, pointed at its stem (within 1°),
-    /// and the frame turns with the card.
+    fn min_max(values: impl Iterator<Item = f64>) -> (f64, f64) {
+        values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+            (lo.min(x), hi.max(x))
+        })
+    }
+
+    /// Every class has two training objects and an unseen one, all in one split, and only
+    /// continuously symmetric objects go without an up.
     #[test]
-    fn annotated_uprights_of_apples_are_their_mirror_axes() {
-        let mut apples = 0;
-        for yaw in [0.0, 30.0] {
-            for (o, card) in cards(yaw) {
-                let axis = footprint_mirror(&card);
-                if o.class != "apple" {
-                    continue;
-                }
-                apples += 1;
-                let axis = axis.unwrap_or_else(|| panic!("{} has no mirror axis", o.name()));
-                let off = (axis - (90.0 + o.upright_deg + yaw) + 180.0).rem_euclid(360.0) - 180.0;
-                assert!(off.abs() < 1.0, "{}: axis at {axis:.1}°", o.name());
+    fn the_object_set_is_split_by_class() {
+        let bench = BenchObjects::load(&repo().join("bench/tabletop_objects.toml")).unwrap();
+        let mut classes: Vec<&str> = bench.objects.iter().map(|o| o.class.as_str()).collect();
+        classes.dedup();
+        assert!(classes.len() >= 12, "{classes:?}");
+        for class in &classes {
+            let of: Vec<_> = bench.objects.iter().filter(|o| o.class == *class).collect();
+            let train = of.iter().filter(|o| o.role == crate::tabletop::Role::Train);
+            assert!(train.count() >= 2 && of.len() >= 3, "{class}");
+            assert!(of.iter().all(|o| o.split == of[0].split), "{class}");
+            for o in &of {
+                let unannotated = o.up.is_none() && o.upright_deg.is_none();
+                assert_eq!(
+                    unannotated,
+                    o.symmetry == Symmetry::Continuous,
+                    "{}",
+                    o.name()
+                );
             }
         }
-        assert_eq!(apples, 6, "three apples, two yaws");
+        let test = bench
+            .objects
+            .iter()
+            .filter(|o| o.split == crate::tabletop::Split::Test);
+        assert!(test.count() >= 12);
     }
 
     /// The frame sits on the footprint's centroid, which for pear_01 is off the card centre.
     #[test]
     fn frame_origin_is_the_footprint_centroid() {
         for (o, card) in cards(20.0) {
-            let f = object_frame(&card, o.upright_deg);
+            let f = object_frame(&card, &o);
             let c = card.footprint_centroid().unwrap();
             assert!((f.translation.x - c[0]).abs() < 1e-12, "{}", o.name());
             assert!((f.translation.y - c[1]).abs() < 1e-12, "{}", o.name());
             assert_eq!(f.translation.z, card.height);
         }
+    }
+
+    /// An n-fold object has n frames a 360/n turn apart; a continuous one a fine circle.
+    #[test]
+    fn symmetric_frames_turn_about_the_vertical() {
+        let f = Isometry3::new(Vector3::new(0.1, 0.2, 0.03), Vector3::z() * 0.3);
+        let four = symmetric_frames(&f, Symmetry::Fold(4));
+        assert_eq!(four.len(), 4);
+        let yaw = four[1].rotation.euler_angles().2;
+        assert!((yaw - (0.3 + std::f64::consts::FRAC_PI_2)).abs() < 1e-12);
+        assert!(
+            four.iter()
+                .all(|g| (g.translation.vector - f.translation.vector).norm() < 1e-15)
+        );
+        assert_eq!(symmetric_frames(&f, Symmetry::None), vec![f]);
+        assert!(symmetric_frames(&f, Symmetry::Continuous).len() >= 360);
     }
 }

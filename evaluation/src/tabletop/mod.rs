@@ -34,7 +34,7 @@ pub mod vinn;
 
 use std::path::PathBuf;
 
-pub use objects::{BenchObject, BenchObjects, Role};
+pub use objects::{BenchObject, BenchObjects, Role, Split, SplitChoice, Symmetry};
 pub use protocol::run;
 pub use report::{Report, Stats};
 
@@ -61,7 +61,9 @@ pub struct Options {
     pub vinn_k: usize,
     /// VINN's query period (and its demo frame interval), simulated seconds.
     pub vinn_period_s: f64,
-    /// Only the first this many objects of the file (None: all).
+    /// Which part of the object set runs.
+    pub split: SplitChoice,
+    /// Only the first this many objects of the split (None: all).
     pub max_objects: Option<usize>,
     /// Show a progress bar.
     pub progress: bool,
@@ -82,6 +84,7 @@ impl Default for Options {
             vinn_demos: 10,
             vinn_k: 5,
             vinn_period_s: 0.2,
+            split: SplitChoice::Dev,
             max_objects: None,
             progress: true,
             lanes: 2,

@@ -29,11 +29,134 @@ pub struct BenchObject {
     pub height: f64,
     /// `train` or `unseen`.
     pub role: Role,
-    /// Which way the drawn object's own up points, degrees counter-clockwise from the
-    /// image's up (a pear drawn leaning left: positive); 0 for an upright drawing. With the
-    /// footprint's centroid it defines the object's frame, the ground truth (`frame`).
+    /// The drawn object's own up, annotated by hand: two points placed on the image, as
+    /// fractions of its width and height from its top-left corner, `[[u0, v0], [u1, v1]]`;
+    /// the up points from the first to the second (the class's rule in the bench file says
+    /// which parts of the drawing they mark). With the footprint's centroid it defines the
+    /// object's frame, the ground truth (`frame`).
     #[serde(default)]
-    pub upright_deg: f64,
+    pub up: Option<[[f64; 2]; 2]>,
+    /// The same as an angle, degrees counter-clockwise from the image's up (a pear drawn
+    /// leaning left: positive), for drawings annotated that way; at most one of `up` and
+    /// `upright_deg`. Neither: the drawing is upright.
+    #[serde(default)]
+    pub upright_deg: Option<f64>,
+    /// Which yaws of the object look and grasp the same; yaw is judged against the nearest.
+    #[serde(default)]
+    pub symmetry: Symmetry,
+    /// The part of the object set this object belongs to (see [`Split`]).
+    #[serde(default)]
+    pub split: Split,
+    /// A success tolerance other than the default 1 cm / 5°, with the reason it needs one.
+    #[serde(default)]
+    pub tolerance: Option<Tolerance>,
+}
+
+/// Yaw symmetry about the vertical through the footprint's centroid (the BOP pose
+/// benchmark's convention: an estimate is judged against the nearest symmetric pose).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Symmetry {
+    /// Every yaw is distinct.
+    #[default]
+    None,
+    /// Any yaw is the same (a ball, a round fruit): yaw is not judged.
+    Continuous,
+    /// Turning by 360/n degrees gives the same object (n >= 2).
+    Fold(u32),
+}
+
+impl Symmetry {
+    /// The yaw offsets, radians, that map the object onto itself; a fine sampling of the
+    /// circle for continuous symmetry (0.1°: well under any tolerance).
+    pub fn yaw_offsets(self) -> Vec<f64> {
+        let n = match self {
+            Symmetry::None => 1,
+            Symmetry::Continuous => 3600,
+            Symmetry::Fold(n) => n,
+        };
+        (0..n)
+            .map(|k| k as f64 * std::f64::consts::TAU / f64::from(n))
+            .collect()
+    }
+
+    fn parse(text: &str) -> Option<Self> {
+        match text {
+            "none" => Some(Symmetry::None),
+            "continuous" => Some(Symmetry::Continuous),
+            _ => {
+                let n: u32 = text.strip_suffix("-fold")?.parse().ok()?;
+                (n >= 2).then_some(Symmetry::Fold(n))
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for Symmetry {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Symmetry::None => f.write_str("none"),
+            Symmetry::Continuous => f.write_str("continuous"),
+            Symmetry::Fold(n) => write!(f, "{n}-fold"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Symmetry {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        Symmetry::parse(&text).ok_or_else(|| {
+            serde::de::Error::custom(format!(
+                "symmetry `{text}`: expected \"none\", \"continuous\" or \"<n>-fold\" (n >= 2)"
+            ))
+        })
+    }
+}
+
+/// The object set is split once: classes tuned on (`dev`) and classes run only to measure
+/// a finished change (`test`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Split {
+    /// Tuned on.
+    #[default]
+    Dev,
+    /// Measured on only.
+    Test,
+}
+
+/// Which objects of the file a run takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum SplitChoice {
+    /// The dev part.
+    #[default]
+    Dev,
+    /// The test part.
+    Test,
+    /// Both.
+    All,
+}
+
+impl SplitChoice {
+    /// Whether an object of `split` is taken.
+    pub fn takes(self, split: Split) -> bool {
+        match self {
+            SplitChoice::All => true,
+            SplitChoice::Dev => split == Split::Dev,
+            SplitChoice::Test => split == Split::Test,
+        }
+    }
+}
+
+/// A per-object success tolerance; the file must say why the default does not fit.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Tolerance {
+    /// Position, millimetres.
+    pub mm: f64,
+    /// Yaw (rotation), degrees.
+    pub deg: f64,
+    /// Why this object needs it.
+    pub reason: String,
 }
 
 impl BenchObject {
@@ -41,6 +164,28 @@ impl BenchObject {
     pub fn name(&self) -> String {
         let file = self.image.rsplit(['/', ':']).next().unwrap_or(&self.image);
         file.trim_end_matches(".png").to_string()
+    }
+
+    /// The drawn object's up, degrees counter-clockwise from the image's up, for an image of
+    /// `width` x `height` texels (the annotated points are fractions of it).
+    pub fn upright_deg(&self, width: usize, height: usize) -> f64 {
+        match (self.up, self.upright_deg) {
+            (Some([[u0, v0], [u1, v1]]), _) => {
+                let du = (u1 - u0) * width as f64;
+                let dv = (v1 - v0) * height as f64;
+                // Image v grows downwards: "up" is -v, counter-clockwise is towards -u.
+                (-du).atan2(-dv).to_degrees()
+            }
+            (None, Some(deg)) => deg,
+            (None, None) => 0.0,
+        }
+    }
+
+    /// Success tolerance, metres and degrees: the object's own or the grasp default.
+    pub fn tolerance(&self, default: (f64, f64)) -> (f64, f64) {
+        self.tolerance
+            .as_ref()
+            .map_or(default, |t| (t.mm * 1e-3, t.deg))
     }
 }
 
@@ -91,12 +236,7 @@ impl BenchObjects {
                     o.height
                 )));
             }
-            if !(o.upright_deg.is_finite() && o.upright_deg.abs() <= 180.0) {
-                return Err(bad(format!(
-                    "object[{i}].upright_deg must be in [-180, 180] degrees, got {}",
-                    o.upright_deg
-                )));
-            }
+            check_annotation(o).map_err(|m| bad(format!("object[{i}].{m}")))?;
             if o.class.trim().is_empty() {
                 return Err(bad(format!("object[{i}].class is empty")));
             }
@@ -123,6 +263,45 @@ impl BenchObjects {
             objects,
         })
     }
+}
+
+/// The up annotation and the tolerance of one object, or what is wrong with them.
+fn check_annotation(o: &BenchObject) -> Result<(), String> {
+    if let Some(deg) = o.upright_deg
+        && !(deg.is_finite() && deg.abs() <= 180.0)
+    {
+        return Err(format!(
+            "upright_deg must be in [-180, 180] degrees, got {deg}"
+        ));
+    }
+    if let Some(points) = o.up {
+        if o.upright_deg.is_some() {
+            return Err("has both `up` and `upright_deg`; annotate one".into());
+        }
+        let inside = |p: &[f64; 2]| p.iter().all(|c| c.is_finite() && (0.0..=1.0).contains(c));
+        if !points.iter().all(inside) {
+            return Err(format!(
+                "up points must be fractions in [0, 1], got {points:?}"
+            ));
+        }
+        if (points[0][0] - points[1][0]).hypot(points[0][1] - points[1][1]) < 0.05 {
+            return Err(format!(
+                "up points {points:?} are too close to give a direction"
+            ));
+        }
+    }
+    if let Some(t) = &o.tolerance {
+        if !(t.mm.is_finite() && t.mm > 0.0 && t.deg.is_finite() && t.deg > 0.0) {
+            return Err(format!(
+                "tolerance must be positive, got {} mm, {} deg",
+                t.mm, t.deg
+            ));
+        }
+        if t.reason.trim().is_empty() {
+            return Err("tolerance needs its reason".into());
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -165,5 +344,48 @@ role = "unseen"
         assert!(e.contains("object[0].width"), "{e}");
         let e = BenchObjects::parse("[[object]]\nclass = 1", Path::new("b.toml")).unwrap_err();
         assert!(e.to_string().contains("b.toml"));
+    }
+
+    #[test]
+    fn annotations_parse_and_bad_ones_are_named() {
+        let one = |extra: &str| {
+            let text = format!(
+                "[[object]]\nclass = \"ball\"\nimage = \"b.png\"\nwidth = 0.1\n\
+                 height = 0.03\nrole = \"train\"\n{extra}"
+            );
+            BenchObjects::parse(&text, Path::new("b.toml")).map(|b| b.objects[0].clone())
+        };
+        let o =
+            one("symmetry = \"4-fold\"\nsplit = \"test\"\nup = [[0.5, 0.9], [0.4, 0.1]]").unwrap();
+        assert_eq!(o.symmetry, Symmetry::Fold(4));
+        assert_eq!(o.split, Split::Test);
+        // Up and to the left on a 100 x 200 image: 10 px left over 160 px up.
+        let want = (10.0f64).atan2(160.0).to_degrees();
+        assert!((o.upright_deg(100, 200) - want).abs() < 1e-9);
+        assert_eq!(
+            one("symmetry = \"continuous\"")
+                .unwrap()
+                .upright_deg(10, 10),
+            0.0
+        );
+        for (extra, says) in [
+            ("symmetry = \"1-fold\"", "symmetry `1-fold`"),
+            ("symmetry = \"round\"", "symmetry `round`"),
+            ("up = [[0.5, 0.9], [0.5, 1.4]]", "fractions"),
+            ("up = [[0.5, 0.5], [0.51, 0.5]]", "too close"),
+            ("up = [[0.5, 0.9], [0.5, 0.1]]\nupright_deg = 3.0", "both"),
+            ("tolerance = { mm = 15, deg = 5, reason = \" \" }", "reason"),
+            (
+                "tolerance = { mm = 0, deg = 5, reason = \"thin\" }",
+                "positive",
+            ),
+        ] {
+            let e = one(extra).unwrap_err().to_string();
+            assert!(e.contains(says), "{extra}: {e}");
+        }
+        let t = one("tolerance = { mm = 15, deg = 8, reason = \"soft\" }").unwrap();
+        assert_eq!(t.tolerance((0.01, 5.0)), (0.015, 8.0));
+        assert!(!SplitChoice::Dev.takes(Split::Test));
+        assert!(SplitChoice::All.takes(Split::Test));
     }
 }

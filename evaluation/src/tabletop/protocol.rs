@@ -28,7 +28,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
         control,
         pcfg,
         perception,
-    } = BenchSetup::load(config_path, &opts.objects, opts.max_objects)?;
+    } = BenchSetup::load(config_path, &opts.objects, opts.split, opts.max_objects)?;
     let train = objects.iter().filter(|o| o.role == Role::Train).count();
     let vinn_units = if opts.vinn {
         train * opts.vinn_demos + objects.len() * opts.trials

@@ -177,7 +177,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         pcfg,
         mut perception,
         ..
-    } = BenchSetup::load(config_path, &opts.objects, opts.max_objects)?;
+    } = BenchSetup::load(config_path, &opts.objects, opts.split, opts.max_objects)?;
     let params = TeacherParams::default();
     let train = objects.iter().filter(|o| o.role == Role::Train).count();
     let bar = progress_bar(opts.progress, (train + objects.len() * opts.trials) as u64);

@@ -1,7 +1,8 @@
 //! What every tabletop bench shares: the objects, the base scene and the settings, the
 //! trial start from an overview image, teaching, and judging from ground truth.
 
-use super::objects::{BenchObject, BenchObjects, Role};
+use super::frame;
+use super::objects::{BenchObject, BenchObjects, Role, SplitChoice, Symmetry};
 use super::report::Trial;
 use super::rig::{Motion, Rig};
 use super::{Options, TabletopError};
@@ -32,7 +33,7 @@ pub(crate) const OVERVIEW_CAMERA_HEIGHT_M: f64 = 0.68;
 pub(crate) struct BenchSetup {
     /// The bench object file as read.
     pub(crate) bench_file: BenchObjects,
-    /// Its objects, the first `--max-objects` of them (at least one training object).
+    /// Its objects of the split asked for, the first `--max-objects` of them (at least one training object).
     pub(crate) objects: Vec<BenchObject>,
     /// The scene file the config names.
     pub(crate) scene_path: PathBuf,
@@ -51,16 +52,20 @@ impl BenchSetup {
     pub(crate) fn load(
         config_path: &Path,
         objects_path: &Path,
+        split: SplitChoice,
         max_objects: Option<usize>,
     ) -> Result<Self, TabletopError> {
         let bench_file = BenchObjects::load(objects_path)?;
-        let mut objects = bench_file.objects.clone();
+        let mut objects: Vec<BenchObject> = (bench_file.objects.iter())
+            .filter(|o| split.takes(o.split))
+            .cloned()
+            .collect();
         if let Some(n) = max_objects {
             objects.truncate(n);
         }
         if !objects.iter().any(|o| o.role == Role::Train) {
             return Err(TabletopError::Invalid(
-                "the objects kept (--max-objects) include no training object".into(),
+                "the objects kept (--split, --max-objects) include no training object".into(),
             ));
         }
         let (base_scene, scene_path) = base_scene(config_path)?;
@@ -262,21 +267,32 @@ pub fn teach(
 }
 
 /// Judges `trial` from ground truth: success when the run ended `Done` and the tool pose
-/// relative to the object at the gripper's closing edge is within the demo's tolerance of
-/// `want` (the demo's object-relative grasp).
+/// relative to the object at the gripper's closing edge is within `tolerance` (metres,
+/// degrees) of `want` (the demo's object-relative grasp). Under `symmetry` the object's
+/// frame is any of its symmetric poses: the nearest one judges (BOP's convention).
 pub fn judge_trial(
     trial: &mut Trial,
     want: &Isometry3<f64>,
-    object_pose: &Isometry3<f64>,
+    (object_pose, symmetry): (&Isometry3<f64>, Symmetry),
+    tolerance: (f64, f64),
     ee_at_close: Option<Isometry3<f64>>,
     state: JobState,
 ) {
-    let Some(got) = teacher::object_relative_pose(object_pose, ee_at_close) else {
+    if ee_at_close.is_none() {
         trial.outcome += ", gripper never closed";
         trial.success = false;
         return;
-    };
-    let g = showcase::judge(want, &got, Skill::Grasp.tolerance());
+    }
+    let g = frame::symmetric_frames(object_pose, symmetry)
+        .iter()
+        .filter_map(|f| teacher::object_relative_pose(f, ee_at_close))
+        .map(|got| showcase::judge(want, &got, tolerance))
+        .min_by(|a, b| {
+            (a.rotation_deg, a.translation_m)
+                .partial_cmp(&(b.rotation_deg, b.translation_m))
+                .unwrap_or(std::cmp::Ordering::Equal)
+        })
+        .expect("a symmetry has at least the identity");
     trial.grasp_error_mm = Some(g.translation_m * 1e3);
     trial.grasp_error_deg = Some(g.rotation_deg);
     trial.success = state == JobState::Done && g.within_tolerance;

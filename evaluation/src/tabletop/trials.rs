@@ -94,7 +94,7 @@ impl Bench<'_> {
 
     /// The drawn object's frame of bench object `i` where `world` has it now.
     fn frame_of(&self, world: &Rig, i: usize) -> Isometry3<f64> {
-        frame::object_frame(&world.sim.scene.objects[0], self.objects[i].upright_deg)
+        frame::object_frame(&world.sim.scene.objects[0], &self.objects[i])
     }
 
     /// The retrieval embedding both methods use ([`retrieval::DEFAULT_KIND`], as
@@ -271,14 +271,16 @@ impl Bench<'_> {
         demos: &[DinoDemo],
         retrieved: Option<usize>,
     ) {
-        let class = &self.objects[trial.object].class;
+        let object = &self.objects[trial.object];
+        let class = &object.class;
         let classes: Vec<(usize, &str)> =
             demos.iter().map(|d| (d.object, d.class.as_str())).collect();
         if let Some(k) = reference_demo(&classes, trial.object, class, retrieved) {
             judge_trial(
                 trial,
                 &demos[k].grasp_relative,
-                live_frame,
+                (live_frame, object.symmetry),
+                object.tolerance(Skill::Grasp.tolerance()),
                 ee_at_close,
                 state,
             );

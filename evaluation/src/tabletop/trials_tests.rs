@@ -1,7 +1,7 @@
 //! The tabletop trials' tests: judging, teaching and the estimate handed to control.
 
 use super::*;
-use crate::tabletop::BenchObjects;
+use crate::tabletop::{BenchObjects, Symmetry};
 use dinobot::showcase;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use sim::Scene;
@@ -42,7 +42,7 @@ fn success_is_judged_from_the_simulated_grasp() {
     let traj = tempfile::NamedTempFile::new().unwrap();
     rig::trajectory(&motion).save(traj.path()).unwrap();
 
-    let mut run = |object: (f64, f64, f64), start_of: (f64, f64, f64)| {
+    let mut run = |object: (f64, f64, f64), start_of: (f64, f64, f64), symmetry: Symmetry| {
         let live = Bench::place(&mut world, object).unwrap();
         let start = Isometry3::new(
             Vector3::new(start_of.0, start_of.1, live.translation.z),
@@ -54,27 +54,56 @@ fn success_is_judged_from_the_simulated_grasp() {
         let mut m = Motion::default();
         let state = world.replay(traj.path(), Some(&mut m)).unwrap();
         let mut t = empty_trial();
-        judge_trial(&mut t, &want, &live, m.gripper.closed_at, state);
+        let tolerance = Skill::Grasp.tolerance();
+        judge_trial(
+            &mut t,
+            &want,
+            (&live, symmetry),
+            tolerance,
+            m.gripper.closed_at,
+            state,
+        );
         t
     };
-    let right = run((0.1, -0.05, 20.0), (0.1, -0.05, 20.0));
+    let right = run((0.1, -0.05, 20.0), (0.1, -0.05, 20.0), Symmetry::None);
     assert!(right.success, "{right:?}");
     assert!(right.grasp_error_mm.unwrap() < 1.0);
-    let shifted = run((0.1, -0.05, 20.0), (0.13, -0.05, 20.0));
+    let shifted = run((0.1, -0.05, 20.0), (0.13, -0.05, 20.0), Symmetry::None);
     assert!(!shifted.success, "{shifted:?}");
     assert!(
         (shifted.grasp_error_mm.unwrap() - 30.0).abs() < 2.0,
         "{shifted:?}"
     );
-    let turned = run((0.1, -0.05, 20.0), (0.1, -0.05, 28.0));
+    let turned = run((0.1, -0.05, 20.0), (0.1, -0.05, 28.0), Symmetry::None);
     assert!(!turned.success, "{turned:?}");
     assert!(
         (turned.grasp_error_deg.unwrap() - 8.0).abs() < 0.5,
         "{turned:?}"
     );
+    // Symmetry: the nearest symmetric pose judges. A round object's yaw does not count, an
+    // n-fold one's counts modulo 360/n; a shift counts under every symmetry.
+    let round = run((0.1, -0.05, 20.0), (0.1, -0.05, 28.0), Symmetry::Continuous);
+    assert!(
+        round.success && round.grasp_error_deg.unwrap() < 0.1,
+        "{round:?}"
+    );
+    let half_turn = run((0.1, -0.05, 20.0), (0.1, -0.05, 200.0), Symmetry::Fold(2));
+    assert!(half_turn.success, "{half_turn:?}");
+    let half_turn_plain = run((0.1, -0.05, 20.0), (0.1, -0.05, 200.0), Symmetry::None);
+    assert!(!half_turn_plain.success, "{half_turn_plain:?}");
+    let quarter = run((0.1, -0.05, 20.0), (0.1, -0.05, 110.0), Symmetry::Fold(2));
+    assert!(!quarter.success, "{quarter:?}");
+    let round_shifted = run(
+        (0.1, -0.05, 20.0),
+        (0.13, -0.05, 20.0),
+        Symmetry::Continuous,
+    );
+    assert!(!round_shifted.success, "{round_shifted:?}");
     // A gripper that never closed is a failure, whatever the state.
     let mut never = empty_trial();
-    judge_trial(&mut never, &want, &demo_pose, None, JobState::Done);
+    let tolerance = Skill::Grasp.tolerance();
+    let frame = (&demo_pose, Symmetry::None);
+    judge_trial(&mut never, &want, frame, tolerance, None, JobState::Done);
     assert!(!never.success && never.outcome.contains("never closed"));
 }
 
@@ -102,7 +131,7 @@ fn bias_at_truth() {
         }
         let mut wt = object_world(&base, &scene_path, &control, t).unwrap();
         let card_t = Bench::place(&mut wt, (0.0, 0.0, 0.0)).unwrap();
-        let frame_t = frame::object_frame(&wt.sim.scene.objects[0], t.upright_deg);
+        let frame_t = frame::object_frame(&wt.sim.scene.objects[0], t);
         let cam_pose = teacher::bottleneck_pose(&card_t, &params);
         wt.reset_arm(&cam_pose).unwrap();
         let b = perception
@@ -117,7 +146,7 @@ fn bias_at_truth() {
             }
             let mut wu = object_world(&base, &scene_path, &control, u).unwrap();
             Bench::place(&mut wu, (0.0, 0.0, 0.0)).unwrap();
-            let offset = frame::object_frame(&wu.sim.scene.objects[0], u.upright_deg);
+            let offset = frame::object_frame(&wu.sim.scene.objects[0], u);
             for turn in [0.0f64, 10.0, -10.0, 20.0] {
                 let spun = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.to_radians());
                 let want = Isometry3::from_parts(frame_t.translation, spun * frame_t.rotation);

@@ -326,7 +326,7 @@ fn subject(
     world.reset_arm(&bottleneck_pose)?;
     let image = world.capture()?;
     let bottleneck = perception.bottleneck_from_image(image)?;
-    let frame = frame::object_frame(&world.sim.scene.objects[0], object.upright_deg);
+    let frame = frame::object_frame(&world.sim.scene.objects[0], &object);
     Ok(Subject {
         demo: Demo {
             name: object.name(),
@@ -415,7 +415,7 @@ fn trial(
         .scene
         .set_object_pose(0, x, y, yaw_deg.to_radians())?;
     world.sim.scene.set_table_texture_offset(start.table_offset);
-    let live_frame = frame::object_frame(&world.sim.scene.objects[0], subject.object.upright_deg);
+    let live_frame = frame::object_frame(&world.sim.scene.objects[0], &subject.object);
     let want = live_frame * (goal.frame.inverse() * goal.bottleneck_pose);
     world.reset_arm(&offset_pose(&want, start.arm))?;
     let (t0_mm, t0_deg) = teacher::pose_difference(&want, &world.sim.ee_pose());
