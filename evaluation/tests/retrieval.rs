@@ -19,9 +19,13 @@ fn retrieval_picks_the_same_class_demo_of_a_small_fixed_set() {
     let scene_path = dinobot::showcase::scene_path(&config).unwrap();
     let base: toml::Table = toml::from_str(&std::fs::read_to_string(&scene_path).unwrap()).unwrap();
     let control = control_proc::config::load(&config).unwrap();
-    let objects = BenchObjects::load(&repo.join("bench/tabletop_objects.toml"))
+    // The file's first three classes (apple, pear, mug): the small fixed set.
+    let objects: Vec<_> = BenchObjects::load(&repo.join("bench/tabletop_objects.toml"))
         .unwrap()
-        .objects;
+        .objects
+        .into_iter()
+        .take(9)
+        .collect();
     let params = TeacherParams::default();
     let store_dir = tempfile::tempdir().unwrap();
     let store = dinobot::memory::DemoStore::open(store_dir.path()).unwrap();

@@ -97,7 +97,8 @@ pub struct ClosedLoopArgs {
     /// Bench object file; the first two objects of each class are used (--closed-loop).
     #[arg(long, default_value = "bench/tabletop_objects.toml")]
     pub objects: std::path::PathBuf,
-    /// Classes to run (--closed-loop).
+    /// Classes to run (--closed-loop); `dev`, `test` or `all` names every class of that part
+    /// of the object set.
     #[arg(long, value_delimiter = ',', default_value = "apple,pear,mug")]
     pub classes: Vec<String>,
     /// Pipeline variants (--closed-loop).

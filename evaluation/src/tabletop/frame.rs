@@ -14,6 +14,7 @@
 use super::objects::{BenchObject, Symmetry};
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use sim::scene::SceneObject;
+use std::cmp::Ordering;
 
 /// Rig pose of the drawn object `bench` on card `obj`: at its footprint centroid on the top
 /// face, turned by its annotated up from the card's yaw. The card's own pose when it has no
@@ -34,6 +35,25 @@ pub fn symmetric_frames(frame: &Isometry3<f64>, symmetry: Symmetry) -> Vec<Isome
         .into_iter()
         .map(|yaw| frame * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw))
         .collect()
+}
+
+/// Translation (m) and rotation (rad) from the tool pose `ee` to `relative` (a pose in the
+/// object's frame) placed on the nearest of `frame`'s symmetric poses.
+pub fn nearest_pose_error(
+    frame: &Isometry3<f64>,
+    symmetry: Symmetry,
+    relative: &Isometry3<f64>,
+    ee: &Isometry3<f64>,
+) -> (f64, f64) {
+    symmetric_frames(frame, symmetry)
+        .iter()
+        .map(|f| sim::teacher::pose_difference(&(f * relative), ee))
+        .min_by(|a, b| {
+            (a.1, a.0)
+                .partial_cmp(&(b.1, b.0))
+                .unwrap_or(Ordering::Equal)
+        })
+        .expect("a symmetry has at least the identity")
 }
 
 #[cfg(test)]

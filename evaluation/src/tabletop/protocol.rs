@@ -99,6 +99,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<Report, TabletopError> 
             .vinn
             .then(|| report::method_report(&trials, Method::Vinn, &names)),
         retrieval_accuracy: report::retrieval_accuracy(&trials),
+        retrieval_per_class: report::retrieval_per_class(&trials, &names),
         settings: Settings {
             objects_file: bench_file.path.display().to_string(),
             trials: opts.trials,

@@ -37,6 +37,8 @@ pub struct Trial {
     pub servo_time_s: f64,
     /// DINOBot: whether the retrieved demo is of the live object's class.
     pub retrieval_correct: Option<bool>,
+    /// DINOBot: the retrieved demo's class.
+    pub retrieved_class: Option<String>,
     /// How the run ended, for the log ("servo Failed", "replay Done", ...).
     pub outcome: String,
 }
@@ -55,6 +57,7 @@ impl Trial {
             iterations: 0,
             servo_time_s: 0.0,
             retrieval_correct: None,
+            retrieved_class: None,
             outcome: String::new(),
         }
     }
@@ -132,6 +135,32 @@ pub struct MethodReport {
     pub unseen: Stats,
     /// Per object, in bench file order.
     pub objects: Vec<ObjectStats>,
+    /// Per class, in bench file order.
+    pub per_class: Vec<ClassStats>,
+}
+
+/// One class's figures.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClassStats {
+    /// Class.
+    pub class: String,
+    /// Its training objects' trials (the same object as demonstrated).
+    pub train: Stats,
+    /// Its unseen objects' trials (another object of the class).
+    pub unseen: Stats,
+}
+
+/// How retrieval did on one class's live objects.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ClassRetrieval {
+    /// The live objects' class.
+    pub class: String,
+    /// Trials judged.
+    pub trials: usize,
+    /// Fraction that retrieved a demo of this class.
+    pub accuracy: f64,
+    /// The other classes retrieved instead, with how often, most frequent first.
+    pub confused_with: Vec<(String, usize)>,
 }
 
 /// How the bench was run (printed and written with the figures).
@@ -168,6 +197,8 @@ pub struct Report {
     pub vinn: Option<MethodReport>,
     /// Fraction of DINOBot trials whose retrieved demo is of the live object's class.
     pub retrieval_accuracy: f64,
+    /// The same per class, with the confusions.
+    pub retrieval_per_class: Vec<ClassRetrieval>,
     /// Settings.
     pub settings: Settings,
     /// Median perception step time (inference + matching + fit), ms, as measured.
@@ -190,7 +221,16 @@ pub fn method_report(
         Stats::of(trials.iter().filter(|t| t.method == method && f(t)))
     };
     let role_of = |t: &Trial| objects.get(t.object).map(|o| o.2);
+    let class_of = |t: &Trial| objects.get(t.object).map(|o| o.1.as_str());
     MethodReport {
+        per_class: classes_in_order(objects)
+            .into_iter()
+            .map(|class| ClassStats {
+                train: of(&|t| class_of(t) == Some(class) && role_of(t) == Some(Role::Train)),
+                unseen: of(&|t| class_of(t) == Some(class) && role_of(t) == Some(Role::Unseen)),
+                class: class.to_string(),
+            })
+            .collect(),
         train: of(&|t| role_of(t) == Some(Role::Train)),
         unseen: of(&|t| role_of(t) == Some(Role::Unseen)),
         objects: objects
@@ -204,6 +244,53 @@ pub fn method_report(
             })
             .collect(),
     }
+}
+
+/// The classes of `objects` (name, class, role), each once, in order.
+fn classes_in_order(objects: &[(String, String, Role)]) -> Vec<&str> {
+    let mut classes: Vec<&str> = Vec::new();
+    for (_, class, _) in objects {
+        if !classes.contains(&class.as_str()) {
+            classes.push(class);
+        }
+    }
+    classes
+}
+
+/// Retrieval per live class, with the classes retrieved instead.
+pub fn retrieval_per_class(
+    trials: &[Trial],
+    objects: &[(String, String, Role)],
+) -> Vec<ClassRetrieval> {
+    classes_in_order(objects)
+        .into_iter()
+        .map(|class| {
+            let retrieved: Vec<&str> = trials
+                .iter()
+                .filter(|t| objects.get(t.object).is_some_and(|o| o.1 == class))
+                .filter_map(|t| t.retrieved_class.as_deref())
+                .collect();
+            let right = retrieved.iter().filter(|&&c| c == class).count();
+            let mut confused_with: Vec<(String, usize)> = Vec::new();
+            for other in retrieved.iter().filter(|&&c| c != class) {
+                match confused_with.iter_mut().find(|(c, _)| c == other) {
+                    Some((_, n)) => *n += 1,
+                    None => confused_with.push((other.to_string(), 1)),
+                }
+            }
+            confused_with.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+            ClassRetrieval {
+                class: class.to_string(),
+                trials: retrieved.len(),
+                accuracy: if retrieved.is_empty() {
+                    0.0
+                } else {
+                    right as f64 / retrieved.len() as f64
+                },
+                confused_with,
+            }
+        })
+        .collect()
 }
 
 /// Fraction of DINOBot trials that retrieved a demo of the right class.
@@ -280,6 +367,37 @@ pub fn table(r: &Report) -> String {
         row(&mut out, name, "ALL TRAIN", &m.train);
         row(&mut out, name, "ALL UNSEEN", &m.unseen);
     }
+    if r.dinobot.per_class.len() > 1 {
+        let _ = writeln!(
+            out,
+            "per class (same object = train; another of the class = unseen):"
+        );
+        for (name, m) in &methods {
+            for c in &m.per_class {
+                row(&mut out, name, &format!("{} train", c.class), &c.train);
+                row(&mut out, name, &format!("{} unseen", c.class), &c.unseen);
+            }
+        }
+    }
+    for c in r
+        .retrieval_per_class
+        .iter()
+        .filter(|c| !c.confused_with.is_empty())
+    {
+        let confusions: Vec<String> = c
+            .confused_with
+            .iter()
+            .map(|(k, n)| format!("{k} x{n}"))
+            .collect();
+        let _ = writeln!(
+            out,
+            "retrieval on {}: {:.2} of {}, retrieved instead: {}",
+            c.class,
+            c.accuracy,
+            c.trials,
+            confusions.join(", ")
+        );
+    }
     let _ = writeln!(
         out,
         "medians per column; ALIGN = tool pose at the end of the servo vs the demo's bottleneck \
@@ -326,6 +444,8 @@ mod tests {
             iterations: 10,
             servo_time_s: 2.0,
             retrieval_correct: (method == Method::Dinobot).then_some(object != 1),
+            retrieved_class: (method == Method::Dinobot)
+                .then(|| if object == 1 { "pear" } else { "apple" }.to_string()),
             outcome: String::new(),
         }
     }
@@ -335,6 +455,7 @@ mod tests {
         let objects = vec![
             ("a".to_string(), "apple".to_string(), Role::Train),
             ("b".to_string(), "apple".to_string(), Role::Unseen),
+            ("c".to_string(), "pear".to_string(), Role::Train),
         ];
         let trials = vec![
             trial(Method::Dinobot, 0, true, 2.0),
@@ -359,6 +480,7 @@ mod tests {
             dinobot: d,
             vinn: Some(v),
             retrieval_accuracy: retrieval_accuracy(&trials),
+            retrieval_per_class: retrieval_per_class(&trials, &objects),
             settings: Settings {
                 objects_file: "b.toml".into(),
                 trials: 2,
@@ -382,9 +504,24 @@ mod tests {
         assert_eq!(json["vinn"]["unseen"]["success_rate"], 0.0);
         assert_eq!(json["dinobot"]["objects"][1]["role"], "unseen");
         assert!(json["retrieval_accuracy"].as_f64().unwrap() > 0.66);
+        // Per class: the apples' two objects pooled by role, the pear with no trials.
+        assert_eq!(json["dinobot"]["per_class"][0]["class"], "apple");
+        assert_eq!(json["dinobot"]["per_class"][0]["train"]["trials"], 2);
+        assert_eq!(json["dinobot"]["per_class"][0]["unseen"]["successes"], 1);
+        assert_eq!(json["dinobot"]["per_class"][1]["train"]["trials"], 0);
+        // The unseen apple's trial retrieved the pear: a confusion, named.
+        let apple = &report.retrieval_per_class[0];
+        assert_eq!(
+            (apple.trials, apple.confused_with.clone()),
+            (3, vec![("pear".into(), 1)])
+        );
+        assert!((apple.accuracy - 2.0 / 3.0).abs() < 1e-12);
         let text = table(&report);
         assert!(
-            text.contains("ALL UNSEEN") && text.contains("MISSED"),
+            text.contains("ALL UNSEEN")
+                && text.contains("MISSED")
+                && text.contains("apple unseen")
+                && text.contains("retrieved instead: pear x1"),
             "{text}"
         );
     }

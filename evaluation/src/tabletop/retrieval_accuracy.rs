@@ -116,6 +116,8 @@ pub struct ObjectRow {
     pub fallbacks: usize,
     /// Trials whose object was not located in the overview (not counted).
     pub not_started: usize,
+    /// The class of the demo the default embedding retrieved, per trial run.
+    pub retrieved: Vec<String>,
 }
 
 /// Accuracy of one variant.
@@ -141,6 +143,9 @@ pub struct RetrievalReport {
     pub objects: Vec<ObjectRow>,
     /// Per variant.
     pub variants: Vec<VariantFigures>,
+    /// The default embedding's accuracy per class of the live object, with the classes it
+    /// retrieved instead.
+    pub per_class: Vec<super::report::ClassRetrieval>,
     /// Trials per object asked for.
     pub trials: usize,
     /// Seed.
@@ -226,6 +231,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             correct: vec![0; Variant::ALL.len()],
             fallbacks: 0,
             not_started: 0,
+            retrieved: Vec::new(),
         };
         for (n, &(x, y, yaw)) in poses.iter().enumerate() {
             bar.set_message(format!("trial {}/{} on {}", n + 1, opts.trials, o.name()));
@@ -248,6 +254,12 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             }
             row.trials += 1;
             row.fallbacks += usize::from(views.fallback.is_some());
+            let default = Variant::ALL
+                .iter()
+                .position(|&v| v == Variant::of_default());
+            if let Some(class) = default.and_then(|v| top_class(&views.values[v], v, &demos)) {
+                row.retrieved.push(class.to_string());
+            }
             for (v, values) in views.values.iter().enumerate() {
                 let (right, margin) = judge(values, v, &o.class, &demos);
                 row.correct[v] += usize::from(right);
@@ -269,9 +281,11 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             margin_median: super::report::median(margins[v].iter().copied()),
         })
         .collect();
+    let per_class = per_class(&rows);
     Ok(RetrievalReport {
         objects: rows,
         variants,
+        per_class,
         trials: opts.trials,
         seed: opts.seed,
         input_size: pcfg.input_size,
@@ -329,6 +343,30 @@ fn embed_all(perception: &mut Perception, image: &RgbdImage) -> Result<Views, Ta
     })
 }
 
+/// The class of the demo nearest to `live` by variant `v`.
+fn top_class<'a>(live: &[f32], v: usize, demos: &'a [(String, Views)]) -> Option<&'a str> {
+    demos
+        .iter()
+        .map(|(c, d)| (c.as_str(), cosine(live, &d.values[v])))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(c, _)| c)
+}
+
+/// The default embedding's retrievals per live class, as the tabletop report gives them.
+fn per_class(rows: &[ObjectRow]) -> Vec<super::report::ClassRetrieval> {
+    let mut trials = Vec::new();
+    let mut objects = Vec::new();
+    for (i, row) in rows.iter().enumerate() {
+        objects.push((row.object.clone(), row.class.clone(), row.role));
+        for class in &row.retrieved {
+            let mut t = super::report::Trial::pending(super::report::Method::Dinobot, i);
+            t.retrieved_class = Some(class.clone());
+            trials.push(t);
+        }
+    }
+    super::report::retrieval_per_class(&trials, &objects)
+}
+
 /// Whether the best demo by variant `v` is of `class`, and the margin (best same-class
 /// cosine minus best other-class cosine; None when either is missing).
 fn judge(live: &[f32], v: usize, class: &str, demos: &[(String, Views)]) -> (bool, Option<f64>) {
@@ -365,7 +403,7 @@ pub fn table(r: &RetrievalReport) -> String {
         "retrieval accuracy on the tabletop trials' start frames ({} trials per object, seed {}, {} px input, provider {})",
         r.trials, r.seed, r.input_size, r.provider
     );
-    let _ = write!(s, "{:<28} {:<6} {:<6}", "object", "class", "role");
+    let _ = write!(s, "{:<28} {:<10} {:<6}", "object", "class", "role");
     for v in Variant::ALL {
         let _ = write!(s, " {:>12}", v.name());
     }
@@ -375,7 +413,7 @@ pub fn table(r: &RetrievalReport) -> String {
             Role::Train => "train",
             Role::Unseen => "unseen",
         };
-        let _ = write!(s, "{:<28} {:<6} {:<6}", o.object, o.class, role);
+        let _ = write!(s, "{:<28} {:<10} {:<6}", o.object, o.class, role);
         for c in &o.correct {
             let _ = write!(s, " {:>12}", format!("{c}/{}", o.trials));
         }
@@ -386,7 +424,7 @@ pub fn table(r: &RetrievalReport) -> String {
         let _ = writeln!(s);
     }
     let line = |s: &mut String, name: &str, f: &dyn Fn(&VariantFigures) -> String| {
-        let _ = write!(s, "{name:<42}");
+        let _ = write!(s, "{name:<46}");
         for v in &r.variants {
             let _ = write!(s, " {:>12}", f(v));
         }
@@ -413,6 +451,26 @@ pub fn table(r: &RetrievalReport) -> String {
         dinobot::retrieval::DEFAULT_KIND.name(),
         Variant::of_default().name()
     );
+    let _ = writeln!(s, "per class of the live object, default embedding:");
+    for c in &r.per_class {
+        let confusions: Vec<String> = c
+            .confused_with
+            .iter()
+            .map(|(k, n)| format!("{k} x{n}"))
+            .collect();
+        let _ = writeln!(
+            s,
+            "  {:<12} {:.2} of {:>3}{}",
+            c.class,
+            c.accuracy,
+            c.trials,
+            if confusions.is_empty() {
+                String::new()
+            } else {
+                format!("; retrieved instead: {}", confusions.join(", "))
+            }
+        );
+    }
     let ms = |m: Option<f64>| m.map_or("-".into(), |m| format!("{m:.0} ms"));
     let _ = writeln!(
         s,

@@ -210,6 +210,7 @@ impl Bench<'_> {
             return Ok(trial);
         };
         trial.retrieval_correct = Some(demo.class == self.objects[i].class);
+        trial.retrieved_class = Some(demo.class.clone());
 
         // Alignment: servo on estimates from rendered frames, perception latency modelled.
         let servo_start = world.sim.now_ns();
@@ -234,10 +235,13 @@ impl Bench<'_> {
         let servo_state = world.job().state;
         trial.iterations = world.job().steps;
         trial.servo_time_s = (world.sim.now_ns() - servo_start) as f64 * 1e-9;
-        // Where the demo's bottleneck is relative to the drawn object, on the live object.
-        let want_bottleneck = live_frame
-            * (demo.frame.inverse() * teacher::bottleneck_pose(&demo.object_pose, &self.params));
-        let (t_err, r_err) = teacher::pose_difference(&want_bottleneck, &world.sim.ee_pose());
+        // Where the demo's bottleneck is relative to the drawn object, on the live object
+        // (the nearest of its symmetric poses).
+        let relative =
+            demo.frame.inverse() * teacher::bottleneck_pose(&demo.object_pose, &self.params);
+        let symmetry = self.objects[i].symmetry;
+        let ee = world.sim.ee_pose();
+        let (t_err, r_err) = frame::nearest_pose_error(&live_frame, symmetry, &relative, &ee);
         trial.align_error_mm = Some(t_err * 1e3);
         trial.align_error_deg = Some(r_err.to_degrees());
         if servo_state != JobState::Done {

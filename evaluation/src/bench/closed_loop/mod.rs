@@ -22,7 +22,7 @@ use crate::tabletop::frame;
 use crate::tabletop::rig::Rig;
 use crate::tabletop::setup::progress_bar;
 use crate::tabletop::trials::estimate;
-use crate::tabletop::{BenchObject, BenchObjects, TabletopError};
+use crate::tabletop::{BenchObject, BenchObjects, SplitChoice, TabletopError};
 use control_proc::Settings as ControlSettings;
 use control_proc::config::UnsureCount;
 use control_proc::laws;
@@ -283,7 +283,7 @@ fn pick_objects(
 ) -> Result<Vec<(BenchObject, usize)>, TabletopError> {
     let file = BenchObjects::load(path)?;
     let mut out = Vec::new();
-    for class in classes {
+    for class in &expand_classes(&file, classes) {
         let pair: Vec<&BenchObject> = file
             .objects
             .iter()
@@ -303,6 +303,33 @@ fn pick_objects(
         out.push((pair[1].clone(), at));
     }
     Ok(out)
+}
+
+/// `classes` with the split names `dev`, `test` and `all` replaced by every class of that
+/// part of the object set, in file order.
+fn expand_classes(file: &BenchObjects, classes: &[String]) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    for asked in classes {
+        let split = match asked.as_str() {
+            "dev" => Some(SplitChoice::Dev),
+            "test" => Some(SplitChoice::Test),
+            "all" => Some(SplitChoice::All),
+            _ => None,
+        };
+        let named: Vec<String> = match split {
+            Some(split) => (file.objects.iter())
+                .filter(|o| split.takes(o.split))
+                .map(|o| o.class.clone())
+                .collect(),
+            None => vec![asked.clone()],
+        };
+        for class in named {
+            if !out.contains(&class) {
+                out.push(class);
+            }
+        }
+    }
+    out
 }
 
 /// The base scene with `o` as its only object, at the table centre.
@@ -424,6 +451,7 @@ fn trial(
     world.start_servo(goal_id, 4);
     let mut rec = TrialRecord {
         object: subject.object.name(),
+        class: subject.object.class.clone(),
         goal: goal.name.clone(),
         start_error_mm: t0_mm * 1e3,
         start_error_deg: t0_deg.to_degrees(),
@@ -503,7 +531,14 @@ fn trial(
     rec.failure = (failure != JobFailure::None).then(|| failure.name().to_string());
     rec.steps = world.job().steps;
     rec.servo_s = (world.sim.now_ns() - servo_start) as f64 * 1e-9;
-    let (t_err, r_err) = teacher::pose_difference(&want, &world.sim.ee_pose());
+    // Judged against the nearest of the live object's symmetric poses.
+    let relative = goal.frame.inverse() * goal.bottleneck_pose;
+    let (t_err, r_err) = frame::nearest_pose_error(
+        &live_frame,
+        subject.object.symmetry,
+        &relative,
+        &world.sim.ee_pose(),
+    );
     rec.translation_mm = t_err * 1e3;
     rec.yaw_deg = r_err.to_degrees();
     world.halt();
@@ -598,6 +633,16 @@ mod tests {
             assert_ne!(i, *partner);
             assert_eq!(o.class, picked[*partner].0.class);
         }
+        let test = pick_objects(&file, &["test".into()]).unwrap();
+        let bench = BenchObjects::load(&file).unwrap();
+        let test_classes = bench
+            .objects
+            .iter()
+            .filter(|o| o.split == crate::tabletop::Split::Test);
+        let mut want: Vec<&str> = test_classes.map(|o| o.class.as_str()).collect();
+        want.dedup();
+        assert_eq!(test.len(), 2 * want.len());
+        assert!(test.iter().all(|(o, _)| want.contains(&o.class.as_str())));
         let err = pick_objects(&file, &["teapot".into()]).unwrap_err();
         assert!(err.to_string().contains("teapot"), "{err}");
     }

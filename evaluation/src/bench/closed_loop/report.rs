@@ -52,6 +52,8 @@ pub struct TrialRecord {
     pub trial: usize,
     /// Live object.
     pub object: String,
+    /// Live object's class.
+    pub class: String,
     /// Goal demo's object.
     pub goal: String,
     /// True error at the start, mm / degrees.
@@ -387,6 +389,17 @@ pub struct VariantReport {
     pub same_object: CaseStats,
     /// Goal = the other object of the class.
     pub same_class: CaseStats,
+    /// The same two cases per class of the live object.
+    pub per_class: BTreeMap<String, ClassCases>,
+}
+
+/// One class's two cases.
+#[derive(Debug, Clone, Serialize)]
+pub struct ClassCases {
+    /// Goal = the object's own demo.
+    pub same_object: CaseStats,
+    /// Goal = the other object of the class.
+    pub same_class: CaseStats,
 }
 
 /// How the bench ran.
@@ -446,13 +459,28 @@ impl Report {
     ) -> Self {
         let mut variants = BTreeMap::new();
         for (name, &(max_stage, converge_min_stage)) in names.iter().zip(plans) {
-            let of = |case: Case| {
+            let of_class = |case: Case, class: Option<&str>| {
                 let t: Vec<&TrialRecord> = records
                     .iter()
                     .filter(|r| r.variant == *name && r.case == case)
+                    .filter(|r| class.is_none_or(|c| r.class == c))
                     .collect();
                 CaseStats::of(&t, case)
             };
+            let of = |case: Case| of_class(case, None);
+            let mut classes: Vec<&str> = records.iter().map(|r| r.class.as_str()).collect();
+            classes.sort_unstable();
+            classes.dedup();
+            let per_class = classes
+                .into_iter()
+                .map(|c| {
+                    let cases = ClassCases {
+                        same_object: of_class(Case::SameObject, Some(c)),
+                        same_class: of_class(Case::SameClass, Some(c)),
+                    };
+                    (c.to_string(), cases)
+                })
+                .collect();
             variants.insert(
                 name.to_string(),
                 VariantReport {
@@ -460,6 +488,7 @@ impl Report {
                     converge_min_stage,
                     same_object: of(Case::SameObject),
                     same_class: of(Case::SameClass),
+                    per_class,
                 },
             );
         }
