@@ -14,6 +14,7 @@ use crate::geometry::Plane;
 use crate::photometric::PhotoFit;
 use crate::view::{AlignConfig, AlignError, PreparedView};
 use crate::window::Foreground;
+use crate::yaw_check::YawVerdict;
 use nalgebra::{Isometry3, Point3, Vector3};
 use shm_types::{AlignmentEstimate, EstimateStatus, Pose};
 
@@ -45,6 +46,8 @@ pub struct Alignment {
     pub photometric: Option<PhotoFit>,
     /// The object-level correction applied after the refinement (see [`crate::cues::with_shape`]).
     pub shape: Option<ShapeCue>,
+    /// The yaw check's verdict on a refined estimate ([`crate::yaw_check`]), when it ran.
+    pub yaw: Option<YawVerdict>,
 }
 
 impl From<CoarseFit> for Alignment {
@@ -61,6 +64,7 @@ impl From<CoarseFit> for Alignment {
             dense: None,
             photometric: None,
             shape: None,
+            yaw: None,
         }
     }
 }
@@ -141,6 +145,7 @@ fn seek_move() -> Alignment {
         dense: None,
         photometric: None,
         shape: None,
+        yaw: None,
     }
 }
 
@@ -195,9 +200,18 @@ impl Alignment {
         {
             return sure;
         }
-        match &self.dense {
+        let fitted = match &self.dense {
             Some(d) => matched.min(d.agreement as f32),
             None => matched,
+        };
+        // Another object of the class: its patches match parts that look alike, so the
+        // matching figures stay low however right the pose. The whole circle's DINO
+        // agreement singling this yaw out says the estimate is in the right basin, and only
+        // the outlines' centroids (`shape`) fix its translation: matches of look-alike parts
+        // leave it centimetres off (closed-loop bench, two hammers: 21-23 mm).
+        match self.yaw.as_ref().and_then(YawVerdict::confidence) {
+            Some(sure) if self.dense.is_some() && self.shape.is_some() => sure.max(fitted),
+            _ => fitted,
         }
     }
 
@@ -380,6 +394,7 @@ mod tests {
             dense: Some(dense),
             photometric: None,
             shape: None,
+            yaw: None,
         };
         assert!(
             (a.confidence() - 0.5).abs() < 1e-6,

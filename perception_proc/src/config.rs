@@ -23,9 +23,13 @@
 //! refine = true                 # coarse to fine: re-image a crop around the object (stage 1)
 //! lean_crop = true              # the crop's pass stops at the descriptor block (no CLS or
 //!                               # saliency; the crop's foreground is depth above the table)
-//! outline_cues = true           # refined estimates on another object of the class corrected by
+//! outline_cues = true           # refined estimates on another object of the class turned by
 //!                               # the depth outlines (handles, major axes, mirror axes: shapes
-//!                               # of mugs, pears, apples); false = the DINO features alone
+//!                               # of mugs, pears, apples); false = no class-shaped rule turns
+//!                               # them (the outlines' centroids still fix the translation)
+//! yaw_check = true              # refined estimates that are not pixel-aligned checked against
+//!                               # the whole circle by DINO agreement (`yaw_check`): a wrong
+//!                               # basin is turned out of, a verified yaw may converge
 //! search_height_m = 0.65        # nothing on the table in view: raise the camera this high
 //!                               # above it to look wider (0 = no search)
 //! max_stage = 3                 # highest stage run: 0 coarse, 1 crop, 2 dense, 3 photometric
@@ -133,6 +137,9 @@ pub struct PerceptionConfig {
     /// Refined estimates that are not photometric are corrected by the objects' depth
     /// outlines (`cues`): rules shaped for handles, elongated and mirror-symmetric bodies.
     pub outline_cues: bool,
+    /// Refined estimates that are not pixel-aligned are checked against the whole circle of
+    /// yaws by DINO agreement (`yaw_check`).
+    pub yaw_check: bool,
     /// Camera height above the table a search for an unseen object rises to, metres (0: none).
     pub search_height_m: f64,
     /// Highest refinement stage run (0..=3).
@@ -194,6 +201,7 @@ impl Default for PerceptionConfig {
             refine: a.refine,
             lean_crop: d.lean_crop,
             outline_cues: true,
+            yaw_check: true,
             search_height_m: a.search_height_m,
             max_stage: r.max_stage,
             refine_below_mm: r.below_m * 1e3,
@@ -382,6 +390,7 @@ impl PerceptionConfig {
         let mut perception = Perception::new(self.dino(), self.align())?;
         perception.refine = self.refinement();
         perception.shape_cue = self.outline_cues;
+        perception.yaw_check = self.yaw_check;
         Ok(perception)
     }
 
@@ -494,6 +503,9 @@ mod tests {
         assert!(PerceptionConfig::from_toml("", p).unwrap().outline_cues);
         let text = "[perception]\noutline_cues = false\n";
         assert!(!PerceptionConfig::from_toml(text, p).unwrap().outline_cues);
+        assert!(PerceptionConfig::from_toml("", p).unwrap().yaw_check);
+        let text = "[perception]\nyaw_check = false\n";
+        assert!(!PerceptionConfig::from_toml(text, p).unwrap().yaw_check);
         let err = PerceptionConfig::from_toml("[perception]\noutline_cues = 1\n", p).unwrap_err();
         assert!(err.to_string().contains("outline_cues"), "{err}");
     }

@@ -23,7 +23,9 @@
 //!    [`window`] (what depth shows above the table; the coarse pass's square).
 //! 3. [`view`]: prepared views ([`view::PreparedView`]), the alignment settings and errors.
 //! 4. [`coarse`]: matching and the rigid fit of two prepared views.
-//! 5. [`dense`], then [`photometric`]: the refinement stages.
+//! 5. [`dense`], then [`photometric`]: the refinement stages; beside them [`yaw_check`],
+//!    which re-images the live crop turned through the whole circle (crop passes of the
+//!    model) and says whether a refined estimate's yaw is DINO's best.
 //! 6. [`cues`]: the object-shape cues from depth outlines (handle openings, major axes,
 //!    mirror axes), behind one interface ([`cues::outline_near`], [`cues::with_shape`]).
 //! 7. [`align`]: the estimate ([`align::Alignment`], its confidence, its shared-memory form);
@@ -58,3 +60,4 @@ pub mod view;
 pub mod window;
 pub mod wire;
 pub mod worker;
+pub mod yaw_check;

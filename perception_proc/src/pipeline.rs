@@ -22,6 +22,7 @@ use crate::preprocess::CropMap;
 use crate::rigid::{Dof, FitError};
 use crate::view::{self, AlignConfig, AlignError, PreparedView};
 use crate::window::{self, Foreground, Sight};
+use crate::yaw_check::{self, TURNS_DEG, YawVerdict};
 use nalgebra::Isometry3;
 use shm_types::EstimateStatus;
 use shm_types::RgbdImage;
@@ -182,6 +183,12 @@ pub struct Perception {
     /// outlines from depth ([`cues::with_shape`]): centroid for translation, major axis for
     /// the yaw of elongated objects.
     pub shape_cue: bool,
+    /// Check the yaw of refined estimates that are not pixel-aligned against the whole
+    /// circle by DINO agreement ([`yaw_check`]): a wrong basin is turned out of, a verified
+    /// yaw lends the estimate its confidence.
+    pub yaw_check: bool,
+    /// The last check, reused while the camera stays where it was.
+    yaw_memo: Option<YawMemo>,
     /// What the last refined estimate leaves for the next frame to image only the crop.
     follow: Option<CropFollow>,
     /// The last estimate's stage and motion size (metres, radians), for [`Self::next_passes`].
@@ -196,6 +203,8 @@ impl Perception {
             config,
             refine: RefineConfig::default(),
             shape_cue: true,
+            yaw_check: true,
+            yaw_memo: None,
             follow: None,
             last: None,
         })
@@ -501,6 +510,7 @@ impl Perception {
         match self.refine(bottleneck, fine, &view, live, world_from_camera, timing) {
             Ok(mut a) => {
                 self.correct_refined(&mut a, bottleneck, fine, &view, live);
+                self.check_yaw(&mut a, fine, live, world_from_camera, timing);
                 timing.refine_ms = ms(t);
                 Ok(a)
             }
@@ -670,6 +680,7 @@ impl Perception {
             }
         };
         self.correct_refined(&mut a, bottleneck, fine, &whole, live);
+        self.check_yaw(&mut a, fine, live, Some(now), timing);
         timing.refine_ms = ms(t);
         self.follow = Some(CropFollow {
             last: a.clone(),
@@ -691,7 +702,7 @@ impl Perception {
         view: &PreparedView,
         live: &RgbdView<'_>,
     ) {
-        let wanted = self.shape_cue && self.config.dof == Dof::Four && a.photometric.is_none();
+        let wanted = self.config.dof == Dof::Four && a.photometric.is_none();
         let (true, Some(outline), Some(plane)) = (wanted, &bottleneck.outline, view.plane) else {
             return;
         };
@@ -704,10 +715,115 @@ impl Perception {
             fine,
             min_height,
             &view.vertical,
+            self.shape_cue,
         );
         if let Some((delta, cue)) = corrected {
             a.camera_delta = delta;
             a.shape = Some(cue);
         }
     }
+
+    /// The yaw check of a refined estimate that is not pixel-aligned and asks for little
+    /// motion (near its basin's bottom, where a wrong basin would stall the servo): turned to
+    /// a candidate that agrees better, or marked verified. One crop pass per candidate, so a
+    /// verdict is reused while the camera stays within [`YAW_MEMO_M`] / [`YAW_MEMO_DEG`].
+    fn check_yaw(
+        &mut self,
+        a: &mut Alignment,
+        fine: &PreparedView,
+        live: &RgbdView<'_>,
+        now: Option<&Isometry3<f64>>,
+        timing: &mut StepTiming,
+    ) {
+        let wanted = self.yaw_check
+            && self.config.dof == Dof::Four
+            && a.stage >= 2
+            && a.photometric.is_none()
+            && a.shape.is_none_or(|s| s.turn.is_none());
+        let (moved_m, turned_rad) = a.motion_size();
+        if !wanted || moved_m > YAW_CHECK_BELOW_M || turned_rad.to_degrees() > YAW_CHECK_BELOW_DEG {
+            return;
+        }
+        if let (Some(memo), Some(now)) = (&self.yaw_memo, now)
+            && memo.goal == fine.features.cls
+            && close(&memo.at, now)
+        {
+            a.yaw = Some(memo.verdict);
+            return;
+        }
+        let size = (live.width, live.height);
+        let window = fine.features.map;
+        let scores =
+            match yaw_check::score(&mut self.dino, fine, live.rgb, size, window, &TURNS_DEG) {
+                Ok(s) => s,
+                Err(e) => {
+                    tracing::debug!("yaw check not run: {e}");
+                    return;
+                }
+            };
+        timing.passes += TURNS_DEG.len() as u32;
+        let verdict = YawVerdict::of(&scores);
+        tracing::debug!("yaw check: {verdict:?} {:?}", scores.scores);
+        if let YawVerdict::Turned { deg, .. } = verdict {
+            turn_about_object(a, fine, deg);
+            // A turn out of a wrong basin only moves the arm; the next refined frame decides.
+            a.stage = 0;
+        }
+        a.yaw = Some(verdict);
+        self.yaw_memo = match (verdict, now) {
+            (YawVerdict::Turned { .. }, _) | (_, None) => None,
+            (_, Some(now)) => Some(YawMemo {
+                goal: fine.features.cls.clone(),
+                at: *now,
+                verdict,
+            }),
+        };
+    }
+}
+
+/// Refined estimates asking for more than this move (metres) or turn (degrees) are not yet
+/// at the bottom of their basin: their yaw is checked later.
+pub const YAW_CHECK_BELOW_M: f64 = 0.01;
+/// See [`YAW_CHECK_BELOW_M`].
+pub const YAW_CHECK_BELOW_DEG: f64 = 8.0;
+/// A yaw verdict holds while the camera stays within this of where it was checked (metres)...
+pub const YAW_MEMO_M: f64 = 0.015;
+/// ...and this (degrees): within the basin a verdict was given for.
+pub const YAW_MEMO_DEG: f64 = 8.0;
+
+/// A yaw check's verdict, the goal it was for and where the camera was.
+struct YawMemo {
+    goal: Vec<f32>,
+    at: Isometry3<f64>,
+    verdict: YawVerdict,
+}
+
+fn close(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {
+    let d = a.inverse() * b;
+    d.translation.vector.norm() < YAW_MEMO_M && d.rotation.angle().to_degrees() < YAW_MEMO_DEG
+}
+
+/// `a` turned by the yaw check's `deg`: the live crop's content turned by `deg` (image
+/// coordinates: clockwise on screen, about the camera's optical axis) matches the
+/// bottleneck's, so the live object stands turned by that about its centre relative to where
+/// the estimate puts it; the turn is made about the vertical through the object's centre.
+fn turn_about_object(a: &mut Alignment, fine: &PreparedView, deg: f64) {
+    let points: Vec<_> = (fine.points.iter().zip(&fine.mask))
+        .filter_map(|(p, &m)| p.filter(|_| m))
+        .collect();
+    if points.is_empty() {
+        return;
+    }
+    let mean = points
+        .iter()
+        .map(|p| p.coords)
+        .sum::<nalgebra::Vector3<f64>>()
+        / points.len() as f64;
+    let centre = a.camera_delta * nalgebra::Point3::from(mean);
+    // The optical axis points down at the table: a clockwise turn on screen is a turn by
+    // -deg about the world's up, which the view holds as `vertical`.
+    let turn = nalgebra::UnitQuaternion::from_axis_angle(&fine.vertical, -deg.to_radians());
+    let about = Isometry3::from_parts(centre.coords.into(), turn)
+        * Isometry3::translation(-centre.x, -centre.y, -centre.z);
+    a.camera_delta = about * a.camera_delta;
 }

@@ -312,3 +312,86 @@ fn smoke_run_reports_in_the_documented_shape() {
     }
     assert!(report.perception_ms_median.unwrap() > 0.0);
 }
+
+/// Diagnosis (`cargo test -p evaluation --lib yaw_check_at_truth -- --ignored --nocapture`,
+/// `YAW_SPLIT=test` for the test classes): with another object of the class placed where the
+/// demo object's frame was, turned by a known yaw, and the arm at the demo's bottleneck pose,
+/// which candidate turn of the live crop agrees best with the bottleneck crop
+/// (`perception_proc::yaw_check`), and by what margin.
+#[test]
+#[ignore]
+fn yaw_check_at_truth() {
+    use perception_proc::yaw_check;
+    let config = repo().join("dinobot.toml");
+    let scene_path = showcase::scene_path(&config).unwrap();
+    let base: toml::Table = toml::from_str(&std::fs::read_to_string(&scene_path).unwrap()).unwrap();
+    let control = control_proc::config::load(&config).unwrap();
+    let pcfg = perception_proc::config::PerceptionConfig::load(&config).unwrap();
+    let mut perception = pcfg.open_session().unwrap();
+    let split = match std::env::var("YAW_SPLIT").as_deref() {
+        Ok("test") => crate::tabletop::Split::Test,
+        _ => crate::tabletop::Split::Dev,
+    };
+    let objects: Vec<_> = BenchObjects::load(&repo().join("bench/tabletop_objects.toml"))
+        .unwrap()
+        .objects
+        .into_iter()
+        .filter(|o| o.split == split)
+        .collect();
+    let params = TeacherParams::default();
+    let turns: Vec<f64> = (0..12).map(|k| f64::from(k) * 30.0).collect();
+    let only = std::env::var("YAW_CLASSES").ok();
+    for (ti, t) in objects.iter().enumerate() {
+        if t.role != Role::Train || only.as_deref().is_some_and(|c| !c.contains(&t.class)) {
+            continue;
+        }
+        let mut wt = object_world(&base, &scene_path, &control, t).unwrap();
+        let card_t = Bench::place(&mut wt, (0.0, 0.0, 0.0)).unwrap();
+        let frame_t = frame::object_frame(&wt.sim.scene.objects[0], t);
+        let cam_pose = teacher::bottleneck_pose(&card_t, &params);
+        wt.reset_arm(&cam_pose).unwrap();
+        let b = perception
+            .bottleneck_from_image(wt.capture().unwrap())
+            .unwrap();
+        let Some(fine) = b.fine.as_ref() else {
+            println!("{}: no crop", t.name());
+            continue;
+        };
+        for (ui, u) in objects.iter().enumerate() {
+            if u.class != t.class || (ui != ti && u.role == Role::Train && ui < ti) {
+                continue;
+            }
+            let mut wu = object_world(&base, &scene_path, &control, u).unwrap();
+            Bench::place(&mut wu, (0.0, 0.0, 0.0)).unwrap();
+            let offset = frame::object_frame(&wu.sim.scene.objects[0], u);
+            for turn in [0.0f64, 60.0, 120.0, 180.0, -90.0] {
+                let spun = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.to_radians());
+                let want = Isometry3::from_parts(frame_t.translation, spun * frame_t.rotation);
+                let card = want * offset.inverse();
+                let yaw = card.rotation.euler_angles().2.to_degrees();
+                Bench::place(&mut wu, (card.translation.x, card.translation.y, yaw)).unwrap();
+                wu.reset_arm(&cam_pose).unwrap();
+                let live = wu.capture().unwrap();
+                let size = (live.width as usize, live.height as usize);
+                let s = yaw_check::score(
+                    perception.dino(),
+                    fine,
+                    &live.rgb,
+                    size,
+                    fine.features.map,
+                    &turns,
+                )
+                .unwrap();
+                let (best, score) = s.best();
+                let scores: Vec<String> = s.scores.iter().map(|v| format!("{v:.3}")).collect();
+                println!(
+                    "{} -> {} turned {turn:>5}: best {best:>5} ({score:.3}), margin(45) {:+.3} [{}]",
+                    u.name(),
+                    t.name(),
+                    s.margin(45.0),
+                    scores.join(" ")
+                );
+            }
+        }
+    }
+}

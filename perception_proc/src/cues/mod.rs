@@ -22,8 +22,10 @@ use nalgebra::{Isometry3, Unit, UnitQuaternion, Vector3};
 
 /// Estimate `delta` corrected by the outlines ([`with_shape`]): the bottleneck's `outline`
 /// and the live object's, outlined above `plane` around crop `fine`'s window in `live` as
-/// [`outline_near`] does; `vertical` is the live camera's. None when the live view shows no
-/// whole outline there.
+/// [`outline_near`] does; `vertical` is the live camera's. With `turns` false only the
+/// centroids correct it (the outline cues off: no class-shaped rule turns the yaw). None when
+/// the live view shows no whole outline there.
+#[allow(clippy::too_many_arguments)]
 pub fn correct(
     delta: &Isometry3<f64>,
     outline: &Shape,
@@ -32,9 +34,19 @@ pub fn correct(
     fine: &PreparedView,
     min_height: f64,
     vertical: &Unit<Vector3<f64>>,
+    turns: bool,
 ) -> Option<(Isometry3<f64>, ShapeCue)> {
     let seen = outline_near(live, plane, fine, min_height)?;
-    Some(with_shape(delta, outline, &seen, vertical))
+    if turns {
+        return Some(with_shape(delta, outline, &seen, vertical));
+    }
+    let plain = |s: &Shape| Shape {
+        handle: None,
+        mirror: None,
+        elongation: 1.0,
+        ..*s
+    };
+    Some(with_shape(delta, &plain(outline), &plain(&seen), vertical))
 }
 
 /// What the object-level cue changed in a refined estimate.
