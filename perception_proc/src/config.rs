@@ -27,9 +27,10 @@
 //!                               # the depth outlines (handles, major axes, mirror axes: shapes
 //!                               # of mugs, pears, apples); false = no class-shaped rule turns
 //!                               # them (the outlines' centroids still fix the translation)
-//! yaw_check = true              # refined estimates that are not pixel-aligned checked against
+//! yaw_check = false             # refined estimates that are not pixel-aligned checked against
 //!                               # the whole circle by DINO agreement (`yaw_check`): a wrong
 //!                               # basin is turned out of, a verified yaw may converge
+//!                               # (experimental: no success it adds is measured yet)
 //! search_height_m = 0.65        # nothing on the table in view: raise the camera this high
 //!                               # above it to look wider (0 = no search)
 //! max_stage = 3                 # highest stage run: 0 coarse, 1 crop, 2 dense, 3 photometric
@@ -201,7 +202,7 @@ impl Default for PerceptionConfig {
             refine: a.refine,
             lean_crop: d.lean_crop,
             outline_cues: true,
-            yaw_check: true,
+            yaw_check: false,
             search_height_m: a.search_height_m,
             max_stage: r.max_stage,
             refine_below_mm: r.below_m * 1e3,
@@ -503,9 +504,9 @@ mod tests {
         assert!(PerceptionConfig::from_toml("", p).unwrap().outline_cues);
         let text = "[perception]\noutline_cues = false\n";
         assert!(!PerceptionConfig::from_toml(text, p).unwrap().outline_cues);
-        assert!(PerceptionConfig::from_toml("", p).unwrap().yaw_check);
-        let text = "[perception]\nyaw_check = false\n";
-        assert!(!PerceptionConfig::from_toml(text, p).unwrap().yaw_check);
+        assert!(!PerceptionConfig::from_toml("", p).unwrap().yaw_check);
+        let text = "[perception]\nyaw_check = true\n";
+        assert!(PerceptionConfig::from_toml(text, p).unwrap().yaw_check);
         let err = PerceptionConfig::from_toml("[perception]\noutline_cues = 1\n", p).unwrap_err();
         assert!(err.to_string().contains("outline_cues"), "{err}");
     }

@@ -203,7 +203,7 @@ impl Perception {
             config,
             refine: RefineConfig::default(),
             shape_cue: true,
-            yaw_check: true,
+            yaw_check: false,
             yaw_memo: None,
             follow: None,
             last: None,
