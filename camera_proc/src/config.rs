@@ -9,11 +9,16 @@
 //! noise = false         # sim: D435-like depth/RGB noise and holes
 //! seed = 0              # sim: noise seed
 //! supersample = 1       # sim: colour rays per pixel along each axis (1..=4)
+//! sim_delay_ms = 0.0    # sim: frames are exposed this long before delivery (0..=500), as a
+//!                       # real camera's latency; stamped `Captured` at the exposure
+//! pose_at = "capture"   # a live frame's pose: the arm's at its capture stamp, interpolated
+//!                       # from the robot states ("capture"), or the newest state ("latest")
 //!
 //! [sim]
 //! scene = "scenes/tabletop.toml"
 //! ```
 
+use crate::arm_poses::PoseAt;
 use crate::dir_source::DirSource;
 use crate::sim_source::SimSource;
 use crate::source::{FrameSource, SourceError};
@@ -61,6 +66,13 @@ pub struct CameraConfig {
     /// Colour supersampling factor.
     #[serde(default = "one")]
     pub supersample: u32,
+    /// Simulated camera latency, milliseconds: each frame shows the arm's view this long
+    /// before it is published.
+    #[serde(default)]
+    pub sim_delay_ms: f64,
+    /// Which pose labels a live frame.
+    #[serde(default)]
+    pub pose_at: PoseAt,
 }
 
 fn default_rate() -> f64 {
@@ -83,6 +95,8 @@ impl Default for CameraConfig {
             noise: false,
             seed: 0,
             supersample: 1,
+            sim_delay_ms: 0.0,
+            pose_at: PoseAt::Capture,
         }
     }
 }
@@ -118,6 +132,10 @@ impl Config {
         if !(1..=4).contains(&camera.supersample) {
             let problem = format!("must be 1..=4, got {}", camera.supersample);
             return invalid("camera.supersample", &problem);
+        }
+        if !(camera.sim_delay_ms.is_finite() && (0.0..=500.0).contains(&camera.sim_delay_ms)) {
+            let problem = format!("must be 0..=500 ms, got {}", camera.sim_delay_ms);
+            return invalid("camera.sim_delay_ms", &problem);
         }
         camera.dir = camera.dir.map(|d| base.join(d));
         // `[sim]` holds other processes' keys too: only `scene` is read, leniently.
@@ -156,7 +174,8 @@ impl Config {
                 let options = RenderOptions {
                     supersample: c.supersample,
                 };
-                Box::new(SimSource::new(scene, options, noise)?)
+                let delay_ns = (c.sim_delay_ms * 1e6).round() as u64;
+                Box::new(SimSource::new(scene, options, noise)?.with_delay(delay_ns))
             }
             SourceKind::Dir => {
                 let dir = c.dir.as_deref().expect("checked in from_toml");

@@ -48,6 +48,10 @@ impl FrameSource for DirSource {
         "dir"
     }
 
+    fn on_live_arm(&self) -> bool {
+        false
+    }
+
     /// Plays the recorded frame; the recorded poses are kept (they are what the frame saw),
     /// so the robot state is ignored.
     fn capture(

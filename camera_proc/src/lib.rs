@@ -1,7 +1,9 @@
 //! The camera side of DINOBot-rs: frame sources behind [`source::FrameSource`]: the simulator's
 //! rendered wrist view ([`sim_source`], over the `sim` crate) and recorded folders
-//! ([`dir_source`], in `shm_types::rgbd`'s on-disk format).
+//! ([`dir_source`], in `shm_types::rgbd`'s on-disk format); and the arm's pose history a
+//! live frame is labelled from at its capture stamp ([`arm_poses`]).
 
+pub mod arm_poses;
 pub mod config;
 pub mod dir_source;
 pub mod sim_source;

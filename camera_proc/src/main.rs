@@ -2,8 +2,9 @@
 //! rate from the configured source, rendered or loaded straight into loaned shared memory.
 
 use anyhow::{Context as _, Result, anyhow};
+use camera_proc::FrameSource;
+use camera_proc::arm_poses::{ArmPoses, Label, PoseAt};
 use camera_proc::config::Config;
-use camera_proc::{FrameSource, RobotView};
 use clap::Parser;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -12,7 +13,10 @@ use node::heartbeat::Rate;
 use node::task::{Context, Health, Next, Node, Runner, next_deadline};
 use shm_types::bus::Ipc;
 use shm_types::topics::{Frames, RobotStates};
-use shm_types::{CommandKind, ProcessState, RgbdFrame, RobotState, Stage, SupervisorCommand};
+use shm_types::{
+    CommandKind, ProcessState, RgbdFrame, RobotState, Stage, SupervisorCommand, monotonic_ns,
+};
+use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -33,6 +37,7 @@ fn main() -> Result<()> {
     let args = Args::parse();
     let config = Config::load(&args.config)?;
     let rate_hz = config.camera.rate_hz;
+    let pose_at = config.camera.pose_at;
     let mut runner = Runner::open(&args.name)?;
     // Loading a scene's textures (and fetching the clip-art on first use) takes a while: the
     // runner beats `Starting` meanwhile.
@@ -57,9 +62,14 @@ fn main() -> Result<()> {
         source.name(),
         bus.service_name::<Frames>()
     );
-    let mut camera = Camera::new(source, ports, Duration::from_secs_f64(1.0 / rate_hz));
+    let period = Duration::from_secs_f64(1.0 / rate_hz);
+    let mut camera = Camera::new(source, ports, period, pose_at);
     runner.run(&mut camera)
 }
+
+/// How often robot states are drained between frames: within the time the subscriber's
+/// buffer of 8 states covers at the fastest control rate the pipeline runs (1 kHz).
+const DRAIN_PERIOD: Duration = Duration::from_millis(5);
 
 struct Ports {
     frames: Publisher<Ipc, RgbdFrame, ()>,
@@ -73,7 +83,10 @@ struct Camera {
     ports: Ports,
     period: Duration,
     next_frame: Instant,
-    robot: Option<RobotView>,
+    arm: ArmPoses,
+    pose_at: PoseAt,
+    /// Frames whose capture stamp lay outside the pose history (labelled with the newest).
+    outside_history: u64,
     robot_at: Instant,
     seq: u64,
     sent: Rate,
@@ -97,7 +110,9 @@ impl Node for Camera {
             self.publish_frame();
             self.next_frame = next_deadline(self.next_frame, self.period, now);
         }
-        Ok(Next::At(self.next_frame))
+        // Wake between frames too: the subscriber buffers only a few states, and the pose
+        // history needs all of them.
+        Ok(Next::At(self.next_frame.min(now + DRAIN_PERIOD)))
     }
 
     fn on_command(&mut self, _ctx: &Context, cmd: &SupervisorCommand) -> Result<()> {
@@ -131,13 +146,15 @@ impl Node for Camera {
 }
 
 impl Camera {
-    fn new(source: Box<dyn FrameSource>, ports: Ports, period: Duration) -> Self {
+    fn new(source: Box<dyn FrameSource>, ports: Ports, period: Duration, pose_at: PoseAt) -> Self {
         Self {
             source,
             ports,
             period,
             next_frame: Instant::now(),
-            robot: None,
+            arm: ArmPoses::new(),
+            pose_at,
+            outside_history: 0,
             robot_at: Instant::now(),
             seq: 0,
             sent: Rate::default(),
@@ -147,20 +164,15 @@ impl Camera {
         }
     }
 
-    /// Keeps the newest valid robot state (a non-finite pose is dropped, not rendered).
+    /// Keeps every valid robot state's pose (a non-finite pose is dropped, not rendered).
     fn take_robot_state(&mut self, state: &shm_types::RobotState) {
-        if !(state.world_from_ee.is_finite() && state.ee_from_camera.is_finite()) {
+        if !self.arm.take(state) {
             tracing::warn!(
                 "robot state #{} has a non-finite pose; ignored",
                 state.trace.seq
             );
             return;
         }
-        self.robot = Some(RobotView {
-            world_from_ee: state.world_from_ee.to_isometry(),
-            ee_from_camera: state.ee_from_camera.to_isometry(),
-            seq: state.trace.seq,
-        });
         self.robot_at = Instant::now();
     }
 
@@ -173,7 +185,7 @@ impl Camera {
                 let name = self.source.name();
                 let age = self.robot_at.elapsed().as_secs_f32();
                 // Frames keep coming with the last known pose; the detail says how old it is.
-                self.detail = match &self.robot {
+                self.detail = match self.arm.latest() {
                     Some(r) if age > 0.5 => format!(
                         "{name} frame #{}, robot state #{} is {age:.1} s old",
                         self.seq, r.seq
@@ -181,6 +193,13 @@ impl Camera {
                     Some(r) => format!("{name} frame #{}, robot state #{}", self.seq, r.seq),
                     None => format!("{name} frame #{}, no robot state yet", self.seq),
                 };
+                if self.outside_history > 0 {
+                    let _ = write!(
+                        self.detail,
+                        "; {} frames captured outside the pose history",
+                        self.outside_history
+                    );
+                }
                 self.last_error = None;
             }
             Err(e) => {
@@ -202,9 +221,15 @@ impl Camera {
             .loan_uninit()
             .map_err(|e| anyhow!("loan frame: {e:?}"))?;
         let frame = RgbdFrame::init_in_place(sample.payload_mut(), self.seq + 1);
+        let exposed_ns = monotonic_ns().saturating_sub(self.source.exposure_delay_ns());
+        let view = self.arm.view_at(exposed_ns);
         self.source
-            .capture(self.robot.as_ref(), frame)
+            .capture(view.as_ref(), frame)
             .context("capture")?;
+        if self.source.on_live_arm() && self.arm.label(frame, self.pose_at) == Label::OutsideHistory
+        {
+            self.outside_history += 1;
+        }
         frame.trace.stamp(Stage::Published);
         // SAFETY: `init_in_place` wrote the header and `capture` every used pixel; the
         // unused tail of the pixel arrays is plain integers (see `init_in_place`).

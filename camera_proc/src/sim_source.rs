@@ -1,4 +1,5 @@
-//! The simulator source: renders the scene from the camera pose of the latest robot state.
+//! The simulator source: renders the scene from the camera pose of the robot state, as a
+//! camera with a configured latency would: the view of `delay` ago, stamped captured then.
 
 use crate::source::{FrameSource, RobotView, SourceError};
 use shm_types::{FRAME_MAX_HEIGHT, FRAME_MAX_WIDTH, Pose, RgbdFrame, Stage};
@@ -13,6 +14,7 @@ pub struct SimSource {
     options: RenderOptions,
     noise: Option<SensorNoise>,
     frames: u64,
+    delay_ns: u64,
 }
 
 impl SimSource {
@@ -36,7 +38,15 @@ impl SimSource {
             options,
             noise: noise.map(|(model, seed)| SensorNoise::new(model, seed)),
             frames: 0,
+            delay_ns: 0,
         })
+    }
+
+    /// Frames are exposed `delay_ns` before they are delivered (a real camera's latency):
+    /// the camera process hands `capture` the arm as it was then, and `Captured` says when.
+    pub fn with_delay(mut self, delay_ns: u64) -> Self {
+        self.delay_ns = delay_ns;
+        self
     }
 
     /// The scene (ground truth for benchmarks).
@@ -50,12 +60,18 @@ impl FrameSource for SimSource {
         "sim"
     }
 
+    fn exposure_delay_ns(&self) -> u64 {
+        self.delay_ns
+    }
+
     fn capture(
         &mut self,
         robot: Option<&RobotView>,
         out: &mut RgbdFrame,
     ) -> Result<(), SourceError> {
         out.trace.stamp(Stage::Captured);
+        let captured = &mut out.trace.stamps_ns[Stage::Captured as usize];
+        *captured = captured.saturating_sub(self.delay_ns).max(1);
         let (world_from_ee, ee_from_camera, seq) = match robot {
             Some(r) => (r.world_from_ee, r.ee_from_camera, r.seq),
             None => (self.scene.start_pose, self.scene.ee_from_camera, 0),

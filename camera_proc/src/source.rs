@@ -4,7 +4,8 @@
 use nalgebra::Isometry3;
 use shm_types::RgbdFrame;
 
-/// Where the arm was when a frame is captured (from the latest `RobotState`).
+/// Where the arm was when a frame is captured (from the robot states, see
+/// [`crate::arm_poses`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotView {
     /// World-from-end-effector.
@@ -71,8 +72,26 @@ pub trait FrameSource: Send {
         Ok(())
     }
 
+    /// How long before `capture` is called the frame it returns was exposed, where the
+    /// source knows that only from its configuration (the simulator's `[camera]
+    /// sim_delay_ms`); a source that reads its sensor's stamp sets `Captured` from it and
+    /// leaves this 0.
+    fn exposure_delay_ns(&self) -> u64 {
+        0
+    }
+
+    /// Whether the frames are taken now by the camera on the arm, so the camera process
+    /// labels each with the arm's pose at its `Captured` stamp (`[camera] pose_at`); a
+    /// recording keeps the poses it was recorded with.
+    fn on_live_arm(&self) -> bool {
+        true
+    }
+
     /// Fills `out` (size, intrinsics, depth scale, poses, pixels) and stamps `Captured`.
-    /// `robot` is the latest robot state, `None` until one has arrived.
+    /// `robot` is the arm as it was [`FrameSource::exposure_delay_ns`] ago (the newest
+    /// state when no delay is configured), `None` until a robot state has arrived. For a
+    /// live-arm source the camera process then overwrites the poses with those at the
+    /// `Captured` stamp.
     fn capture(
         &mut self,
         robot: Option<&RobotView>,

@@ -32,6 +32,10 @@ fn bad_camera_tables_name_the_key() {
     assert!(msg.contains("camera.rate_hz"), "{msg}");
     let msg = err("[camera]\nsource = \"dir\"\n");
     assert!(msg.contains("camera.dir"), "{msg}");
+    let msg = err("[camera]\nsim_delay_ms = 600.0\n[sim]\nscene = \"s.toml\"\n");
+    assert!(msg.contains("camera.sim_delay_ms"), "{msg}");
+    let msg = err("[camera]\npose_at = \"newest\"\n[sim]\nscene = \"s.toml\"\n");
+    assert!(msg.contains("newest"), "{msg}");
     let msg = err("[camera]\nsource = \"realsense\"\n");
     assert!(msg.contains("realsense"), "{msg}");
     let ok = Config::from_toml(

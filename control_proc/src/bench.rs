@@ -83,9 +83,9 @@ pub fn run(settings: &Settings, seconds: f64) -> anyhow::Result<BenchReport> {
         crate::stop_signal::install()?;
         let bus = Bus::with_namespace("control_bench", &namespace, false)?;
         let ports = Ports::open(&bus)?;
-        let arm = settings.arm.sim_arm();
+        let arm = settings.sim_arm();
         let limits = crate::robot::Robot::limits(&arm);
-        let ee_from_camera = settings.arm.ee_from_camera.isometry();
+        let ee_from_camera = settings.ee_from_camera;
         let controller = Controller::new(cfg, limits, ee_from_camera, EventSink::to_log().0)?;
         let rt = realtime::apply(cfg.sched_fifo_priority, cfg.lock_memory, cfg.cpu);
         tracing::info!("bench loop thread: {rt}");

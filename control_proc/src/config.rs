@@ -3,7 +3,7 @@
 
 use motion::Limits;
 use motion::geometry::pose_from_xyz_rpy_deg;
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -25,6 +25,99 @@ impl PoseSpec {
     pub fn isometry(&self) -> Isometry3<f64> {
         pose_from_xyz_rpy_deg(self.xyz, self.rpy_deg)
     }
+}
+
+/// The hand-eye calibration (`[control] ee_from_camera`): end-effector-from-camera, the
+/// translation in metres and the rotation in exactly one of three forms, as calibration
+/// tools print it:
+///
+/// ```toml
+/// ee_from_camera = { xyz = [0.0, 0.06, -0.10], rpy_deg = [0.0, 0.0, 0.0] }
+/// ee_from_camera = { xyz = [0.0, 0.06, -0.10], quat_xyzw = [0.0, 0.0, 0.0, 1.0] }
+/// ee_from_camera = { xyz = [0.0, 0.06, -0.10], rotation = [[1, 0, 0], [0, 1, 0], [0, 0, 1]] }
+/// ```
+///
+/// A matrix must be a proper rotation (orthonormal rows, determinant +1) and a quaternion of
+/// unit length, both to [`HAND_EYE_TOLERANCE`]: a reflection or a scaled matrix from a bad
+/// calibration would silently mirror or shrink every alignment target.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct HandEyeSpec {
+    /// Translation, metres.
+    pub xyz: [f64; 3],
+    /// Roll, pitch, yaw, degrees (`Rz Ry Rx`).
+    pub rpy_deg: Option<[f64; 3]>,
+    /// Unit quaternion `[x, y, z, w]`.
+    pub quat_xyzw: Option<[f64; 4]>,
+    /// Rotation matrix, row by row.
+    pub rotation: Option<[[f64; 3]; 3]>,
+}
+
+/// How far a configured rotation may be from orthonormal / unit length.
+pub const HAND_EYE_TOLERANCE: f64 = 1e-6;
+
+impl HandEyeSpec {
+    /// The extrinsic, or why it is not one; `path` and `field` name it in the error.
+    pub fn isometry(&self, path: &Path, field: &str) -> Result<Isometry3<f64>, ConfigError> {
+        let invalid = |message: String| ConfigError::invalid(path, field, message);
+        if !self.xyz.iter().all(|v| v.is_finite()) {
+            return Err(invalid(format!("xyz must be finite, got {:?}", self.xyz)));
+        }
+        let rotation = match (self.rpy_deg, self.quat_xyzw, self.rotation) {
+            (Some(rpy), None, None) => {
+                if !rpy.iter().all(|v| v.is_finite()) {
+                    return Err(invalid(format!("rpy_deg must be finite, got {rpy:?}")));
+                }
+                pose_from_xyz_rpy_deg(self.xyz, rpy).rotation
+            }
+            (None, Some(q), None) => unit_quaternion(q).map_err(invalid)?,
+            (None, None, Some(m)) => proper_rotation(m).map_err(invalid)?,
+            _ => {
+                return Err(invalid(
+                    "needs exactly one of rpy_deg, quat_xyzw or rotation".into(),
+                ));
+            }
+        };
+        Ok(Isometry3::from_parts(
+            Vector3::from(self.xyz).into(),
+            rotation,
+        ))
+    }
+}
+
+/// A quaternion `[x, y, z, w]` of unit length.
+fn unit_quaternion(q: [f64; 4]) -> Result<UnitQuaternion<f64>, String> {
+    let [x, y, z, w] = q;
+    let norm = (x * x + y * y + z * z + w * w).sqrt();
+    if !(norm.is_finite() && (norm - 1.0).abs() <= HAND_EYE_TOLERANCE) {
+        return Err(format!(
+            "quat_xyzw {q:?} has length {norm}, not 1: not a rotation"
+        ));
+    }
+    Ok(UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)))
+}
+
+/// A row-major matrix that is a proper rotation.
+fn proper_rotation(rows: [[f64; 3]; 3]) -> Result<UnitQuaternion<f64>, String> {
+    let m = Matrix3::from_fn(|r, c| rows[r][c]);
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err(format!("rotation {rows:?} must be finite"));
+    }
+    let off = (m.transpose() * m - Matrix3::identity()).abs().max();
+    if off > HAND_EYE_TOLERANCE {
+        return Err(format!(
+            "rotation {rows:?} is not orthonormal (R^T R differs from I by {off:.2e})"
+        ));
+    }
+    let det = m.determinant();
+    if det < 0.0 {
+        return Err(format!(
+            "rotation {rows:?} has determinant {det:.6}: a reflection, not a rotation              (a camera axis flipped in the calibration?)"
+        ));
+    }
+    Ok(UnitQuaternion::from_rotation_matrix(
+        &Rotation3::from_matrix_unchecked(m),
+    ))
 }
 
 /// The arm's box: the ee origin stays within `min..max` (world metres).
@@ -425,6 +518,10 @@ pub struct ControlConfig {
     pub spin_us: u64,
     /// Heartbeat rate, Hz.
     pub heartbeat_hz: f64,
+    /// The hand-eye calibration, end-effector-from-camera (see [`HandEyeSpec`]); absent,
+    /// the scene's `[arm] ee_from_camera` (the simulated camera's mount). Checked at
+    /// start-up: a matrix that is not a proper rotation is refused.
+    pub ee_from_camera: Option<HandEyeSpec>,
     /// Largest replay trajectory, samples (buffers are preallocated to this).
     pub replay_max_samples: usize,
     /// Longest a shutdown waits for the arm to come to rest, seconds.
@@ -446,6 +543,7 @@ impl Default for ControlConfig {
             cpu: None,
             spin_us: 200,
             heartbeat_hz: 10.0,
+            ee_from_camera: None,
             replay_max_samples: 120_000,
             stop_timeout_s: 3.0,
             goto: GotoConfig::default(),
@@ -623,6 +721,39 @@ pub struct Settings {
     pub arm: ArmParams,
     /// The scene file it came from.
     pub scene_path: PathBuf,
+    /// The hand-eye extrinsic in use: `[control] ee_from_camera`, else the scene's.
+    pub ee_from_camera: Isometry3<f64>,
+}
+
+impl Settings {
+    /// Settings from a `[control]` table and a scene's `[arm]`; `path` names the config
+    /// file in errors.
+    pub fn new(
+        control: ControlConfig,
+        arm: ArmParams,
+        scene_path: PathBuf,
+        path: &Path,
+    ) -> Result<Self, ConfigError> {
+        let ee_from_camera = match &control.ee_from_camera {
+            Some(spec) => spec.isometry(path, "control.ee_from_camera")?,
+            None => arm.ee_from_camera.isometry(),
+        };
+        Ok(Self {
+            control,
+            arm,
+            scene_path,
+            ee_from_camera,
+        })
+    }
+
+    /// The simulated arm, with the extrinsic in use.
+    pub fn sim_arm(&self) -> sim::SimArm {
+        let spec = sim::ArmSpec {
+            ee_from_camera: self.ee_from_camera,
+            ..self.arm.sim_spec()
+        };
+        sim::SimArm::new(&spec)
+    }
 }
 
 use node::config::{parse, read};
@@ -660,11 +791,7 @@ pub fn load(config_path: &Path) -> Result<Settings, ConfigError> {
     let folder = config_path.parent().unwrap_or_else(|| Path::new("."));
     let scene_path = folder.join(scene_rel);
     let arm = parse_arm(&scene_path, &read(&scene_path)?)?;
-    Ok(Settings {
-        control,
-        arm,
-        scene_path,
-    })
+    Settings::new(control, arm, scene_path, config_path)
 }
 
 #[cfg(test)]
@@ -761,6 +888,88 @@ limits = { linear_mps = 0.5, angular_dps = 120.0, linear_accel_mps2 = 2.0 }
                 assert!(err.to_string().contains(field), "{err}");
             }
         }
+    }
+
+    fn hand_eye(spec: &str) -> Result<Isometry3<f64>, ConfigError> {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("scenes")).unwrap();
+        std::fs::write(dir.path().join("scenes/t.toml"), ARM_TOML).unwrap();
+        let cfg =
+            format!("[sim]\nscene = \"scenes/t.toml\"\n\n[control]\nee_from_camera = {spec}\n");
+        std::fs::write(dir.path().join("d.toml"), cfg).unwrap();
+        load(&dir.path().join("d.toml")).map(|s| s.ee_from_camera)
+    }
+
+    #[test]
+    fn the_hand_eye_calibration_is_read_in_any_of_its_three_forms() {
+        let want = pose_from_xyz_rpy_deg([0.01, 0.06, -0.1], [0.0, 0.0, 90.0]);
+        let forms = [
+            "{ xyz = [0.01, 0.06, -0.1], rpy_deg = [0.0, 0.0, 90.0] }",
+            "{ xyz = [0.01, 0.06, -0.1], quat_xyzw = [0.0, 0.0, 0.7071067811865476, 0.7071067811865476] }",
+            "{ xyz = [0.01, 0.06, -0.1], rotation = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]] }",
+        ];
+        for form in forms {
+            let got = hand_eye(form).unwrap();
+            let (lin, ang) = motion::geometry::pose_error(&want, &got);
+            assert!(lin.norm() < 1e-12 && ang.norm() < 1e-9, "{form}: {got}");
+        }
+    }
+
+    #[test]
+    fn a_hand_eye_that_is_not_a_proper_rotation_is_refused_at_start_up() {
+        let cases = [
+            // A mirror: one camera axis flipped.
+            (
+                "rotation = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]",
+                "reflection",
+            ),
+            // Scaled.
+            (
+                "rotation = [[1.01, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+                "not orthonormal",
+            ),
+            // Sheared.
+            (
+                "rotation = [[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+                "not orthonormal",
+            ),
+            (
+                "rotation = [[nan, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+                "finite",
+            ),
+            ("quat_xyzw = [0.0, 0.0, 0.0, 2.0]", "length 2"),
+            ("rpy_deg = [0.0, 0.0, inf]", "finite"),
+            (
+                "rpy_deg = [0.0, 0.0, 0.0], quat_xyzw = [0.0, 0.0, 0.0, 1.0]",
+                "exactly one",
+            ),
+        ];
+        for (rotation, why) in cases {
+            let err = hand_eye(&format!("{{ xyz = [0.0, 0.0, 0.0], {rotation} }}"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("control.ee_from_camera") && err.contains(why),
+                "{rotation}: {err}"
+            );
+        }
+        let err = hand_eye("{ xyz = [inf, 0.0, 0.0], rpy_deg = [0.0, 0.0, 0.0] }").unwrap_err();
+        assert!(err.to_string().contains("xyz must be finite"), "{err}");
+    }
+
+    #[test]
+    fn without_a_hand_eye_key_the_scenes_mount_is_used() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("scenes")).unwrap();
+        std::fs::write(dir.path().join("scenes/t.toml"), ARM_TOML).unwrap();
+        std::fs::write(
+            dir.path().join("d.toml"),
+            "[sim]\nscene = \"scenes/t.toml\"\n",
+        )
+        .unwrap();
+        let s = load(&dir.path().join("d.toml")).unwrap();
+        assert_eq!(s.ee_from_camera, s.arm.ee_from_camera.isometry());
+        assert_eq!(s.sim_arm().ee_from_camera(), s.ee_from_camera);
     }
 
     #[test]

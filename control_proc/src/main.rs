@@ -89,7 +89,7 @@ fn run_process(config_path: PathBuf, name: &str, goal: Option<&str>) -> anyhow::
         cfg.watchdog_ms,
         settings.scene_path.display()
     );
-    let mut arm = settings.arm.sim_arm();
+    let mut arm = settings.sim_arm();
     arm.start().context("starting the sim arm")?;
     if let Some(g) = &goal
         && !arm.limits().contains(&g.translation.vector)
@@ -158,11 +158,8 @@ fn bench_settings(
             let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml");
             let text = std::fs::read_to_string(&scene)
                 .with_context(|| format!("no --config given and {} unreadable", scene.display()))?;
-            config::Settings {
-                control: config::ControlConfig::default(),
-                arm: config::parse_arm(&scene, &text)?,
-                scene_path: scene,
-            }
+            let arm = config::parse_arm(&scene, &text)?;
+            config::Settings::new(config::ControlConfig::default(), arm, scene.clone(), &scene)?
         }
     };
     if let Some(r) = rate_hz {
