@@ -74,6 +74,8 @@ pub enum Event {
     },
     /// The robot backend reported an error; zero velocity was commanded.
     RobotFault(RobotError),
+    /// The robot reads again after a fault.
+    RobotRecovered,
     /// Shared memory misbehaved.
     Ipc {
         /// What failed.
@@ -128,6 +130,7 @@ impl fmt::Display for Event {
                 "replay job {job_id}: {samples} samples, {duration_s:.2} s"
             ),
             Event::RobotFault(e) => write!(f, "robot: {e}; commanding zero velocity"),
+            Event::RobotRecovered => write!(f, "robot: reading again"),
             Event::Ipc { what } => write!(f, "shared memory: {what}"),
             Event::ShutdownRequested { by } => {
                 write!(f, "shutdown requested by {by}: decelerating to rest")

@@ -141,6 +141,25 @@ impl<T> Receiver<T> {
     }
 }
 
+impl<T> Receiver<T> {
+    /// As [`Receiver::recv`], but gives up after `timeout` (a helper that also polls
+    /// something else, such as a DDS reader); `None` then too.
+    pub fn recv_timeout(&self, timeout: Duration) -> Option<T> {
+        let _ = self.shared.waiter.set(std::thread::current());
+        if let Some(v) = self.shared.queue.pop() {
+            return Some(v);
+        }
+        // A send between the pop and the park leaves the token set: no wake-up is lost.
+        std::thread::park_timeout(timeout);
+        self.shared.queue.pop()
+    }
+
+    /// Whether every sender is gone.
+    pub fn disconnected(&self) -> bool {
+        self.shared.senders.load(Ordering::Acquire) == 0
+    }
+}
+
 impl<T> Drop for Receiver<T> {
     fn drop(&mut self) {
         self.shared.receiver_alive.store(false, Ordering::Release);

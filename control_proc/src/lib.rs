@@ -4,7 +4,7 @@
 //!
 //! The reusable parts live here so benchmarks can run the same controller against the
 //! simulated arm in-process: [`robot::Robot`] (the simulator's arm behind it in
-//! [`sim_robot`]), [`controller::Controller`],
+//! [`sim_robot`], an arm on ROS 2 in [`ros2_robot`]), [`controller::Controller`],
 //! [`laws`], [`watchdog`] and [`timing`]; the motion maths and trajectories are the `motion`
 //! crate's. [`process`] wires them to
 //! shared memory; [`block_pool`] keeps the loop off the system allocator and [`handoff`] and
@@ -21,6 +21,7 @@ pub mod process;
 pub mod realtime;
 pub mod replay;
 pub mod robot;
+pub mod ros2_robot;
 pub mod sim_robot;
 pub mod stop_signal;
 pub mod timing;

@@ -7,6 +7,7 @@ use control_proc::controller::Controller;
 use control_proc::events::EventSink;
 use control_proc::process::{ControlLoop, Ports};
 use control_proc::robot::Robot;
+use control_proc::ros2_robot::Ros2Robot;
 use control_proc::{bench, config, realtime, stop_signal, timing};
 use motion::geometry;
 use shm_types::{Bus, monotonic_ns};
@@ -22,7 +23,7 @@ static ALLOCATOR: BlockPool<System> = BlockPool::new(System);
 #[derive(Parser, Debug)]
 #[command(
     version,
-    about = "DINOBot-rs control process: fixed-rate velocity loop, watchdog, sim arm"
+    about = "DINOBot-rs control process: fixed-rate velocity loop, watchdog, sim or ROS 2 arm"
 )]
 #[command(args_conflicts_with_subcommands = true)]
 struct Cli {
@@ -84,13 +85,36 @@ fn run_process(config_path: PathBuf, name: &str, goal: Option<&str>) -> anyhow::
     let goal = goal.map(parse_goal).transpose()?;
     let cfg = &settings.control;
     tracing::info!(
-        "{name}: {} Hz, watchdog {} ms, arm from {}",
+        "{name}: {} Hz, watchdog {} ms, backend {}, arm limits from {}",
         cfg.rate_hz,
         cfg.watchdog_ms,
+        cfg.backend,
         settings.scene_path.display()
     );
-    let mut arm = settings.sim_arm();
-    arm.start().context("starting the sim arm")?;
+    match cfg.backend.as_str() {
+        "ros2" => {
+            let arm = Ros2Robot::new(
+                &cfg.ros2,
+                &settings.wire,
+                settings.arm.limits(),
+                settings.ee_from_camera,
+            );
+            run_loop(&settings, arm, name, goal)
+        }
+        _ => run_loop(&settings, settings.sim_arm(), name, goal),
+    }
+}
+
+/// Starts `arm` and runs the loop on it until a shutdown.
+fn run_loop<R: Robot>(
+    settings: &config::Settings,
+    mut arm: R,
+    name: &str,
+    goal: Option<nalgebra::Isometry3<f64>>,
+) -> anyhow::Result<()> {
+    let cfg = &settings.control;
+    arm.start()
+        .with_context(|| format!("starting the {} arm", arm.backend()))?;
     if let Some(g) = &goal
         && !arm.limits().contains(&g.translation.vector)
     {

@@ -125,6 +125,8 @@ pub struct ControlLoop<R: Robot> {
     last_cycle_ns: Option<u64>,
     rt_tag: &'static str,
     robot_fault: bool,
+    /// The robot's last error while it lasts (the heartbeat's detail leads with it).
+    robot_error: Option<crate::robot::RobotError>,
     ipc_fault: bool,
     last_reading: Option<RobotReading>,
     applied: AppliedTrace,
@@ -159,6 +161,7 @@ impl<R: Robot> ControlLoop<R> {
             last_cycle_ns: None,
             rt_tag,
             robot_fault: false,
+            robot_error: None,
             ipc_fault: false,
             last_reading: None,
             applied: AppliedTrace::default(),
@@ -204,7 +207,7 @@ impl<R: Robot> ControlLoop<R> {
         // from the block pool when it is the global allocator.
         block_pool::serve_this_thread(true);
         let mut n = 0u64;
-        while !self.controller.finished() && max_cycles.is_none_or(|m| n < m) {
+        while !self.finished() && max_cycles.is_none_or(|m| n < m) {
             let start = self.wait();
             self.cycle(start);
             n += 1;
@@ -213,6 +216,20 @@ impl<R: Robot> ControlLoop<R> {
         let now = monotonic_ns();
         self.publish_heartbeat(now, ProcessState::Stopping);
         self.robot.stop();
+    }
+
+    /// The controller has brought the arm to rest after a shutdown, or a shutdown came while
+    /// the robot cannot be read: zero was commanded, and no reading will say more.
+    fn finished(&self) -> bool {
+        self.controller.finished() || (self.controller.stopping() && self.robot_error.is_some())
+    }
+
+    fn robot_failed(&mut self, e: crate::robot::RobotError) {
+        if !self.robot_fault {
+            self.robot_fault = true;
+            self.controller.events().send(Event::RobotFault(e));
+        }
+        self.robot_error = Some(e);
     }
 
     fn fault(&mut self, what: &'static str) {
@@ -285,31 +302,36 @@ impl<R: Robot> ControlLoop<R> {
         let mut trace = Trace::new(self.seq + 1);
         let reading = match self.robot.read() {
             Ok(r) => {
-                self.robot_fault = false;
+                if self.robot_fault {
+                    self.robot_fault = false;
+                    self.robot_error = None;
+                    self.controller.events().send(Event::RobotRecovered);
+                }
                 r
             }
             Err(e) => {
-                if !self.robot_fault {
-                    self.robot_fault = true;
-                    self.controller.events().send(Event::RobotFault(e));
-                }
-                // Unsure of the state: command zero and publish nothing new.
+                self.robot_failed(e);
+                // Unsure of the state: command zero and publish no state; commands (a
+                // shutdown) still count and the heartbeat says why.
                 let _ =
                     self.robot
                         .command(&Vector6::zeros(), self.controller.gripper_command(), dt);
+                self.controller.commanded_rest();
+                self.drain_inputs(now);
+                self.heartbeat_if_due(now);
                 return;
             }
         };
-        trace.stamp(Stage::Captured);
+        match reading.measured_ns {
+            Some(t) => trace.stamps_ns[Stage::Captured as usize] = t.max(1),
+            None => trace.stamp(Stage::Captured),
+        }
         self.drain_inputs(now);
         let out = self.controller.step(&reading, now, dt);
         let sent = self.robot.command(&out.twist, out.gripper, dt);
         self.applied.update(&out.applied, sent.is_ok());
         if let Err(e) = sent {
-            if !self.robot_fault {
-                self.robot_fault = true;
-                self.controller.events().send(Event::RobotFault(e));
-            }
+            self.robot_failed(e);
             let _ = self.robot.command(&Vector6::zeros(), out.gripper, dt);
         }
         self.last_reading = Some(reading);
@@ -364,6 +386,16 @@ impl<R: Robot> ControlLoop<R> {
         let timing = self.stats.snapshot();
         let job = self.controller.job();
         let mut detail = StackText::new();
+        // The robot's error first, short: the 96 bytes must keep the topic it names.
+        match self.robot_error {
+            Some(crate::robot::RobotError::Communication(what)) => {
+                let _ = write!(detail, "{what} | ");
+            }
+            Some(e) => {
+                let _ = write!(detail, "{e} | ");
+            }
+            None => {}
+        }
         let _ = write!(
             detail,
             "{:?} job {} {:?} steps {} | {} spin {} us | p99 {} us, {} missed",

@@ -34,11 +34,14 @@ pub struct RobotReading {
     pub gripper: f32,
     /// Whether the last motion was stopped at the workspace boundary.
     pub workspace_clamped: bool,
+    /// When the pose was measured, CLOCK_MONOTONIC ns, where the backend knows (a stamped
+    /// message); `None`: as it is read.
+    pub measured_ns: Option<u64>,
 }
 
 /// A robot arm with a gripper, commanded by end-effector twists.
 pub trait Robot {
-    /// Short backend name for logs ("sim").
+    /// Short backend name for logs ("sim", "ros2").
     fn backend(&self) -> &'static str;
 
     /// Called once before the first cycle (power up, connect, enable).

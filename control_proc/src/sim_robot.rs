@@ -38,6 +38,7 @@ impl Robot for SimArm {
             ee_twist: self.twist(),
             gripper: self.gripper(),
             workspace_clamped: self.clamped(),
+            measured_ns: None,
         })
     }
 

@@ -1,5 +1,5 @@
 //! The one log set-up of every binary: `tracing` to stderr (stdout stays for a tool's own
-//! output: reports, paths, JSON), filtered by `RUST_LOG` (default `info`), with ANSI colour
+//! output: reports, paths, JSON), filtered by `RUST_LOG` (default `info`, RustDDS's own at `warn`), with ANSI colour
 //! only when stderr is a terminal, so a log written to a file or a pipe is plain text.
 
 use std::io::IsTerminal;
@@ -7,7 +7,8 @@ use std::io::IsTerminal;
 /// Installs the subscriber; call once, first thing in `main`.
 pub fn init() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        // RustDDS logs every discovery step at info: only its warnings are news here.
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,rustdds=warn"));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

@@ -193,6 +193,13 @@ impl Controller {
         self.status
     }
 
+    /// The loop commanded zero outside [`Controller::step`] (the robot could not be read):
+    /// the limiter ramps up from rest again when readings return, instead of jumping back
+    /// to the speed it had before.
+    pub fn commanded_rest(&mut self) {
+        self.limiter.set_current(Vector6::zeros());
+    }
+
     /// The gripper command.
     pub fn gripper_command(&self) -> f32 {
         self.gripper

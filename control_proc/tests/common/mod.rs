@@ -42,6 +42,8 @@ impl ControlProcess {
     }
 
     /// Sends SIGTERM and waits for the exit.
+    // Each test binary compiles this module; not every one stops its process by signal.
+    #[allow(dead_code)]
     pub fn terminate(&mut self) -> ExitStatus {
         // SAFETY: plain kill(2) on our own child's pid.
         unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
