@@ -461,3 +461,176 @@ fn loop_stats_record_and_snapshot_do_not_allocate() {
     assert_eq!(stats.cycles(), 100_001);
     assert!(stats.snapshot().missed_deadlines > 0);
 }
+
+/// The arm peer of [`ros2_backend_cycles_make_no_system_allocations`]: a simulated arm on
+/// ROS 2 on its own thread, stepped by the twists it receives, its pose published every
+/// 4 ms except while `paused` (the robot lost).
+fn ros2_arm_peer(
+    params: control_proc::ArmParams,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    paused: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<u64> {
+    use ros2_io::msg::builtin_interfaces::Time;
+    use ros2_io::msg::geometry_msgs::{PoseStamped, TwistStamped};
+    use ros2_io::msg::std_msgs::Header;
+    use ros2_io::{Qos, Wire, WireConfig, topics};
+    use std::sync::atomic::Ordering;
+    std::thread::spawn(move || {
+        let mut arm = params.sim_arm();
+        let mut wire = Wire::open(&WireConfig::default(), "arm_peer").unwrap();
+        let twists = wire
+            .subscription::<TwistStamped>(topics::TWIST_COMMAND, &Qos::reliable())
+            .unwrap();
+        let poses = wire
+            .publisher::<PoseStamped>(topics::TOOL_POSE, &Qos::sensor_data())
+            .unwrap();
+        let (mut twist, mut received) = ([0.0; 6], 0u64);
+        while !stop.load(Ordering::Relaxed) {
+            for t in twists.take_all().unwrap() {
+                twist = t.message.twist.to_array();
+                received += 1;
+            }
+            arm.step(&nalgebra::Vector6::from(twist), 0.0, 0.004);
+            if !paused.load(Ordering::Relaxed) {
+                let p = arm.pose();
+                let (t, q) = (p.translation.vector, p.rotation.coords);
+                let pose =
+                    ros2_io::msg::geometry_msgs::Pose::new([t.x, t.y, t.z], [q.x, q.y, q.z, q.w]);
+                poses
+                    .publish(PoseStamped {
+                        header: Header::new(Time::now(), topics::BASE_FRAME),
+                        pose,
+                    })
+                    .unwrap();
+            }
+            std::thread::sleep(std::time::Duration::from_millis(4));
+        }
+        received
+    })
+}
+
+#[test]
+fn ros2_backend_cycles_make_no_system_allocations() {
+    use control_proc::ros2_robot::Ros2Robot;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    if ros2_io::netns::isolate("ros2_backend_cycles_make_no_system_allocations") {
+        return;
+    }
+    let namespace = format!("noallocros{}", std::process::id());
+    let bus = Bus::with_namespace("control", &namespace, true).unwrap();
+    let tester = Bus::with_namespace("tester", &namespace, true).unwrap();
+    let commands = tester.publisher::<Commands>().unwrap();
+    let twists = tester.publisher::<TwistCommands>().unwrap();
+    let states = tester.subscriber::<RobotStates>().unwrap();
+    let heartbeats = tester.subscriber::<Heartbeats>().unwrap();
+
+    let params = config::parse_arm(Path::new("scene.toml"), ARM).unwrap();
+    let (stop, paused) = (
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(AtomicBool::new(false)),
+    );
+    let peer = ros2_arm_peer(params.clone(), stop.clone(), paused.clone());
+    let cfg = ControlConfig {
+        backend: "ros2".into(),
+        replay_max_samples: 1000,
+        ..ControlConfig::default()
+    };
+    let mut robot = Ros2Robot::new(
+        &cfg.ros2,
+        &ros2_io::WireConfig::default(),
+        params.limits(),
+        params.ee_from_camera.isometry(),
+    );
+    robot.start().unwrap();
+    let ctl = Controller::new(
+        &cfg,
+        robot.limits(),
+        robot.ee_from_camera(),
+        EventSink::channel().0,
+    )
+    .unwrap();
+    let ports = Ports::open(&bus).unwrap();
+    let mut control = ControlLoop::new("control", ports, robot, ctl, cfg.period_ns(), 10.0, "test");
+    let _ = states.receive();
+    let _ = heartbeats.receive();
+    // Uncounted: until the peer's poses arrive (discovery), the loop holds the arm.
+    let t0 = std::time::Instant::now();
+    let mut seen_states = 0u64;
+    while seen_states == 0 {
+        assert!(t0.elapsed().as_secs() < 30, "no pose from the peer in 30 s");
+        let tick = control.wait();
+        control.cycle(tick);
+        while let Ok(Some(_)) = states.receive() {
+            seen_states += 1;
+        }
+    }
+    commands
+        .send_copy(command(CommandKind::VelocityMode, 0, 0, Pose::IDENTITY, ""))
+        .unwrap();
+    block_pool::serve_this_thread(true);
+    let pool_before = GLOBAL.stats();
+    COUNTS.with(|c| c.set(ZERO));
+    let (mut modes, mut beats) = (Vec::with_capacity(4096), Vec::with_capacity(256));
+    for i in 0..2000u64 {
+        let tick = control.wait();
+        twists
+            .send_copy(TwistCommand::now(i, [0.02, 0.0, 0.0, 0.0, 0.0, 0.0], 0.0))
+            .unwrap();
+        // The robot lost for 300 ms: the stale-pose path is counted too.
+        if i == 800 {
+            paused.store(true, Ordering::Relaxed);
+        }
+        if i == 950 {
+            paused.store(false, Ordering::Relaxed);
+        }
+        counted(|| control.cycle(tick));
+        while let Ok(Some(s)) = states.receive() {
+            modes.push((s.mode, s.ee_twist[0]));
+        }
+        while let Ok(Some(h)) = heartbeats.receive() {
+            beats.push((h.state, h.detail));
+        }
+    }
+    block_pool::serve_this_thread(false);
+    let pool_after = GLOBAL.stats();
+    stop.store(true, Ordering::Relaxed);
+    let received = peer.join().unwrap();
+    drop((control, commands, twists, states, heartbeats, tester, bus));
+    shm_types::bus::remove_namespace_files(&namespace);
+    let c = counts();
+    assert_eq!((c.allocs, c.frees), (0, 0), "{c:?}");
+    assert_eq!(pool_after.overflowed, pool_before.overflowed);
+    assert_eq!(pool_after.in_use, pool_before.in_use, "{pool_after:?}");
+    // And the cycles did what they should: the peer moved the arm, the stale poses
+    // degraded the heartbeat with the topic named, and the arm moved again after.
+    assert!(received > 1000, "{received} twists reached the peer");
+    assert!(
+        modes
+            .iter()
+            .filter(|(m, v)| *m == ControlMode::Velocity && *v > 0.01)
+            .count()
+            > 500,
+        "the arm did not follow the jog"
+    );
+    let degraded = beats
+        .iter()
+        .filter(|(s, d)| {
+            *s == shm_types::ProcessState::Degraded && d.as_str().contains("/dinobot/tool_pose")
+        })
+        .count();
+    assert!(
+        degraded >= 1,
+        "{:?}",
+        beats
+            .iter()
+            .map(|(s, d)| (s, d.as_str()))
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        modes[modes.len() - 100..]
+            .iter()
+            .all(|(m, v)| *m == ControlMode::Velocity && *v > 0.01),
+        "not moving again at the end"
+    );
+}
