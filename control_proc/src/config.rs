@@ -525,6 +525,8 @@ pub enum PoseSource {
 /// gripper_command_topic = "/dinobot/gripper/command"   # std_msgs/Float64 out, 0 open..1 closed
 /// gripper_state_topic = "/dinobot/gripper/state"       # std_msgs/Float64 in ("" = the command)
 /// arm_reset_topic = ""                 # simulators only: ResetArm publishes the pose here
+/// camera_frame = ""                    # set: the hand-eye calibration is tool_frame to this
+///                                      # frame on /tf_static (or /tf), read at start-up
 /// twist_qos = { reliability = "reliable", depth = 10 }   # MoveIt Servo's input profile
 /// pose_qos = { reliability = "best_effort", depth = 5 }  # matches any writer
 /// gripper_qos = { reliability = "reliable", depth = 10 }
@@ -558,6 +560,10 @@ pub struct Ros2Config {
     /// Simulators only: `ResetArm` publishes its pose (PoseStamped, base frame) here;
     /// empty: refused, as a real arm cannot teleport.
     pub arm_reset_topic: String,
+    /// The camera's frame: when set, the hand-eye calibration is the transform from
+    /// `tool_frame` to it on the tf tree (`tf_static_topic`, or `tf_topic`), waited for at
+    /// start-up and checked to be a rotation; instead of `[control] ee_from_camera`.
+    pub camera_frame: String,
     /// QoS of the twist topic.
     pub twist_qos: ros2_io::Qos,
     /// QoS of the pose (or tf) and gripper-state subscriptions.
@@ -581,6 +587,7 @@ impl Default for Ros2Config {
             gripper_command_topic: topics::GRIPPER_COMMAND.into(),
             gripper_state_topic: topics::GRIPPER_STATE.into(),
             arm_reset_topic: String::new(),
+            camera_frame: String::new(),
             twist_qos: ros2_io::Qos::reliable(),
             pose_qos: ros2_io::Qos::sensor_data(),
             gripper_qos: ros2_io::Qos::reliable(),
@@ -640,6 +647,12 @@ impl Ros2Config {
             if frame.is_empty() {
                 return Err(invalid(field, "must name a frame".into()));
             }
+        }
+        if self.camera_frame == self.tool_frame {
+            return Err(invalid(
+                "control.ros2.camera_frame",
+                "must differ from tool_frame".into(),
+            ));
         }
         if self.tool_frame == self.base_frame {
             return Err(invalid(
@@ -738,7 +751,17 @@ impl ControlConfig {
         let invalid = |field: &str, message: String| ConfigError::invalid(path, field, message);
         match self.backend.as_str() {
             "sim" => {}
-            "ros2" => self.ros2.validate(path, self.watchdog_ms)?,
+            "ros2" => {
+                self.ros2.validate(path, self.watchdog_ms)?;
+                if !self.ros2.camera_frame.is_empty() && self.ee_from_camera.is_some() {
+                    return Err(invalid(
+                        "control.ros2.camera_frame",
+                        "and control.ee_from_camera both give the hand-eye calibration: \
+                         keep one"
+                            .into(),
+                    ));
+                }
+            }
             other => {
                 return Err(invalid(
                     "control.backend",

@@ -281,3 +281,130 @@ fn a_killed_robot_peer_stops_the_arm_within_a_watchdog_period_and_a_new_one_is_d
     );
     assert!(watch.seen.last().unwrap().1[0] > 0.02);
 }
+
+/// Publishes, until dropped, the tool pose (PoseStamped at 250 Hz) and `camera` as the
+/// static transform tool0 -> camera_color_optical_frame, from a thread of the test.
+struct TfPeer {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl TfPeer {
+    fn start(camera: ros2_io::msg::geometry_msgs::Transform) -> Self {
+        use ros2_io::msg::geometry_msgs::TransformStamped;
+        use ros2_io::msg::tf2_msgs::TFMessage;
+        use std::sync::atomic::Ordering;
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut wire = Wire::open(&WireConfig::default(), "tf_peer").unwrap();
+            let fixed = wire
+                .publisher::<TFMessage>("/tf_static", &Qos::latched())
+                .unwrap();
+            let poses = wire
+                .publisher::<PoseStamped>(topics::TOOL_POSE, &Qos::sensor_data())
+                .unwrap();
+            fixed
+                .publish(TFMessage {
+                    transforms: vec![TransformStamped {
+                        header: Header::new(Time::now(), topics::TOOL_FRAME),
+                        child_frame_id: topics::CAMERA_FRAME.into(),
+                        transform: camera,
+                    }],
+                })
+                .unwrap();
+            while !flag.load(Ordering::Relaxed) {
+                poses
+                    .publish(PoseStamped {
+                        header: Header::new(Time::now(), topics::BASE_FRAME),
+                        pose: Pose::new([0.0, 0.0, 0.43], [1.0, 0.0, 0.0, 0.0]),
+                    })
+                    .unwrap();
+                std::thread::sleep(Duration::from_millis(4));
+            }
+        });
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for TfPeer {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+#[test]
+fn the_hand_eye_calibration_comes_from_tf_static_and_must_be_a_rotation() {
+    use ros2_io::msg::geometry_msgs::{Quaternion, Transform, Vector3};
+    if ros2_io::netns::isolate(
+        "the_hand_eye_calibration_comes_from_tf_static_and_must_be_a_rotation",
+    ) {
+        return;
+    }
+    let extra =
+        "backend = \"ros2\"\n\n[control.ros2]\ncamera_frame = \"camera_color_optical_frame\"\n";
+    // A quarter turn about z, 6 cm along y.
+    let s = std::f64::consts::FRAC_1_SQRT_2;
+    let good = Transform {
+        translation: Vector3 {
+            x: 0.0,
+            y: 0.06,
+            z: -0.1,
+        },
+        rotation: Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: s,
+            w: s,
+        },
+    };
+    {
+        let _peer = TfPeer::start(good);
+        let control = common::ControlProcess::start("tfgood", extra);
+        let bus = Bus::with_namespace("tester", &control.namespace, true).unwrap();
+        let states = bus.subscriber::<RobotStates>().unwrap();
+        let t0 = Instant::now();
+        let state = loop {
+            if let Ok(Some(s)) = states.receive() {
+                break *s.payload();
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "no robot state in 30 s"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let e = state.ee_from_camera;
+        assert!(
+            (e.translation[1] - 0.06).abs() < 1e-12 && (e.translation[2] + 0.1).abs() < 1e-12,
+            "{e:?}"
+        );
+        assert!(
+            (e.rotation_xyzw[2] - s).abs() < 1e-12 && (e.rotation_xyzw[3] - s).abs() < 1e-12,
+            "{e:?}"
+        );
+    }
+    // A scaled quaternion is no rotation: control refuses to start, saying why.
+    let bad = Transform {
+        rotation: Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.2,
+        },
+        ..good
+    };
+    let _peer = TfPeer::start(bad);
+    let mut control = common::ControlProcess::start_piped("tfbad", extra);
+    let status = control.child.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(control.child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(!status.success());
+    assert!(err.contains("not a rotation"), "{err}");
+}

@@ -3,8 +3,9 @@
 //!
 //! Every DDS call happens on one helper thread ([`wire_thread`]); the loop thread only
 //! moves plain values through the lock-free [`crate::handoff`] queues: its command goes out
-//! as one value per cycle, and the poses, gripper states and hand-eye transforms the helper
-//! decoded come back the same way. So a cycle neither blocks on the wire nor allocates.
+//! as one value per cycle, and the poses and gripper states the helper decoded come back
+//! the same way. So a cycle neither blocks on the wire nor allocates. A hand-eye
+//! calibration on the tf tree (`camera_frame`) is read once, at start-up.
 //!
 //! A pose older than `pose_timeout_ms` by its stamp, or none, is a failed [`Robot::read`]:
 //! the loop commands zero twist and beats `Degraded` with the error, which names the topic.
@@ -26,8 +27,9 @@ use std::time::Duration;
 /// Values queued each way: enough for a helper preempted for a few dozen cycles.
 const QUEUE: usize = 64;
 
-/// How long `start` waits for the helper to open its participant and topics.
-const START_TIMEOUT: Duration = Duration::from_secs(20);
+/// How long `start` waits for the helper to open its participant and topics (and read the
+/// hand-eye transform, which it waits 10 s for).
+const START_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// From the loop to the DDS thread.
 #[derive(Debug, Clone, Copy)]
@@ -173,7 +175,11 @@ impl Robot for Ros2Robot {
             .spawn(move || wire_thread::run(&cfg, &wire, from_loop, to_loop, ready_tx))
             .map_err(|_| RobotError::Communication("cannot start the ROS 2 thread"))?;
         match ready_rx.recv_timeout(START_TIMEOUT) {
-            Ok(Ok(())) => {}
+            Ok(Ok(hand_eye)) => {
+                if let Some(ee_from_camera) = hand_eye {
+                    self.ee_from_camera = ee_from_camera;
+                }
+            }
             Ok(Err(why)) => {
                 tracing::error!("ros2 backend: {why}");
                 let _ = helper.join();
@@ -183,7 +189,7 @@ impl Robot for Ros2Robot {
             }
             Err(_) => {
                 return Err(RobotError::Communication(
-                    "the ROS 2 participant did not open within 20 s",
+                    "the ROS 2 participant did not open within 30 s",
                 ));
             }
         }

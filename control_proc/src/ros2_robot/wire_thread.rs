@@ -40,7 +40,7 @@ enum PoseInput {
 /// The open topics.
 struct Io {
     cfg: Ros2Config,
-    _wire: Wire,
+    wire: Wire,
     twist: Publisher<TwistStamped>,
     gripper: Publisher<Float64>,
     reset: Option<Publisher<PoseStamped>>,
@@ -51,21 +51,34 @@ struct Io {
     warned: Option<Instant>,
 }
 
-/// Runs until the loop's sender is gone; says on `ready` whether the topics opened.
+/// How long start-up waits for the hand-eye transform on the tf tree.
+const HAND_EYE_WAIT: Duration = Duration::from_secs(10);
+
+/// Runs until the loop's sender is gone; says on `ready` whether the topics opened, with
+/// the hand-eye calibration when it comes from the tf tree (`camera_frame`).
 pub(super) fn run(
     cfg: &Ros2Config,
     wire: &WireConfig,
     from_loop: Receiver<ToWire>,
     to_loop: Sender<FromWire>,
-    ready: mpsc::Sender<Result<(), String>>,
+    ready: mpsc::Sender<Result<Option<Isometry3<f64>>, String>>,
 ) {
-    let mut io = match Io::open(cfg, wire) {
-        Ok(io) => {
-            let _ = ready.send(Ok(()));
+    let opened = Io::open(cfg, wire).map_err(|e| e.to_string());
+    let opened = opened.and_then(|mut io| {
+        let hand_eye = if cfg.camera_frame.is_empty() {
+            None
+        } else {
+            Some(read_hand_eye(&mut io.wire, cfg)?)
+        };
+        Ok((io, hand_eye))
+    });
+    let mut io = match opened {
+        Ok((io, hand_eye)) => {
+            let _ = ready.send(Ok(hand_eye));
             io
         }
         Err(e) => {
-            let _ = ready.send(Err(e.to_string()));
+            let _ = ready.send(Err(e));
             return;
         }
     };
@@ -155,7 +168,7 @@ impl Io {
             .transpose()?;
         Ok(Self {
             cfg: cfg.clone(),
-            _wire: wire,
+            wire,
             twist,
             gripper,
             reset,
@@ -324,6 +337,54 @@ impl Io {
         }
         twist
     }
+}
+
+/// `tool_frame` to `camera_frame` from the tf tree, waited for up to [`HAND_EYE_WAIT`]; a
+/// transform whose quaternion is not of unit length (to 1e-6) is no rotation and refused.
+fn read_hand_eye(wire: &mut Wire, cfg: &Ros2Config) -> Result<Isometry3<f64>, String> {
+    let open = |wire: &mut Wire, topic: &str, qos: &Qos| {
+        wire.subscription::<TFMessage>(topic, qos)
+            .map_err(|e| e.to_string())
+    };
+    let fixed = open(wire, &cfg.tf_static_topic, &Qos::latched())?;
+    let dynamic = open(wire, &cfg.tf_topic, &cfg.pose_qos)?;
+    let (tool, camera) = (&cfg.tool_frame, &cfg.camera_frame);
+    let mut tree = TfTree::default();
+    let start = Instant::now();
+    while start.elapsed() < HAND_EYE_WAIT {
+        for (sub, is_static) in [(&fixed, true), (&dynamic, false)] {
+            while let Ok(Some(r)) = sub.take() {
+                for t in &r.message.transforms {
+                    let q = t.transform.rotation;
+                    let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+                    let hand_eye = t.header.frame_id == *tool && t.child_frame_id == *camera;
+                    if hand_eye && (norm - 1.0).abs() > 1e-6 {
+                        return Err(format!(
+                            "the hand-eye transform {tool} -> {camera} on {} has a quaternion \
+                             of length {norm}: not a rotation",
+                            sub.topic()
+                        ));
+                    }
+                    if let Some(p) = isometry(&Pose::from(t.transform)) {
+                        let stamp = (!is_static).then(|| t.header.stamp.as_nanos());
+                        tree.set(&t.header.frame_id, &t.child_frame_id, p, stamp);
+                    }
+                }
+            }
+        }
+        if let Some((tool_from_camera, _)) = tree.lookup(tool, camera) {
+            tracing::info!(
+                "ros2 backend: hand-eye calibration {tool} -> {camera} from the tf tree: {tool_from_camera}"
+            );
+            return Ok(tool_from_camera);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Err(format!(
+        "no transform {tool} -> {camera} on {} or {} within {HAND_EYE_WAIT:?} (control.ros2.camera_frame): \
+         is the camera's static transform published?",
+        cfg.tf_static_topic, cfg.tf_topic
+    ))
 }
 
 /// Records a tf message's links; the tool's pose in the base frame when a moving link of

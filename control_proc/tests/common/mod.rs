@@ -17,6 +17,16 @@ impl ControlProcess {
     /// Starts control_proc at `rate_hz` on the repository's tabletop scene, with `extra`
     /// appended to its `[control]` table.
     pub fn start(label: &str, extra: &str) -> Self {
+        Self::spawn(label, extra, false)
+    }
+
+    /// As [`ControlProcess::start`], its stderr piped to the test.
+    #[allow(dead_code)]
+    pub fn start_piped(label: &str, extra: &str) -> Self {
+        Self::spawn(label, extra, true)
+    }
+
+    fn spawn(label: &str, extra: &str, piped: bool) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let scene = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenes/tabletop.toml");
         let config = dir.path().join("dinobot.toml");
@@ -32,6 +42,11 @@ impl ControlProcess {
         let child = Command::new(env!("CARGO_BIN_EXE_control_proc"))
             .args(["--config", config.to_str().unwrap(), "--name", "control"])
             .env("DINOBOT_NAMESPACE", &namespace)
+            .stderr(if piped {
+                std::process::Stdio::piped()
+            } else {
+                std::process::Stdio::inherit()
+            })
             .spawn()
             .unwrap();
         ControlProcess {
