@@ -10,6 +10,11 @@
 //! perception_proc taking the newest frame whenever it is free (its model is slower than the
 //! camera, so it never waits); if it cannot start, the load is perception_proc's own forward-
 //! pass benchmark, and the report says which load was used.
+//!
+//! With `--robot ros2` the two phases are the robot backends instead, perception idle in
+//! both: control_proc driving the simulated arm in-process (`sim`), then driving an arm on
+//! ROS 2 (`ros2`: [`crate::arm_peer`] on a thread of the bench, over DDS on loopback), each
+//! from a copy of the config whose `[control] backend` says which.
 
 use crate::config::{Config, ProcessSpec};
 use crate::launch;
@@ -179,7 +184,12 @@ impl Bench {
     }
 
     fn start(&self, spec: &ProcessSpec) -> Result<Proc, BenchError> {
-        let child = launch::spawn(spec, &self.config, &self.namespace)
+        self.start_with(spec, &self.config)
+    }
+
+    /// Starts `spec` with `config` as its `{config}`.
+    fn start_with(&self, spec: &ProcessSpec, config: &Config) -> Result<Proc, BenchError> {
+        let child = launch::spawn(spec, config, &self.namespace)
             .map_err(|e| BenchError::Peer(e.to_string()))?;
         Ok(Proc {
             name: spec.name.clone(),
@@ -251,16 +261,21 @@ impl Bench {
             .map_or(0.0, |hb| hb.rate_hz)
     }
 
-    /// One phase: a fresh control_proc for `length`, figures from its last heartbeat.
+    /// One phase: a fresh control_proc for `length`, figures from its last heartbeat;
+    /// `control_config` (default: the bench's) is the config control is started with.
     fn phase(
         &mut self,
         name: &str,
         length: Duration,
         camera: &mut Proc,
         mut perception: Option<&mut Proc>,
+        control_config: Option<&Config>,
     ) -> Result<PhaseReport, BenchError> {
         let spec = self.spec(node::names::CONTROL)?;
-        let mut control = self.start(&spec)?;
+        let mut control = match control_config {
+            Some(c) => self.start_with(&spec, c)?,
+            None => self.start(&spec)?,
+        };
         self.wait_until(&mut control, spec.startup_timeout(), "running", |_| true)?;
         let at_start = self.beat_of(&control).expect("waited for it").timing;
         let start = Instant::now();
@@ -360,9 +375,9 @@ impl Bench {
             "sending frames",
             |hb| hb.rate_hz > 0.0,
         )?;
-        let idle = self.phase("idle", length, &mut camera, None)?;
+        let idle = self.phase("idle", length, &mut camera, None, None)?;
         let (mut perception, load) = self.start_load(&camera)?;
-        let loaded = self.phase("loaded", length, &mut camera, Some(&mut perception))?;
+        let loaded = self.phase("loaded", length, &mut camera, Some(&mut perception), None)?;
         drop(perception);
         drop(camera);
         let period_us = control_period_us(&self.config);
@@ -386,6 +401,175 @@ impl Bench {
             loaded,
         })
     }
+}
+
+/// `supervisor bench jitter --robot ros2`: the same loop on the two robot backends.
+#[derive(Debug, Clone, Serialize)]
+pub struct BackendReport {
+    /// Control loop period, us.
+    pub period_us: f64,
+    /// 1-minute load average when the benchmark started.
+    pub load_average: f64,
+    /// The `sim` backend (the simulated arm in control's process).
+    pub sim: PhaseReport,
+    /// The `ros2` backend (an arm peer over DDS).
+    pub ros2: PhaseReport,
+    /// ros2 p99 period error / sim p99 period error.
+    pub p99_ratio: f64,
+    /// The same with both p99s raised to at least [`RATIO_FLOOR_US`].
+    pub p99_ratio_floored: f64,
+    /// Twists the arm peer received in the ros2 phase.
+    pub twists_received: u64,
+}
+
+/// The ratio `--robot ros2` is held to.
+pub const BACKEND_P99_TARGET: f64 = 1.2;
+
+/// Runs control on the `sim` backend, then on `ros2` against an arm peer, perception
+/// idle, the camera running; `seconds` each.
+pub fn run_backends(
+    config_path: &std::path::Path,
+    seconds: f64,
+) -> Result<BackendReport, BenchError> {
+    if !(0.5..=3600.0).contains(&seconds) {
+        return Err(BenchError::Invalid(format!(
+            "--seconds {seconds}: must be between 0.5 and 3600"
+        )));
+    }
+    let config = Config::load(config_path).map_err(|e| BenchError::Invalid(e.to_string()))?;
+    let sim_config = BackendConfig::write(config_path, "sim")?;
+    let ros2_config = BackendConfig::write(config_path, "ros2")?;
+    let ros2_settings = control_proc::config::load(&ros2_config.path)
+        .map_err(|e| BenchError::Invalid(e.to_string()))?;
+    let load_average = evaluation::machine::load_average();
+    let ns = format!("bench_jitter_robot_{}", std::process::id());
+    let length = Duration::from_secs_f64(seconds);
+    let result = (|| {
+        let mut bench = Bench::new(config, &ns)?;
+        let camera_spec = bench.spec(node::names::CAMERA)?;
+        let mut camera = bench.start(&camera_spec)?;
+        bench.wait_until(
+            &mut camera,
+            camera_spec.startup_timeout(),
+            "sending frames",
+            |hb| hb.rate_hz > 0.0,
+        )?;
+        let sim = bench.phase("sim", length, &mut camera, None, Some(&sim_config.config))?;
+        let peer = crate::arm_peer::ArmPeer::start(
+            &ros2_settings.control.ros2,
+            &ros2_settings.wire,
+            &ros2_settings.arm,
+        )
+        .map_err(|e| BenchError::Peer(format!("the bench's arm peer: {e}")))?;
+        let ros2 = bench.phase("ros2", length, &mut camera, None, Some(&ros2_config.config))?;
+        let twists_received = peer.twists_received();
+        drop(peer);
+        drop(camera);
+        let p99_ratio = stats::ratio(ros2.p99_us, sim.p99_us).unwrap_or(f64::NAN);
+        Ok(BackendReport {
+            period_us: ros2_settings.control.period_ns() as f64 / 1e3,
+            load_average,
+            p99_ratio_floored: floored_ratio(ros2.p99_us, sim.p99_us),
+            p99_ratio,
+            twists_received,
+            sim,
+            ros2,
+        })
+    })();
+    shm_types::bus::remove_namespace_files(&ns);
+    result
+}
+
+/// A copy of the config beside it (relative paths stay valid) whose `[control] backend` is
+/// set; removed when dropped.
+struct BackendConfig {
+    path: std::path::PathBuf,
+    config: Config,
+}
+
+impl BackendConfig {
+    fn write(original: &std::path::Path, backend: &str) -> Result<Self, BenchError> {
+        let invalid = |e: String| BenchError::Invalid(format!("{}: {e}", original.display()));
+        let text = std::fs::read_to_string(original).map_err(|e| invalid(e.to_string()))?;
+        let mut doc: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| invalid(e.to_string()))?;
+        let control = doc
+            .entry("control")
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let Some(control) = control.as_table_mut() else {
+            return Err(invalid("[control] is not a table".into()));
+        };
+        control.insert("backend".into(), toml::Value::String(backend.into()));
+        let folder = original.parent().unwrap_or(std::path::Path::new("."));
+        let path = folder.join(format!(".jitter-{backend}-{}.toml", std::process::id()));
+        std::fs::write(
+            &path,
+            toml::to_string(&doc).map_err(|e| invalid(e.to_string()))?,
+        )
+        .map_err(|e| invalid(format!("writing {}: {e}", path.display())))?;
+        let config = Config::load(&path).map_err(|e| invalid(e.to_string()));
+        match config {
+            Ok(config) => Ok(Self { path, config }),
+            Err(e) => {
+                let _ = std::fs::remove_file(&path);
+                Err(e)
+            }
+        }
+    }
+}
+
+impl Drop for BackendConfig {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// The side-by-side table of `--robot ros2`.
+pub fn backend_table(r: &BackendReport) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "control loop jitter by robot backend: period {:.0} us, {:.0} s per phase, perception          idle, camera running, load average {:.2} at start",
+        r.period_us, r.sim.seconds, r.load_average
+    );
+    let _ = writeln!(
+        out,
+        "{:<8} {:>9} {:>9} {:>9} {:>9} {:>8} {:>8}",
+        "BACKEND", "P50 us", "P99 us", "MAX us", "CYCLES", "MISSED", "START"
+    );
+    for p in [&r.sim, &r.ros2] {
+        let _ = writeln!(
+            out,
+            "{:<8} {:>9.1} {:>9.1} {:>9.1} {:>9} {:>8} {:>8}",
+            p.phase,
+            p.p50_us,
+            p.p99_us,
+            p.max_us,
+            p.cycles,
+            p.missed_deadlines,
+            p.missed_at_startup
+        );
+    }
+    let _ = writeln!(
+        out,
+        "ros2: the arm peer (a thread of this bench, over DDS on loopback) received {} twists",
+        r.twists_received
+    );
+    let _ = writeln!(out, "control reports (ros2): {}", r.ros2.control_detail);
+    let _ = writeln!(
+        out,
+        "p99 ratio (ros2 / sim): {:.2}x ({:.2}x with both p99s at least {RATIO_FLOOR_US} us)",
+        r.p99_ratio, r.p99_ratio_floored
+    );
+    let met = r.p99_ratio_floored <= BACKEND_P99_TARGET;
+    let _ = writeln!(
+        out,
+        "target: ros2 p99 <= {BACKEND_P99_TARGET}x sim (floored): {}",
+        if met { "met" } else { "MISSED" }
+    );
+    out
 }
 
 /// `loaded / idle` with both raised to at least [`RATIO_FLOOR_US`].
@@ -550,6 +734,71 @@ mod tests {
         // ...but 45 us against 0.4 us is, measured from the floor.
         assert_eq!(floored_ratio(45.0, 0.4), 4.5);
         assert_eq!(floored_ratio(150.0, 100.0), 1.5);
+    }
+
+    #[test]
+    fn a_backend_copy_of_the_config_sits_beside_it_and_goes_away() {
+        let dir = tempfile::tempdir().unwrap();
+        let original = dir.path().join("dinobot.toml");
+        let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../dinobot.toml");
+        let text = std::fs::read_to_string(&repo).unwrap().replace(
+            "scenes/tabletop.toml",
+            &repo
+                .parent()
+                .unwrap()
+                .join("scenes/tabletop.toml")
+                .display()
+                .to_string(),
+        );
+        std::fs::write(&original, text).unwrap();
+        let path = {
+            let copy = BackendConfig::write(&original, "ros2").unwrap();
+            assert_eq!(copy.path.parent(), original.parent());
+            let settings = control_proc::config::load(&copy.path).unwrap();
+            assert_eq!(settings.control.backend, "ros2");
+            // Everything else as in the original.
+            let before = control_proc::config::load(&original).unwrap();
+            assert_eq!(settings.control.rate_hz, before.control.rate_hz);
+            assert_eq!(
+                copy.config.processes.len(),
+                Config::load(&original).unwrap().processes.len()
+            );
+            copy.path.clone()
+        };
+        assert!(!path.exists(), "removed when dropped");
+    }
+
+    #[test]
+    fn the_backend_table_holds_ros2_to_its_target() {
+        let phase = |name: &str, p99: f64| PhaseReport {
+            phase: name.into(),
+            seconds: 10.0,
+            cycles: 5000,
+            missed_deadlines: 0,
+            missed_at_startup: 0,
+            p50_us: 0.0,
+            p99_us: p99,
+            max_us: 50.0,
+            control_detail: String::new(),
+            camera_hz: 30.0,
+            perception_hz: 0.0,
+        };
+        let mut r = BackendReport {
+            period_us: 2000.0,
+            load_average: 1.0,
+            sim: phase("sim", 2.0),
+            ros2: phase("ros2", 11.0),
+            p99_ratio: 5.5,
+            p99_ratio_floored: floored_ratio(11.0, 2.0),
+            twists_received: 4900,
+        };
+        assert!(backend_table(&r).contains(": met"), "{}", backend_table(&r));
+        r.ros2.p99_us = 30.0;
+        r.p99_ratio_floored = floored_ratio(30.0, 2.0);
+        assert!(backend_table(&r).contains("MISSED"));
+        let v = serde_json::to_value(&r).unwrap();
+        assert_eq!(v["ros2"]["p99_us"], 30.0);
+        assert_eq!(v["twists_received"], 4900);
     }
 
     #[test]

@@ -5,6 +5,7 @@
 //! also the command-line front: demos and tasks dispatch to the `dinobot` library, benches
 //! and profiles to `evaluation`.
 
+pub mod arm_peer;
 pub mod config;
 pub mod endpoint;
 pub mod graph;

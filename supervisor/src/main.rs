@@ -110,6 +110,10 @@ enum BenchCli {
         /// Length of each phase, seconds.
         #[arg(long, default_value_t = 60.0)]
         seconds: f64,
+        /// `ros2`: compare the robot backends instead (sim, then ros2 against an arm peer
+        /// over DDS), perception idle; `sim` (default): perception idle vs flat out.
+        #[arg(long, default_value = "sim", value_parser = ["sim", "ros2"])]
+        robot: String,
         /// Also write the figures as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -380,7 +384,17 @@ fn launch(config: Config, ns: String) -> dinobot::pipeline::Launch {
 fn run_bench(which: BenchCli, config: &Path) -> anyhow::Result<()> {
     use evaluation::bench;
     match which {
-        BenchCli::Jitter { seconds, json } => {
+        BenchCli::Jitter {
+            seconds,
+            robot,
+            json,
+        } if robot == "ros2" => {
+            bench::catch_interrupts()?;
+            let report = supervisor::jitter::run_backends(config, seconds)?;
+            bench::print_out(&supervisor::jitter::backend_table(&report))?;
+            Ok(bench::write_json(json.as_deref(), &report)?)
+        }
+        BenchCli::Jitter { seconds, json, .. } => {
             bench::catch_interrupts()?;
             let report = supervisor::jitter::run(config, seconds)?;
             bench::print_out(&supervisor::jitter::table(&report))?;
