@@ -2,7 +2,8 @@
 //!
 //! ```toml
 //! [camera]
-//! source = "sim"        # "sim" renders the scene; "dir" plays a recorded folder
+//! source = "sim"        # "sim" renders the scene; "dir" plays a recorded folder;
+//!                       # "ros2" subscribes colour, depth and camera info (RealSense driver, sim_ros2)
 //! rate_hz = 30.0
 //! dir = "recordings/x"  # source = "dir": the folder (relative to this file)
 //! loop = true           # source = "dir": start again at the end
@@ -10,11 +11,28 @@
 //! seed = 0              # sim: noise seed
 //! supersample = 1       # sim: colour rays per pixel along each axis (1..=4)
 //!
+//! [camera.ros2]         # source = "ros2" (every key optional; defaults shown)
+//! color_topic = "/camera/color/image_raw"                   # rgb8 or bgr8
+//! depth_topic = "/camera/aligned_depth_to_color/image_raw"  # 16UC1 (mm) or 32FC1 (m), registered to colour
+//! info_topic = "/camera/color/camera_info"
+//! qos = { reliability = "best_effort", depth = 5 }          # or "reliable"; latched = false
+//! pair_tolerance_ms = 10.0    # colour and depth stamps at most this far apart
+//! info_timeout_ms = 2000      # images without camera info this long: an error naming the topic
+//! sim_object_topic = "/dinobot/sim/object_pose"  # where SetObjectPose goes (sim_ros2); "" on a real robot
+//!
+//! [ros2]                # the DDS participant, shared by every process on ROS 2
+//! domain_id = 0         # ROS_DOMAIN_ID
+//! network = "loopback"  # or the IP address of the interface facing the robot
+//!
 //! [sim]
 //! scene = "scenes/tabletop.toml"
 //! ```
+//!
+//! Images larger than a frame (640x480: a D435's 848x480 or 1280x720) are scaled down to fit
+//! with their intrinsics, which the log says once.
 
 use crate::dir_source::DirSource;
+use crate::ros2_source::{Ros2CameraConfig, Ros2Source};
 use crate::sim_source::SimSource;
 use crate::source::{FrameSource, SourceError};
 use serde::Deserialize;
@@ -35,6 +53,8 @@ pub enum SourceKind {
     Sim,
     /// A recorded folder.
     Dir,
+    /// ROS 2 image topics (`[camera.ros2]`).
+    Ros2,
 }
 
 /// The `[camera]` table.
@@ -61,6 +81,9 @@ pub struct CameraConfig {
     /// Colour supersampling factor.
     #[serde(default = "one")]
     pub supersample: u32,
+    /// `[camera.ros2]`: topics, QoS and pairing of `source = "ros2"`.
+    #[serde(default)]
+    pub ros2: Ros2CameraConfig,
 }
 
 fn default_rate() -> f64 {
@@ -83,6 +106,7 @@ impl Default for CameraConfig {
             noise: false,
             seed: 0,
             supersample: 1,
+            ros2: Ros2CameraConfig::default(),
         }
     }
 }
@@ -96,6 +120,8 @@ pub struct Config {
     pub camera: CameraConfig,
     /// `[sim] scene`, resolved against the config's folder.
     pub scene: Option<PathBuf>,
+    /// `[ros2]`: the DDS participant (`source = "ros2"`).
+    pub wire: ros2_io::WireConfig,
 }
 
 impl Config {
@@ -107,7 +133,7 @@ impl Config {
 
     /// Parses config text as if it were the file at `path`.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let invalid = |key, problem: &str| Err(ConfigError::invalid(path, key, problem));
+        let invalid = |key: &str, problem: &str| Err(ConfigError::invalid(path, key, problem));
         let base = path.parent().unwrap_or(Path::new("."));
         let mut camera: CameraConfig =
             node::config::table(path, text, "camera")?.unwrap_or_default();
@@ -119,7 +145,15 @@ impl Config {
             let problem = format!("must be 1..=4, got {}", camera.supersample);
             return invalid("camera.supersample", &problem);
         }
+        if let Err((key, problem)) = camera.ros2.check() {
+            return invalid(&format!("camera.ros2.{key}"), &problem);
+        }
         camera.dir = camera.dir.map(|d| base.join(d));
+        let wire: ros2_io::WireConfig =
+            node::config::table(path, text, "ros2")?.unwrap_or_default();
+        if let Err(problem) = wire.check() {
+            return invalid("ros2.domain_id", &problem);
+        }
         // `[sim]` holds other processes' keys too: only `scene` is read, leniently.
         let sim: Option<toml::Value> = node::config::table(path, text, "sim")?;
         let scene = match sim.as_ref().and_then(|s| s.get("scene")) {
@@ -141,6 +175,7 @@ impl Config {
                 path: path.to_path_buf(),
                 camera,
                 scene,
+                wire,
             }),
         }
     }
@@ -162,6 +197,7 @@ impl Config {
                 let dir = c.dir.as_deref().expect("checked in from_toml");
                 Box::new(DirSource::open(dir, c.looping)?)
             }
+            SourceKind::Ros2 => Box::new(Ros2Source::new(c.ros2.clone(), self.wire.clone())),
         })
     }
 }

@@ -12,7 +12,8 @@ use node::heartbeat::Rate;
 use node::task::{Context, Health, Next, Node, Runner, next_deadline};
 use shm_types::bus::Ipc;
 use shm_types::topics::{Frames, RobotStates};
-use shm_types::{CommandKind, ProcessState, RgbdFrame, RobotState, Stage, SupervisorCommand};
+use shm_types::{CommandKind, Pose, ProcessState, RgbdFrame, RobotState, Stage, SupervisorCommand};
+use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -57,7 +58,8 @@ fn main() -> Result<()> {
         source.name(),
         bus.service_name::<Frames>()
     );
-    let mut camera = Camera::new(source, ports, Duration::from_secs_f64(1.0 / rate_hz));
+    let period = source.poll_period(Duration::from_secs_f64(1.0 / rate_hz));
+    let mut camera = Camera::new(source, ports, period);
     runner.run(&mut camera)
 }
 
@@ -67,6 +69,13 @@ struct Ports {
     robot_states: Subscriber<Ipc, RobotState, ()>,
 }
 
+/// Robot states kept for sensor-stamped frames: one second at the 500 Hz control rate, more
+/// than a camera driver's latency.
+const HISTORY: usize = 500;
+
+/// A source fed from outside that has sent nothing this long is `Degraded`, with the reason.
+const QUIET: Duration = Duration::from_secs(1);
+
 /// The camera process's state between cycles.
 struct Camera {
     source: Box<dyn FrameSource>,
@@ -75,6 +84,9 @@ struct Camera {
     next_frame: Instant,
     robot: Option<RobotView>,
     robot_at: Instant,
+    /// Recent robot states by their `Captured` stamp, for sensor-stamped frames.
+    history: VecDeque<(u64, RobotView)>,
+    last_frame_at: Instant,
     seq: u64,
     sent: Rate,
     state: ProcessState,
@@ -139,6 +151,8 @@ impl Camera {
             next_frame: Instant::now(),
             robot: None,
             robot_at: Instant::now(),
+            history: VecDeque::new(),
+            last_frame_at: Instant::now(),
             seq: 0,
             sent: Rate::default(),
             state: ProcessState::Starting,
@@ -156,12 +170,19 @@ impl Camera {
             );
             return;
         }
-        self.robot = Some(RobotView {
+        let view = RobotView {
             world_from_ee: state.world_from_ee.to_isometry(),
             ee_from_camera: state.ee_from_camera.to_isometry(),
             seq: state.trace.seq,
-        });
+        };
+        self.robot = Some(view);
         self.robot_at = Instant::now();
+        if let Some(at) = state.trace.at(Stage::Captured) {
+            if self.history.len() == HISTORY {
+                self.history.pop_front();
+            }
+            self.history.push_back((at, view));
+        }
     }
 
     /// Captures into a loaned sample and sends it; a failure degrades the process instead of
@@ -182,6 +203,12 @@ impl Camera {
                     None => format!("{name} frame #{}, no robot state yet", self.seq),
                 };
                 self.last_error = None;
+            }
+            Err(e) if is_waiting(&e) => {
+                if self.last_frame_at.elapsed() > QUIET {
+                    self.state = ProcessState::Degraded;
+                    self.detail = format!("{e:#}");
+                }
             }
             Err(e) => {
                 let msg = format!("{e:#}");
@@ -205,6 +232,16 @@ impl Camera {
         self.source
             .capture(self.robot.as_ref(), frame)
             .context("capture")?;
+        if self.source.sensor_stamped()
+            && let Some(view) = frame
+                .trace
+                .at(Stage::Captured)
+                .and_then(|t| self.nearest_robot_view(t))
+        {
+            frame.world_from_ee = Pose::from(&view.world_from_ee);
+            frame.world_from_camera = Pose::from(&view.world_from_camera());
+            frame.robot_state_seq = view.seq;
+        }
         frame.trace.stamp(Stage::Published);
         // SAFETY: `init_in_place` wrote the header and `capture` every used pixel; the
         // unused tail of the pixel arrays is plain integers (see `init_in_place`).
@@ -212,10 +249,27 @@ impl Camera {
         sample.send().map_err(|e| anyhow!("send frame: {e:?}"))?;
         self.seq += 1;
         self.sent.tick();
+        self.last_frame_at = Instant::now();
         self.ports
             .frames_ready
             .notify()
             .map_err(|e| anyhow!("notify: {e:?}"))?;
         Ok(())
     }
+
+    /// The robot state measured nearest `captured_ns` (the arm moves while a driver works).
+    fn nearest_robot_view(&self, captured_ns: u64) -> Option<RobotView> {
+        self.history
+            .iter()
+            .min_by_key(|(at, _)| at.abs_diff(captured_ns))
+            .map(|(_, view)| *view)
+    }
+}
+
+/// A source with no new frame this cycle: nothing is published, nothing is wrong yet.
+fn is_waiting(e: &anyhow::Error) -> bool {
+    matches!(
+        e.downcast_ref::<camera_proc::SourceError>(),
+        Some(camera_proc::SourceError::Waiting(_))
+    )
 }

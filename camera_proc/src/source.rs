@@ -1,5 +1,4 @@
-//! The frame-source trait every camera backend implements (simulator, recorded folder, and
-//! later a RealSense), and the robot pose a capture is taken at.
+//! The frame-source trait every camera backend implements (simulator, recorded folder, ROS 2), and the robot pose a capture is taken at.
 
 use nalgebra::Isometry3;
 use shm_types::RgbdFrame;
@@ -45,6 +44,13 @@ pub enum SourceError {
         /// What was asked.
         action: &'static str,
     },
+    /// The ROS 2 wire failed or its images cannot be used; the message names the topic.
+    #[error("{0}")]
+    Wire(String),
+    /// No new frame yet (a source fed from outside, such as ROS 2): this cycle publishes
+    /// nothing. Says what it waits for.
+    #[error("{0}")]
+    Waiting(String),
     /// The scene's camera does not fit a shared-memory frame.
     #[error("camera is {width}x{height}, a frame holds at most {max_w}x{max_h}")]
     TooLarge {
@@ -69,6 +75,18 @@ pub trait FrameSource: Send {
     /// Prepares the device (opens files, starts streaming).
     fn start(&mut self) -> Result<(), SourceError> {
         Ok(())
+    }
+
+    /// How often the camera process asks for a frame, given the configured period: a source
+    /// fed from outside asks often and publishes each frame as it comes.
+    fn poll_period(&self, period: std::time::Duration) -> std::time::Duration {
+        period
+    }
+
+    /// Whether `Captured` is the sensor's own stamp, so the process takes the frame's poses
+    /// from the robot state nearest that stamp rather than the newest one.
+    fn sensor_stamped(&self) -> bool {
+        false
     }
 
     /// Fills `out` (size, intrinsics, depth scale, poses, pixels) and stamps `Captured`.

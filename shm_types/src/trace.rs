@@ -22,6 +22,9 @@ pub enum Stage {
     ControlReceived = 5,
     /// The control loop sent the first command that used it to the robot.
     Commanded = 6,
+    /// A frame that came over ROS 2 (`camera.source = "ros2"`) was taken off the DDS wire by
+    /// the camera process: `Captured` to here is the sensor's driver and the wire.
+    WireReceived = 7,
 }
 
 /// Number of stamp slots; more than the stages in use so stages can be added later.
