@@ -10,6 +10,10 @@
 //! noise = false         # sim: D435-like depth/RGB noise and holes
 //! seed = 0              # sim: noise seed
 //! supersample = 1       # sim: colour rays per pixel along each axis (1..=4)
+//! sim_delay_ms = 0.0    # sim: frames are exposed this long before delivery (0..=500), as a
+//!                       # real camera's latency; stamped `Captured` at the exposure
+//! pose_at = "capture"   # a live frame's pose: the arm's at its capture stamp, interpolated
+//!                       # from the robot states ("capture"), or the newest state ("latest")
 //!
 //! [camera.ros2]         # source = "ros2" (every key optional; defaults shown)
 //! color_topic = "/camera/color/image_raw"                   # rgb8 or bgr8
@@ -31,6 +35,7 @@
 //! Images larger than a frame (640x480: a D435's 848x480 or 1280x720) are scaled down to fit
 //! with their intrinsics, which the log says once.
 
+use crate::arm_poses::PoseAt;
 use crate::dir_source::DirSource;
 use crate::ros2_source::{Ros2CameraConfig, Ros2Source};
 use crate::sim_source::SimSource;
@@ -81,6 +86,13 @@ pub struct CameraConfig {
     /// Colour supersampling factor.
     #[serde(default = "one")]
     pub supersample: u32,
+    /// Simulated camera latency, milliseconds: each frame shows the arm's view this long
+    /// before it is published.
+    #[serde(default)]
+    pub sim_delay_ms: f64,
+    /// Which pose labels a live frame.
+    #[serde(default)]
+    pub pose_at: PoseAt,
     /// `[camera.ros2]`: topics, QoS and pairing of `source = "ros2"`.
     #[serde(default)]
     pub ros2: Ros2CameraConfig,
@@ -106,6 +118,8 @@ impl Default for CameraConfig {
             noise: false,
             seed: 0,
             supersample: 1,
+            sim_delay_ms: 0.0,
+            pose_at: PoseAt::Capture,
             ros2: Ros2CameraConfig::default(),
         }
     }
@@ -144,6 +158,10 @@ impl Config {
         if !(1..=4).contains(&camera.supersample) {
             let problem = format!("must be 1..=4, got {}", camera.supersample);
             return invalid("camera.supersample", &problem);
+        }
+        if !(camera.sim_delay_ms.is_finite() && (0.0..=500.0).contains(&camera.sim_delay_ms)) {
+            let problem = format!("must be 0..=500 ms, got {}", camera.sim_delay_ms);
+            return invalid("camera.sim_delay_ms", &problem);
         }
         if let Err((key, problem)) = camera.ros2.check() {
             return invalid(&format!("camera.ros2.{key}"), &problem);
@@ -191,7 +209,8 @@ impl Config {
                 let options = RenderOptions {
                     supersample: c.supersample,
                 };
-                Box::new(SimSource::new(scene, options, noise)?)
+                let delay_ns = (c.sim_delay_ms * 1e6).round() as u64;
+                Box::new(SimSource::new(scene, options, noise)?.with_delay(delay_ns))
             }
             SourceKind::Dir => {
                 let dir = c.dir.as_deref().expect("checked in from_toml");

@@ -2,8 +2,9 @@
 //! rate from the configured source, rendered or loaded straight into loaned shared memory.
 
 use anyhow::{Context as _, Result, anyhow};
+use camera_proc::FrameSource;
+use camera_proc::arm_poses::{ArmPoses, Label, PoseAt};
 use camera_proc::config::Config;
-use camera_proc::{FrameSource, RobotView};
 use clap::Parser;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -12,8 +13,10 @@ use node::heartbeat::Rate;
 use node::task::{Context, Health, Next, Node, Runner, next_deadline};
 use shm_types::bus::Ipc;
 use shm_types::topics::{Frames, RobotStates};
-use shm_types::{CommandKind, Pose, ProcessState, RgbdFrame, RobotState, Stage, SupervisorCommand};
-use std::collections::VecDeque;
+use shm_types::{
+    CommandKind, ProcessState, RgbdFrame, RobotState, Stage, SupervisorCommand, monotonic_ns,
+};
+use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -34,6 +37,7 @@ fn main() -> Result<()> {
     let args = Args::parse();
     let config = Config::load(&args.config)?;
     let rate_hz = config.camera.rate_hz;
+    let pose_at = config.camera.pose_at;
     let mut runner = Runner::open(&args.name)?;
     // Loading a scene's textures (and fetching the clip-art on first use) takes a while: the
     // runner beats `Starting` meanwhile.
@@ -59,9 +63,16 @@ fn main() -> Result<()> {
         bus.service_name::<Frames>()
     );
     let period = source.poll_period(Duration::from_secs_f64(1.0 / rate_hz));
-    let mut camera = Camera::new(source, ports, period);
+    let mut camera = Camera::new(source, ports, period, pose_at);
     runner.run(&mut camera)
 }
+
+/// How often robot states are drained between frames: within the time the subscriber's
+/// buffer of 8 states covers at the fastest control rate the pipeline runs (1 kHz).
+const DRAIN_PERIOD: Duration = Duration::from_millis(5);
+
+/// A source fed from outside that has sent nothing this long is `Degraded`, with the reason.
+const QUIET: Duration = Duration::from_secs(1);
 
 struct Ports {
     frames: Publisher<Ipc, RgbdFrame, ()>,
@@ -69,23 +80,17 @@ struct Ports {
     robot_states: Subscriber<Ipc, RobotState, ()>,
 }
 
-/// Robot states kept for sensor-stamped frames: one second at the 500 Hz control rate, more
-/// than a camera driver's latency.
-const HISTORY: usize = 500;
-
-/// A source fed from outside that has sent nothing this long is `Degraded`, with the reason.
-const QUIET: Duration = Duration::from_secs(1);
-
 /// The camera process's state between cycles.
 struct Camera {
     source: Box<dyn FrameSource>,
     ports: Ports,
     period: Duration,
     next_frame: Instant,
-    robot: Option<RobotView>,
+    arm: ArmPoses,
+    pose_at: PoseAt,
+    /// Frames whose capture stamp lay outside the pose history (labelled with the newest).
+    outside_history: u64,
     robot_at: Instant,
-    /// Recent robot states by their `Captured` stamp, for sensor-stamped frames.
-    history: VecDeque<(u64, RobotView)>,
     last_frame_at: Instant,
     seq: u64,
     sent: Rate,
@@ -109,7 +114,9 @@ impl Node for Camera {
             self.publish_frame();
             self.next_frame = next_deadline(self.next_frame, self.period, now);
         }
-        Ok(Next::At(self.next_frame))
+        // Wake between frames too: the subscriber buffers only a few states, and the pose
+        // history needs all of them.
+        Ok(Next::At(self.next_frame.min(now + DRAIN_PERIOD)))
     }
 
     fn on_command(&mut self, _ctx: &Context, cmd: &SupervisorCommand) -> Result<()> {
@@ -143,15 +150,16 @@ impl Node for Camera {
 }
 
 impl Camera {
-    fn new(source: Box<dyn FrameSource>, ports: Ports, period: Duration) -> Self {
+    fn new(source: Box<dyn FrameSource>, ports: Ports, period: Duration, pose_at: PoseAt) -> Self {
         Self {
             source,
             ports,
             period,
             next_frame: Instant::now(),
-            robot: None,
+            arm: ArmPoses::new(),
+            pose_at,
+            outside_history: 0,
             robot_at: Instant::now(),
-            history: VecDeque::new(),
             last_frame_at: Instant::now(),
             seq: 0,
             sent: Rate::default(),
@@ -161,28 +169,16 @@ impl Camera {
         }
     }
 
-    /// Keeps the newest valid robot state (a non-finite pose is dropped, not rendered).
+    /// Keeps every valid robot state's pose (a non-finite pose is dropped, not rendered).
     fn take_robot_state(&mut self, state: &shm_types::RobotState) {
-        if !(state.world_from_ee.is_finite() && state.ee_from_camera.is_finite()) {
+        if !self.arm.take(state) {
             tracing::warn!(
                 "robot state #{} has a non-finite pose; ignored",
                 state.trace.seq
             );
             return;
         }
-        let view = RobotView {
-            world_from_ee: state.world_from_ee.to_isometry(),
-            ee_from_camera: state.ee_from_camera.to_isometry(),
-            seq: state.trace.seq,
-        };
-        self.robot = Some(view);
         self.robot_at = Instant::now();
-        if let Some(at) = state.trace.at(Stage::Captured) {
-            if self.history.len() == HISTORY {
-                self.history.pop_front();
-            }
-            self.history.push_back((at, view));
-        }
     }
 
     /// Captures into a loaned sample and sends it; a failure degrades the process instead of
@@ -194,7 +190,7 @@ impl Camera {
                 let name = self.source.name();
                 let age = self.robot_at.elapsed().as_secs_f32();
                 // Frames keep coming with the last known pose; the detail says how old it is.
-                self.detail = match &self.robot {
+                self.detail = match self.arm.latest() {
                     Some(r) if age > 0.5 => format!(
                         "{name} frame #{}, robot state #{} is {age:.1} s old",
                         self.seq, r.seq
@@ -202,6 +198,13 @@ impl Camera {
                     Some(r) => format!("{name} frame #{}, robot state #{}", self.seq, r.seq),
                     None => format!("{name} frame #{}, no robot state yet", self.seq),
                 };
+                if self.outside_history > 0 {
+                    let _ = write!(
+                        self.detail,
+                        "; {} frames captured outside the pose history",
+                        self.outside_history
+                    );
+                }
                 self.last_error = None;
             }
             Err(e) if is_waiting(&e) => {
@@ -229,18 +232,14 @@ impl Camera {
             .loan_uninit()
             .map_err(|e| anyhow!("loan frame: {e:?}"))?;
         let frame = RgbdFrame::init_in_place(sample.payload_mut(), self.seq + 1);
+        let exposed_ns = monotonic_ns().saturating_sub(self.source.exposure_delay_ns());
+        let view = self.arm.view_at(exposed_ns);
         self.source
-            .capture(self.robot.as_ref(), frame)
+            .capture(view.as_ref(), frame)
             .context("capture")?;
-        if self.source.sensor_stamped()
-            && let Some(view) = frame
-                .trace
-                .at(Stage::Captured)
-                .and_then(|t| self.nearest_robot_view(t))
+        if self.source.on_live_arm() && self.arm.label(frame, self.pose_at) == Label::OutsideHistory
         {
-            frame.world_from_ee = Pose::from(&view.world_from_ee);
-            frame.world_from_camera = Pose::from(&view.world_from_camera());
-            frame.robot_state_seq = view.seq;
+            self.outside_history += 1;
         }
         frame.trace.stamp(Stage::Published);
         // SAFETY: `init_in_place` wrote the header and `capture` every used pixel; the
@@ -255,14 +254,6 @@ impl Camera {
             .notify()
             .map_err(|e| anyhow!("notify: {e:?}"))?;
         Ok(())
-    }
-
-    /// The robot state measured nearest `captured_ns` (the arm moves while a driver works).
-    fn nearest_robot_view(&self, captured_ns: u64) -> Option<RobotView> {
-        self.history
-            .iter()
-            .min_by_key(|(at, _)| at.abs_diff(captured_ns))
-            .map(|(_, view)| *view)
     }
 }
 

@@ -188,10 +188,6 @@ impl FrameSource for Ros2Source {
         Duration::from_millis(2)
     }
 
-    fn sensor_stamped(&self) -> bool {
-        true
-    }
-
     fn capture(
         &mut self,
         robot: Option<&RobotView>,
