@@ -1,13 +1,17 @@
 //! The one log set-up of every binary: `tracing` to stderr (stdout stays for a tool's own
-//! output: reports, paths, JSON), filtered by `RUST_LOG` (default `info`), with ANSI colour
+//! output: reports, paths, JSON), filtered by `RUST_LOG` (default `info`, the DDS library's errors only), with ANSI colour
 //! only when stderr is a terminal, so a log written to a file or a pipe is plain text.
 
 use std::io::IsTerminal;
 
+/// Without `RUST_LOG`: our `info`, and only the DDS library's errors (RustDDS warns of every
+/// datagram above 1500 bytes, which on loopback is every image fragment).
+const DEFAULT_FILTER: &str = "info,rustdds=error,ros2_client=warn";
+
 /// Installs the subscriber; call once, first thing in `main`.
 pub fn init() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(DEFAULT_FILTER));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
