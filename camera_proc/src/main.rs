@@ -62,7 +62,7 @@ fn main() -> Result<()> {
         source.name(),
         bus.service_name::<Frames>()
     );
-    let period = Duration::from_secs_f64(1.0 / rate_hz);
+    let period = source.poll_period(Duration::from_secs_f64(1.0 / rate_hz));
     let mut camera = Camera::new(source, ports, period, pose_at);
     runner.run(&mut camera)
 }
@@ -70,6 +70,9 @@ fn main() -> Result<()> {
 /// How often robot states are drained between frames: within the time the subscriber's
 /// buffer of 8 states covers at the fastest control rate the pipeline runs (1 kHz).
 const DRAIN_PERIOD: Duration = Duration::from_millis(5);
+
+/// A source fed from outside that has sent nothing this long is `Degraded`, with the reason.
+const QUIET: Duration = Duration::from_secs(1);
 
 struct Ports {
     frames: Publisher<Ipc, RgbdFrame, ()>,
@@ -88,6 +91,7 @@ struct Camera {
     /// Frames whose capture stamp lay outside the pose history (labelled with the newest).
     outside_history: u64,
     robot_at: Instant,
+    last_frame_at: Instant,
     seq: u64,
     sent: Rate,
     state: ProcessState,
@@ -156,6 +160,7 @@ impl Camera {
             pose_at,
             outside_history: 0,
             robot_at: Instant::now(),
+            last_frame_at: Instant::now(),
             seq: 0,
             sent: Rate::default(),
             state: ProcessState::Starting,
@@ -202,6 +207,12 @@ impl Camera {
                 }
                 self.last_error = None;
             }
+            Err(e) if is_waiting(&e) => {
+                if self.last_frame_at.elapsed() > QUIET {
+                    self.state = ProcessState::Degraded;
+                    self.detail = format!("{e:#}");
+                }
+            }
             Err(e) => {
                 let msg = format!("{e:#}");
                 if self.last_error.as_deref() != Some(msg.as_str()) {
@@ -237,10 +248,19 @@ impl Camera {
         sample.send().map_err(|e| anyhow!("send frame: {e:?}"))?;
         self.seq += 1;
         self.sent.tick();
+        self.last_frame_at = Instant::now();
         self.ports
             .frames_ready
             .notify()
             .map_err(|e| anyhow!("notify: {e:?}"))?;
         Ok(())
     }
+}
+
+/// A source with no new frame this cycle: nothing is published, nothing is wrong yet.
+fn is_waiting(e: &anyhow::Error) -> bool {
+    matches!(
+        e.downcast_ref::<camera_proc::SourceError>(),
+        Some(camera_proc::SourceError::Waiting(_))
+    )
 }
