@@ -15,8 +15,8 @@ use ros2_io::msg::std_msgs::{Float64, Header};
 use ros2_io::{Qos, Wire, WireConfig, topics};
 use shm_types::topics::{Commands, Heartbeats, RobotStates, TwistCommands};
 use shm_types::{
-    Bus, CommandKind, ControlMode, Heartbeat, ProcessState, RobotState, SupervisorCommand,
-    TwistCommand, monotonic_ns,
+    Bus, CommandKind, ControlMode, Heartbeat, JobState, ProcessState, RobotState,
+    SupervisorCommand, TwistCommand, monotonic_ns,
 };
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -89,15 +89,27 @@ impl Drop for Guard {
     }
 }
 
-fn start_peer() -> Guard {
+/// This binary rerun as the arm peer (`test`: the test it reruns, whose body then plays it).
+fn start_peer(test: &str) -> Guard {
     let exe = std::env::current_exe().unwrap();
     Guard(
         Command::new(exe)
-            .args(["--exact", "a_killed_robot_peer_stops_the_arm_within_a_watchdog_period_and_a_new_one_is_driven", "--nocapture"])
+            .args(["--exact", test, "--nocapture"])
             .env(PEER, "arm")
             .spawn()
             .unwrap(),
     )
+}
+
+/// A servo the test plays perception for.
+struct Servo {
+    goal: u64,
+    /// World-from-camera where the camera should end.
+    target: nalgebra::Isometry3<f64>,
+    estimates:
+        iceoryx2::port::publisher::Publisher<shm_types::bus::Ipc, shm_types::AlignmentEstimate, ()>,
+    seq: u64,
+    last: Instant,
 }
 
 /// What the test sees of the pipeline and the wire.
@@ -106,23 +118,33 @@ struct Watch {
     beats: iceoryx2::port::subscriber::Subscriber<shm_types::bus::Ipc, Heartbeat, ()>,
     jog: iceoryx2::port::publisher::Publisher<shm_types::bus::Ipc, TwistCommand, ()>,
     wire_twists: ros2_io::Subscription<TwistStamped>,
+    /// Feed the jog each tick.
+    jogging: bool,
+    /// Servo: publish a perfect estimate of this goal and world-from-camera target every
+    /// 100 ms, from the newest fresh robot state (see [`Watch::estimate`]).
+    servo: Option<Servo>,
     seq: u64,
     state: Option<(RobotState, u64)>,
     beat: Option<Heartbeat>,
     /// Twists seen on the wire: (received at, monotonic ns; twist).
     seen: Vec<(u64, [f64; 6])>,
+    /// The observer's participant, kept open.
+    _wire: Wire,
 }
 
 impl Watch {
-    /// Feeds the jog, takes what came, for `d`.
+    /// Feeds the jog (or the servo's estimates), takes what came, for `d`.
     fn run(&mut self, d: Duration) {
         let end = Instant::now() + d;
         while Instant::now() < end {
             self.seq += 1;
-            let jog = [0.03, 0.0, 0.0, 0.0, 0.0, 0.0];
-            self.jog
-                .send_copy(TwistCommand::now(self.seq, jog, 0.0))
-                .unwrap();
+            if self.jogging {
+                let jog = [0.03, 0.0, 0.0, 0.0, 0.0, 0.0];
+                self.jog
+                    .send_copy(TwistCommand::now(self.seq, jog, 0.0))
+                    .unwrap();
+            }
+            self.estimate();
             while let Ok(Some(s)) = self.states.receive() {
                 self.state = Some((*s.payload(), monotonic_ns()));
             }
@@ -151,6 +173,39 @@ impl Watch {
         false
     }
 
+    /// What a perception that sees perfectly would say of the newest frame: the move from
+    /// the camera pose at capture (the newest robot state, if under 50 ms old) to the
+    /// target, stamped captured then; every 100 ms.
+    fn estimate(&mut self) {
+        let (Some(servo), Some((state, at))) = (&mut self.servo, self.state) else {
+            return;
+        };
+        if monotonic_ns() - at > 50_000_000 || servo.last.elapsed() < Duration::from_millis(100) {
+            return;
+        }
+        servo.last = Instant::now();
+        servo.seq += 1;
+        let camera = state.world_from_ee.to_isometry() * state.ee_from_camera.to_isometry();
+        let mut trace = shm_types::Trace::new(servo.seq);
+        trace.stamps_ns[shm_types::Stage::Captured as usize] =
+            state.trace.at(shm_types::Stage::Captured).unwrap();
+        trace.stamp(shm_types::Stage::ResultPublished);
+        servo
+            .estimates
+            .send_copy(shm_types::AlignmentEstimate {
+                trace,
+                goal_id: servo.goal,
+                status: shm_types::EstimateStatus::Valid,
+                camera_delta: (camera.inverse() * servo.target).into(),
+                world_from_camera: camera.into(),
+                residual_m: 0.0005,
+                confidence: 1.0,
+                stage: 1,
+                ..Default::default()
+            })
+            .unwrap();
+    }
+
     fn moving(&self) -> bool {
         self.state.is_some_and(|(s, at)| {
             s.mode == ControlMode::Velocity
@@ -158,6 +213,153 @@ impl Watch {
                 && monotonic_ns() - at < 50_000_000
         })
     }
+}
+
+/// Kills `peer` with SIGKILL and watches for a second: the first zero twist on the wire
+/// after the kill, in ms, checked to be within one watchdog period, every later twist zero,
+/// and the heartbeat `Degraded` naming the pose topic.
+fn kill_and_check_zero(watch: &mut Watch, peer: &mut Guard) -> f64 {
+    let killed_at = monotonic_ns();
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe { libc::kill(peer.0.id() as i32, libc::SIGKILL) };
+    let _ = peer.0.wait();
+    watch.run(Duration::from_millis(1000));
+    let first_zero = watch
+        .seen
+        .iter()
+        .find(|(at, t)| *at > killed_at && t.iter().all(|v| *v == 0.0))
+        .map(|(at, _)| (at - killed_at) as f64 * 1e-6)
+        .expect("no zero twist after the kill");
+    assert!(first_zero <= WATCHDOG_MS as f64, "{first_zero} ms");
+    let late: Vec<_> = watch
+        .seen
+        .iter()
+        .filter(|(at, _)| *at > killed_at + WATCHDOG_MS * 1_000_000)
+        .collect();
+    assert!(
+        !late.is_empty() && late.iter().all(|(_, t)| t.iter().all(|v| *v == 0.0)),
+        "twists after the watchdog period must all be zero"
+    );
+    let beat = watch.beat.unwrap();
+    assert_eq!(
+        beat.state,
+        ProcessState::Degraded,
+        "{}",
+        beat.detail.as_str()
+    );
+    assert!(
+        beat.detail.as_str().contains(topics::TOOL_POSE),
+        "{}",
+        beat.detail.as_str()
+    );
+    first_zero
+}
+
+/// The pipeline side of a test: control_proc on the ros2 backend and what watches it.
+fn start_control(label: &str) -> (common::ControlProcess, Bus, Watch) {
+    let control = common::ControlProcess::start(
+        label,
+        &format!(
+            "watchdog_ms = {WATCHDOG_MS}\nbackend = \"ros2\"\n\n[control.ros2]\npose_timeout_ms = 50\n"
+        ),
+    );
+    let bus = Bus::with_namespace("tester", &control.namespace, true).unwrap();
+    let mut wire = Wire::open(&WireConfig::default(), "observer").unwrap();
+    let watch = Watch {
+        states: bus.subscriber::<RobotStates>().unwrap(),
+        beats: bus.subscriber::<Heartbeats>().unwrap(),
+        jog: bus.publisher::<TwistCommands>().unwrap(),
+        wire_twists: wire
+            .subscription::<TwistStamped>(topics::TWIST_COMMAND, &Qos::sensor_data())
+            .unwrap(),
+        jogging: false,
+        servo: None,
+        seq: 0,
+        state: None,
+        beat: None,
+        seen: Vec::new(),
+        _wire: wire,
+    };
+    (control, bus, watch)
+}
+
+#[test]
+fn a_robot_peer_killed_mid_servo_stops_the_arm_and_the_servo_ends_on_the_new_one() {
+    if std::env::var_os(PEER).is_some() {
+        return run_arm_peer();
+    }
+    if ros2_io::netns::isolate(
+        "a_robot_peer_killed_mid_servo_stops_the_arm_and_the_servo_ends_on_the_new_one",
+    ) {
+        return;
+    }
+    let mut peer =
+        start_peer("a_robot_peer_killed_mid_servo_stops_the_arm_and_the_servo_ends_on_the_new_one");
+    let (_control, bus, mut watch) = start_control("ros2servo");
+    let commands = bus.publisher::<Commands>().unwrap();
+    assert!(
+        watch.until(Duration::from_secs(30), |w| w.state.is_some()),
+        "no robot state from the ros2 backend in 30 s"
+    );
+    // The camera should end 15 cm along the base's x from where it starts.
+    let (start, _) = watch.state.unwrap();
+    let camera = start.world_from_ee.to_isometry() * start.ee_from_camera.to_isometry();
+    let target = nalgebra::Isometry3::translation(0.15, 0.0, 0.0) * camera;
+    const GOAL: u64 = 7;
+    let mut servo = SupervisorCommand::new("control", CommandKind::StartServo);
+    servo.arg = GOAL;
+    servo.mode = 6;
+    commands.send_copy(servo).unwrap();
+    watch.servo = Some(Servo {
+        goal: GOAL,
+        target,
+        estimates: bus.publisher::<shm_types::topics::Alignments>().unwrap(),
+        seq: 0,
+        last: Instant::now() - Duration::from_secs(1),
+    });
+    // Mid-servo: a third of the way, still running.
+    let x0 = start.world_from_ee.translation[0];
+    assert!(
+        watch.until(Duration::from_secs(10), |w| w
+            .state
+            .is_some_and(|(s, _)| s.world_from_ee.translation[0] - x0 > 0.05)),
+        "the servo did not move the arm: {:?}",
+        watch.state.map(|(s, _)| (s.mode, s.job_state))
+    );
+    let (mid, _) = watch.state.unwrap();
+    assert_eq!(
+        (mid.mode, mid.job_id, mid.job_state),
+        (ControlMode::Servo, GOAL, JobState::Running)
+    );
+    let zero_ms = kill_and_check_zero(&mut watch, &mut peer);
+    println!("mid-servo: zero twist on the wire {zero_ms:.1} ms after SIGKILL of the robot peer");
+
+    // The new peer's arm starts where the first one did: the servo takes it to the target.
+    let _peer =
+        start_peer("a_robot_peer_killed_mid_servo_stops_the_arm_and_the_servo_ends_on_the_new_one");
+    let back = Instant::now();
+    assert!(
+        watch.until(Duration::from_secs(30), |w| w
+            .state
+            .is_some_and(|(s, _)| s.job_state != JobState::Running)),
+        "the servo did not end after the peer came back: {:?}",
+        watch.beat.map(|b| b.detail)
+    );
+    let (end, _) = watch.state.unwrap();
+    assert_eq!(
+        (end.job_id, end.job_state),
+        (GOAL, JobState::Done),
+        "{:?}",
+        end.job_failure
+    );
+    let camera = end.world_from_ee.to_isometry() * end.ee_from_camera.to_isometry();
+    let off = (camera.translation.vector - target.translation.vector).norm();
+    println!(
+        "the same servo converged {:.1} s after the new peer started, {:.1} mm from its target",
+        back.elapsed().as_secs_f64(),
+        off * 1e3
+    );
+    assert!(off < 0.003, "{off} m from the target");
 }
 
 #[test]
@@ -170,27 +372,10 @@ fn a_killed_robot_peer_stops_the_arm_within_a_watchdog_period_and_a_new_one_is_d
     ) {
         return;
     }
-    let mut peer = start_peer();
-    let control = common::ControlProcess::start(
-        "ros2",
-        &format!(
-            "watchdog_ms = {WATCHDOG_MS}\nbackend = \"ros2\"\n\n[control.ros2]\npose_timeout_ms = 50\n"
-        ),
-    );
-    let bus = Bus::with_namespace("tester", &control.namespace, true).unwrap();
-    let mut wire = Wire::open(&WireConfig::default(), "observer").unwrap();
-    let mut watch = Watch {
-        states: bus.subscriber::<RobotStates>().unwrap(),
-        beats: bus.subscriber::<Heartbeats>().unwrap(),
-        jog: bus.publisher::<TwistCommands>().unwrap(),
-        wire_twists: wire
-            .subscription::<TwistStamped>(topics::TWIST_COMMAND, &Qos::sensor_data())
-            .unwrap(),
-        seq: 0,
-        state: None,
-        beat: None,
-        seen: Vec::new(),
-    };
+    let name = "a_killed_robot_peer_stops_the_arm_within_a_watchdog_period_and_a_new_one_is_driven";
+    let mut peer = start_peer(name);
+    let (_control, bus, mut watch) = start_control("ros2");
+    watch.jogging = true;
     let commands = bus.publisher::<Commands>().unwrap();
 
     // Poses cross the wire: control publishes robot states from them.
@@ -222,44 +407,12 @@ fn a_killed_robot_peer_stops_the_arm_within_a_watchdog_period_and_a_new_one_is_d
     );
 
     // SIGKILL mid-motion.
-    let killed_at = monotonic_ns();
-    // SAFETY: kill(2) on our own child's pid.
-    unsafe { libc::kill(peer.0.id() as i32, libc::SIGKILL) };
-    let _ = peer.0.wait();
-    watch.run(Duration::from_millis(1000));
-    let first_zero = watch
-        .seen
-        .iter()
-        .find(|(at, t)| *at > killed_at && t.iter().all(|v| *v == 0.0))
-        .map(|(at, _)| (at - killed_at) as f64 * 1e-6)
-        .expect("no zero twist after the kill");
+    let first_zero = kill_and_check_zero(&mut watch, &mut peer);
     println!("zero twist on the wire {first_zero:.1} ms after SIGKILL of the robot peer");
-    assert!(first_zero <= WATCHDOG_MS as f64, "{first_zero} ms");
-    let late: Vec<_> = watch
-        .seen
-        .iter()
-        .filter(|(at, _)| *at > killed_at + WATCHDOG_MS * 1_000_000)
-        .collect();
-    assert!(
-        !late.is_empty() && late.iter().all(|(_, t)| t.iter().all(|v| *v == 0.0)),
-        "twists after the watchdog period must all be zero"
-    );
-    let beat = watch.beat.unwrap();
-    assert_eq!(
-        beat.state,
-        ProcessState::Degraded,
-        "{}",
-        beat.detail.as_str()
-    );
-    assert!(
-        beat.detail.as_str().contains(topics::TOOL_POSE),
-        "{}",
-        beat.detail.as_str()
-    );
 
     // A new peer: driven again, the same job.
     let restarted_at = Instant::now();
-    let _peer = start_peer();
+    let _peer = start_peer(name);
     assert!(
         watch.until(Duration::from_secs(30), Watch::moving),
         "not driven again after the peer came back: {:?}",

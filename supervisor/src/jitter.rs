@@ -531,7 +531,8 @@ pub fn backend_table(r: &BackendReport) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "control loop jitter by robot backend: period {:.0} us, {:.0} s per phase, perception          idle, camera running, load average {:.2} at start",
+        "control loop jitter by robot backend: period {:.0} us, {:.0} s per phase, \
+         perception idle, camera running, load average {:.2} at start",
         r.period_us, r.sim.seconds, r.load_average
     );
     let _ = writeln!(
