@@ -90,11 +90,20 @@ impl ArmPoses {
                 pose: view.world_from_ee,
                 seq: view.seq,
             };
-            if !self.history.push(sample) {
+            match self.history.newest().map(|n| n.stamp_ns) {
+                // The same measurement again: a robot that reports its pose less often than
+                // control runs (the `ros2` backend) stamps each state with when the pose was
+                // measured.
+                Some(newest) if newest == stamp_ns => {}
                 // Stamps went backwards: a new producer's states; the old ones say nothing
                 // of where this arm was.
-                self.history.clear();
-                self.history.push(sample);
+                Some(newest) if newest > stamp_ns => {
+                    self.history.clear();
+                    self.history.push(sample);
+                }
+                _ => {
+                    self.history.push(sample);
+                }
             }
         }
         self.latest = Some(view);
@@ -213,6 +222,23 @@ mod tests {
         assert_eq!(arm.label(&mut frame, PoseAt::Capture), Label::AtCapture);
         let x = frame.world_from_ee.to_isometry().translation.x;
         assert!((x - 0.2).abs() < 1e-12, "{x}");
+    }
+
+    #[test]
+    fn states_repeating_a_measurement_keep_the_history() {
+        let mut arm = ArmPoses::new();
+        // Control at 500 Hz over a robot measured at 250 Hz: every pose comes twice.
+        for i in 0..40u64 {
+            arm.take(&state(
+                i + 1,
+                1_000_000 + (i / 2) * 4_000_000,
+                (i / 2) as f64 * 0.001,
+            ));
+        }
+        let mut frame = frame_captured_at(1_000_000 + 10_000_000);
+        assert_eq!(arm.label(&mut frame, PoseAt::Capture), Label::AtCapture);
+        let x = frame.world_from_ee.to_isometry().translation.x;
+        assert!((x - 0.0025).abs() < 1e-12, "{x}");
     }
 
     #[test]

@@ -18,10 +18,11 @@ pub const LOOPBACK_CONFIG: &str = "<CycloneDDS><Domain><General><Interfaces>\
     <ParticipantIndex>auto</ParticipantIndex><Peers><Peer address=\"127.0.0.1\"/></Peers>\
     </Discovery></Domain></CycloneDDS>";
 
-/// The peer script beside this file.
+/// The peer script beside this file (found from any crate of the workspace: the `tests`
+/// crate includes this module too).
 pub fn script(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/cyclone")
+        .join("../control_proc/tests/cyclone")
         .join(name)
 }
 
