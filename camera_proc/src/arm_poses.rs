@@ -90,9 +90,14 @@ impl ArmPoses {
                 pose: view.world_from_ee,
                 seq: view.seq,
             };
-            if !self.history.push(sample) {
-                // Stamps went backwards: a new producer's states; the old ones say nothing
-                // of where this arm was.
+            // A state repeating the newest measurement's stamp (a ROS 2 arm's pose arrives
+            // at its own rate, control publishes every cycle) adds nothing. Stamps going
+            // backwards are a new producer's states: the old ones say nothing of this arm.
+            let repeated = self
+                .history
+                .newest()
+                .is_some_and(|n| n.stamp_ns == stamp_ns);
+            if !repeated && !self.history.push(sample) {
                 self.history.clear();
                 self.history.push(sample);
             }
@@ -191,6 +196,20 @@ mod tests {
         assert_eq!(arm.label(&mut frame, PoseAt::Latest), Label::Latest);
         let x = frame.world_from_ee.to_isometry().translation.x;
         assert!((x - 0.01).abs() < 1e-9, "{x}");
+    }
+
+    #[test]
+    fn states_repeating_a_measurement_keep_the_history() {
+        let mut arm = ArmPoses::new();
+        // Control publishes every 2 ms; the pose it read was measured only every 4 ms.
+        for i in 0..=50u64 {
+            let measured = 1_000_000_000 + (i / 2) * 4_000_000;
+            assert!(arm.take(&state(i + 1, measured, (i / 2) as f64 * 0.0004)));
+        }
+        let mut frame = frame_captured_at(1_000_000_000 + 42_000_000);
+        assert_eq!(arm.label(&mut frame, PoseAt::Capture), Label::AtCapture);
+        let x = frame.world_from_ee.to_isometry().translation.x;
+        assert!((x - 0.0042).abs() < 1e-9, "{x}");
     }
 
     #[test]
