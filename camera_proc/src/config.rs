@@ -4,7 +4,7 @@
 //! [camera]
 //! source = "sim"        # "sim" renders the scene; "dir" plays a recorded folder;
 //!                       # "ros2" subscribes colour, depth and camera info (RealSense driver, sim_ros2)
-//! rate_hz = 30.0
+//! rate_hz = 30.0         # sim, dir: frames per second (ros2: each pair goes out as it completes)
 //! dir = "recordings/x"  # source = "dir": the folder (relative to this file)
 //! loop = true           # source = "dir": start again at the end
 //! noise = false         # sim: D435-like depth/RGB noise and holes
