@@ -90,20 +90,16 @@ impl ArmPoses {
                 pose: view.world_from_ee,
                 seq: view.seq,
             };
-            match self.history.newest().map(|n| n.stamp_ns) {
-                // The same measurement again: a robot that reports its pose less often than
-                // control runs (the `ros2` backend) stamps each state with when the pose was
-                // measured.
-                Some(newest) if newest == stamp_ns => {}
-                // Stamps went backwards: a new producer's states; the old ones say nothing
-                // of where this arm was.
-                Some(newest) if newest > stamp_ns => {
-                    self.history.clear();
-                    self.history.push(sample);
-                }
-                _ => {
-                    self.history.push(sample);
-                }
+            // A state repeating the newest measurement's stamp (a ROS 2 arm's pose arrives
+            // at its own rate, control publishes every cycle) adds nothing. Stamps going
+            // backwards are a new producer's states: the old ones say nothing of this arm.
+            let repeated = self
+                .history
+                .newest()
+                .is_some_and(|n| n.stamp_ns == stamp_ns);
+            if !repeated && !self.history.push(sample) {
+                self.history.clear();
+                self.history.push(sample);
             }
         }
         self.latest = Some(view);
@@ -203,6 +199,20 @@ mod tests {
     }
 
     #[test]
+    fn states_repeating_a_measurement_keep_the_history() {
+        let mut arm = ArmPoses::new();
+        // Control publishes every 2 ms; the pose it read was measured only every 4 ms.
+        for i in 0..=50u64 {
+            let measured = 1_000_000_000 + (i / 2) * 4_000_000;
+            assert!(arm.take(&state(i + 1, measured, (i / 2) as f64 * 0.0004)));
+        }
+        let mut frame = frame_captured_at(1_000_000_000 + 42_000_000);
+        assert_eq!(arm.label(&mut frame, PoseAt::Capture), Label::AtCapture);
+        let x = frame.world_from_ee.to_isometry().translation.x;
+        assert!((x - 0.0042).abs() < 1e-9, "{x}");
+    }
+
+    #[test]
     fn a_stamp_outside_the_history_falls_back_to_the_newest_and_says_so() {
         let mut arm = ArmPoses::new();
         let mut frame = frame_captured_at(5);
@@ -222,23 +232,6 @@ mod tests {
         assert_eq!(arm.label(&mut frame, PoseAt::Capture), Label::AtCapture);
         let x = frame.world_from_ee.to_isometry().translation.x;
         assert!((x - 0.2).abs() < 1e-12, "{x}");
-    }
-
-    #[test]
-    fn states_repeating_a_measurement_keep_the_history() {
-        let mut arm = ArmPoses::new();
-        // Control at 500 Hz over a robot measured at 250 Hz: every pose comes twice.
-        for i in 0..40u64 {
-            arm.take(&state(
-                i + 1,
-                1_000_000 + (i / 2) * 4_000_000,
-                (i / 2) as f64 * 0.001,
-            ));
-        }
-        let mut frame = frame_captured_at(1_000_000 + 10_000_000);
-        assert_eq!(arm.label(&mut frame, PoseAt::Capture), Label::AtCapture);
-        let x = frame.world_from_ee.to_isometry().translation.x;
-        assert!((x - 0.0025).abs() < 1e-12, "{x}");
     }
 
     #[test]
