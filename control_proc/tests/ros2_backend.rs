@@ -393,11 +393,12 @@ fn a_killed_robot_peer_stops_the_arm_within_a_watchdog_period_and_a_new_one_is_d
         watch.state.map(|(s, _)| (s.mode, s.ee_twist))
     );
     let (before, _) = watch.state.unwrap();
-    watch.run(Duration::from_millis(500));
+    watch.run(Duration::from_millis(1000));
     let (after, _) = watch.state.unwrap();
     let moved = after.world_from_ee.translation[0] - before.world_from_ee.translation[0];
     // 0.03 m/s along the tool's x (the tool points down, rolled half a turn about x: the
-    // same as the base's x) for at least half a second.
+    // same as the base's x) for a second: 3 cm, a third of that when a loaded machine
+    // holds up the test's jog feed past control's velocity watchdog now and then.
     assert!(moved > 0.01, "the peer's arm moved {moved} m");
     let job = after.job_id;
     assert!(

@@ -9,6 +9,10 @@
 //!
 //! A pose older than `pose_timeout_ms` by its stamp, or none, is a failed [`Robot::read`]:
 //! the loop commands zero twist and beats `Degraded` with the error, which names the topic.
+//!
+//! The workspace box of `[arm]` is kept here, as the simulated arm keeps it itself: a real
+//! arm knows nothing of it, so the velocity that would carry the tool's origin through a
+//! face of the box within the cycle is taken out of each command ([`keep_inside`]).
 
 mod tf_tree;
 mod wire_thread;
@@ -97,6 +101,8 @@ pub struct Ros2Robot {
     latest: Option<Measured>,
     gripper_state: Option<f32>,
     gripper_command: f32,
+    /// Whether the last command was cut at the workspace box.
+    clamped: bool,
 }
 
 impl Ros2Robot {
@@ -122,6 +128,7 @@ impl Ros2Robot {
             latest: None,
             gripper_state: None,
             gripper_command: 0.0,
+            clamped: false,
         }
     }
 
@@ -211,13 +218,19 @@ impl Robot for Ros2Robot {
             world_from_ee: m.world_from_ee,
             ee_twist: m.ee_twist,
             gripper: self.gripper_state.unwrap_or(self.gripper_command),
-            workspace_clamped: false,
+            workspace_clamped: self.clamped,
             measured_ns: Some(m.measured_ns),
         })
     }
 
-    fn command(&mut self, twist: &Vector6<f64>, gripper: f32, _dt: f64) -> Result<(), RobotError> {
+    fn command(&mut self, twist: &Vector6<f64>, gripper: f32, dt: f64) -> Result<(), RobotError> {
         self.gripper_command = gripper;
+        // Without a pose the loop only ever commands zero (it cannot read the robot).
+        let (twist, clamped) = match &self.latest {
+            Some(m) => keep_inside(&self.limits, &m.world_from_ee, twist, dt),
+            None => (Vector6::zeros(), false),
+        };
+        self.clamped = clamped;
         let twist = [twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]];
         self.send(ToWire::Command { twist, gripper })
     }
@@ -253,8 +266,99 @@ impl Robot for Ros2Robot {
     }
 }
 
+/// `twist` (tool frame) without the world velocity that would carry the tool's origin from
+/// `world_from_ee` through a face of the workspace box within `dt`: towards a face it may
+/// close the gap, not cross it, and outside the box (a robot moved by hand) it may only come
+/// back. Rotation moves no origin and is kept. Also whether anything was taken out.
+pub fn keep_inside(
+    limits: &Limits,
+    world_from_ee: &Isometry3<f64>,
+    twist: &Vector6<f64>,
+    dt: f64,
+) -> (Vector6<f64>, bool) {
+    let (lin, ang) = motion::geometry::split(twist);
+    let p = world_from_ee.translation.vector;
+    let mut v = world_from_ee.rotation * lin;
+    let mut clamped = false;
+    let dt = dt.max(1e-6);
+    for i in 0..3 {
+        let up = ((limits.workspace_max[i] - p[i]) / dt).max(0.0);
+        let down = ((limits.workspace_min[i] - p[i]) / dt).min(0.0);
+        let kept = v[i].clamp(down, up);
+        if kept != v[i] {
+            v[i] = kept;
+            clamped = true;
+        }
+    }
+    if !clamped {
+        return (*twist, false);
+    }
+    let lin = world_from_ee.rotation.inverse_transform_vector(&v);
+    (Vector6::new(lin.x, lin.y, lin.z, ang.x, ang.y, ang.z), true)
+}
+
 impl Drop for Ros2Robot {
     fn drop(&mut self) {
         self.stop();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+    fn limits() -> Limits {
+        Limits {
+            linear_speed: 0.25,
+            angular_speed: 1.0,
+            linear_accel: 1.0,
+            angular_accel: 6.0,
+            workspace_min: Vector3::new(-0.4, -0.3, 0.1),
+            workspace_max: Vector3::new(0.4, 0.3, 0.6),
+        }
+    }
+
+    /// The tool pointing down (half a turn about x: tool y and z are world -y and -z).
+    fn tool_down_at(x: f64, y: f64, z: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        )
+    }
+
+    #[test]
+    fn inside_the_box_a_twist_is_left_alone() {
+        let t = Vector6::new(0.1, 0.05, -0.02, 0.0, 0.0, 0.3);
+        assert_eq!(
+            keep_inside(&limits(), &tool_down_at(0.0, 0.0, 0.4), &t, 0.002),
+            (t, false)
+        );
+    }
+
+    #[test]
+    fn at_a_face_the_outward_velocity_goes_and_the_rest_stays() {
+        // 1 mm under the floor's face: tool z up (world down) at 0.1 m/s would cross it
+        // in the cycle; only the 1 mm may be closed, and x and the turn stay.
+        let pose = tool_down_at(0.0, 0.0, 0.101);
+        let t = Vector6::new(0.05, 0.0, 0.1, 0.0, 0.0, 0.3);
+        let (kept, clamped) = keep_inside(&limits(), &pose, &t, 0.02);
+        assert!(clamped);
+        let world = pose.rotation * Vector3::new(kept[0], kept[1], kept[2]);
+        assert!((world.z - -0.05).abs() < 1e-9, "{world}");
+        assert!((world.x - 0.05).abs() < 1e-12 && kept[5] == 0.3);
+        // Away from the face is free.
+        let up = Vector6::new(0.0, 0.0, -0.1, 0.0, 0.0, 0.0);
+        assert_eq!(keep_inside(&limits(), &pose, &up, 0.02), (up, false));
+    }
+
+    #[test]
+    fn outside_the_box_only_the_way_back_is_allowed() {
+        let pose = tool_down_at(0.45, 0.0, 0.4);
+        let out = Vector6::new(0.05, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let (kept, clamped) = keep_inside(&limits(), &pose, &out, 0.002);
+        assert!(clamped && kept[0] == 0.0, "{kept}");
+        let back = Vector6::new(-0.05, 0.0, 0.0, 0.0, 0.0, 0.0);
+        assert_eq!(keep_inside(&limits(), &pose, &back, 0.002), (back, false));
     }
 }

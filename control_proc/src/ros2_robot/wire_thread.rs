@@ -13,6 +13,7 @@ use ros2_io::msg::std_msgs::{Float64, Header};
 use ros2_io::msg::tf2_msgs::TFMessage;
 use ros2_io::{Publisher, Qos, Subscription, Wire, WireConfig, WireError};
 use shm_types::monotonic_ns;
+use std::collections::VecDeque;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -22,6 +23,9 @@ const POLL: Duration = Duration::from_millis(1);
 
 /// The gripper command is sent when it changes, and at least this often.
 const GRIPPER_REFRESH: Duration = Duration::from_millis(100);
+
+/// The span of poses the measured twist is averaged over.
+const TWIST_BASELINE: Duration = Duration::from_millis(20);
 
 /// One complaint about the wire (a dead peer fails every publish) per this long.
 const WARN_EVERY: Duration = Duration::from_secs(5);
@@ -47,7 +51,8 @@ struct Io {
     pose: PoseInput,
     gripper_state: Option<Subscription<Float64>>,
     last_gripper: Option<(f32, Instant)>,
-    prev_pose: Option<(Isometry3<f64>, u64)>,
+    /// Recent poses and when they were measured, oldest first, for the twist estimate.
+    recent: VecDeque<(Isometry3<f64>, u64)>,
     warned: Option<Instant>,
 }
 
@@ -175,7 +180,7 @@ impl Io {
             pose,
             gripper_state,
             last_gripper: None,
-            prev_pose: None,
+            recent: VecDeque::with_capacity(64),
             warned: None,
         })
     }
@@ -221,7 +226,7 @@ impl Io {
             self.warn(e);
         }
         // The twist estimate must not span the jump.
-        self.prev_pose = None;
+        self.recent.clear();
     }
 
     /// Takes every waiting pose and gripper state and hands them to the loop.
@@ -321,20 +326,27 @@ impl Io {
         }
     }
 
-    /// The tool's twist in its own frame from the last two poses.
+    /// The tool's twist in its own frame: the mean over the last [`TWIST_BASELINE`] of
+    /// poses (from two poses a few milliseconds apart, the jitter of their stamps would be
+    /// most of it, and the controller plans its braking from this twist).
     fn twist_estimate(&mut self, pose: &Isometry3<f64>, at_ns: u64) -> Vector6<f64> {
-        let twist = match self.prev_pose {
-            Some((prev, prev_ns)) if at_ns > prev_ns && at_ns - prev_ns < 500_000_000 => {
-                let dt = (at_ns - prev_ns) as f64 * 1e-9;
-                let (lin, ang) = motion::geometry::pose_error(&prev, pose);
+        if self.recent.back().is_some_and(|(_, t)| at_ns <= *t) {
+            return Vector6::zeros();
+        }
+        let baseline = TWIST_BASELINE.as_nanos() as u64;
+        while self.recent.len() > 1 && at_ns - self.recent[1].1 >= baseline {
+            self.recent.pop_front();
+        }
+        let twist = match self.recent.front() {
+            Some((old, old_ns)) if at_ns - old_ns < 500_000_000 => {
+                let dt = (at_ns - old_ns) as f64 * 1e-9;
+                let (lin, ang) = motion::geometry::pose_error(old, pose);
                 let (lin, ang) = (lin / dt, ang / dt);
                 Vector6::new(lin.x, lin.y, lin.z, ang.x, ang.y, ang.z)
             }
             _ => Vector6::zeros(),
         };
-        if self.prev_pose.is_none_or(|(_, t)| at_ns > t) {
-            self.prev_pose = Some((*pose, at_ns));
-        }
+        self.recent.push_back((*pose, at_ns));
         twist
     }
 }
