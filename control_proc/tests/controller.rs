@@ -211,6 +211,48 @@ fn watchdog_stops_a_stale_twist_stream_within_the_accel_limit() {
 }
 
 #[test]
+fn a_stamped_readings_lagging_twist_does_not_stretch_the_stop() {
+    // The arm's state arrives 20 ms late, as over a wire (stamped), its twist with it.
+    const LAG: usize = 10;
+    let mut rig = Rig::new();
+    rig.command(CommandKind::VelocityMode, 0, 0, Pose::IDENTITY);
+    let mut late = std::collections::VecDeque::new();
+    let mut step = |rig: &mut Rig, streaming: bool| {
+        if streaming {
+            rig.twist([0.0, 0.0, 0.0, 0.0, 0.0, 0.3]);
+        }
+        let mut now = rig.arm.read().unwrap();
+        now.measured_ns = Some(rig.now);
+        late.push_back(now);
+        let reading = if late.len() > LAG {
+            late.pop_front().unwrap()
+        } else {
+            late[0]
+        };
+        let out = rig.ctl.step(&reading, rig.now, DT);
+        rig.arm.command(&out.twist, out.gripper, DT).unwrap();
+        rig.now += DT_NS;
+        out.twist
+    };
+    for _ in 0..500 {
+        step(&mut rig, true);
+    }
+    // The stream stops: 100 ms of watchdog, then a stop at the 360 deg/s^2 limit (48 ms).
+    let mut stopped_after = None;
+    for i in 0..500 {
+        if step(&mut rig, false) == Vector6::zeros() {
+            stopped_after = Some(i as f64 * DT);
+            break;
+        }
+    }
+    let t = stopped_after.expect("the command never reached zero in 1 s");
+    assert!(
+        t < 0.16,
+        "zero twist commanded {t:.3} s after the stream stopped"
+    );
+}
+
+#[test]
 fn velocity_mode_ignores_non_finite_twists() {
     let mut rig = Rig::new();
     rig.command(CommandKind::VelocityMode, 0, 0, Pose::IDENTITY);

@@ -462,8 +462,12 @@ impl Controller {
             self.events.send(Event::WorkspaceClamped);
         }
         self.was_clamped = reading.workspace_clamped;
-        // Braking is planned from the measured twist, so a slower robot is not outrun.
-        if reading.ee_twist.iter().all(|v| v.is_finite()) {
+        // Braking is planned from the measured twist, so a slower robot is not outrun. A
+        // stamped reading (a pose that came over a wire, its twist differenced from the last
+        // ones) lags the commands it would replace: planning from it stretches every ramp by
+        // that lag (a ROS 2 jog of 0.3 rad/s for 2 s turned 48 deg instead of 34), so the
+        // limiter then keeps to what it commanded.
+        if reading.measured_ns.is_none() && reading.ee_twist.iter().all(|v| v.is_finite()) {
             self.limiter.set_current(reading.ee_twist);
         }
         let desired = self.desired(reading, now_ns);
