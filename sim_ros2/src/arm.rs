@@ -1,8 +1,9 @@
-//! The arm's thread: integrates the newest twist command at its own rate, within the arm's
-//! limits, and publishes the tool pose, `/tf` and the gripper's state, stamped when measured.
+//! The arm's thread: integrates the twist commands over the spans their stamps give them
+//! (`timeline`), at its own rate, within the arm's limits, and publishes the tool pose, `/tf` and the gripper's state, stamped when measured.
 
 use crate::config::SimRos2Config;
 use crate::convert::{TwistFrame, pose_from_msg, pose_to_msg, tool_twist};
+use crate::timeline::Timeline;
 use nalgebra::{Isometry3, Vector6};
 use ros2_io::msg::builtin_interfaces::Time;
 use ros2_io::msg::geometry_msgs::{PoseStamped, Transform, TransformStamped, TwistStamped};
@@ -32,15 +33,20 @@ pub struct ArmPorts {
 }
 
 impl ArmPorts {
-    /// Commands are taken best effort (any publisher matches); the arm's state is published
-    /// reliable (any subscriber matches), the simulator's reset latched.
+    /// Commands are taken best effort (any publisher matches), twists kept for 200 ms at
+    /// 500 Hz (every one is integrated over its own span, however late this thread wakes);
+    /// the arm's state is published reliable (any subscriber matches).
     pub fn open(wire: &mut Wire) -> Result<Self, WireError> {
         let take = Qos {
             depth: 10,
             ..Qos::sensor_data()
         };
+        let twists = Qos {
+            depth: 100,
+            ..Qos::sensor_data()
+        };
         Ok(ArmPorts {
-            twists: wire.subscription(topics::TWIST_COMMAND, &take)?,
+            twists: wire.subscription(topics::TWIST_COMMAND, &twists)?,
             gripper_commands: wire.subscription(topics::GRIPPER_COMMAND, &take)?,
             resets: wire.subscription(
                 topics::SIM_ARM_RESET,
@@ -66,12 +72,11 @@ pub struct ArmShared {
 /// Runs the arm until `shared.stop`.
 pub fn run(mut arm: SimArm, ports: ArmPorts, config: SimRos2Config, shared: Arc<ArmShared>) {
     let period = Duration::from_secs_f64(1.0 / config.arm_rate_hz);
-    let timeout = Duration::from_millis(config.command_timeout_ms);
-    let mut twist: Option<(TwistStamped, Instant)> = None;
+    let timeout_ns = config.command_timeout_ms * 1_000_000;
+    let mut timeline = Timeline::new(Time::now().as_nanos(), timeout_ns);
     let mut gripper = 0.0f32;
     let mut unknown_frame_said = false;
-    let mut last = Instant::now();
-    let mut next = last + period;
+    let mut next = Instant::now() + period;
     let mut cycle = 0u64;
     while !shared.stop.load(Ordering::SeqCst) {
         if let Some(reset) = take_latest(&ports.resets) {
@@ -80,18 +85,16 @@ pub fn run(mut arm: SimArm, ports: ArmPorts, config: SimRos2Config, shared: Arc<
                 Some(Err(e)) => tracing::warn!("arm reset refused: {e}"),
                 None => tracing::warn!("arm reset refused: the pose is not finite"),
             }
-            twist = None;
-        }
-        if let Some(t) = take_latest(&ports.twists) {
-            twist = Some((t, Instant::now()));
+            timeline.reset(Time::now().as_nanos());
         }
         if let Some(g) = take_latest(&ports.gripper_commands)
             && g.data.is_finite()
         {
             gripper = g.data.clamp(0.0, 1.0) as f32;
         }
-        let command = match &twist {
-            Some((t, at)) if at.elapsed() <= timeout => match TwistFrame::of(&t.header.frame_id) {
+        let twists = take_all(&ports.twists);
+        let commands = twists.iter().map(|t| {
+            let twist = match TwistFrame::of(&t.header.frame_id) {
                 Some(frame) => {
                     tool_twist(&t.twist, frame, &arm.pose()).unwrap_or_else(Vector6::zeros)
                 }
@@ -108,14 +111,14 @@ pub fn run(mut arm: SimArm, ports: ArmPorts, config: SimRos2Config, shared: Arc<
                     }
                     Vector6::zeros()
                 }
-            },
-            // No fresh command: come to rest, as MoveIt Servo does.
-            _ => Vector6::zeros(),
-        };
-        let now = Instant::now();
-        let dt = (now - last).min(period * 5).as_secs_f64();
-        last = now;
-        arm.step(&command, gripper, dt);
+            };
+            (t.header.stamp.as_nanos(), twist)
+        });
+        let commands: Vec<_> = commands.collect();
+        // Without a fresh command the timeline rests the arm, as MoveIt Servo does.
+        for (twist, dt) in timeline.advance(commands, Time::now().as_nanos()) {
+            arm.step(&twist, gripper, dt);
+        }
         publish_state(
             &ports,
             &arm,
@@ -129,6 +132,16 @@ pub fn run(mut arm: SimArm, ports: ArmPorts, config: SimRos2Config, shared: Arc<
             std::thread::sleep(next - now);
         }
         next = (next + period).max(Instant::now());
+    }
+}
+
+fn take_all<M: ros2_io::msg::Message>(sub: &Subscription<M>) -> Vec<M> {
+    match sub.take_all() {
+        Ok(r) => r.into_iter().map(|r| r.message).collect(),
+        Err(e) => {
+            tracing::warn!("{e}");
+            Vec::new()
+        }
     }
 }
 

@@ -13,3 +13,4 @@ pub mod arm;
 pub mod camera;
 pub mod config;
 pub mod convert;
+pub mod timeline;
