@@ -135,14 +135,12 @@ fn an_independent_cyclone_dds_arm_is_driven_and_its_poses_are_read() {
         .iter()
         .filter(|t| {
             let v = values(t);
-            // The limiter plans from the measured twist (the peer's poses differenced), so
-            // a command may exceed the jog by what that measure is off, within 1 %.
-            !(v[0] >= 0.0 && v[0] <= JOG[0] * 1.01 && v[1..].iter().all(|x| *x == 0.0))
+            !(v[0] >= 0.0 && v[0] <= JOG[0] && v[1..].iter().all(|x| *x == 0.0))
         })
         .collect();
     assert!(
         astray.is_empty(),
-        "every twist on the way: along x only, up to the jog (1 %): {astray:?}"
+        "every twist on the way: along x only, up to the jog: {astray:?}"
     );
     assert!(
         values(twists.last().unwrap()).iter().all(|v| *v == 0.0),
