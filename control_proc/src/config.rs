@@ -3,7 +3,7 @@
 
 use motion::Limits;
 use motion::geometry::pose_from_xyz_rpy_deg;
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -25,6 +25,99 @@ impl PoseSpec {
     pub fn isometry(&self) -> Isometry3<f64> {
         pose_from_xyz_rpy_deg(self.xyz, self.rpy_deg)
     }
+}
+
+/// The hand-eye calibration (`[control] ee_from_camera`): end-effector-from-camera, the
+/// translation in metres and the rotation in exactly one of three forms, as calibration
+/// tools print it:
+///
+/// ```toml
+/// ee_from_camera = { xyz = [0.0, 0.06, -0.10], rpy_deg = [0.0, 0.0, 0.0] }
+/// ee_from_camera = { xyz = [0.0, 0.06, -0.10], quat_xyzw = [0.0, 0.0, 0.0, 1.0] }
+/// ee_from_camera = { xyz = [0.0, 0.06, -0.10], rotation = [[1, 0, 0], [0, 1, 0], [0, 0, 1]] }
+/// ```
+///
+/// A matrix must be a proper rotation (orthonormal rows, determinant +1) and a quaternion of
+/// unit length, both to [`HAND_EYE_TOLERANCE`]: a reflection or a scaled matrix from a bad
+/// calibration would silently mirror or shrink every alignment target.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct HandEyeSpec {
+    /// Translation, metres.
+    pub xyz: [f64; 3],
+    /// Roll, pitch, yaw, degrees (`Rz Ry Rx`).
+    pub rpy_deg: Option<[f64; 3]>,
+    /// Unit quaternion `[x, y, z, w]`.
+    pub quat_xyzw: Option<[f64; 4]>,
+    /// Rotation matrix, row by row.
+    pub rotation: Option<[[f64; 3]; 3]>,
+}
+
+/// How far a configured rotation may be from orthonormal / unit length.
+pub const HAND_EYE_TOLERANCE: f64 = 1e-6;
+
+impl HandEyeSpec {
+    /// The extrinsic, or why it is not one; `path` and `field` name it in the error.
+    pub fn isometry(&self, path: &Path, field: &str) -> Result<Isometry3<f64>, ConfigError> {
+        let invalid = |message: String| ConfigError::invalid(path, field, message);
+        if !self.xyz.iter().all(|v| v.is_finite()) {
+            return Err(invalid(format!("xyz must be finite, got {:?}", self.xyz)));
+        }
+        let rotation = match (self.rpy_deg, self.quat_xyzw, self.rotation) {
+            (Some(rpy), None, None) => {
+                if !rpy.iter().all(|v| v.is_finite()) {
+                    return Err(invalid(format!("rpy_deg must be finite, got {rpy:?}")));
+                }
+                pose_from_xyz_rpy_deg(self.xyz, rpy).rotation
+            }
+            (None, Some(q), None) => unit_quaternion(q).map_err(invalid)?,
+            (None, None, Some(m)) => proper_rotation(m).map_err(invalid)?,
+            _ => {
+                return Err(invalid(
+                    "needs exactly one of rpy_deg, quat_xyzw or rotation".into(),
+                ));
+            }
+        };
+        Ok(Isometry3::from_parts(
+            Vector3::from(self.xyz).into(),
+            rotation,
+        ))
+    }
+}
+
+/// A quaternion `[x, y, z, w]` of unit length.
+fn unit_quaternion(q: [f64; 4]) -> Result<UnitQuaternion<f64>, String> {
+    let [x, y, z, w] = q;
+    let norm = (x * x + y * y + z * z + w * w).sqrt();
+    if !(norm.is_finite() && (norm - 1.0).abs() <= HAND_EYE_TOLERANCE) {
+        return Err(format!(
+            "quat_xyzw {q:?} has length {norm}, not 1: not a rotation"
+        ));
+    }
+    Ok(UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)))
+}
+
+/// A row-major matrix that is a proper rotation.
+fn proper_rotation(rows: [[f64; 3]; 3]) -> Result<UnitQuaternion<f64>, String> {
+    let m = Matrix3::from_fn(|r, c| rows[r][c]);
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err(format!("rotation {rows:?} must be finite"));
+    }
+    let off = (m.transpose() * m - Matrix3::identity()).abs().max();
+    if off > HAND_EYE_TOLERANCE {
+        return Err(format!(
+            "rotation {rows:?} is not orthonormal (R^T R differs from I by {off:.2e})"
+        ));
+    }
+    let det = m.determinant();
+    if det < 0.0 {
+        return Err(format!(
+            "rotation {rows:?} has determinant {det:.6}: a reflection, not a rotation              (a camera axis flipped in the calibration?)"
+        ));
+    }
+    Ok(UnitQuaternion::from_rotation_matrix(
+        &Rotation3::from_matrix_unchecked(m),
+    ))
 }
 
 /// The arm's box: the ee origin stays within `min..max` (world metres).
@@ -404,11 +497,196 @@ impl Default for ServoConfig {
     }
 }
 
+/// Where the `ros2` backend reads the tool's pose from (`[control.ros2] pose_source`).
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseSource {
+    /// `geometry_msgs/msg/PoseStamped` on `pose_topic`, in `base_frame`.
+    #[default]
+    PoseStamped,
+    /// The `/tf` tree (`tf2_msgs/msg/TFMessage` on `tf_topic`, and its static part on
+    /// `tf_static_topic`): `base_frame` to `tool_frame`, through any chain of links.
+    Tf,
+}
+
+/// The `ros2` robot backend (`[control.ros2]`): the arm behind an end-effector twist
+/// interface (MoveIt Servo, or a vendor driver) on ROS 2, spoken in pure Rust.
+///
+/// ```toml
+/// [control.ros2]
+/// twist_topic = "/dinobot/twist"       # geometry_msgs/TwistStamped out, every cycle
+/// tool_frame = "tool0"                 # the twist's header.frame_id: twists are in the tool frame
+/// base_frame = "base_link"             # the world: poses are of the tool in this frame
+/// pose_source = "pose_stamped"         # or "tf" (base_frame to tool_frame on /tf and /tf_static)
+/// pose_topic = "/dinobot/tool_pose"    # geometry_msgs/PoseStamped in, pose_source = "pose_stamped"
+/// tf_topic = "/tf"                     # tf2_msgs/TFMessage in, pose_source = "tf"
+/// tf_static_topic = "/tf_static"
+/// pose_timeout_ms = 50                 # an older pose (by its stamp) or none: zero twist, Degraded
+/// gripper_command_topic = "/dinobot/gripper/command"   # std_msgs/Float64 out, 0 open..1 closed
+/// gripper_state_topic = "/dinobot/gripper/state"       # std_msgs/Float64 in ("" = the command)
+/// arm_reset_topic = ""                 # simulators only: ResetArm publishes the pose here
+/// camera_frame = ""                    # set: the hand-eye calibration is tool_frame to this
+///                                      # frame on /tf_static (or /tf), read at start-up
+/// twist_qos = { reliability = "reliable", depth = 10 }   # MoveIt Servo's input profile
+/// pose_qos = { reliability = "best_effort", depth = 5 }  # matches any writer
+/// gripper_qos = { reliability = "reliable", depth = 10 }
+/// ```
+///
+/// The DDS participant's domain and network are the shared `[ros2]` table (`ros2_io`).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ros2Config {
+    /// Where twists go.
+    pub twist_topic: String,
+    /// The frame twists are expressed in, and the pose's child frame.
+    pub tool_frame: String,
+    /// The frame poses are in (the world of the controller).
+    pub base_frame: String,
+    /// PoseStamped or tf.
+    pub pose_source: PoseSource,
+    /// The PoseStamped topic.
+    pub pose_topic: String,
+    /// The tf topic.
+    pub tf_topic: String,
+    /// The static tf topic.
+    pub tf_static_topic: String,
+    /// A pose older than this (by its header stamp, or not received for this long) stops
+    /// the arm, ms; at most `control.watchdog_ms`.
+    pub pose_timeout_ms: u64,
+    /// Gripper command topic.
+    pub gripper_command_topic: String,
+    /// Gripper state topic; empty: the gripper is taken to be where it was commanded.
+    pub gripper_state_topic: String,
+    /// Simulators only: `ResetArm` publishes its pose (PoseStamped, base frame) here;
+    /// empty: refused, as a real arm cannot teleport.
+    pub arm_reset_topic: String,
+    /// The camera's frame: when set, the hand-eye calibration is the transform from
+    /// `tool_frame` to it on the tf tree (`tf_static_topic`, or `tf_topic`), waited for at
+    /// start-up and checked to be a rotation; instead of `[control] ee_from_camera`.
+    pub camera_frame: String,
+    /// QoS of the twist topic.
+    pub twist_qos: ros2_io::Qos,
+    /// QoS of the pose (or tf) and gripper-state subscriptions.
+    pub pose_qos: ros2_io::Qos,
+    /// QoS of the gripper command and arm reset.
+    pub gripper_qos: ros2_io::Qos,
+}
+
+impl Default for Ros2Config {
+    fn default() -> Self {
+        use ros2_io::topics;
+        Self {
+            twist_topic: topics::TWIST_COMMAND.into(),
+            tool_frame: topics::TOOL_FRAME.into(),
+            base_frame: topics::BASE_FRAME.into(),
+            pose_source: PoseSource::PoseStamped,
+            pose_topic: topics::TOOL_POSE.into(),
+            tf_topic: topics::TF.into(),
+            tf_static_topic: "/tf_static".into(),
+            pose_timeout_ms: 50,
+            gripper_command_topic: topics::GRIPPER_COMMAND.into(),
+            gripper_state_topic: topics::GRIPPER_STATE.into(),
+            arm_reset_topic: String::new(),
+            camera_frame: String::new(),
+            twist_qos: ros2_io::Qos::reliable(),
+            pose_qos: ros2_io::Qos::sensor_data(),
+            gripper_qos: ros2_io::Qos::reliable(),
+        }
+    }
+}
+
+impl Ros2Config {
+    /// The topic the pose comes on.
+    pub fn pose_input(&self) -> &str {
+        match self.pose_source {
+            PoseSource::PoseStamped => &self.pose_topic,
+            PoseSource::Tf => &self.tf_topic,
+        }
+    }
+
+    /// Checks names and limits; `watchdog_ms` bounds the pose timeout.
+    pub fn validate(&self, path: &Path, watchdog_ms: u64) -> Result<(), ConfigError> {
+        let invalid = |field: &str, message: String| ConfigError::invalid(path, field, message);
+        let mut topics = vec![
+            ("control.ros2.twist_topic", &self.twist_topic),
+            (
+                "control.ros2.gripper_command_topic",
+                &self.gripper_command_topic,
+            ),
+        ];
+        match self.pose_source {
+            PoseSource::PoseStamped => topics.push(("control.ros2.pose_topic", &self.pose_topic)),
+            PoseSource::Tf => {
+                topics.push(("control.ros2.tf_topic", &self.tf_topic));
+                topics.push(("control.ros2.tf_static_topic", &self.tf_static_topic));
+            }
+        }
+        for (field, t) in [
+            (
+                "control.ros2.gripper_state_topic",
+                &self.gripper_state_topic,
+            ),
+            ("control.ros2.arm_reset_topic", &self.arm_reset_topic),
+        ] {
+            if !t.is_empty() {
+                topics.push((field, t));
+            }
+        }
+        for (field, topic) in topics {
+            if !topic.starts_with('/') || topic.contains(char::is_whitespace) {
+                return Err(invalid(
+                    field,
+                    format!("`{topic}` is not an absolute ROS 2 topic name (`/name/...`)"),
+                ));
+            }
+        }
+        for (field, frame) in [
+            ("control.ros2.tool_frame", &self.tool_frame),
+            ("control.ros2.base_frame", &self.base_frame),
+        ] {
+            if frame.is_empty() {
+                return Err(invalid(field, "must name a frame".into()));
+            }
+        }
+        if self.camera_frame == self.tool_frame {
+            return Err(invalid(
+                "control.ros2.camera_frame",
+                "must differ from tool_frame".into(),
+            ));
+        }
+        if self.tool_frame == self.base_frame {
+            return Err(invalid(
+                "control.ros2.tool_frame",
+                "must differ from base_frame".into(),
+            ));
+        }
+        if self.pose_timeout_ms == 0 || self.pose_timeout_ms > watchdog_ms {
+            return Err(invalid(
+                "control.ros2.pose_timeout_ms",
+                format!(
+                    "must be 1..=control.watchdog_ms ({watchdog_ms}), got {}: a lost robot \
+                     must stop the arm within one watchdog period",
+                    self.pose_timeout_ms
+                ),
+            ));
+        }
+        for (field, q) in [
+            ("control.ros2.twist_qos", &self.twist_qos),
+            ("control.ros2.pose_qos", &self.pose_qos),
+            ("control.ros2.gripper_qos", &self.gripper_qos),
+        ] {
+            q.check().map_err(|e| invalid(field, e))?;
+        }
+        Ok(())
+    }
+}
+
 /// The `[control]` table.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControlConfig {
-    /// Robot backend; only `"sim"` exists.
+    /// Robot backend: `"sim"` (the simulator's arm, in-process) or `"ros2"` (an arm taking
+    /// end-effector twists over ROS 2, `[control.ros2]`).
     pub backend: String,
     /// Loop rate, Hz (100..=2000; 500 default, 1000 for a stiffer loop).
     pub rate_hz: f64,
@@ -425,6 +703,10 @@ pub struct ControlConfig {
     pub spin_us: u64,
     /// Heartbeat rate, Hz.
     pub heartbeat_hz: f64,
+    /// The hand-eye calibration, end-effector-from-camera (see [`HandEyeSpec`]); absent,
+    /// the scene's `[arm] ee_from_camera` (the simulated camera's mount). Checked at
+    /// start-up: a matrix that is not a proper rotation is refused.
+    pub ee_from_camera: Option<HandEyeSpec>,
     /// Largest replay trajectory, samples (buffers are preallocated to this).
     pub replay_max_samples: usize,
     /// Longest a shutdown waits for the arm to come to rest, seconds.
@@ -433,6 +715,8 @@ pub struct ControlConfig {
     pub goto: GotoConfig,
     /// Servo law.
     pub servo: ServoConfig,
+    /// The `ros2` backend.
+    pub ros2: Ros2Config,
 }
 
 impl Default for ControlConfig {
@@ -446,10 +730,12 @@ impl Default for ControlConfig {
             cpu: None,
             spin_us: 200,
             heartbeat_hz: 10.0,
+            ee_from_camera: None,
             replay_max_samples: 120_000,
             stop_timeout_s: 3.0,
             goto: GotoConfig::default(),
             servo: ServoConfig::default(),
+            ros2: Ros2Config::default(),
         }
     }
 }
@@ -463,14 +749,27 @@ impl ControlConfig {
     /// Checks ranges; `path` names the config file in the error.
     pub fn validate(&self, path: &Path) -> Result<(), ConfigError> {
         let invalid = |field: &str, message: String| ConfigError::invalid(path, field, message);
-        if self.backend != "sim" {
-            return Err(invalid(
-                "control.backend",
-                format!(
-                    "unknown backend `{}`; the one available is \"sim\"",
-                    self.backend
-                ),
-            ));
+        match self.backend.as_str() {
+            "sim" => {}
+            "ros2" => {
+                self.ros2.validate(path, self.watchdog_ms)?;
+                if !self.ros2.camera_frame.is_empty() && self.ee_from_camera.is_some() {
+                    return Err(invalid(
+                        "control.ros2.camera_frame",
+                        "and control.ee_from_camera both give the hand-eye calibration: \
+                         keep one"
+                            .into(),
+                    ));
+                }
+            }
+            other => {
+                return Err(invalid(
+                    "control.backend",
+                    format!(
+                        "unknown backend `{other}`; the ones available are \"sim\" and \"ros2\""
+                    ),
+                ));
+            }
         }
         if !(self.rate_hz.is_finite() && (100.0..=2000.0).contains(&self.rate_hz)) {
             return Err(invalid(
@@ -623,6 +922,42 @@ pub struct Settings {
     pub arm: ArmParams,
     /// The scene file it came from.
     pub scene_path: PathBuf,
+    /// The hand-eye extrinsic in use: `[control] ee_from_camera`, else the scene's.
+    pub ee_from_camera: Isometry3<f64>,
+    /// The `[ros2]` table: the DDS domain and network (the `ros2` backend's participant).
+    pub wire: ros2_io::WireConfig,
+}
+
+impl Settings {
+    /// Settings from a `[control]` table and a scene's `[arm]`; `path` names the config
+    /// file in errors.
+    pub fn new(
+        control: ControlConfig,
+        arm: ArmParams,
+        scene_path: PathBuf,
+        path: &Path,
+    ) -> Result<Self, ConfigError> {
+        let ee_from_camera = match &control.ee_from_camera {
+            Some(spec) => spec.isometry(path, "control.ee_from_camera")?,
+            None => arm.ee_from_camera.isometry(),
+        };
+        Ok(Self {
+            control,
+            arm,
+            scene_path,
+            ee_from_camera,
+            wire: ros2_io::WireConfig::default(),
+        })
+    }
+
+    /// The simulated arm, with the extrinsic in use.
+    pub fn sim_arm(&self) -> sim::SimArm {
+        let spec = sim::ArmSpec {
+            ee_from_camera: self.ee_from_camera,
+            ..self.arm.sim_spec()
+        };
+        sim::SimArm::new(&spec)
+    }
 }
 
 use node::config::{parse, read};
@@ -660,11 +995,14 @@ pub fn load(config_path: &Path) -> Result<Settings, ConfigError> {
     let folder = config_path.parent().unwrap_or_else(|| Path::new("."));
     let scene_path = folder.join(scene_rel);
     let arm = parse_arm(&scene_path, &read(&scene_path)?)?;
-    Ok(Settings {
-        control,
-        arm,
-        scene_path,
-    })
+    let mut settings = Settings::new(control, arm, scene_path, config_path)?;
+    let wire: Option<ros2_io::WireConfig> = node::config::table(config_path, &text, "ros2")?;
+    settings.wire = wire.unwrap_or_default();
+    settings
+        .wire
+        .check()
+        .map_err(|e| ConfigError::invalid(config_path, "ros2", e))?;
+    Ok(settings)
 }
 
 #[cfg(test)]
@@ -761,6 +1099,144 @@ limits = { linear_mps = 0.5, angular_dps = 120.0, linear_accel_mps2 = 2.0 }
                 assert!(err.to_string().contains(field), "{err}");
             }
         }
+    }
+
+    fn hand_eye(spec: &str) -> Result<Isometry3<f64>, ConfigError> {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("scenes")).unwrap();
+        std::fs::write(dir.path().join("scenes/t.toml"), ARM_TOML).unwrap();
+        let cfg =
+            format!("[sim]\nscene = \"scenes/t.toml\"\n\n[control]\nee_from_camera = {spec}\n");
+        std::fs::write(dir.path().join("d.toml"), cfg).unwrap();
+        load(&dir.path().join("d.toml")).map(|s| s.ee_from_camera)
+    }
+
+    #[test]
+    fn the_hand_eye_calibration_is_read_in_any_of_its_three_forms() {
+        let want = pose_from_xyz_rpy_deg([0.01, 0.06, -0.1], [0.0, 0.0, 90.0]);
+        let forms = [
+            "{ xyz = [0.01, 0.06, -0.1], rpy_deg = [0.0, 0.0, 90.0] }",
+            "{ xyz = [0.01, 0.06, -0.1], quat_xyzw = [0.0, 0.0, 0.7071067811865476, 0.7071067811865476] }",
+            "{ xyz = [0.01, 0.06, -0.1], rotation = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]] }",
+        ];
+        for form in forms {
+            let got = hand_eye(form).unwrap();
+            let (lin, ang) = motion::geometry::pose_error(&want, &got);
+            assert!(lin.norm() < 1e-12 && ang.norm() < 1e-9, "{form}: {got}");
+        }
+    }
+
+    #[test]
+    fn a_hand_eye_that_is_not_a_proper_rotation_is_refused_at_start_up() {
+        let cases = [
+            // A mirror: one camera axis flipped.
+            (
+                "rotation = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]",
+                "reflection",
+            ),
+            // Scaled.
+            (
+                "rotation = [[1.01, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+                "not orthonormal",
+            ),
+            // Sheared.
+            (
+                "rotation = [[1.0, 0.1, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+                "not orthonormal",
+            ),
+            (
+                "rotation = [[nan, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]",
+                "finite",
+            ),
+            ("quat_xyzw = [0.0, 0.0, 0.0, 2.0]", "length 2"),
+            ("rpy_deg = [0.0, 0.0, inf]", "finite"),
+            (
+                "rpy_deg = [0.0, 0.0, 0.0], quat_xyzw = [0.0, 0.0, 0.0, 1.0]",
+                "exactly one",
+            ),
+        ];
+        for (rotation, why) in cases {
+            let err = hand_eye(&format!("{{ xyz = [0.0, 0.0, 0.0], {rotation} }}"))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("control.ee_from_camera") && err.contains(why),
+                "{rotation}: {err}"
+            );
+        }
+        let err = hand_eye("{ xyz = [inf, 0.0, 0.0], rpy_deg = [0.0, 0.0, 0.0] }").unwrap_err();
+        assert!(err.to_string().contains("xyz must be finite"), "{err}");
+    }
+
+    #[test]
+    fn without_a_hand_eye_key_the_scenes_mount_is_used() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("scenes")).unwrap();
+        std::fs::write(dir.path().join("scenes/t.toml"), ARM_TOML).unwrap();
+        std::fs::write(
+            dir.path().join("d.toml"),
+            "[sim]\nscene = \"scenes/t.toml\"\n",
+        )
+        .unwrap();
+        let s = load(&dir.path().join("d.toml")).unwrap();
+        assert_eq!(s.ee_from_camera, s.arm.ee_from_camera.isometry());
+        assert_eq!(s.sim_arm().ee_from_camera(), s.ee_from_camera);
+    }
+
+    fn ros2_config(extra: &str) -> Result<Settings, ConfigError> {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::create_dir(dir.path().join("scenes")).unwrap();
+        std::fs::write(dir.path().join("scenes/t.toml"), ARM_TOML).unwrap();
+        let cfg = format!(
+            "[sim]\nscene = \"scenes/t.toml\"\n\n[control]\nbackend = \"ros2\"\n\n[control.ros2]\n{extra}"
+        );
+        std::fs::write(dir.path().join("d.toml"), cfg).unwrap();
+        load(&dir.path().join("d.toml"))
+    }
+
+    #[test]
+    fn the_ros2_backend_reads_its_topics_frames_and_qos() {
+        let s = ros2_config(
+            "pose_source = \"tf\"\ntool_frame = \"flange\"\npose_timeout_ms = 30\n\
+             twist_qos = { reliability = \"best_effort\", depth = 1 }\n",
+        )
+        .unwrap();
+        let r = &s.control.ros2;
+        assert_eq!(r.pose_source, PoseSource::Tf);
+        assert_eq!(r.pose_input(), "/tf");
+        assert_eq!(r.tool_frame, "flange");
+        assert_eq!(r.twist_topic, "/dinobot/twist");
+        assert_eq!(r.twist_qos.depth, 1);
+        assert_eq!(s.wire, ros2_io::WireConfig::default());
+    }
+
+    #[test]
+    fn bad_ros2_settings_are_errors_naming_the_key() {
+        let cases = [
+            (
+                "twist_topic = \"dinobot/twist\"\n",
+                "control.ros2.twist_topic",
+            ),
+            ("pose_timeout_ms = 500\n", "control.ros2.pose_timeout_ms"),
+            ("pose_timeout_ms = 0\n", "control.ros2.pose_timeout_ms"),
+            ("tool_frame = \"base_link\"\n", "control.ros2.tool_frame"),
+            ("pose_source = \"odometry\"\n", "odometry"),
+            (
+                "pose_qos = { reliability = \"reliable\", depth = 0 }\n",
+                "control.ros2.pose_qos",
+            ),
+            ("twist_topc = \"/x\"\n", "twist_topc"),
+        ];
+        for (extra, key) in cases {
+            let err = ros2_config(extra).unwrap_err().to_string();
+            assert!(err.contains(key), "{extra}: {err}");
+        }
+        let c = ControlConfig {
+            backend: "ur_rtde".into(),
+            ..ControlConfig::default()
+        };
+        let err = c.validate(Path::new("d.toml")).unwrap_err().to_string();
+        assert!(err.contains("\"ros2\""), "{err}");
     }
 
     #[test]
