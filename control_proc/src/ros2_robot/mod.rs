@@ -19,6 +19,7 @@ use crate::handoff::{self, Receiver, Sender, TrySendError};
 use crate::robot::{Robot, RobotError, RobotReading};
 use motion::Limits;
 use nalgebra::{Isometry3, Vector6};
+use ros2_io::msg::builtin_interfaces::Time;
 use shm_types::monotonic_ns;
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -32,8 +33,12 @@ const START_TIMEOUT: Duration = Duration::from_secs(20);
 /// From the loop to the DDS thread.
 #[derive(Debug, Clone, Copy)]
 enum ToWire {
-    /// This cycle's command.
-    Command { twist: [f64; 6], gripper: f32 },
+    /// This cycle's command, stamped when the loop gave it (ROS time).
+    Command {
+        twist: [f64; 6],
+        gripper: f32,
+        stamp: Time,
+    },
     /// Teleport a simulated arm (`arm_reset_topic`).
     Reset(Isometry3<f64>),
 }
@@ -213,7 +218,14 @@ impl Robot for Ros2Robot {
     fn command(&mut self, twist: &Vector6<f64>, gripper: f32, _dt: f64) -> Result<(), RobotError> {
         self.gripper_command = gripper;
         let twist = [twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]];
-        self.send(ToWire::Command { twist, gripper })
+        // Stamped here, not when the wire thread gets to it: a delayed thread then still
+        // sends each cycle's command with the moment it was meant for.
+        let stamp = Time::now();
+        self.send(ToWire::Command {
+            twist,
+            gripper,
+            stamp,
+        })
     }
 
     fn ee_from_camera(&self) -> Isometry3<f64> {

@@ -78,17 +78,25 @@ pub(super) fn run(
         cfg.gripper_command_topic
     );
     loop {
-        let mut command = None;
+        let mut sent = false;
         let first = from_loop.recv_timeout(POLL);
+        // Every cycle's command goes out, in order, with its own stamp: a thread woken late
+        // sends the ones it missed rather than the newest alone, so an arm that integrates
+        // the commands over their stamps (sim_ros2) replays a demo as it was streamed.
         for v in first.into_iter().chain(from_loop.try_iter()) {
             match v {
-                ToWire::Command { twist, gripper } => command = Some((twist, gripper)),
+                ToWire::Command {
+                    twist,
+                    gripper,
+                    stamp,
+                } => {
+                    io.send_command(twist, gripper, stamp);
+                    sent = true;
+                }
                 ToWire::Reset(pose) => io.reset(&pose),
             }
         }
-        if let Some((twist, gripper)) = command {
-            io.send_command(twist, gripper);
-        } else if from_loop.disconnected() {
+        if !sent && from_loop.disconnected() {
             return;
         }
         io.poll(&to_loop);
@@ -175,9 +183,9 @@ impl Io {
         }
     }
 
-    fn send_command(&mut self, twist: [f64; 6], gripper: f32) {
+    fn send_command(&mut self, twist: [f64; 6], gripper: f32, stamp: Time) {
         let message = TwistStamped {
-            header: Header::new(stamp_now(), self.cfg.tool_frame.clone()),
+            header: Header::new(stamp, self.cfg.tool_frame.clone()),
             twist: Twist::from_array(twist),
         };
         if let Err(e) = self.twist.publish(message) {
