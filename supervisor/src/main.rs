@@ -250,9 +250,10 @@ fn run_cli() -> anyhow::Result<()> {
         Command::Demo { action: None, .. } | Command::Profile(_)
     ) && std::env::var_os("RUST_LOG").is_none()
     {
-        // The main demo prints its own progress; the processes' info logs would bury it.
+        // The main demo prints its own progress; the processes' info logs would bury it, and
+        // so would the DDS library's warnings (one per datagram above 1500 bytes).
         // SAFETY: single-threaded here, before any thread or child exists.
-        unsafe { std::env::set_var("RUST_LOG", "warn") };
+        unsafe { std::env::set_var("RUST_LOG", "warn,rustdds=error,ros2_client=error") };
     }
     node::logging::init();
     // iceoryx2 warns on every start that it uses its default config; that is intended here.

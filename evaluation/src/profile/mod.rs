@@ -283,7 +283,7 @@ pub fn summary(r: &Report) -> String {
         "\n{:<44} {:>6} {:>8} {:>8} {:>8} {:>8}   (ms)",
         "stage", "count", "p50", "p90", "p99", "max"
     );
-    for st in &a.stages {
+    for st in a.stages.iter().filter(|s| s.shown()) {
         let _ = write!(
             s,
             "{:<44} {:>6} {:>8} {:>8} {:>8} {:>8}",

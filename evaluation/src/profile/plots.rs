@@ -109,6 +109,7 @@ fn histograms(root: &Area<'_>, stages: &[StageStats]) -> DrawResult {
         "DINOBot-rs latency per stage (ms)",
         (FONT, 30).into_font().color(&BLACK),
     )?;
+    let stages: Vec<&StageStats> = stages.iter().filter(|s| s.shown()).collect();
     let cols = 4;
     let rows = stages.len().div_ceil(cols);
     for (area, stage) in root.split_evenly((rows, cols)).iter().zip(stages) {

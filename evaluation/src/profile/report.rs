@@ -49,8 +49,25 @@ const fn stage(
     }
 }
 
-/// Every span the report gives, in pipeline order; `end_to_end` is capture to command.
-pub const STAGES: [StageDef; 8] = [
+/// Every span the report gives, in pipeline order; `end_to_end` is capture to command. The
+/// two `wire` spans are measured only on frames that came over ROS 2 (`camera.source =
+/// "ros2"`): the sensor's stamp to camera_proc taking the frame off the DDS wire, and from
+/// there to perception.
+pub const STAGES: [StageDef; 10] = [
+    stage(
+        "sensor_to_wire",
+        "sensor stamp -> off the ROS 2 wire (camera)",
+        Stage::Captured,
+        Stage::WireReceived,
+        Source::Frames,
+    ),
+    stage(
+        "wire_to_perception",
+        "off the ROS 2 wire -> perception receive",
+        Stage::WireReceived,
+        Stage::Received,
+        Source::Estimates,
+    ),
     stage(
         "capture_to_publish",
         "camera capture -> publish",
@@ -325,6 +342,13 @@ fn traces_of(source: Source, rec: &Recording) -> Vec<Trace> {
         Source::Frames => rec.frames.clone(),
         Source::Estimates => estimate_traces(rec),
         Source::Applied => rec.applied.clone(),
+    }
+}
+
+impl StageStats {
+    /// Whether the report shows it: the ROS 2 wire's spans only when frames came over ROS 2.
+    pub fn shown(&self) -> bool {
+        self.count > 0 || !self.from.contains("Wire") && !self.to.contains("Wire")
     }
 }
 
