@@ -3,11 +3,16 @@
 //!
 //! Every DDS call happens on one helper thread ([`wire_thread`]); the loop thread only
 //! moves plain values through the lock-free [`crate::handoff`] queues: its command goes out
-//! as one value per cycle, and the poses, gripper states and hand-eye transforms the helper
-//! decoded come back the same way. So a cycle neither blocks on the wire nor allocates.
+//! as one value per cycle, and the poses and gripper states the helper decoded come back
+//! the same way. So a cycle neither blocks on the wire nor allocates. A hand-eye
+//! calibration on the tf tree (`camera_frame`) is read once, at start-up.
 //!
 //! A pose older than `pose_timeout_ms` by its stamp, or none, is a failed [`Robot::read`]:
 //! the loop commands zero twist and beats `Degraded` with the error, which names the topic.
+//!
+//! The workspace box of `[arm]` is kept here, as the simulated arm keeps it itself: a real
+//! arm knows nothing of it, so the velocity that would carry the tool's origin through a
+//! face of the box within the cycle is taken out of each command ([`keep_inside`]).
 
 mod tf_tree;
 mod wire_thread;
@@ -27,8 +32,9 @@ use std::time::Duration;
 /// Values queued each way: enough for a helper preempted for a few dozen cycles.
 const QUEUE: usize = 64;
 
-/// How long `start` waits for the helper to open its participant and topics.
-const START_TIMEOUT: Duration = Duration::from_secs(20);
+/// How long `start` waits for the helper to open its participant and topics (and read the
+/// hand-eye transform, which it waits 10 s for).
+const START_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// From the loop to the DDS thread.
 #[derive(Debug, Clone, Copy)]
@@ -100,6 +106,8 @@ pub struct Ros2Robot {
     latest: Option<Measured>,
     gripper_state: Option<f32>,
     gripper_command: f32,
+    /// Whether the last command was cut at the workspace box.
+    clamped: bool,
 }
 
 impl Ros2Robot {
@@ -125,6 +133,7 @@ impl Ros2Robot {
             latest: None,
             gripper_state: None,
             gripper_command: 0.0,
+            clamped: false,
         }
     }
 
@@ -178,7 +187,11 @@ impl Robot for Ros2Robot {
             .spawn(move || wire_thread::run(&cfg, &wire, from_loop, to_loop, ready_tx))
             .map_err(|_| RobotError::Communication("cannot start the ROS 2 thread"))?;
         match ready_rx.recv_timeout(START_TIMEOUT) {
-            Ok(Ok(())) => {}
+            Ok(Ok(hand_eye)) => {
+                if let Some(ee_from_camera) = hand_eye {
+                    self.ee_from_camera = ee_from_camera;
+                }
+            }
             Ok(Err(why)) => {
                 tracing::error!("ros2 backend: {why}");
                 let _ = helper.join();
@@ -188,7 +201,7 @@ impl Robot for Ros2Robot {
             }
             Err(_) => {
                 return Err(RobotError::Communication(
-                    "the ROS 2 participant did not open within 20 s",
+                    "the ROS 2 participant did not open within 30 s",
                 ));
             }
         }
@@ -210,13 +223,19 @@ impl Robot for Ros2Robot {
             world_from_ee: m.world_from_ee,
             ee_twist: m.ee_twist,
             gripper: self.gripper_state.unwrap_or(self.gripper_command),
-            workspace_clamped: false,
+            workspace_clamped: self.clamped,
             measured_ns: Some(m.measured_ns),
         })
     }
 
-    fn command(&mut self, twist: &Vector6<f64>, gripper: f32, _dt: f64) -> Result<(), RobotError> {
+    fn command(&mut self, twist: &Vector6<f64>, gripper: f32, dt: f64) -> Result<(), RobotError> {
         self.gripper_command = gripper;
+        // Without a pose the loop only ever commands zero (it cannot read the robot).
+        let (twist, clamped) = match &self.latest {
+            Some(m) => keep_inside(&self.limits, &m.world_from_ee, twist, dt),
+            None => (Vector6::zeros(), false),
+        };
+        self.clamped = clamped;
         let twist = [twist[0], twist[1], twist[2], twist[3], twist[4], twist[5]];
         // Stamped here, not when the wire thread gets to it: a delayed thread then still
         // sends each cycle's command with the moment it was meant for.
@@ -259,8 +278,99 @@ impl Robot for Ros2Robot {
     }
 }
 
+/// `twist` (tool frame) without the world velocity that would carry the tool's origin from
+/// `world_from_ee` through a face of the workspace box within `dt`: towards a face it may
+/// close the gap, not cross it, and outside the box (a robot moved by hand) it may only come
+/// back. Rotation moves no origin and is kept. Also whether anything was taken out.
+pub fn keep_inside(
+    limits: &Limits,
+    world_from_ee: &Isometry3<f64>,
+    twist: &Vector6<f64>,
+    dt: f64,
+) -> (Vector6<f64>, bool) {
+    let (lin, ang) = motion::geometry::split(twist);
+    let p = world_from_ee.translation.vector;
+    let mut v = world_from_ee.rotation * lin;
+    let mut clamped = false;
+    let dt = dt.max(1e-6);
+    for i in 0..3 {
+        let up = ((limits.workspace_max[i] - p[i]) / dt).max(0.0);
+        let down = ((limits.workspace_min[i] - p[i]) / dt).min(0.0);
+        let kept = v[i].clamp(down, up);
+        if kept != v[i] {
+            v[i] = kept;
+            clamped = true;
+        }
+    }
+    if !clamped {
+        return (*twist, false);
+    }
+    let lin = world_from_ee.rotation.inverse_transform_vector(&v);
+    (Vector6::new(lin.x, lin.y, lin.z, ang.x, ang.y, ang.z), true)
+}
+
 impl Drop for Ros2Robot {
     fn drop(&mut self) {
         self.stop();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+    fn limits() -> Limits {
+        Limits {
+            linear_speed: 0.25,
+            angular_speed: 1.0,
+            linear_accel: 1.0,
+            angular_accel: 6.0,
+            workspace_min: Vector3::new(-0.4, -0.3, 0.1),
+            workspace_max: Vector3::new(0.4, 0.3, 0.6),
+        }
+    }
+
+    /// The tool pointing down (half a turn about x: tool y and z are world -y and -z).
+    fn tool_down_at(x: f64, y: f64, z: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        )
+    }
+
+    #[test]
+    fn inside_the_box_a_twist_is_left_alone() {
+        let t = Vector6::new(0.1, 0.05, -0.02, 0.0, 0.0, 0.3);
+        assert_eq!(
+            keep_inside(&limits(), &tool_down_at(0.0, 0.0, 0.4), &t, 0.002),
+            (t, false)
+        );
+    }
+
+    #[test]
+    fn at_a_face_the_outward_velocity_goes_and_the_rest_stays() {
+        // 1 mm under the floor's face: tool z up (world down) at 0.1 m/s would cross it
+        // in the cycle; only the 1 mm may be closed, and x and the turn stay.
+        let pose = tool_down_at(0.0, 0.0, 0.101);
+        let t = Vector6::new(0.05, 0.0, 0.1, 0.0, 0.0, 0.3);
+        let (kept, clamped) = keep_inside(&limits(), &pose, &t, 0.02);
+        assert!(clamped);
+        let world = pose.rotation * Vector3::new(kept[0], kept[1], kept[2]);
+        assert!((world.z - -0.05).abs() < 1e-9, "{world}");
+        assert!((world.x - 0.05).abs() < 1e-12 && kept[5] == 0.3);
+        // Away from the face is free.
+        let up = Vector6::new(0.0, 0.0, -0.1, 0.0, 0.0, 0.0);
+        assert_eq!(keep_inside(&limits(), &pose, &up, 0.02), (up, false));
+    }
+
+    #[test]
+    fn outside_the_box_only_the_way_back_is_allowed() {
+        let pose = tool_down_at(0.45, 0.0, 0.4);
+        let out = Vector6::new(0.05, 0.0, 0.0, 0.0, 0.0, 0.0);
+        let (kept, clamped) = keep_inside(&limits(), &pose, &out, 0.002);
+        assert!(clamped && kept[0] == 0.0, "{kept}");
+        let back = Vector6::new(-0.05, 0.0, 0.0, 0.0, 0.0, 0.0);
+        assert_eq!(keep_inside(&limits(), &pose, &back, 0.002), (back, false));
     }
 }

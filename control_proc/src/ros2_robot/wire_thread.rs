@@ -13,6 +13,7 @@ use ros2_io::msg::std_msgs::{Float64, Header};
 use ros2_io::msg::tf2_msgs::TFMessage;
 use ros2_io::{Publisher, Qos, Subscription, Wire, WireConfig, WireError};
 use shm_types::monotonic_ns;
+use std::collections::VecDeque;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -22,6 +23,9 @@ const POLL: Duration = Duration::from_millis(1);
 
 /// The gripper command is sent when it changes, and at least this often.
 const GRIPPER_REFRESH: Duration = Duration::from_millis(100);
+
+/// The span of poses the measured twist is averaged over.
+const TWIST_BASELINE: Duration = Duration::from_millis(20);
 
 /// One complaint about the wire (a dead peer fails every publish) per this long.
 const WARN_EVERY: Duration = Duration::from_secs(5);
@@ -40,32 +44,46 @@ enum PoseInput {
 /// The open topics.
 struct Io {
     cfg: Ros2Config,
-    _wire: Wire,
+    wire: Wire,
     twist: Publisher<TwistStamped>,
     gripper: Publisher<Float64>,
     reset: Option<Publisher<PoseStamped>>,
     pose: PoseInput,
     gripper_state: Option<Subscription<Float64>>,
     last_gripper: Option<(f32, Instant)>,
-    prev_pose: Option<(Isometry3<f64>, u64)>,
+    /// Recent poses and when they were measured, oldest first, for the twist estimate.
+    recent: VecDeque<(Isometry3<f64>, u64)>,
     warned: Option<Instant>,
 }
 
-/// Runs until the loop's sender is gone; says on `ready` whether the topics opened.
+/// How long start-up waits for the hand-eye transform on the tf tree.
+const HAND_EYE_WAIT: Duration = Duration::from_secs(10);
+
+/// Runs until the loop's sender is gone; says on `ready` whether the topics opened, with
+/// the hand-eye calibration when it comes from the tf tree (`camera_frame`).
 pub(super) fn run(
     cfg: &Ros2Config,
     wire: &WireConfig,
     from_loop: Receiver<ToWire>,
     to_loop: Sender<FromWire>,
-    ready: mpsc::Sender<Result<(), String>>,
+    ready: mpsc::Sender<Result<Option<Isometry3<f64>>, String>>,
 ) {
-    let mut io = match Io::open(cfg, wire) {
-        Ok(io) => {
-            let _ = ready.send(Ok(()));
+    let opened = Io::open(cfg, wire).map_err(|e| e.to_string());
+    let opened = opened.and_then(|mut io| {
+        let hand_eye = if cfg.camera_frame.is_empty() {
+            None
+        } else {
+            Some(read_hand_eye(&mut io.wire, cfg)?)
+        };
+        Ok((io, hand_eye))
+    });
+    let mut io = match opened {
+        Ok((io, hand_eye)) => {
+            let _ = ready.send(Ok(hand_eye));
             io
         }
         Err(e) => {
-            let _ = ready.send(Err(e.to_string()));
+            let _ = ready.send(Err(e));
             return;
         }
     };
@@ -163,14 +181,14 @@ impl Io {
             .transpose()?;
         Ok(Self {
             cfg: cfg.clone(),
-            _wire: wire,
+            wire,
             twist,
             gripper,
             reset,
             pose,
             gripper_state,
             last_gripper: None,
-            prev_pose: None,
+            recent: VecDeque::with_capacity(64),
             warned: None,
         })
     }
@@ -216,7 +234,7 @@ impl Io {
             self.warn(e);
         }
         // The twist estimate must not span the jump.
-        self.prev_pose = None;
+        self.recent.clear();
     }
 
     /// Takes every waiting pose and gripper state and hands them to the loop.
@@ -316,22 +334,77 @@ impl Io {
         }
     }
 
-    /// The tool's twist in its own frame from the last two poses.
+    /// The tool's twist in its own frame: the mean over the last [`TWIST_BASELINE`] of
+    /// poses (from two poses a few milliseconds apart, the jitter of their stamps would be
+    /// most of it, and the controller plans its braking from this twist).
     fn twist_estimate(&mut self, pose: &Isometry3<f64>, at_ns: u64) -> Vector6<f64> {
-        let twist = match self.prev_pose {
-            Some((prev, prev_ns)) if at_ns > prev_ns && at_ns - prev_ns < 500_000_000 => {
-                let dt = (at_ns - prev_ns) as f64 * 1e-9;
-                let (lin, ang) = motion::geometry::pose_error(&prev, pose);
+        if self.recent.back().is_some_and(|(_, t)| at_ns <= *t) {
+            return Vector6::zeros();
+        }
+        let baseline = TWIST_BASELINE.as_nanos() as u64;
+        while self.recent.len() > 1 && at_ns - self.recent[1].1 >= baseline {
+            self.recent.pop_front();
+        }
+        let twist = match self.recent.front() {
+            Some((old, old_ns)) if at_ns - old_ns < 500_000_000 => {
+                let dt = (at_ns - old_ns) as f64 * 1e-9;
+                let (lin, ang) = motion::geometry::pose_error(old, pose);
                 let (lin, ang) = (lin / dt, ang / dt);
                 Vector6::new(lin.x, lin.y, lin.z, ang.x, ang.y, ang.z)
             }
             _ => Vector6::zeros(),
         };
-        if self.prev_pose.is_none_or(|(_, t)| at_ns > t) {
-            self.prev_pose = Some((*pose, at_ns));
-        }
+        self.recent.push_back((*pose, at_ns));
         twist
     }
+}
+
+/// `tool_frame` to `camera_frame` from the tf tree, waited for up to [`HAND_EYE_WAIT`]; a
+/// transform whose quaternion is not of unit length (to 1e-6) is no rotation and refused.
+fn read_hand_eye(wire: &mut Wire, cfg: &Ros2Config) -> Result<Isometry3<f64>, String> {
+    let open = |wire: &mut Wire, topic: &str, qos: &Qos| {
+        wire.subscription::<TFMessage>(topic, qos)
+            .map_err(|e| e.to_string())
+    };
+    let fixed = open(wire, &cfg.tf_static_topic, &Qos::latched())?;
+    let dynamic = open(wire, &cfg.tf_topic, &cfg.pose_qos)?;
+    let (tool, camera) = (&cfg.tool_frame, &cfg.camera_frame);
+    let mut tree = TfTree::default();
+    let start = Instant::now();
+    while start.elapsed() < HAND_EYE_WAIT {
+        for (sub, is_static) in [(&fixed, true), (&dynamic, false)] {
+            while let Ok(Some(r)) = sub.take() {
+                for t in &r.message.transforms {
+                    let q = t.transform.rotation;
+                    let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+                    let hand_eye = t.header.frame_id == *tool && t.child_frame_id == *camera;
+                    if hand_eye && (norm - 1.0).abs() > 1e-6 {
+                        return Err(format!(
+                            "the hand-eye transform {tool} -> {camera} on {} has a quaternion \
+                             of length {norm}: not a rotation",
+                            sub.topic()
+                        ));
+                    }
+                    if let Some(p) = isometry(&Pose::from(t.transform)) {
+                        let stamp = (!is_static).then(|| t.header.stamp.as_nanos());
+                        tree.set(&t.header.frame_id, &t.child_frame_id, p, stamp);
+                    }
+                }
+            }
+        }
+        if let Some((tool_from_camera, _)) = tree.lookup(tool, camera) {
+            tracing::info!(
+                "ros2 backend: hand-eye calibration {tool} -> {camera} from the tf tree: {tool_from_camera}"
+            );
+            return Ok(tool_from_camera);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Err(format!(
+        "no transform {tool} -> {camera} on {} or {} within {HAND_EYE_WAIT:?} (control.ros2.camera_frame): \
+         is the camera's static transform published?",
+        cfg.tf_static_topic, cfg.tf_topic
+    ))
 }
 
 /// Records a tf message's links; the tool's pose in the base frame when a moving link of
