@@ -13,7 +13,7 @@ use std::time::Duration;
 pub const MAX_NAME_LEN: usize = 32;
 
 /// Top-level tables every process may read besides its own.
-const SHARED_TABLES: &[&str] = &["pipeline", "process", "memory", "sim"];
+const SHARED_TABLES: &[&str] = &["pipeline", "process", "memory", "sim", "ros2"];
 
 /// Why a config file was rejected: every process's one config error (the process graph's
 /// rules come as [`ConfigError::Rule`]).
@@ -352,12 +352,12 @@ fn validate_name(name: &str) -> Result<(), String> {
     Ok(())
 }
 
-/// Tables named neither after a shared table nor a process are probably typos; they are
-/// not ours to reject, but say so.
+/// Tables named neither after a shared table nor a process (its name, or its executable's,
+/// as `[sim_ros2]`) are probably typos; they are not ours to reject, but say so.
 fn warn_foreign_tables(table: &toml::Table, processes: &[ProcessSpec], path: &Path) {
     for key in table.keys() {
-        let known =
-            SHARED_TABLES.contains(&key.as_str()) || processes.iter().any(|p| p.name == *key);
+        let known = SHARED_TABLES.contains(&key.as_str())
+            || processes.iter().any(|p| p.name == *key || p.exec == *key);
         if !known {
             tracing::warn!(
                 config = %path.display(),
