@@ -86,24 +86,33 @@ impl StackText {
 }
 
 /// `RobotState::applied`: the trace of the estimate the robot commands come from, stamped
-/// `Commanded` once, when the first command computed from it reached the robot.
+/// `Commanded` once, when the first command computed from it reached the robot, and, for a
+/// backend with a wire of its own, `WireSent` when that command left on it.
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
-struct AppliedTrace(Trace);
+struct AppliedTrace(Trace, Option<u64>);
 
 impl AppliedTrace {
     /// After a cycle's command: `used` is what the output was computed from (zero = none),
-    /// `sent` whether the robot took the command.
-    fn update(&mut self, used: &Trace, sent: bool) {
+    /// `sent` whether the robot took the command; `wire` the backend's
+    /// ([`Robot::last_command`], [`Robot::wire_sent`]).
+    fn update(&mut self, used: &Trace, sent: bool, wire: (Option<u64>, Option<(u64, u64)>)) {
         // An estimate is one receipt: the sequence number alone may repeat across restarts.
         let same = used.seq == self.0.seq
             && used.at(Stage::ControlReceived) == self.0.at(Stage::ControlReceived);
         if !same {
-            self.0 = *used;
+            *self = AppliedTrace(*used, None);
         }
         let pending =
             self.0.at(Stage::ControlReceived).is_some() && self.0.at(Stage::Commanded).is_none();
         if pending && sent {
             self.0.stamp(Stage::Commanded);
+            self.1 = wire.0;
+        }
+        if let (Some(first), Some((on_wire, at_ns)), None) =
+            (self.1, wire.1, self.0.at(Stage::WireSent))
+            && on_wire >= first
+        {
+            self.0.stamp_at(Stage::WireSent, at_ns);
         }
     }
 }
@@ -329,7 +338,8 @@ impl<R: Robot> ControlLoop<R> {
         self.drain_inputs(now);
         let out = self.controller.step(&reading, now, dt);
         let sent = self.robot.command(&out.twist, out.gripper, dt);
-        self.applied.update(&out.applied, sent.is_ok());
+        let wire = (self.robot.last_command(), self.robot.wire_sent());
+        self.applied.update(&out.applied, sent.is_ok(), wire);
         if let Err(e) = sent {
             self.robot_failed(e);
             let _ = self.robot.command(&Vector6::zeros(), out.gripper, dt);
@@ -465,20 +475,20 @@ mod tests {
     #[test]
     fn applied_trace_is_stamped_commanded_once_per_estimate() {
         let mut a = AppliedTrace::default();
-        a.update(&Trace::default(), true);
+        a.update(&Trace::default(), true, NO_WIRE);
         assert_eq!(a.0, Trace::default(), "nothing used, nothing stamped");
 
         let first = received(5, 1_000);
-        a.update(&first, false);
+        a.update(&first, false, NO_WIRE);
         assert_eq!(
             a.0.at(Stage::Commanded),
             None,
             "the robot refused the command"
         );
-        a.update(&first, true);
+        a.update(&first, true, NO_WIRE);
         let commanded = a.0.at(Stage::Commanded).expect("stamped when sent");
         assert_eq!(a.0.at(Stage::ControlReceived), Some(1_000));
-        a.update(&first, true);
+        a.update(&first, true, NO_WIRE);
         assert_eq!(
             a.0.at(Stage::Commanded),
             Some(commanded),
@@ -487,11 +497,33 @@ mod tests {
 
         // The same sequence number received again (a restarted producer) is a new estimate.
         std::thread::sleep(std::time::Duration::from_millis(1));
-        a.update(&received(5, 2_000), true);
+        a.update(&received(5, 2_000), true, NO_WIRE);
         assert!(a.0.at(Stage::Commanded).unwrap() > commanded);
         assert_eq!(a.0.at(Stage::ControlReceived), Some(2_000));
 
-        a.update(&Trace::default(), true);
+        a.update(&Trace::default(), true, NO_WIRE);
         assert_eq!(a.0, Trace::default(), "no estimate in use: all zero");
+        assert_eq!(a.0.at(Stage::WireSent), None, "no wire, no stamp");
+    }
+
+    const NO_WIRE: (Option<u64>, Option<(u64, u64)>) = (None, None);
+
+    /// Over a wire of its own, the estimate's first command is stamped `WireSent` when the
+    /// wire says that command (or a later one) went out, at the time it says, once.
+    #[test]
+    fn applied_trace_is_stamped_wire_sent_when_its_command_left() {
+        let mut a = AppliedTrace::default();
+        let first = received(5, 1_000);
+        // Command 7 used the estimate first; the wire has sent up to 6.
+        a.update(&first, true, (Some(7), Some((6, 50))));
+        assert!(a.0.at(Stage::Commanded).is_some());
+        assert_eq!(a.0.at(Stage::WireSent), None);
+        a.update(&first, true, (Some(8), Some((7, 90))));
+        assert_eq!(a.0.at(Stage::WireSent), Some(90));
+        a.update(&first, true, (Some(9), Some((9, 130))));
+        assert_eq!(a.0.at(Stage::WireSent), Some(90), "once per estimate");
+        // A new estimate waits for its own command.
+        a.update(&received(6, 2_000), true, (Some(10), Some((9, 150))));
+        assert_eq!(a.0.at(Stage::WireSent), None);
     }
 }

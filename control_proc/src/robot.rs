@@ -56,6 +56,19 @@ pub trait Robot {
     /// The hand-eye extrinsic.
     fn ee_from_camera(&self) -> Isometry3<f64>;
 
+    /// For a backend that hands commands to a wire of its own: the number of the last
+    /// command [`Robot::command`] took (counting from 1). None: commands reach the robot in
+    /// the call.
+    fn last_command(&self) -> Option<u64> {
+        None
+    }
+
+    /// The number of the last command that left on the wire and when it did
+    /// (CLOCK_MONOTONIC ns). None: no wire, or nothing sent yet.
+    fn wire_sent(&self) -> Option<(u64, u64)> {
+        None
+    }
+
     /// Motion limits and workspace.
     fn limits(&self) -> Limits;
 

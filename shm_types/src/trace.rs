@@ -25,6 +25,10 @@ pub enum Stage {
     /// A frame that came over ROS 2 (`camera.source = "ros2"`) was taken off the DDS wire by
     /// the camera process: `Captured` to here is the sensor's driver and the wire.
     WireReceived = 7,
+    /// The first twist computed from the payload left control on the ROS 2 wire
+    /// (`control.backend = "ros2"`): `Commanded` to here is control's hand-off to its DDS
+    /// thread and the write.
+    WireSent = 8,
 }
 
 /// Number of stamp slots; more than the stages in use so stages can be added later.
@@ -58,6 +62,11 @@ impl Trace {
     /// Records `stage` at the current monotonic time.
     pub fn stamp(&mut self, stage: Stage) {
         self.stamps_ns[stage as usize] = crate::monotonic_ns();
+    }
+
+    /// Records `stage` at `at_ns` (CLOCK_MONOTONIC), a moment another thread measured.
+    pub fn stamp_at(&mut self, stage: Stage, at_ns: u64) {
+        self.stamps_ns[stage as usize] = at_ns.max(1);
     }
 
     /// The stamp of `stage`, if it was reached.

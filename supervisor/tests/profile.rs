@@ -165,6 +165,15 @@ fn a_short_profile_reports_every_stage_with_plots_and_leaves_no_shared_memory() 
     }
     for s in stages {
         let key = &s["key"];
+        // The ROS 2 wire's spans are measured only over ROS 2; this pipeline is direct.
+        if key.as_str().is_some_and(|k| k.contains("wire")) {
+            assert_eq!(
+                num(s, "count"),
+                0.0,
+                "stage {key} measured without a wire: {s}"
+            );
+            continue;
+        }
         assert!(num(s, "count") > 0.0, "stage {key} has no samples: {s}");
         assert_eq!(
             num(s, "out_of_order"),
@@ -261,8 +270,11 @@ fn ctrl_c_ends_the_profile_early_and_still_writes_the_report() {
         (2.0..60.0).contains(&attached),
         "attached {attached} s of a 300 s profile"
     );
-    let first = &report["stages"][0];
-    assert_eq!(first["key"], "capture_to_publish");
+    let stages = report["stages"].as_array().unwrap();
+    let first = stages
+        .iter()
+        .find(|s| s["key"] == "capture_to_publish")
+        .expect("capture_to_publish reported");
     assert!(num(first, "count") > 0.0, "{first}");
     assert!(dir.path().join("out").join("summary.txt").exists());
     assert!(profile.stdout().contains("ended early by Ctrl-C"));

@@ -26,6 +26,8 @@ use motion::Limits;
 use nalgebra::{Isometry3, Vector6};
 use ros2_io::msg::builtin_interfaces::Time;
 use shm_types::monotonic_ns;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -44,6 +46,8 @@ enum ToWire {
         twist: [f64; 6],
         gripper: f32,
         stamp: Time,
+        /// Its number ([`Robot::last_command`]).
+        number: u64,
     },
     /// Teleport a simulated arm (`arm_reset_topic`).
     Reset(Isometry3<f64>),
@@ -108,6 +112,33 @@ pub struct Ros2Robot {
     gripper_command: f32,
     /// Whether the last command was cut at the workspace box.
     clamped: bool,
+    /// Commands given so far.
+    commands: u64,
+    /// What the DDS thread wrote last.
+    sent: Arc<WireProgress>,
+}
+
+/// The last command the DDS thread wrote and when, for the profile's loop-to-wire span:
+/// written by that thread, read by the loop without a lock.
+#[derive(Debug, Default)]
+pub(crate) struct WireProgress {
+    number: AtomicU64,
+    at_ns: AtomicU64,
+}
+
+impl WireProgress {
+    /// Command `number` left now.
+    pub(crate) fn sent(&self, number: u64) {
+        // The time first: a reader that sees the number sees a time at least as late.
+        self.at_ns.store(monotonic_ns(), Ordering::Release);
+        self.number.store(number, Ordering::Release);
+    }
+
+    fn read(&self) -> Option<(u64, u64)> {
+        let number = self.number.load(Ordering::Acquire);
+        let at_ns = self.at_ns.load(Ordering::Acquire);
+        (number > 0).then_some((number, at_ns))
+    }
 }
 
 impl Ros2Robot {
@@ -133,6 +164,8 @@ impl Ros2Robot {
             latest: None,
             gripper_state: None,
             gripper_command: 0.0,
+            commands: 0,
+            sent: Arc::default(),
             clamped: false,
         }
     }
@@ -182,9 +215,10 @@ impl Robot for Ros2Robot {
         let (to_loop, from_wire) = handoff::bounded(QUEUE);
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let (cfg, wire) = (self.cfg.clone(), self.wire.clone());
+        let sent = Arc::clone(&self.sent);
         let helper = std::thread::Builder::new()
             .name("ros2-wire".into())
-            .spawn(move || wire_thread::run(&cfg, &wire, from_loop, to_loop, ready_tx))
+            .spawn(move || wire_thread::run(&cfg, &wire, (from_loop, to_loop), &sent, ready_tx))
             .map_err(|_| RobotError::Communication("cannot start the ROS 2 thread"))?;
         match ready_rx.recv_timeout(START_TIMEOUT) {
             Ok(Ok(hand_eye)) => {
@@ -240,11 +274,21 @@ impl Robot for Ros2Robot {
         // Stamped here, not when the wire thread gets to it: a delayed thread then still
         // sends each cycle's command with the moment it was meant for.
         let stamp = Time::now();
+        self.commands += 1;
         self.send(ToWire::Command {
             twist,
             gripper,
             stamp,
+            number: self.commands,
         })
+    }
+
+    fn last_command(&self) -> Option<u64> {
+        Some(self.commands)
+    }
+
+    fn wire_sent(&self) -> Option<(u64, u64)> {
+        self.sent.read()
     }
 
     fn ee_from_camera(&self) -> Isometry3<f64> {

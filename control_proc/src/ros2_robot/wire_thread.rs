@@ -3,7 +3,7 @@
 //! scheduler and may allocate and block; the loop never waits for it.
 
 use super::tf_tree::TfTree;
-use super::{FromWire, Measured, ToWire};
+use super::{FromWire, Measured, ToWire, WireProgress};
 use crate::config::{PoseSource, Ros2Config};
 use crate::handoff::{Receiver, Sender};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector6};
@@ -64,8 +64,8 @@ const HAND_EYE_WAIT: Duration = Duration::from_secs(10);
 pub(super) fn run(
     cfg: &Ros2Config,
     wire: &WireConfig,
-    from_loop: Receiver<ToWire>,
-    to_loop: Sender<FromWire>,
+    (from_loop, to_loop): (Receiver<ToWire>, Sender<FromWire>),
+    progress: &WireProgress,
     ready: mpsc::Sender<Result<Option<Isometry3<f64>>, String>>,
 ) {
     let opened = Io::open(cfg, wire).map_err(|e| e.to_string());
@@ -107,8 +107,10 @@ pub(super) fn run(
                     twist,
                     gripper,
                     stamp,
+                    number,
                 } => {
                     io.send_command(twist, gripper, stamp);
+                    progress.sent(number);
                     sent = true;
                 }
                 ToWire::Reset(pose) => io.reset(&pose),

@@ -50,10 +50,10 @@ const fn stage(
 }
 
 /// Every span the report gives, in pipeline order; `end_to_end` is capture to command. The
-/// two `wire` spans are measured only on frames that came over ROS 2 (`camera.source =
-/// "ros2"`): the sensor's stamp to camera_proc taking the frame off the DDS wire, and from
-/// there to perception.
-pub const STAGES: [StageDef; 10] = [
+/// `wire` spans are measured only over ROS 2: the sensor's stamp to camera_proc taking the
+/// frame off the DDS wire and from there to perception (`camera.source = "ros2"`), and
+/// control's command to its twist leaving on the wire (`control.backend = "ros2"`).
+pub const STAGES: [StageDef; 11] = [
     stage(
         "sensor_to_wire",
         "sensor stamp -> off the ROS 2 wire (camera)",
@@ -108,6 +108,13 @@ pub const STAGES: [StageDef; 10] = [
         "control receive -> command",
         Stage::ControlReceived,
         Stage::Commanded,
+        Source::Applied,
+    ),
+    stage(
+        "loop_to_wire",
+        "control command -> twist on the ROS 2 wire",
+        Stage::Commanded,
+        Stage::WireSent,
         Source::Applied,
     ),
     stage(
