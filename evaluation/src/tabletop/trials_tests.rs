@@ -1,9 +1,11 @@
 //! The tabletop trials' tests: judging, teaching and the estimate handed to control.
 
 use super::*;
-use crate::tabletop::{BenchObjects, Symmetry};
+use crate::tabletop::{BenchObject, BenchObjects, Symmetry};
 use dinobot::showcase;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use perception_proc::pipeline::Bottleneck;
+use shm_types::RgbdImage;
 use sim::Scene;
 use std::path::{Path, PathBuf};
 
@@ -107,6 +109,70 @@ fn success_is_judged_from_the_simulated_grasp() {
     assert!(!never.success && never.outcome.contains("never closed"));
 }
 
+/// What the at-truth diagnoses share: the default config's scene, control and a session.
+struct AtTruth {
+    base: toml::Table,
+    scene_path: PathBuf,
+    control: control_proc::Settings,
+    perception: perception_proc::pipeline::Perception,
+    params: TeacherParams,
+}
+
+impl AtTruth {
+    fn open() -> Self {
+        let config = repo().join("dinobot.toml");
+        let scene_path = showcase::scene_path(&config).unwrap();
+        let text = std::fs::read_to_string(&scene_path).unwrap();
+        let pcfg = perception_proc::config::PerceptionConfig::load(&config).unwrap();
+        Self {
+            base: toml::from_str(&text).unwrap(),
+            control: control_proc::config::load(&config).unwrap(),
+            perception: pcfg.open_session().unwrap(),
+            scene_path,
+            params: TeacherParams::default(),
+        }
+    }
+
+    fn world(&self, o: &BenchObject) -> Rig {
+        object_world(&self.base, &self.scene_path, &self.control, o).unwrap()
+    }
+
+    /// `t`'s demo at the table centre: its object frame, the bottleneck camera pose and the
+    /// bottleneck.
+    fn demo(&mut self, t: &BenchObject) -> (Isometry3<f64>, Isometry3<f64>, Bottleneck) {
+        let mut wt = self.world(t);
+        let card_t = Bench::place(&mut wt, (0.0, 0.0, 0.0)).unwrap();
+        let frame_t = frame::object_frame(&wt.sim.scene.objects[0], t);
+        let cam_pose = teacher::bottleneck_pose(&card_t, &self.params);
+        wt.reset_arm(&cam_pose).unwrap();
+        let b = self
+            .perception
+            .bottleneck_from_image(wt.capture().unwrap())
+            .unwrap();
+        (frame_t, cam_pose, b)
+    }
+
+    /// `u` placed with its frame on `frame_t` turned by `turn_deg`, seen from `cam_pose`.
+    fn live(
+        &self,
+        u: &BenchObject,
+        frame_t: &Isometry3<f64>,
+        turn_deg: f64,
+        cam_pose: &Isometry3<f64>,
+    ) -> RgbdImage {
+        let mut wu = self.world(u);
+        Bench::place(&mut wu, (0.0, 0.0, 0.0)).unwrap();
+        let offset = frame::object_frame(&wu.sim.scene.objects[0], u);
+        let spun = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_deg.to_radians());
+        let want = Isometry3::from_parts(frame_t.translation, spun * frame_t.rotation);
+        let card = want * offset.inverse();
+        let yaw = card.rotation.euler_angles().2.to_degrees();
+        Bench::place(&mut wu, (card.translation.x, card.translation.y, yaw)).unwrap();
+        wu.reset_arm(cam_pose).unwrap();
+        wu.capture().unwrap()
+    }
+}
+
 /// Diagnosis (`cargo test -p supervisor --release bias_at_truth -- --ignored
 /// --nocapture`): with the live object's frame exactly where the demo object's was and the
 /// arm at the demo's bottleneck pose, the alignment should report no motion; what it
@@ -114,29 +180,16 @@ fn success_is_judged_from_the_simulated_grasp() {
 #[test]
 #[ignore]
 fn bias_at_truth() {
-    let config = repo().join("dinobot.toml");
-    let scene_path = showcase::scene_path(&config).unwrap();
-    let base: toml::Table = toml::from_str(&std::fs::read_to_string(&scene_path).unwrap()).unwrap();
-    let control = control_proc::config::load(&config).unwrap();
-    let pcfg = perception_proc::config::PerceptionConfig::load(&config).unwrap();
-    let mut perception = pcfg.open_session().unwrap();
+    let mut at = AtTruth::open();
     let objects = BenchObjects::load(&repo().join("bench/tabletop_objects.toml"))
         .unwrap()
         .objects;
-    let params = TeacherParams::default();
     let only = std::env::var("BIAS_ONLY").ok();
     for (ti, t) in objects.iter().enumerate() {
         if t.role != Role::Train {
             continue;
         }
-        let mut wt = object_world(&base, &scene_path, &control, t).unwrap();
-        let card_t = Bench::place(&mut wt, (0.0, 0.0, 0.0)).unwrap();
-        let frame_t = frame::object_frame(&wt.sim.scene.objects[0], t);
-        let cam_pose = teacher::bottleneck_pose(&card_t, &params);
-        wt.reset_arm(&cam_pose).unwrap();
-        let b = perception
-            .bottleneck_from_image(wt.capture().unwrap())
-            .unwrap();
+        let (frame_t, cam_pose, b) = at.demo(t);
         for (ui, u) in objects.iter().enumerate() {
             if u.class != t.class || ui == ti {
                 continue;
@@ -144,25 +197,16 @@ fn bias_at_truth() {
             if only.as_deref().is_some_and(|n| !u.name().contains(n)) {
                 continue;
             }
-            let mut wu = object_world(&base, &scene_path, &control, u).unwrap();
-            Bench::place(&mut wu, (0.0, 0.0, 0.0)).unwrap();
-            let offset = frame::object_frame(&wu.sim.scene.objects[0], u);
             for turn in [0.0f64, 10.0, -10.0, 20.0] {
-                let spun = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.to_radians());
-                let want = Isometry3::from_parts(frame_t.translation, spun * frame_t.rotation);
-                let card = want * offset.inverse();
-                let yaw = card.rotation.euler_angles().2.to_degrees();
-                Bench::place(&mut wu, (card.translation.x, card.translation.y, yaw)).unwrap();
-                wu.reset_arm(&cam_pose).unwrap();
-                let live = wu.capture().unwrap();
+                let live = at.live(u, &frame_t, turn, &cam_pose);
                 let wfc = live.world_from_camera.unwrap();
                 let centre = wfc.inverse() * nalgebra::Point3::from(frame_t.translation.vector);
                 let vertical = wfc.rotation.inverse() * Vector3::z();
                 let mut line = format!("{} -> {} turned {turn}:", u.name(), t.name());
                 for (stage, shape) in [(0u8, false), (1, false), (2, false), (3, true)] {
-                    perception.refine.max_stage = stage;
-                    perception.shape_cue = shape;
-                    let out = perception.step(Some(&b), &view_of(&live), Some(&wfc));
+                    at.perception.refine.max_stage = stage;
+                    at.perception.shape_cue = shape;
+                    let out = at.perception.step(Some(&b), &view_of(&live), Some(&wfc));
                     match out.alignment {
                         Ok(a) => {
                             let moved = (a.camera_delta * centre - centre).norm() * 1e3;
@@ -184,8 +228,8 @@ fn bias_at_truth() {
                         Err(e) => line += &format!("  s{stage} err {e}"),
                     }
                 }
-                perception.refine.max_stage = 3;
-                perception.shape_cue = true;
+                at.perception.refine.max_stage = 3;
+                at.perception.shape_cue = true;
                 eprintln!("{line}");
             }
         }
@@ -322,12 +366,7 @@ fn smoke_run_reports_in_the_documented_shape() {
 #[ignore]
 fn yaw_check_at_truth() {
     use perception_proc::yaw_check;
-    let config = repo().join("dinobot.toml");
-    let scene_path = showcase::scene_path(&config).unwrap();
-    let base: toml::Table = toml::from_str(&std::fs::read_to_string(&scene_path).unwrap()).unwrap();
-    let control = control_proc::config::load(&config).unwrap();
-    let pcfg = perception_proc::config::PerceptionConfig::load(&config).unwrap();
-    let mut perception = pcfg.open_session().unwrap();
+    let mut at = AtTruth::open();
     let split = match std::env::var("YAW_SPLIT").as_deref() {
         Ok("test") => crate::tabletop::Split::Test,
         _ => crate::tabletop::Split::Dev,
@@ -338,21 +377,13 @@ fn yaw_check_at_truth() {
         .into_iter()
         .filter(|o| o.split == split)
         .collect();
-    let params = TeacherParams::default();
     let turns: Vec<f64> = (0..12).map(|k| f64::from(k) * 30.0).collect();
     let only = std::env::var("YAW_CLASSES").ok();
     for (ti, t) in objects.iter().enumerate() {
         if t.role != Role::Train || only.as_deref().is_some_and(|c| !c.contains(&t.class)) {
             continue;
         }
-        let mut wt = object_world(&base, &scene_path, &control, t).unwrap();
-        let card_t = Bench::place(&mut wt, (0.0, 0.0, 0.0)).unwrap();
-        let frame_t = frame::object_frame(&wt.sim.scene.objects[0], t);
-        let cam_pose = teacher::bottleneck_pose(&card_t, &params);
-        wt.reset_arm(&cam_pose).unwrap();
-        let b = perception
-            .bottleneck_from_image(wt.capture().unwrap())
-            .unwrap();
+        let (frame_t, cam_pose, b) = at.demo(t);
         let Some(fine) = b.fine.as_ref() else {
             println!("{}: no crop", t.name());
             continue;
@@ -361,20 +392,11 @@ fn yaw_check_at_truth() {
             if u.class != t.class || (ui != ti && u.role == Role::Train && ui < ti) {
                 continue;
             }
-            let mut wu = object_world(&base, &scene_path, &control, u).unwrap();
-            Bench::place(&mut wu, (0.0, 0.0, 0.0)).unwrap();
-            let offset = frame::object_frame(&wu.sim.scene.objects[0], u);
             for turn in [0.0f64, 60.0, 120.0, 180.0, -90.0] {
-                let spun = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn.to_radians());
-                let want = Isometry3::from_parts(frame_t.translation, spun * frame_t.rotation);
-                let card = want * offset.inverse();
-                let yaw = card.rotation.euler_angles().2.to_degrees();
-                Bench::place(&mut wu, (card.translation.x, card.translation.y, yaw)).unwrap();
-                wu.reset_arm(&cam_pose).unwrap();
-                let live = wu.capture().unwrap();
+                let live = at.live(u, &frame_t, turn, &cam_pose);
                 let size = (live.width as usize, live.height as usize);
                 let s = yaw_check::score(
-                    perception.dino(),
+                    at.perception.dino(),
                     fine,
                     &live.rgb,
                     size,
