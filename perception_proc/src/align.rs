@@ -215,6 +215,34 @@ impl Alignment {
         }
     }
 
+    /// This estimate turned by the yaw check's `deg`: the live crop's content turned by `deg`
+    /// (image coordinates: clockwise on screen) matches the bottleneck's, so the live object
+    /// stands turned by that about its centre; the turn is made about `vertical` through the
+    /// object's centre, the mean of the bottleneck crop's `points` under `mask` moved by the
+    /// estimate.
+    pub fn turn_about_object(
+        &mut self,
+        points: &[Option<Point3<f64>>],
+        mask: &[bool],
+        vertical: &nalgebra::Unit<Vector3<f64>>,
+        deg: f64,
+    ) {
+        let object: Vec<Vector3<f64>> = (points.iter().zip(mask))
+            .filter_map(|(p, &m)| p.filter(|_| m).map(|p| p.coords))
+            .collect();
+        if object.is_empty() {
+            return;
+        }
+        let mean = object.iter().sum::<Vector3<f64>>() / object.len() as f64;
+        let centre = self.camera_delta * Point3::from(mean);
+        // The optical axis points down at the table: a clockwise turn on screen is a turn by
+        // -deg about the world's up.
+        let turn = nalgebra::UnitQuaternion::from_axis_angle(vertical, -deg.to_radians());
+        let about = Isometry3::from_parts(centre.coords.into(), turn)
+            * Isometry3::translation(-centre.x, -centre.y, -centre.z);
+        self.camera_delta = about * self.camera_delta;
+    }
+
     /// This estimate with the camera's move shortened to at most `max_m` metres along its
     /// own direction, the turn kept: a step towards the goal, not the goal.
     pub fn shortened(mut self, max_m: f64) -> Self {

@@ -22,7 +22,7 @@ use crate::preprocess::CropMap;
 use crate::rigid::{Dof, FitError};
 use crate::view::{self, AlignConfig, AlignError, PreparedView};
 use crate::window::{self, Foreground, Sight};
-use crate::yaw_check::{self, TURNS_DEG, YawVerdict};
+use crate::yaw_check::{self, TURNS_DEG, YawMemo, YawVerdict};
 use nalgebra::Isometry3;
 use shm_types::EstimateStatus;
 use shm_types::RgbdImage;
@@ -726,7 +726,7 @@ impl Perception {
     /// The yaw check of a refined estimate that is not pixel-aligned and asks for little
     /// motion (near its basin's bottom, where a wrong basin would stall the servo): turned to
     /// a candidate that agrees better, or marked verified. One crop pass per candidate, so a
-    /// verdict is reused while the camera stays within [`YAW_MEMO_M`] / [`YAW_MEMO_DEG`].
+    /// verdict is reused while the camera stays near ([`YawMemo`]).
     fn check_yaw(
         &mut self,
         a: &mut Alignment,
@@ -746,7 +746,7 @@ impl Perception {
         }
         if let (Some(memo), Some(now)) = (&self.yaw_memo, now)
             && memo.goal == fine.features.cls
-            && close(&memo.at, now)
+            && memo.holds_at(now)
         {
             a.yaw = Some(memo.verdict);
             return;
@@ -765,18 +765,14 @@ impl Perception {
         let verdict = YawVerdict::of(&scores);
         tracing::debug!("yaw check: {verdict:?} {:?}", scores.scores);
         if let YawVerdict::Turned { deg, .. } = verdict {
-            turn_about_object(a, fine, deg);
+            a.turn_about_object(&fine.points, &fine.mask, &fine.vertical, deg);
             // A turn out of a wrong basin only moves the arm; the next refined frame decides.
             a.stage = 0;
         }
         a.yaw = Some(verdict);
         self.yaw_memo = match (verdict, now) {
             (YawVerdict::Turned { .. }, _) | (_, None) => None,
-            (_, Some(now)) => Some(YawMemo {
-                goal: fine.features.cls.clone(),
-                at: *now,
-                verdict,
-            }),
+            (_, Some(now)) => Some(YawMemo::new(&fine.features.cls, now, verdict)),
         };
     }
 }
@@ -786,44 +782,3 @@ impl Perception {
 pub const YAW_CHECK_BELOW_M: f64 = 0.01;
 /// See [`YAW_CHECK_BELOW_M`].
 pub const YAW_CHECK_BELOW_DEG: f64 = 8.0;
-/// A yaw verdict holds while the camera stays within this of where it was checked (metres)...
-pub const YAW_MEMO_M: f64 = 0.015;
-/// ...and this (degrees): within the basin a verdict was given for.
-pub const YAW_MEMO_DEG: f64 = 8.0;
-
-/// A yaw check's verdict, the goal it was for and where the camera was.
-struct YawMemo {
-    goal: Vec<f32>,
-    at: Isometry3<f64>,
-    verdict: YawVerdict,
-}
-
-fn close(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {
-    let d = a.inverse() * b;
-    d.translation.vector.norm() < YAW_MEMO_M && d.rotation.angle().to_degrees() < YAW_MEMO_DEG
-}
-
-/// `a` turned by the yaw check's `deg`: the live crop's content turned by `deg` (image
-/// coordinates: clockwise on screen, about the camera's optical axis) matches the
-/// bottleneck's, so the live object stands turned by that about its centre relative to where
-/// the estimate puts it; the turn is made about the vertical through the object's centre.
-fn turn_about_object(a: &mut Alignment, fine: &PreparedView, deg: f64) {
-    let points: Vec<_> = (fine.points.iter().zip(&fine.mask))
-        .filter_map(|(p, &m)| p.filter(|_| m))
-        .collect();
-    if points.is_empty() {
-        return;
-    }
-    let mean = points
-        .iter()
-        .map(|p| p.coords)
-        .sum::<nalgebra::Vector3<f64>>()
-        / points.len() as f64;
-    let centre = a.camera_delta * nalgebra::Point3::from(mean);
-    // The optical axis points down at the table: a clockwise turn on screen is a turn by
-    // -deg about the world's up, which the view holds as `vertical`.
-    let turn = nalgebra::UnitQuaternion::from_axis_angle(&fine.vertical, -deg.to_radians());
-    let about = Isometry3::from_parts(centre.coords.into(), turn)
-        * Isometry3::translation(-centre.x, -centre.y, -centre.z);
-    a.camera_delta = about * a.camera_delta;
-}

@@ -11,6 +11,7 @@
 use crate::model::{Dino, Features, ModelError};
 use crate::preprocess::CropMap;
 use crate::view::PreparedView;
+use nalgebra::Isometry3;
 
 /// How well the live crop, turned by each candidate, agrees with the bottleneck crop.
 #[derive(Debug, Clone, PartialEq)]
@@ -116,6 +117,37 @@ impl YawVerdict {
             ),
             _ => None,
         }
+    }
+}
+
+/// A yaw verdict holds while the camera stays within this of where it was checked (metres)...
+pub const YAW_MEMO_M: f64 = 0.015;
+/// ...and this (degrees): within the basin a verdict was given for.
+pub const YAW_MEMO_DEG: f64 = 8.0;
+
+/// A yaw check's verdict, the goal it was for and where the camera was.
+pub struct YawMemo {
+    /// The goal's crop CLS, which names it.
+    pub goal: Vec<f32>,
+    at: Isometry3<f64>,
+    /// What the check said.
+    pub verdict: YawVerdict,
+}
+
+impl YawMemo {
+    /// `verdict` for the goal of crop CLS `goal`, checked with the camera at `at`.
+    pub fn new(goal: &[f32], at: &Isometry3<f64>, verdict: YawVerdict) -> Self {
+        Self {
+            goal: goal.to_vec(),
+            at: *at,
+            verdict,
+        }
+    }
+
+    /// Whether the verdict still holds with the camera at `now`.
+    pub fn holds_at(&self, now: &Isometry3<f64>) -> bool {
+        let d = self.at.inverse() * now;
+        d.translation.vector.norm() < YAW_MEMO_M && d.rotation.angle().to_degrees() < YAW_MEMO_DEG
     }
 }
 

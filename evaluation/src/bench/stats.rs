@@ -53,6 +53,26 @@ pub fn rate_hz(count: u64, span_ns: u64) -> Option<f64> {
     (count >= 2 && span_ns > 0).then(|| (count - 1) as f64 * 1e9 / span_ns as f64)
 }
 
+/// Median and 90th percentile (None for no values), as [`node::stats`] defines them.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct Spread {
+    /// Median.
+    pub median: f64,
+    /// 90th percentile (nearest rank).
+    pub p90: f64,
+}
+
+impl Spread {
+    /// Of the finite values.
+    pub fn of(values: impl Iterator<Item = f64>) -> Option<Self> {
+        let v: Vec<f64> = values.collect();
+        Some(Self {
+            median: node::stats::median(v.iter().copied())?,
+            p90: node::stats::percentile(v, 90.0)?,
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

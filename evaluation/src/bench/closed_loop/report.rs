@@ -1,5 +1,6 @@
 //! Figures of the closed-loop bench: per variant and case, the table and the JSON.
 
+use crate::bench::stats::Spread;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -183,26 +184,6 @@ impl TrialRecord {
     /// Claimed convergence while the true error is outside the tolerance.
     pub fn false_convergence(&self, tol: (f64, f64)) -> bool {
         self.claimed_convergence && !self.within(tol)
-    }
-}
-
-/// Median and 90th percentile (None for no values), as [`node::stats`] defines them.
-#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
-pub struct Spread {
-    /// Median.
-    pub median: f64,
-    /// 90th percentile (nearest rank).
-    pub p90: f64,
-}
-
-impl Spread {
-    /// Of the finite values.
-    pub fn of(values: impl Iterator<Item = f64>) -> Option<Self> {
-        let v: Vec<f64> = values.collect();
-        Some(Self {
-            median: node::stats::median(v.iter().copied())?,
-            p90: node::stats::percentile(v, 90.0)?,
-        })
     }
 }
 
