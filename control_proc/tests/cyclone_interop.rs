@@ -12,8 +12,6 @@ mod cyclone;
 use serde_json::Value;
 use shm_types::topics::{Commands, RobotStates, TwistCommands};
 use shm_types::{Bus, CommandKind, ControlMode, RobotState, SupervisorCommand, TwistCommand};
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// The peer's tool starts here (metres, base frame), pointing down.
@@ -27,21 +25,7 @@ fn an_independent_cyclone_dds_arm_is_driven_and_its_poses_are_read() {
     if ros2_io::netns::isolate("an_independent_cyclone_dds_arm_is_driven_and_its_poses_are_read") {
         return;
     }
-    let mut peer = Command::new(python)
-        .arg(cyclone::script("arm_peer.py"))
-        .args(START.map(|v| v.to_string()))
-        .env("CYCLONEDDS_URI", cyclone::LOOPBACK_CONFIG)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stdout = peer.stdout.take().unwrap();
-    let lines = std::thread::spawn(move || {
-        BufReader::new(stdout)
-            .lines()
-            .map_while(Result::ok)
-            .collect::<Vec<_>>()
-    });
+    let (mut peer, lines) = cyclone::spawn_arm_peer(&python, &START.map(|v| v.to_string()));
     let control = common::ControlProcess::start(
         "cyclone",
         "backend = \"ros2\"\n\n[control.ros2]\ngripper_state_topic = \"\"\n",

@@ -15,8 +15,6 @@ use serde_json::Value;
 use shm_types::topics::{Commands, Frames, TwistCommands};
 use shm_types::{CommandKind, SupervisorCommand, TwistCommand};
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader};
-use std::process::Stdio;
 use std::time::{Duration, Instant};
 use tests::{Proc, TestEnv};
 
@@ -58,21 +56,8 @@ fn a_cyclone_dds_arm_and_camera_feed_frames_labelled_with_the_pose_at_their_stam
             camera.insert("ros2".into(), ros2.into());
         })
         .unwrap();
-    let mut peer = std::process::Command::new(python)
-        .arg(cyclone::script("arm_peer.py"))
-        .args(["0.0", "0.0", "0.43", "--camera"])
-        .env("CYCLONEDDS_URI", cyclone::LOOPBACK_CONFIG)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stdout = peer.stdout.take().unwrap();
-    let lines = std::thread::spawn(move || {
-        BufReader::new(stdout)
-            .lines()
-            .map_while(Result::ok)
-            .collect::<Vec<_>>()
-    });
+    let camera_args = ["0.0", "0.0", "0.43", "--camera"].map(String::from);
+    let (mut peer, lines) = cyclone::spawn_arm_peer(&python, &camera_args);
     let args = ["--config", config.to_str().unwrap()];
     let _control = Proc::spawn(
         env.command("control_proc")

@@ -75,3 +75,28 @@ pub fn ensure_python() -> PathBuf {
     eprintln!("Cyclone DDS peer environment ready");
     python
 }
+
+/// The Cyclone arm peer (`arm_peer.py` with `args`) started on `python`, on loopback, with a
+/// thread collecting the lines it prints (joined after the peer ends).
+pub fn spawn_arm_peer(
+    python: &std::path::Path,
+    args: &[String],
+) -> (std::process::Child, std::thread::JoinHandle<Vec<String>>) {
+    use std::io::{BufRead, BufReader};
+    let mut peer = Command::new(python)
+        .arg(script("arm_peer.py"))
+        .args(args)
+        .env("CYCLONEDDS_URI", LOOPBACK_CONFIG)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("starting the Cyclone DDS arm peer");
+    let stdout = peer.stdout.take().expect("piped");
+    let lines = std::thread::spawn(move || {
+        BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+            .collect::<Vec<_>>()
+    });
+    (peer, lines)
+}
