@@ -141,17 +141,8 @@ pub fn backend_table(r: &BackendReport) -> String {
         "BACKEND", "P50 us", "P99 us", "MAX us", "CYCLES", "MISSED", "START"
     );
     for p in [&r.sim, &r.ros2] {
-        let _ = writeln!(
-            out,
-            "{:<8} {:>9.1} {:>9.1} {:>9.1} {:>9} {:>8} {:>8}",
-            p.phase,
-            p.p50_us,
-            p.p99_us,
-            p.max_us,
-            p.cycles,
-            p.missed_deadlines,
-            p.missed_at_startup
-        );
+        phase_columns(&mut out, p);
+        out.push('\n');
     }
     let _ = writeln!(
         out,

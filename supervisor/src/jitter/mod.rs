@@ -407,6 +407,16 @@ impl Bench {
     }
 }
 
+/// A phase's timing columns of a jitter table (the row's end is the caller's).
+fn phase_columns(out: &mut String, p: &PhaseReport) {
+    use std::fmt::Write;
+    let _ = write!(
+        out,
+        "{:<8} {:>9.1} {:>9.1} {:>9.1} {:>9} {:>8} {:>8}",
+        p.phase, p.p50_us, p.p99_us, p.max_us, p.cycles, p.missed_deadlines, p.missed_at_startup
+    );
+}
+
 /// `loaded / idle` with both raised to at least [`RATIO_FLOOR_US`].
 pub fn floored_ratio(loaded_us: f64, idle_us: f64) -> f64 {
     loaded_us.max(RATIO_FLOOR_US) / idle_us.max(RATIO_FLOOR_US)
@@ -461,19 +471,8 @@ pub fn table(r: &JitterReport) -> String {
         "PHASE", "P50 us", "P99 us", "MAX us", "CYCLES", "MISSED", "START", "CAM Hz", "PERC Hz"
     );
     for p in [&r.idle, &r.loaded] {
-        let _ = writeln!(
-            out,
-            "{:<8} {:>9.1} {:>9.1} {:>9.1} {:>9} {:>8} {:>8} {:>8.1} {:>8.1}",
-            p.phase,
-            p.p50_us,
-            p.p99_us,
-            p.max_us,
-            p.cycles,
-            p.missed_deadlines,
-            p.missed_at_startup,
-            p.camera_hz,
-            p.perception_hz
-        );
+        phase_columns(&mut out, p);
+        let _ = writeln!(out, " {:>8.1} {:>8.1}", p.camera_hz, p.perception_hz);
     }
     let _ = writeln!(
         out,
