@@ -37,16 +37,11 @@ pub fn correct(
     turns: bool,
 ) -> Option<(Isometry3<f64>, ShapeCue)> {
     let seen = outline_near(live, plane, fine, min_height)?;
-    if turns {
-        return Some(with_shape(delta, outline, &seen, vertical));
-    }
-    let plain = |s: &Shape| Shape {
-        handle: None,
-        mirror: None,
-        elongation: 1.0,
-        ..*s
-    };
-    Some(with_shape(delta, &plain(outline), &plain(&seen), vertical))
+    Some(if turns {
+        with_shape(delta, outline, &seen, vertical)
+    } else {
+        centred(delta, delta.rotation, outline, &seen, None)
+    })
 }
 
 /// What the object-level cue changed in a refined estimate.
@@ -199,6 +194,18 @@ pub fn with_shape(
         Some(t) => UnitQuaternion::from_axis_angle(vertical, t.deg.to_radians()) * delta.rotation,
         None => delta.rotation,
     };
+    centred(delta, rotation, bottleneck, live, turn)
+}
+
+/// `delta` with `rotation` (turned by `turn`, if any) and the translation that maps the
+/// bottleneck outline's centroid onto the live one's.
+fn centred(
+    delta: &Isometry3<f64>,
+    rotation: UnitQuaternion<f64>,
+    bottleneck: &Shape,
+    live: &Shape,
+    turn: Option<YawTurn>,
+) -> (Isometry3<f64>, ShapeCue) {
     let translation = live.centroid.coords - rotation * bottleneck.centroid.coords;
     let corrected = Isometry3::from_parts(translation.into(), rotation);
     let shift_m = (corrected * bottleneck.centroid - delta * bottleneck.centroid).norm();
