@@ -248,13 +248,18 @@ pub fn method_report(
 
 /// The classes of `objects` (name, class, role), each once, in order.
 fn classes_in_order(objects: &[(String, String, Role)]) -> Vec<&str> {
-    let mut classes: Vec<&str> = Vec::new();
-    for (_, class, _) in objects {
-        if !classes.contains(&class.as_str()) {
-            classes.push(class);
+    distinct(objects.iter().map(|o| o.1.as_str()))
+}
+
+/// `classes` each once, in the order they first come.
+pub(crate) fn distinct<'a>(classes: impl IntoIterator<Item = &'a str>) -> Vec<&'a str> {
+    let mut out: Vec<&str> = Vec::new();
+    for class in classes {
+        if !out.contains(&class) {
+            out.push(class);
         }
     }
-    classes
+    out
 }
 
 /// Retrieval per live class, with the classes retrieved instead.
@@ -262,13 +267,26 @@ pub fn retrieval_per_class(
     trials: &[Trial],
     objects: &[(String, String, Role)],
 ) -> Vec<ClassRetrieval> {
-    classes_in_order(objects)
-        .into_iter()
-        .map(|class| {
-            let retrieved: Vec<&str> = trials
-                .iter()
-                .filter(|t| objects.get(t.object).is_some_and(|o| o.1 == class))
-                .filter_map(|t| t.retrieved_class.as_deref())
+    let pairs: Vec<(&str, &str)> = trials
+        .iter()
+        .filter_map(|t| {
+            Some((
+                objects.get(t.object)?.1.as_str(),
+                t.retrieved_class.as_deref()?,
+            ))
+        })
+        .collect();
+    class_retrievals(&classes_in_order(objects), &pairs)
+}
+
+/// Retrieval per class of `classes` from (live class, retrieved class) pairs.
+pub fn class_retrievals(classes: &[&str], pairs: &[(&str, &str)]) -> Vec<ClassRetrieval> {
+    classes
+        .iter()
+        .map(|&class| {
+            let retrieved: Vec<&str> = (pairs.iter())
+                .filter(|(live, _)| *live == class)
+                .map(|(_, got)| *got)
                 .collect();
             let right = retrieved.iter().filter(|&&c| c == class).count();
             let mut confused_with: Vec<(String, usize)> = Vec::new();

@@ -354,17 +354,11 @@ fn top_class<'a>(live: &[f32], v: usize, demos: &'a [(String, Views)]) -> Option
 
 /// The default embedding's retrievals per live class, as the tabletop report gives them.
 fn per_class(rows: &[ObjectRow]) -> Vec<super::report::ClassRetrieval> {
-    let mut trials = Vec::new();
-    let mut objects = Vec::new();
-    for (i, row) in rows.iter().enumerate() {
-        objects.push((row.object.clone(), row.class.clone(), row.role));
-        for class in &row.retrieved {
-            let mut t = super::report::Trial::pending(super::report::Method::Dinobot, i);
-            t.retrieved_class = Some(class.clone());
-            trials.push(t);
-        }
-    }
-    super::report::retrieval_per_class(&trials, &objects)
+    let classes = super::report::distinct(rows.iter().map(|r| r.class.as_str()));
+    let pairs: Vec<(&str, &str)> = (rows.iter())
+        .flat_map(|r| r.retrieved.iter().map(|c| (r.class.as_str(), c.as_str())))
+        .collect();
+    super::report::class_retrievals(&classes, &pairs)
 }
 
 /// Whether the best demo by variant `v` is of `class`, and the margin (best same-class
