@@ -740,8 +740,11 @@ impl Perception {
             && a.stage >= 2
             && a.photometric.is_none()
             && a.shape.is_none_or(|s| s.turn.is_none());
+        if !wanted {
+            return;
+        }
         let (moved_m, turned_rad) = a.motion_size();
-        if !wanted || moved_m > YAW_CHECK_BELOW_M || turned_rad.to_degrees() > YAW_CHECK_BELOW_DEG {
+        if moved_m > YAW_CHECK_BELOW_M || turned_rad.to_degrees() > YAW_CHECK_BELOW_DEG {
             return;
         }
         if let (Some(memo), Some(now)) = (&self.yaw_memo, now)
