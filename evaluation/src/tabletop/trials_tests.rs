@@ -185,8 +185,17 @@ fn bias_at_truth() {
         .unwrap()
         .objects;
     let only = std::env::var("BIAS_ONLY").ok();
+    let split = match std::env::var("BIAS_SPLIT").as_deref() {
+        Ok("test") => crate::tabletop::Split::Test,
+        _ => crate::tabletop::Split::Dev,
+    };
+    let cues = std::env::var("BIAS_CUES").as_deref() != Ok("off");
+    let turns: Vec<f64> = match std::env::var("BIAS_TURNS") {
+        Ok(list) => list.split(',').map(|t| t.trim().parse().unwrap()).collect(),
+        Err(_) => vec![0.0, 10.0, -10.0, 20.0],
+    };
     for (ti, t) in objects.iter().enumerate() {
-        if t.role != Role::Train {
+        if t.role != Role::Train || t.split != split {
             continue;
         }
         let (frame_t, cam_pose, b) = at.demo(t);
@@ -197,7 +206,7 @@ fn bias_at_truth() {
             if only.as_deref().is_some_and(|n| !u.name().contains(n)) {
                 continue;
             }
-            for turn in [0.0f64, 10.0, -10.0, 20.0] {
+            for &turn in &turns {
                 let live = at.live(u, &frame_t, turn, &cam_pose);
                 let wfc = live.world_from_camera.unwrap();
                 let centre = wfc.inverse() * nalgebra::Point3::from(frame_t.translation.vector);
@@ -205,7 +214,7 @@ fn bias_at_truth() {
                 let mut line = format!("{} -> {} turned {turn}:", u.name(), t.name());
                 for (stage, shape) in [(0u8, false), (1, false), (2, false), (3, true)] {
                     at.perception.refine.max_stage = stage;
-                    at.perception.shape_cue = shape;
+                    at.perception.shape_cue = shape && cues;
                     let out = at.perception.step(Some(&b), &view_of(&live), Some(&wfc));
                     match out.alignment {
                         Ok(a) => {
@@ -218,11 +227,27 @@ fn bias_at_truth() {
                                 .to_degrees();
                             line += &format!(
                                 "  s{stage}{}->{} {moved:.1}mm {turned:.1}deg",
-                                if shape { "+shape" } else { "" },
+                                if shape { "+cues" } else { "" },
                                 a.stage
                             );
-                            if let Some(c) = a.shape {
-                                line += &format!(" [turn {:?}]", c.turn);
+                            if let Some(c) = a.shape
+                                && let Some(t) = c.turn
+                            {
+                                line += &format!(" [{t:?}]");
+                            }
+                            if shape {
+                                line += &format!(
+                                    " conf {:.2} inl {}/{}",
+                                    a.confidence(),
+                                    a.inliers,
+                                    a.pairs.len()
+                                );
+                                if let Some(d) = &a.dense {
+                                    line += &format!(
+                                        " agree {:.3} eig {:.4} n {}",
+                                        d.agreement, d.min_eigen, d.samples
+                                    );
+                                }
                             }
                         }
                         Err(e) => line += &format!("  s{stage} err {e}"),
@@ -402,6 +427,53 @@ fn yaw_check_at_truth() {
                     u.name(),
                     t.name(),
                     s.margin(45.0),
+                    scores.join(" ")
+                );
+            }
+        }
+    }
+}
+
+/// Diagnosis (`cargo test -p evaluation --lib yaw_profile_at_truth -- --ignored
+/// --nocapture`): the DINO agreement of fine turns of the live crop around the truth, for
+/// the object itself and the other objects of its class turned by a known yaw: where its
+/// peak lies against the hand-placed frames.
+#[test]
+#[ignore]
+fn yaw_profile_at_truth() {
+    use perception_proc::yaw_check;
+    let mut at = AtTruth::open();
+    let objects: Vec<_> = BenchObjects::load(&repo().join("bench/tabletop_objects.toml"))
+        .unwrap()
+        .objects
+        .into_iter()
+        .filter(|o| o.split == crate::tabletop::Split::Dev && o.role != Role::Distractor)
+        .collect();
+    let turns: Vec<f64> = (-8..=8).map(|k| f64::from(k) * 3.0).collect();
+    for t in objects.iter().filter(|o| o.role == Role::Train) {
+        let (frame_t, cam_pose, b) = at.demo(t);
+        let Some(fine) = b.fine.as_ref() else {
+            continue;
+        };
+        for u in objects.iter().filter(|u| u.class == t.class) {
+            for turn in [0.0f64, 10.0] {
+                let live = at.live(u, &frame_t, turn, &cam_pose);
+                let size = (live.width as usize, live.height as usize);
+                let s = yaw_check::score(
+                    at.perception.dino(),
+                    fine,
+                    &live.rgb,
+                    size,
+                    fine.features.map,
+                    &turns,
+                )
+                .unwrap();
+                let (best, score) = s.best();
+                let scores: Vec<String> = s.scores.iter().map(|v| format!("{v:.3}")).collect();
+                println!(
+                    "{} -> {} turned {turn:>4}: peak {best:>5} ({score:.3}) [{}]",
+                    u.name(),
+                    t.name(),
                     scores.join(" ")
                 );
             }
