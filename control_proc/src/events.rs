@@ -35,6 +35,14 @@ pub enum Event {
         /// Estimates applied / samples played.
         steps: u32,
     },
+    /// A servo settled where refined estimates agree, none confident enough to claim
+    /// (`control.servo.settle_s`); the arm is at rest.
+    JobSettled {
+        /// Its id.
+        job_id: u64,
+        /// Estimates applied.
+        steps: u32,
+    },
     /// A job ended without success; the arm is brought to rest.
     JobFailed {
         /// The mode it ran in.
@@ -102,6 +110,10 @@ impl fmt::Display for Event {
             } => {
                 write!(f, "{mode:?} job {job_id} done after {steps} steps")
             }
+            Event::JobSettled { job_id, steps } => write!(
+                f,
+                "Servo job {job_id} settled after {steps} estimates, none confident: unverified"
+            ),
             Event::JobFailed {
                 mode,
                 job_id,

@@ -175,7 +175,7 @@ impl PipelineClient {
                 each(s);
                 match s.job_state {
                     JobState::Running => seen_running = true,
-                    JobState::Done | JobState::Failed => ended = Some(*s),
+                    JobState::Done | JobState::Failed | JobState::Settled => ended = Some(*s),
                     JobState::None => {}
                 }
             })?;

@@ -216,9 +216,9 @@ impl StageReport {
         }
     }
 
-    /// Whether the stage ran to the end.
+    /// Whether the stage ran to the end (the alignment verified, or settled unverified).
     pub fn completed(&self) -> bool {
-        self.align_state == JobState::Done && self.replay_state == Some(JobState::Done)
+        self.align_state.went_through() && self.replay_state == Some(JobState::Done)
     }
 }
 
@@ -303,9 +303,15 @@ pub fn run_stage(
         ee_aligned: aligned.last.world_from_ee.to_isometry(),
         perception_back_after: keeper.recoveries,
     };
-    if aligned.state != JobState::Done {
+    if !aligned.state.went_through() {
         client.halt()?;
         return Ok(report);
+    }
+    if aligned.state == JobState::Settled {
+        progress(
+            "align: settled without a confident estimate (control.servo.settle_s): the pose is \
+             the features' best, unverified",
+        );
     }
     progress("replay: streaming the demo's twists");
     let (recording, state) = replay_and_record(

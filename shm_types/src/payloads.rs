@@ -192,6 +192,23 @@ pub enum JobState {
     Done = 2,
     /// Ended without success; the arm is at rest.
     Failed = 3,
+    /// A servo ended at rest where refined estimates agreed for `control.servo.settle_s`
+    /// without one confident enough to claim convergence (another object of the class): the
+    /// best alignment the features give, unverified. The task may go on to the replay and
+    /// says it was unverified; a consumer that knows only `Done` treats it as not done.
+    Settled = 4,
+}
+
+impl JobState {
+    /// Whether the job ended and what follows may run: `Done`, or a servo `Settled`.
+    pub fn went_through(self) -> bool {
+        matches!(self, Self::Done | Self::Settled)
+    }
+
+    /// Whether the job has ended, one way or another.
+    pub fn ended(self) -> bool {
+        matches!(self, Self::Done | Self::Failed | Self::Settled)
+    }
 }
 
 /// Why a job ended `Failed`: a code rather than text, so the 500 Hz state stays small and the

@@ -259,6 +259,16 @@ pub struct ServoConfig {
     /// perception's CPU on frames of an arm at rest. Stale estimates restart the count: a
     /// perception restart is not a stall.
     pub stall_s: f64,
+    /// Settled (the servo ends `JobState::Settled`, and the task may replay) when the arm
+    /// has rested this long, seconds, at one target that refined estimates (stage >=
+    /// `converge_min_stage`, fit residual under `converge_residual_mm`) kept agreeing on to
+    /// `converge_mm` / `converge_deg`, none of them confident enough to claim (0: never; such
+    /// a rest is then a `stall_s` failure). This is the paper's stop rule (the fitted motion
+    /// is small) for where the gate cannot vouch for the pose: on another object of the class
+    /// the refined estimates' fixed point lay within 5 deg of the hand-placed frame in 21 of
+    /// 27 pairs at the truth (dev split), and no confidence figure told those from the rest.
+    /// Checked before `stall_s`, so it needs to be shorter to act.
+    pub settle_s: f64,
     /// Failed when refined estimates (stage >= `converge_min_stage`) have kept coming for
     /// this long, seconds, without one confident enough to converge on (0: never). A
     /// confident one restarts the count, and so do stale estimates. The stall rule needs
@@ -295,6 +305,12 @@ impl ServoConfig {
     /// servoed on with the refined gains), whatever motion it asks for.
     pub fn may_converge_on(&self, stage: u32, confidence: f32) -> bool {
         stage >= self.converge_min_stage && confidence >= self.converge_min_confidence
+    }
+
+    /// Whether an applied estimate may keep a rest towards `settle_s` going: refined, with
+    /// its fit residual (metres) under `converge_residual_mm`, whatever its confidence.
+    pub fn may_settle_on(&self, stage: u32, residual_m: f64) -> bool {
+        stage >= self.converge_min_stage && residual_m * 1e3 < self.converge_residual_mm
     }
 
     /// What an estimate of `stage` and `confidence` does to the `unsure_s` count.
@@ -386,6 +402,7 @@ impl Default for ServoConfig {
             timeout_s: 30.0,
             max_steps: 300,
             stall_s: 4.0,
+            settle_s: 0.0,
             unsure_s: 5.0,
             blind_s: 5.0,
         }
@@ -598,6 +615,7 @@ impl ControlConfig {
         }
         for (field, v) in [
             ("control.servo.stall_s", self.servo.stall_s),
+            ("control.servo.settle_s", self.servo.settle_s),
             ("control.servo.unsure_s", self.servo.unsure_s),
             ("control.servo.blind_s", self.servo.blind_s),
         ] {

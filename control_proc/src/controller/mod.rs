@@ -54,6 +54,9 @@ pub struct JobStatus {
     pub failure: JobFailure,
 }
 
+// The job lives inline in the controller: boxing the servo's state would allocate at every
+// servo start, inside the real-time loop.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 enum Job {
     Idle,
@@ -276,6 +279,18 @@ impl Controller {
         self.events.send(event);
     }
 
+    /// Ends the current servo `Settled` (`servo.settle_s`): at rest where refined estimates
+    /// agree, none confident; the arm stays at rest.
+    fn finish_settled(&mut self) {
+        self.set_job(Job::Idle);
+        self.status.state = JobState::Settled;
+        self.status.failure = JobFailure::None;
+        self.events.send(Event::JobSettled {
+            job_id: self.status.id,
+            steps: self.status.steps,
+        });
+    }
+
     fn reject(&self, kind: CommandKind, reason: &'static str) {
         self.events.send(Event::Rejected { kind, reason });
     }
@@ -360,6 +375,7 @@ impl Controller {
                     refined: false,
                     ends_at_target: false,
                     rest: None,
+                    unsettling_at_ns: None,
                     unsure_since_ns: None,
                     blind_since_ns: None,
                     out_of_reach_since_ns: None,

@@ -184,7 +184,7 @@ pub fn servo_loop(
             summary.estimates_applied += u64::from(steps);
             match state {
                 JobState::Done => summary.converged += 1,
-                JobState::Failed => summary.failed += 1,
+                JobState::Failed | JobState::Settled => summary.failed += 1,
                 _ => summary.cut_short += 1,
             }
         }
@@ -267,7 +267,7 @@ fn servo_once(
             intervals.note(s);
             if s.job_id == goal {
                 last = (s.job_state, s.job_steps);
-                if matches!(s.job_state, JobState::Done | JobState::Failed) {
+                if s.job_state.ended() {
                     ended.get_or_insert(last);
                 }
             }

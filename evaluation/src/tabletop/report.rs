@@ -42,6 +42,8 @@ pub struct Trial {
     pub retrieved_class: Option<String>,
     /// Whether the gripper closed on a distractor instead of the object (ground truth).
     pub grasped_distractor: bool,
+    /// DINOBot: the servo settled unverified (`control.servo.settle_s`) and the replay ran.
+    pub settled: bool,
     /// How the run ended, for the log ("servo Failed", "replay Done", ...).
     pub outcome: String,
 }
@@ -62,6 +64,7 @@ impl Trial {
             retrieval_correct: None,
             retrieved_class: None,
             grasped_distractor: false,
+            settled: false,
             outcome: String::new(),
         }
     }
@@ -90,6 +93,12 @@ pub struct Stats {
     pub servo_time_s_median: Option<f64>,
     /// Trials whose gripper closed on a distractor instead of the object.
     pub distractor_grasps: usize,
+    /// Trials whose servo settled unverified (`control.servo.settle_s`) and went on to the
+    /// replay; their successes are among `successes`.
+    pub settled: usize,
+    /// Settled trials that failed: the unverified pose was outside the tolerance (the
+    /// settle rule's false convergences).
+    pub settled_failures: usize,
 }
 
 /// Median of the finite values ([`node::stats::median`]).
@@ -115,6 +124,8 @@ impl Stats {
             iterations_median: median(all.iter().map(|t| f64::from(t.iterations))),
             servo_time_s_median: median(all.iter().map(|t| t.servo_time_s)),
             distractor_grasps: all.iter().filter(|t| t.grasped_distractor).count(),
+            settled: all.iter().filter(|t| t.settled).count(),
+            settled_failures: all.iter().filter(|t| t.settled && !t.success).count(),
         }
     }
 }
@@ -454,6 +465,16 @@ pub fn table(r: &Report) -> String {
         opt(r.perception_ms_median, 0),
         r.wall_s
     );
+    for (group, s) in [("train", &r.dinobot.train), ("unseen", &r.dinobot.unseen)] {
+        if s.settled > 0 {
+            let _ = writeln!(
+                out,
+                "DINOBot {group}: {} servos settled unverified (control.servo.settle_s) and went \
+                 on to the replay, {} of them outside the tolerance",
+                s.settled, s.settled_failures
+            );
+        }
+    }
     let verdict = |s: &Stats, want: f64| match s.trials {
         0 => "no trials".to_string(),
         _ if s.success_rate >= want => format!("met ({:.2})", s.success_rate),
@@ -581,6 +602,7 @@ mod tests {
             retrieved_class: (method == Method::Dinobot)
                 .then(|| if object == 1 { "pear" } else { "apple" }.to_string()),
             grasped_distractor: object == 1 && !success,
+            settled: method == Method::Dinobot && object == 1,
             outcome: String::new(),
         }
     }
@@ -604,6 +626,9 @@ mod tests {
         assert_eq!(d.train.success_rate, 0.5);
         assert_eq!(d.train.grasp_error_mm_median, Some(11.0));
         assert_eq!(d.unseen.success_rate, 1.0);
+        // The unseen trial settled unverified and succeeded: settled, no settled failure.
+        assert_eq!((d.unseen.settled, d.unseen.settled_failures), (1, 0));
+        assert_eq!(d.train.settled, 0);
         assert_eq!(d.objects[1].stats.trials, 1);
         let v = method_report(&trials, Method::Vinn, &objects);
         assert_eq!(v.train.success_rate, 0.0);

@@ -311,11 +311,12 @@ impl Bench<'_> {
         let (t_err, r_err) = frame::nearest_pose_error(&live_frame, symmetry, &relative, &ee);
         trial.align_error_mm = Some(t_err * 1e3);
         trial.align_error_deg = Some(r_err.to_degrees());
-        if servo_state != JobState::Done {
+        if !servo_state.went_through() {
             world.halt();
             trial.outcome = format!("servo {servo_state:?}");
             return Ok(trial);
         }
+        trial.settled = servo_state == JobState::Settled;
         // Replay the retrieved demo's recorded motion.
         let mut motion = Motion::default();
         let replay = world.replay(&demo.demo.trajectory_path(), Some(&mut motion))?;

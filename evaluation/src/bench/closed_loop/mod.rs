@@ -568,6 +568,7 @@ fn trial(
     }
     let state = world.job().state;
     rec.claimed_convergence = state == JobState::Done;
+    rec.settled = state == JobState::Settled;
     rec.longest_unsure_s = rec.claimed_convergence.then_some(unsure.longest_s);
     rec.outcome = format!("{state:?}");
     let failure = world.job().failure;

@@ -66,6 +66,8 @@ pub struct TrialRecord {
     pub start_in_view: f64,
     /// The controller ended the servo as converged.
     pub claimed_convergence: bool,
+    /// The controller ended the servo as settled, unverified (`control.servo.settle_s`).
+    pub settled: bool,
     /// How the servo job ended.
     pub outcome: String,
     /// The give-up rule that ended the servo as failed (`JobFailure::name`: "unsure", ...).
@@ -228,6 +230,13 @@ pub struct CaseStats {
     pub false_convergence_5mm_2deg: usize,
     /// Claimed convergence outside 1 cm / 5°, count.
     pub false_convergence_1cm_5deg: usize,
+    /// Share of trials whose servo settled unverified (`control.servo.settle_s`).
+    pub settled: f64,
+    /// Share of trials that settled within 1 cm and 5° (the task would go on, rightly).
+    pub settled_within_1cm_5deg: f64,
+    /// Settled trials outside the case's target tolerance, count: the settle rule's false
+    /// convergences.
+    pub settled_outside: usize,
     /// Claims a confirming frame from the settled arm also passes (see
     /// [`TrialRecord::confirmed`]), count.
     pub confirmed_claims: usize,
@@ -297,6 +306,12 @@ impl CaseStats {
             success_5mm_2deg: share(&|t| t.success(TIGHT)),
             success_1cm_5deg: share(&|t| t.success(LOOSE)),
             claimed_convergence: share(&|t| t.claimed_convergence),
+            settled: share(&|t| t.settled),
+            settled_within_1cm_5deg: share(&|t| t.settled && t.within(LOOSE)),
+            settled_outside: trials
+                .iter()
+                .filter(|t| t.settled && !t.within(case.tolerance()))
+                .count(),
             false_convergence: count(case.tolerance()),
             false_convergence_5mm_2deg: count(TIGHT),
             false_convergence_1cm_5deg: count(LOOSE),
@@ -614,9 +629,13 @@ impl Report {
             };
             let _ = writeln!(
                 out,
-                "endings: {name} {}: failed {failed}; longest unsure run before a claim {} s; \
+                "endings: {name} {}: failed {failed}; settled unverified {} ({} within 1 cm / 5°, \
+                 {} outside the case's tolerance); longest unsure run before a claim {} s; \
                  longest gap between estimates {} s, {} at or over control's estimate timeout",
                 case.name(),
+                pct(c.settled),
+                pct(c.settled_within_1cm_5deg),
+                c.settled_outside,
                 opt(c.longest_unsure_s, 2),
                 opt(c.longest_estimate_gap_s, 2),
                 c.late_estimates,
