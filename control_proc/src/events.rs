@@ -36,7 +36,7 @@ pub enum Event {
         steps: u32,
     },
     /// A servo settled where refined estimates agree, none confident enough to claim
-    /// (`control.servo.settle_s`); the arm is at rest.
+    /// (`control.servo.settle_estimates`); the arm is at rest.
     JobSettled {
         /// Its id.
         job_id: u64,

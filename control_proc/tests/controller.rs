@@ -1109,12 +1109,12 @@ fn estimates_beyond_the_workspace_for_blind_s_fail_the_servo() {
     assert!((after_s - servo.blind_s).abs() < 0.05, "{after_s:.2} s");
 }
 
-/// `settle_s` on: refined, unsure estimates that rest the arm at one target end the servo
-/// `Settled` after that long at rest, before `stall_s` would fail it, the arm at rest.
+/// `settle_estimates` on: refined, unsure estimates asking for almost no motion end the
+/// servo `Settled` at the third in a row, the arm at rest, before `stall_s` would fail it.
 #[test]
-fn refined_unsure_estimates_that_agree_settle_the_servo_after_settle_s() {
+fn refined_unsure_estimates_that_agree_settle_the_servo() {
     let servo = config::ServoConfig {
-        settle_s: 2.0,
+        settle_estimates: 3,
         // Only the rule under test: these refined estimates come from the first cycle, far
         // from the target, so unsure_s would end the servo before the arm even got there.
         unsure_s: 0.0,
@@ -1123,12 +1123,7 @@ fn refined_unsure_estimates_that_agree_settle_the_servo_after_settle_s() {
     let end = servo_fed_by(servo, 20.0, unsure);
     assert_eq!(end.state, JobState::Settled, "{:?}", end.reason);
     assert_eq!(end.reason, None);
-    assert!(
-        (end.still_s - servo.settle_s).abs() < 0.1,
-        "settled after {:.2} s at rest, settle_s {}",
-        end.still_s,
-        servo.settle_s
-    );
+    assert!(end.still_s < servo.stall_s, "at rest {:.2} s", end.still_s);
     assert_eq!(end.twist, Vector6::zeros());
     // Off (the default), the same servo fails as stalled.
     let off = servo_fed_by(
@@ -1140,15 +1135,15 @@ fn refined_unsure_estimates_that_agree_settle_the_servo_after_settle_s() {
         unsure,
     );
     assert_eq!(off.state, JobState::Failed);
+    assert!(off.cycle > end.cycle);
 }
 
-/// Coarse estimates (stage 0, patch matching's dead zone) never settle a servo, nor do
-/// refined ones whose fit residual is over `converge_residual_mm`, nor a target that keeps
-/// moving; a coarse estimate during the rest starts the settling over.
+/// Coarse estimates (stage 0, patch matching's dead zone) never settle a servo, nor does a
+/// target that keeps moving; a coarse estimate in a run starts the count over.
 #[test]
-fn only_agreeing_refined_estimates_settle_a_servo() {
+fn only_refined_estimates_in_a_row_settle_a_servo() {
     let servo = config::ServoConfig {
-        settle_s: 2.0,
+        settle_estimates: 3,
         unsure_s: 0.0,
         ..Default::default()
     };
@@ -1157,26 +1152,21 @@ fn only_agreeing_refined_estimates_settle_a_servo() {
     });
     assert_eq!(coarse.state, JobState::Failed);
     assert!(coarse.reason.unwrap().contains("stall_s"));
-    let hunt = servo_toward(
-        hunting,
-        config::ServoConfig {
-            settle_s: 2.0,
-            ..servo
-        },
-        30.0,
-        unsure,
-    );
+    let hunt = servo_toward(hunting, servo, 30.0, unsure);
     assert_ne!(hunt.state, JobState::Settled);
-    // One coarse estimate 1.5 s into the rest: settling counts from it.
-    let mut coarse_at = None;
+    let settled = servo_fed_by(servo, 20.0, unsure);
+    // A coarse estimate in place of the run's last: three more refined ones after it.
+    let last_of_run = settled.cycle / 50 * 50;
     let end = servo_fed_by(servo, 20.0, |cycle, still_s| {
-        if coarse_at.is_none() && still_s >= 1.5 && cycle.is_multiple_of(50) {
-            coarse_at = Some(cycle);
+        if cycle == last_of_run {
             return Some((0, 0.55));
         }
         unsure(cycle, still_s)
     });
     assert_eq!(end.state, JobState::Settled);
-    let after_coarse_s = (end.cycle - coarse_at.unwrap()) as f64 * DT;
-    assert!(after_coarse_s >= servo.settle_s, "{after_coarse_s:.2} s");
+    assert!(
+        end.cycle >= last_of_run + 3 * 50,
+        "{} vs {last_of_run}",
+        end.cycle
+    );
 }

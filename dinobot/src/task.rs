@@ -309,7 +309,7 @@ pub fn run_stage(
     }
     if aligned.state == JobState::Settled {
         progress(
-            "align: settled without a confident estimate (control.servo.settle_s): the pose is \
+            "align: settled without a confident estimate (control.servo.settle_estimates): the pose is \
              the features' best, unverified",
         );
     }

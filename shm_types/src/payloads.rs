@@ -192,8 +192,9 @@ pub enum JobState {
     Done = 2,
     /// Ended without success; the arm is at rest.
     Failed = 3,
-    /// A servo ended at rest where refined estimates agreed for `control.servo.settle_s`
-    /// without one confident enough to claim convergence (another object of the class): the
+    /// A servo ended at rest after `control.servo.settle_estimates` refined estimates in a
+    /// row asked for almost no motion, none confident enough to claim convergence (another
+    /// object of the class): the
     /// best alignment the features give, unverified. The task may go on to the replay and
     /// says it was unverified; a consumer that knows only `Done` treats it as not done.
     Settled = 4,

@@ -259,16 +259,17 @@ pub struct ServoConfig {
     /// perception's CPU on frames of an arm at rest. Stale estimates restart the count: a
     /// perception restart is not a stall.
     pub stall_s: f64,
-    /// Settled (the servo ends `JobState::Settled`, and the task may replay) when the arm
-    /// has rested this long, seconds, at one target that refined estimates (stage >=
-    /// `converge_min_stage`, fit residual under `converge_residual_mm`) kept agreeing on to
-    /// `converge_mm` / `converge_deg`, none of them confident enough to claim (0: never; such
-    /// a rest is then a `stall_s` failure). This is the paper's stop rule (the fitted motion
-    /// is small) for where the gate cannot vouch for the pose: on another object of the class
-    /// the refined estimates' fixed point lay within 5 deg of the hand-placed frame in 21 of
-    /// 27 pairs at the truth (dev split), and no confidence figure told those from the rest.
-    /// Checked before `stall_s`, so it needs to be shorter to act.
-    pub settle_s: f64,
+    /// Settled (the servo ends `JobState::Settled`, and the task may replay) once this many
+    /// estimates in a row were refined (stage >= `converge_min_stage`, fit residual under
+    /// `converge_residual_mm`) and each asked for less than `converge_mm` / `converge_deg`
+    /// from where the arm was at its capture, none confident enough to claim, and the arm is
+    /// at rest (0: never). This is the paper's stop rule (the fitted motion is small) for where
+    /// the gate cannot vouch for the pose: on another object of the class the refined
+    /// estimates' fixed point lay within 5 deg of the hand-placed frame in 21 of 27 pairs at
+    /// the truth (dev split), and no confidence figure told those from the rest. Counted in
+    /// estimates, not seconds, so a slow perception (a loaded CPU, the watchdog stopping the
+    /// arm between frames) settles as surely as a fast one.
+    pub settle_estimates: u32,
     /// Failed when refined estimates (stage >= `converge_min_stage`) have kept coming for
     /// this long, seconds, without one confident enough to converge on (0: never). A
     /// confident one restarts the count, and so do stale estimates. The stall rule needs
@@ -307,10 +308,14 @@ impl ServoConfig {
         stage >= self.converge_min_stage && confidence >= self.converge_min_confidence
     }
 
-    /// Whether an applied estimate may keep a rest towards `settle_s` going: refined, with
-    /// its fit residual (metres) under `converge_residual_mm`, whatever its confidence.
-    pub fn may_settle_on(&self, stage: u32, residual_m: f64) -> bool {
-        stage >= self.converge_min_stage && residual_m * 1e3 < self.converge_residual_mm
+    /// Whether an applied estimate counts towards `settle_estimates`: refined, asking for a
+    /// move (`step_m`, `step_rad`) under `converge_mm` / `converge_deg`, its fit residual
+    /// (metres) under `converge_residual_mm`, whatever its confidence.
+    pub fn may_settle_on(&self, stage: u32, step_m: f64, step_rad: f64, residual_m: f64) -> bool {
+        stage >= self.converge_min_stage
+            && step_m * 1e3 < self.converge_mm
+            && step_rad.to_degrees() < self.converge_deg
+            && residual_m * 1e3 < self.converge_residual_mm
     }
 
     /// What an estimate of `stage` and `confidence` does to the `unsure_s` count.
@@ -402,7 +407,7 @@ impl Default for ServoConfig {
             timeout_s: 30.0,
             max_steps: 300,
             stall_s: 4.0,
-            settle_s: 0.0,
+            settle_estimates: 0,
             unsure_s: 5.0,
             blind_s: 5.0,
         }
@@ -615,7 +620,6 @@ impl ControlConfig {
         }
         for (field, v) in [
             ("control.servo.stall_s", self.servo.stall_s),
-            ("control.servo.settle_s", self.servo.settle_s),
             ("control.servo.unsure_s", self.servo.unsure_s),
             ("control.servo.blind_s", self.servo.blind_s),
         ] {

@@ -279,8 +279,8 @@ impl Controller {
         self.events.send(event);
     }
 
-    /// Ends the current servo `Settled` (`servo.settle_s`): at rest where refined estimates
-    /// agree, none confident; the arm stays at rest.
+    /// Ends the current servo `Settled` (`servo.settle_estimates`): at rest where refined
+    /// estimates agree, none confident; the arm stays at rest.
     fn finish_settled(&mut self) {
         self.set_job(Job::Idle);
         self.status.state = JobState::Settled;
@@ -375,7 +375,7 @@ impl Controller {
                     refined: false,
                     ends_at_target: false,
                     rest: None,
-                    unsettling_at_ns: None,
+                    settle_run: 0,
                     unsure_since_ns: None,
                     blind_since_ns: None,
                     out_of_reach_since_ns: None,

@@ -18,9 +18,8 @@ pub(super) struct ServoJob {
     pub(super) ends_at_target: bool,
     /// Since when the arm has rested at the target with estimates fresh, see [`Self::rested_s`].
     pub(super) rest: Option<Rest>,
-    /// When the last estimate that could not settle the servo was applied (coarse, or its
-    /// fit residual over `servo.converge_residual_mm`), ns (`servo.settle_s`).
-    pub(super) unsettling_at_ns: Option<u64>,
+    /// Estimates applied in a row that could settle the servo (`servo.settle_estimates`).
+    pub(super) settle_run: u32,
     /// Since when refined estimates have come with none confident, ns (`servo.unsure_s`).
     pub(super) unsure_since_ns: Option<u64>,
     /// Since when every estimate for this goal has been invalid, ns (`servo.blind_s`).
@@ -68,19 +67,6 @@ impl ServoJob {
         };
         self.rest
             .map_or(0.0, |r| now_ns.saturating_sub(r.since_ns) as f64 * 1e-9)
-    }
-
-    /// Whether the servo has settled (`servo.settle_s`): at rest at one target for that long
-    /// since the rest began or since the last estimate that could not settle it, whichever
-    /// came later (`rest` is only kept while estimates are fresh).
-    fn settled(&self, servo: &ServoConfig, now_ns: u64) -> bool {
-        let Some(rest) = self.rest.filter(|_| servo.settle_s > 0.0) else {
-            return false;
-        };
-        let from = self
-            .unsettling_at_ns
-            .map_or(rest.since_ns, |t| t.max(rest.since_ns));
-        now_ns.saturating_sub(from) as f64 * 1e-9 >= servo.settle_s
     }
 
     /// The first give-up rule that holds after `steps` estimates and `rested_s` at rest, in
@@ -201,9 +187,12 @@ impl Controller {
             self.estimate_trace.stamps_ns[Stage::ControlReceived as usize] = now_ns;
         }
         job.refined = servo.may_converge_on(est.stage, est.confidence);
-        if !servo.may_settle_on(est.stage, est.residual_m as f64) {
-            job.unsettling_at_ns = Some(now_ns);
-        }
+        job.settle_run = if servo.may_settle_on(est.stage, step_m, step_rad, est.residual_m as f64)
+        {
+            job.settle_run.saturating_add(1)
+        } else {
+            0
+        };
         job.unsure_since_ns = match servo.unsure_count(est.stage, est.confidence) {
             UnsureCount::Restart => None,
             UnsureCount::Run => job.unsure_since_ns.or(Some(now_ns)),
@@ -252,7 +241,8 @@ impl Controller {
         let settled = is_settled(reading);
         let converged = (job.converging || arrived) && settled;
         let rested_s = job.rested_s(servo, &current, (settled, f.usable()), now_ns);
-        let settle = job.settled(servo, now_ns);
+        let settle =
+            servo.settle_estimates > 0 && job.settle_run >= servo.settle_estimates && settled;
         let give_up = job.give_up(servo, self.status.steps, rested_s, now_ns);
         let refined = job.refined;
         self.watch(f, "alignment estimates", timeout_ns);

@@ -42,7 +42,7 @@ pub struct Trial {
     pub retrieved_class: Option<String>,
     /// Whether the gripper closed on a distractor instead of the object (ground truth).
     pub grasped_distractor: bool,
-    /// DINOBot: the servo settled unverified (`control.servo.settle_s`) and the replay ran.
+    /// DINOBot: the servo settled unverified (`control.servo.settle_estimates`) and the replay ran.
     pub settled: bool,
     /// How the run ended, for the log ("servo Failed", "replay Done", ...).
     pub outcome: String,
@@ -93,7 +93,7 @@ pub struct Stats {
     pub servo_time_s_median: Option<f64>,
     /// Trials whose gripper closed on a distractor instead of the object.
     pub distractor_grasps: usize,
-    /// Trials whose servo settled unverified (`control.servo.settle_s`) and went on to the
+    /// Trials whose servo settled unverified (`control.servo.settle_estimates`) and went on to the
     /// replay; their successes are among `successes`.
     pub settled: usize,
     /// Settled trials that failed: the unverified pose was outside the tolerance (the
@@ -469,7 +469,7 @@ pub fn table(r: &Report) -> String {
         if s.settled > 0 {
             let _ = writeln!(
                 out,
-                "DINOBot {group}: {} servos settled unverified (control.servo.settle_s) and went \
+                "DINOBot {group}: {} servos settled unverified (control.servo.settle_estimates) and went \
                  on to the replay, {} of them outside the tolerance",
                 s.settled, s.settled_failures
             );

@@ -66,7 +66,7 @@ pub struct TrialRecord {
     pub start_in_view: f64,
     /// The controller ended the servo as converged.
     pub claimed_convergence: bool,
-    /// The controller ended the servo as settled, unverified (`control.servo.settle_s`).
+    /// The controller ended the servo as settled, unverified (`control.servo.settle_estimates`).
     pub settled: bool,
     /// How the servo job ended.
     pub outcome: String,
@@ -230,7 +230,7 @@ pub struct CaseStats {
     pub false_convergence_5mm_2deg: usize,
     /// Claimed convergence outside 1 cm / 5°, count.
     pub false_convergence_1cm_5deg: usize,
-    /// Share of trials whose servo settled unverified (`control.servo.settle_s`).
+    /// Share of trials whose servo settled unverified (`control.servo.settle_estimates`).
     pub settled: f64,
     /// Share of trials that settled within 1 cm and 5° (the task would go on, rightly).
     pub settled_within_1cm_5deg: f64,
