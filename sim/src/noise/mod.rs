@@ -172,10 +172,27 @@ impl SensorNoise {
         rgb: &mut [u8],
         depth: &mut [u16],
     ) {
+        self.apply_with_laps(frame, width, height, depth_scale, rgb, depth, |_| {});
+    }
+
+    /// [`SensorNoise::apply`], calling `lap` with the name of each part as it finishes, so
+    /// a bench can split the cost (`apply` passes a no-op, which compiles away).
+    #[allow(clippy::too_many_arguments)]
+    pub fn apply_with_laps(
+        &mut self,
+        frame: u64,
+        width: usize,
+        height: usize,
+        depth_scale: f64,
+        rgb: &mut [u8],
+        depth: &mut [u16],
+        mut lap: impl FnMut(&'static str),
+    ) {
         let n = width * height;
         let (rgb, depth) = (&mut rgb[..n * 3], &mut depth[..n]);
         let frame_seed = self.seed ^ frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
         self.mark_unmeasurable(width, height, depth_scale, depth);
+        lap("shadow + edge band");
         let m = self.model;
         if self.steady_size != (width, height) {
             self.steady
@@ -184,9 +201,12 @@ impl SensorNoise {
         }
         self.flicker
             .draw(frame_seed ^ 0xF11C, width, height, m.blob_px);
+        lap("field draws");
         let mut rng = SmallRng::seed_from_u64(frame_seed);
         self.corrupt_depth(width, depth_scale as f32, rgb, depth, &mut rng);
+        lap("depth + field rows");
         colour::expose(rgb, &self.tables, m.rgb_sigma, &mut rng);
+        lap("colour");
     }
 
     /// The stereo shadow and the band along depth jumps, from the clean depth.

@@ -1,0 +1,143 @@
+//! Cost of the sensor noise per 640x480 frame of the default scene, part by part, for the
+//! current implementation and the one before it was made cheaper (`noise_reference/`),
+//! side by side with the render cost of the same frames. Thread CPU time, so the other
+//! processes of a shared machine do not count; medians over the frames, and the old/new
+//! ratio as the median of the per-frame ratios (the two run in turn on the same frame).
+//!
+//! `cargo bench -p sim --bench noise`; `NOISE_FRAMES=n` sets the number of frames (120).
+
+#[path = "noise_reference/mod.rs"]
+mod noise_reference;
+
+use nalgebra::{Isometry3, Vector3};
+use sim::noise::SensorNoise;
+use sim::{RenderOptions, Scene, render_with};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Distinct rendered views the noise is applied to, in turn.
+const VIEWS: usize = 12;
+
+/// CPU time of this thread, ms.
+fn thread_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+}
+
+fn median(xs: &[f64]) -> f64 {
+    let mut v = xs.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Per-part CPU times of one implementation, in the order the parts first ran.
+#[derive(Default)]
+struct Laps {
+    order: Vec<&'static str>,
+    times: BTreeMap<&'static str, Vec<f64>>,
+    total: Vec<f64>,
+}
+
+impl Laps {
+    /// Times one application: `run` gets a lap callback to call after each part.
+    fn time(&mut self, run: impl FnOnce(&mut dyn FnMut(&'static str))) -> f64 {
+        let start = thread_cpu_ms();
+        let mut last = start;
+        let mut lap = |name: &'static str| {
+            let now = thread_cpu_ms();
+            if !self.times.contains_key(name) {
+                self.order.push(name);
+            }
+            self.times.entry(name).or_default().push(now - last);
+            last = now;
+        };
+        run(&mut lap);
+        let total = thread_cpu_ms() - start;
+        self.total.push(total);
+        total
+    }
+
+    fn print(&self, label: &str) {
+        println!("  {label}");
+        for name in &self.order {
+            println!("    {name:<26} {:7.3}", median(&self.times[name]));
+        }
+        println!("    {:<26} {:7.3}", "total", median(&self.total));
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    let scene = Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml"))?;
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    let frames: usize = std::env::var("NOISE_FRAMES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(120);
+    let start = scene.start_camera_pose();
+    let mut render_ms = Vec::new();
+    let views: Vec<(Vec<u8>, Vec<u16>)> = (0..VIEWS)
+        .map(|i| {
+            let a = i as f64 * 0.5;
+            let pose = Isometry3::new(
+                Vector3::new(0.02 * a.cos(), 0.02 * a.sin(), 0.0),
+                Vector3::z() * 0.1 * a.sin(),
+            ) * start;
+            let (mut rgb, mut depth) = (vec![0u8; w * h * 3], vec![0u16; w * h]);
+            let t0 = thread_cpu_ms();
+            render_with(&scene, &pose, &RenderOptions::default(), &mut rgb, &mut depth)?;
+            render_ms.push(thread_cpu_ms() - t0);
+            Ok((rgb, depth))
+        })
+        .collect::<anyhow::Result<_>>()?;
+
+    let model = scene.noise_model();
+    let mut old = noise_reference::SensorNoise::new(model, 1);
+    let mut new = SensorNoise::new(model, 1);
+    let (mut old_laps, mut new_laps) = (Laps::default(), Laps::default());
+    let mut ratios = Vec::with_capacity(frames);
+    let (mut rgb, mut depth) = (vec![0u8; w * h * 3], vec![0u16; w * h]);
+    let mut field_rows = Vec::with_capacity(frames);
+    let mut sink = 0.0f32;
+    for i in 0..frames {
+        let (clean_rgb, clean_depth) = &views[i % VIEWS];
+        let frame = i as u64;
+        rgb.copy_from_slice(clean_rgb);
+        depth.copy_from_slice(clean_depth);
+        let t_old = old_laps.time(|lap| old.apply(frame, w, h, 0.001, &mut rgb, &mut depth, &mut |n| lap(n)));
+        let t0 = thread_cpu_ms();
+        sink += old.field_rows(w, h);
+        field_rows.push(thread_cpu_ms() - t0);
+        rgb.copy_from_slice(clean_rgb);
+        depth.copy_from_slice(clean_depth);
+        let t_new = new_laps.time(|lap| {
+            new.apply_with_laps(frame, w, h, 0.001, &mut rgb, &mut depth, lap)
+        });
+        ratios.push(t_old / t_new);
+    }
+    std::hint::black_box(sink);
+
+    println!(
+        "sensor noise, {w}x{h}, {} objects, {frames} frames over {VIEWS} views (thread CPU ms, medians)",
+        scene.objects.len()
+    );
+    println!("  render (clean)                 {:7.3}", median(&render_ms));
+    old_laps.print("old noise (f621e37)");
+    println!(
+        "    {:<26} {:7.3}  (within depth + field rows)",
+        "of which field rows",
+        median(&field_rows)
+    );
+    new_laps.print("new noise");
+    println!(
+        "  old / new                      {:7.2}x   noise / render: old {:.2}, new {:.2}",
+        median(&ratios),
+        median(&old_laps.total) / median(&render_ms),
+        median(&new_laps.total) / median(&render_ms)
+    );
+    Ok(())
+}
