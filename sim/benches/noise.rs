@@ -72,7 +72,8 @@ impl Laps {
 }
 
 fn main() -> anyhow::Result<()> {
-    let scene = Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml"))?;
+    let scene =
+        Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml"))?;
     let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
     let frames: usize = std::env::var("NOISE_FRAMES")
         .ok()
@@ -89,7 +90,13 @@ fn main() -> anyhow::Result<()> {
             ) * start;
             let (mut rgb, mut depth) = (vec![0u8; w * h * 3], vec![0u16; w * h]);
             let t0 = thread_cpu_ms();
-            render_with(&scene, &pose, &RenderOptions::default(), &mut rgb, &mut depth)?;
+            render_with(
+                &scene,
+                &pose,
+                &RenderOptions::default(),
+                &mut rgb,
+                &mut depth,
+            )?;
             render_ms.push(thread_cpu_ms() - t0);
             Ok((rgb, depth))
         })
@@ -108,15 +115,15 @@ fn main() -> anyhow::Result<()> {
         let frame = i as u64;
         rgb.copy_from_slice(clean_rgb);
         depth.copy_from_slice(clean_depth);
-        let t_old = old_laps.time(|lap| old.apply(frame, w, h, 0.001, &mut rgb, &mut depth, &mut |n| lap(n)));
+        let t_old = old_laps
+            .time(|lap| old.apply(frame, w, h, 0.001, &mut rgb, &mut depth, &mut |n| lap(n)));
         let t0 = thread_cpu_ms();
         sink += old.field_rows(w, h);
         field_rows.push(thread_cpu_ms() - t0);
         rgb.copy_from_slice(clean_rgb);
         depth.copy_from_slice(clean_depth);
-        let t_new = new_laps.time(|lap| {
-            new.apply_with_laps(frame, w, h, 0.001, &mut rgb, &mut depth, lap)
-        });
+        let t_new =
+            new_laps.time(|lap| new.apply_with_laps(frame, w, h, 0.001, &mut rgb, &mut depth, lap));
         ratios.push(t_old / t_new);
     }
     std::hint::black_box(sink);
@@ -125,7 +132,10 @@ fn main() -> anyhow::Result<()> {
         "sensor noise, {w}x{h}, {} objects, {frames} frames over {VIEWS} views (thread CPU ms, medians)",
         scene.objects.len()
     );
-    println!("  render (clean)                 {:7.3}", median(&render_ms));
+    println!(
+        "  render (clean)                 {:7.3}",
+        median(&render_ms)
+    );
     old_laps.print("old noise (f621e37)");
     println!(
         "    {:<26} {:7.3}  (within depth + field rows)",

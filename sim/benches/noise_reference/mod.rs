@@ -49,6 +49,7 @@ impl SensorNoise {
 
     /// Corrupts one frame in place; `frame` picks the random stream, so frame `n` of a run is
     /// the same every run. `depth_scale` is metres per depth unit.
+    #[allow(clippy::too_many_arguments)]
     pub fn apply(
         &mut self,
         frame: u64,

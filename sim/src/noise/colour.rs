@@ -1,6 +1,8 @@
 //! The colour half of the sensor: an episode's exposure and white balance, and per-frame
-//! pixel noise; and the cheap near-Gaussian samplers both halves draw from.
+//! pixel noise; and the cheap near-Gaussian sampler the depth half and the hole field
+//! draw from.
 
+use super::field::normal_quantile;
 use rand::rngs::SmallRng;
 use rand::{Rng, RngCore};
 
@@ -67,27 +69,77 @@ fn linear_to_srgb(c: f32) -> f32 {
     }
 }
 
-/// Applies the episode's exposure tables and additive pixel noise of `sigma` 8-bit levels.
-pub(super) fn expose(rgb: &mut [u8], tables: &[[u8; 256]; 3], sigma: f32, rng: &mut SmallRng) {
-    for px in rgb.chunks_exact_mut(3) {
-        for (c, table) in px.iter_mut().zip(tables) {
-            *c = table[*c as usize];
+/// Bits of a random draw that pick one pixel noise value: six values (two pixels) a draw.
+const NOISE_BITS: u32 = 10;
+
+/// Additive pixel noise of `sigma` 8-bit levels as the image holds it, rounded to whole
+/// levels: `floor(sigma * g + 0.5)` for a standard normal `g`. The rounded value depends
+/// on `g` alone (the level it is added to is whole), so it is drawn directly from a table
+/// of its quantiles: 1024 equally likely values, `g` at the midpoints of 1024 equal
+/// probability slices (to 3.3 sigma). Ten random bits per value, no arithmetic.
+#[derive(Debug, Clone)]
+pub(super) struct PixelNoise {
+    offsets: Box<[i16; 1 << NOISE_BITS]>,
+}
+
+impl PixelNoise {
+    /// The table for `sigma` levels; `None` for no noise.
+    pub(super) fn new(sigma: f32) -> Option<Self> {
+        if sigma <= 0.0 {
+            return None;
         }
+        let slices = (1usize << NOISE_BITS) as f64;
+        let mut offsets = Box::new([0i16; 1 << NOISE_BITS]);
+        for (j, o) in offsets.iter_mut().enumerate() {
+            let g = normal_quantile((j as f64 + 0.5) / slices);
+            *o = (sigma as f64 * g + 0.5).floor().clamp(-255.0, 255.0) as i16;
+        }
+        Some(Self { offsets })
     }
-    if sigma <= 0.0 {
+
+    /// The value `bits` (its low [`NOISE_BITS`]) picks.
+    #[inline]
+    fn pick(&self, bits: u64) -> i16 {
+        self.offsets[(bits & ((1 << NOISE_BITS) - 1)) as usize]
+    }
+}
+
+/// Applies the episode's exposure tables and the pixel noise (one pass over the image).
+pub(super) fn expose(
+    rgb: &mut [u8],
+    tables: &[[u8; 256]; 3],
+    noise: Option<&PixelNoise>,
+    rng: &mut SmallRng,
+) {
+    let Some(noise) = noise else {
+        for px in rgb.chunks_exact_mut(3) {
+            for (c, table) in px.iter_mut().zip(tables) {
+                *c = table[*c as usize];
+            }
+        }
         return;
-    }
-    let noisy = |c: &mut u8, g: f32| {
-        *c = (*c as f32 + g * sigma + 0.5).clamp(0.0, 255.0) as u8;
     };
-    let mut pairs = rgb.chunks_exact_mut(2);
-    for pair in &mut pairs {
-        let (g0, g1) = gaussian_pair(rng);
-        noisy(&mut pair[0], g0);
-        noisy(&mut pair[1], g1);
+    let noisy = |c: &mut u8, table: &[u8; 256], bits: u64| {
+        *c = (table[*c as usize] as i16 + noise.pick(bits)).clamp(0, 255) as u8;
+    };
+    let [r, g, b] = tables;
+    let mut pairs = rgb.chunks_exact_mut(6);
+    for px in &mut pairs {
+        let draw = rng.next_u64();
+        noisy(&mut px[0], r, draw);
+        noisy(&mut px[1], g, draw >> NOISE_BITS);
+        noisy(&mut px[2], b, draw >> (2 * NOISE_BITS));
+        noisy(&mut px[3], r, draw >> (3 * NOISE_BITS));
+        noisy(&mut px[4], g, draw >> (4 * NOISE_BITS));
+        noisy(&mut px[5], b, draw >> (5 * NOISE_BITS));
     }
-    if let [c] = pairs.into_remainder() {
-        noisy(c, gaussian(rng));
+    // An odd pixel count leaves one pixel.
+    let rest = pairs.into_remainder();
+    if !rest.is_empty() {
+        let draw = rng.next_u64();
+        for (k, (c, table)) in rest.iter_mut().zip(tables).enumerate() {
+            noisy(c, table, draw >> (k as u32 * NOISE_BITS));
+        }
     }
 }
 
@@ -96,20 +148,14 @@ pub(super) fn expose(rgb: &mut [u8], tables: &[[u8; 256]; 3], sigma: f32, rng: &
 /// does not need tails beyond 3.5 sigma.
 #[inline]
 pub(super) fn gaussian(rng: &mut SmallRng) -> f32 {
-    let r = rng.next_u64();
+    gaussian_from(rng.next_u64())
+}
+
+/// [`gaussian`] of a draw `r` already made: a loop can draw a row's worth first and then
+/// turn them into samples without a dependency between pixels.
+#[inline]
+pub(super) fn gaussian_from(r: u64) -> f32 {
     let sum = (r & 0xFFFF) + ((r >> 16) & 0xFFFF) + ((r >> 32) & 0xFFFF) + (r >> 48);
     // Mean 2 * 65535, variance 4/12 in units of 65536^2.
     (sum as f32 / 65536.0 - 2.0) * 3.0f32.sqrt()
-}
-
-/// Two coarser near-Gaussian samples from one draw (four bytes summed for each): plenty for
-/// 8-bit colour noise, and the colour pass is three quarters of the pixel noise work.
-#[inline]
-pub(super) fn gaussian_pair(rng: &mut SmallRng) -> (f32, f32) {
-    let r = rng.next_u64();
-    let bytes = |r: u64| (r & 0xFF) + ((r >> 8) & 0xFF) + ((r >> 16) & 0xFF) + ((r >> 24) & 0xFF);
-    // Mean 4 * 127.5, standard deviation sqrt(4 * (256^2 - 1) / 12).
-    const SD: f32 = 147.801_22;
-    let z = |s: u64| (s as f32 - 510.0) / SD;
-    (z(bytes(r)), z(bytes(r >> 32)))
 }

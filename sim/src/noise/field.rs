@@ -41,6 +41,18 @@ impl BlobField {
         }));
     }
 
+    /// The grid values: N(0, 1) each. Interpolation is linear, so a field whose grid is
+    /// `a * g1 + b * g2` (with `a² + b² = 1`) is `a` times the field of `g1` plus `b` times
+    /// that of `g2`, and still N(0, 1) at every pixel.
+    pub(super) fn grid(&self) -> &[f32] {
+        &self.grid
+    }
+
+    /// The grid values, to mix another grid in (see [`BlobField::grid`]).
+    pub(super) fn grid_mut(&mut self) -> &mut [f32] {
+        &mut self.grid
+    }
+
     /// Row `y` of the field into `out` (one value per image column). Bilinear
     /// interpolation is separable and so is the norm of its weights: a row costs one blend
     /// of two grid rows, then two multiply-adds and a multiply per pixel.

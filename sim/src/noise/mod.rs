@@ -17,10 +17,11 @@ mod tests;
 
 pub use colour::Exposure;
 
-use depth::Stereo;
+use colour::PixelNoise;
+use depth::{Holes, Row, Stereo};
 use field::{BlobField, normal_quantile};
-use rand::SeedableRng;
 use rand::rngs::SmallRng;
+use rand::{RngCore, SeedableRng};
 
 /// Noise parameters. [`NoiseModel::D435`] is the default; a scene's `[camera.noise]`
 /// overrides single keys and sets `focal_px` to its camera's focal length.
@@ -122,14 +123,16 @@ pub struct SensorNoise {
     seed: u64,
     exposure: Exposure,
     tables: [[u8; 256]; 3],
-    /// The hole field's part that stays for the episode.
-    steady: BlobField,
-    /// Its part redrawn each frame.
-    flicker: BlobField,
+    pixel_noise: Option<PixelNoise>,
+    /// The hole field: its grid is the episode's steady grid mixed with a fresh one each
+    /// frame (one field to interpolate, not two: interpolation is linear).
+    field: BlobField,
+    /// The grid of the hole field's part that stays for the episode.
+    steady: Vec<f32>,
     steady_size: (usize, usize),
-    shadow: Vec<bool>,
-    edge: Vec<bool>,
-    scratch: Vec<u16>,
+    /// Per pixel: 1 in the band along a depth jump.
+    edge: Vec<u8>,
+    scratch: Vec<u8>,
 }
 
 impl SensorNoise {
@@ -142,10 +145,10 @@ impl SensorNoise {
             seed,
             exposure,
             tables: exposure.tables(),
-            steady: BlobField::default(),
-            flicker: BlobField::default(),
+            pixel_noise: PixelNoise::new(model.rgb_sigma),
+            field: BlobField::default(),
+            steady: Vec::new(),
             steady_size: (0, 0),
-            shadow: Vec::new(),
             edge: Vec::new(),
             scratch: Vec::new(),
         }
@@ -191,41 +194,24 @@ impl SensorNoise {
         let n = width * height;
         let (rgb, depth) = (&mut rgb[..n * 3], &mut depth[..n]);
         let frame_seed = self.seed ^ frame.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        self.mark_unmeasurable(width, height, depth_scale, depth);
-        lap("shadow + edge band");
-        let m = self.model;
-        if self.steady_size != (width, height) {
-            self.steady
-                .draw(self.seed ^ 0x0057_EAD1, width, height, m.blob_px);
-            self.steady_size = (width, height);
-        }
-        self.flicker
-            .draw(frame_seed ^ 0xF11C, width, height, m.blob_px);
+        self.mark_edge_band(width, depth_scale, depth);
+        lap("edge band");
+        self.mix_hole_field(frame_seed, width, height);
         lap("field draws");
         let mut rng = SmallRng::seed_from_u64(frame_seed);
         self.corrupt_depth(width, depth_scale as f32, rgb, depth, &mut rng);
-        lap("depth + field rows");
-        colour::expose(rgb, &self.tables, m.rgb_sigma, &mut rng);
+        lap("depth: shadow, holes, noise");
+        colour::expose(rgb, &self.tables, self.pixel_noise.as_ref(), &mut rng);
         lap("colour");
     }
 
-    /// The stereo shadow and the band along depth jumps, from the clean depth.
-    fn mark_unmeasurable(&mut self, width: usize, height: usize, scale: f64, depth: &[u16]) {
+    /// The band along depth jumps, from the clean depth.
+    fn mark_edge_band(&mut self, width: usize, scale: f64, depth: &[u16]) {
         let m = self.model;
-        let n = width * height;
-        for mask in [&mut self.shadow, &mut self.edge] {
-            mask.clear();
-            mask.resize(n, false);
-        }
-        if m.stereo_shadow {
-            let fb = m.focal_px * m.baseline_m;
-            depth::mark_shadow(width, depth, scale as f32, fb, &mut self.shadow);
-        }
         let jump = (m.edge_jump_m as f64 / scale).min(u16::MAX as f64) as u16;
         let radius = (m.edge_band_px + 0.5) as usize;
         depth::mark_edge_band(
             width,
-            height,
             depth,
             jump,
             radius,
@@ -234,8 +220,29 @@ impl SensorNoise {
         );
     }
 
-    /// Holes where the hole field falls below the quantile of the pixel's hole share, and
-    /// disparity noise with quantisation everywhere else; row by row.
+    /// This frame's hole field: the episode's steady grid (drawn on the first frame of a
+    /// size) and a fresh one, mixed so that the fresh part holds `hole_flicker` of the
+    /// variance.
+    fn mix_hole_field(&mut self, frame_seed: u64, width: usize, height: usize) {
+        let m = self.model;
+        if self.steady_size != (width, height) {
+            self.field
+                .draw(self.seed ^ 0x0057_EAD1, width, height, m.blob_px);
+            self.steady = self.field.grid().to_vec();
+            self.steady_size = (width, height);
+        }
+        let flicker = m.hole_flicker.clamp(0.0, 1.0);
+        let (a, b) = ((1.0 - flicker).sqrt(), flicker.sqrt());
+        let mut rng = SmallRng::seed_from_u64(frame_seed ^ 0xF11C);
+        for (g, &s) in self.field.grid_mut().iter_mut().zip(&self.steady) {
+            *g = a * s + b * colour::gaussian(&mut rng);
+        }
+    }
+
+    /// Row by row: the stereo shadow, holes where the hole field falls below the quantile
+    /// of the pixel's hole share, and disparity noise with quantisation everywhere else.
+    /// The shadow and the edge band come from the clean depth (the row is only written
+    /// after its shadow is marked; the band was marked before).
     fn corrupt_depth(
         &mut self,
         width: usize,
@@ -246,53 +253,46 @@ impl SensorNoise {
     ) {
         let m = self.model;
         let threshold = |share: f32| normal_quantile(share as f64) as f32;
-        let (t_any, t_edge) = (threshold(m.dropout), threshold(m.edge_hole_share));
-        let (t_dark, t_bright) = (threshold(m.dark_hole_share), threshold(m.bright_hole_share));
-        // Luminance in 8-bit levels times 1000 (integer weights 299, 587, 114).
-        let (dark, bright) = (m.dark_level * 255_000.0, m.bright_level * 255_000.0);
-        let flicker = m.hole_flicker.clamp(0.0, 1.0);
-        let (a, b) = ((1.0 - flicker).sqrt(), flicker.sqrt());
-        let stereo = Stereo {
-            fb: m.focal_px * m.baseline_m,
-            sigma_px: m.subpixel_rms_px,
-            step_px: m.disparity_step_px,
+        let holes = Holes {
+            any: threshold(m.dropout),
+            edge: threshold(m.edge_hole_share),
+            dark: threshold(m.dark_hole_share),
+            bright: threshold(m.bright_hole_share),
+            // Luminance in 8-bit levels times 1000 (integer weights 299, 587, 114), so the
+            // levels are whole: luma < x iff luma < ceil(x), luma > x iff luma > floor(x).
+            dark_luma: (m.dark_level * 255_000.0).ceil() as u32,
+            bright_luma: (m.bright_level * 255_000.0).floor() as u32,
         };
-        let inv_scale = 1.0 / scale;
-        let (mut steady, mut flick) = (vec![0.0f32; width], vec![0.0f32; width]);
-        for (y, row) in depth.chunks_exact_mut(width).enumerate() {
-            self.steady.row(y, &mut steady);
-            self.flicker.row(y, &mut flick);
-            let base = y * width;
-            for (x, d) in row.iter_mut().enumerate() {
-                if *d == 0 {
-                    continue;
-                }
-                let i = base + x;
-                if self.shadow[i] {
-                    *d = 0;
-                    continue;
-                }
-                let px = &rgb[i * 3..i * 3 + 3];
-                let luma = (299 * px[0] as u32 + 587 * px[1] as u32 + 114 * px[2] as u32) as f32;
-                let mut t = t_any;
-                if self.edge[i] {
-                    t = t.max(t_edge);
-                }
-                if luma < dark {
-                    t = t.max(t_dark);
-                } else if luma > bright {
-                    t = t.max(t_bright);
-                }
-                if a * steady[x] + b * flick[x] < t {
-                    *d = 0;
-                    continue;
-                }
-                let g = colour::gaussian(rng);
-                *d = match stereo.measure(*d as f32 * scale, g) {
-                    Some(z) => (z * inv_scale + 0.5).clamp(1.0, u16::MAX as f32) as u16,
-                    None => 0,
-                };
+        let stereo = Stereo::new(
+            m.focal_px * m.baseline_m,
+            m.subpixel_rms_px,
+            m.disparity_step_px,
+            scale,
+        );
+        let (mut field, mut disparity) = (vec![0.0f32; width], vec![0.0f32; width]);
+        let (mut draws, mut shadow) = (vec![0u64; width], vec![0u8; width]);
+        let rows = depth
+            .chunks_exact_mut(width)
+            .zip(self.edge.chunks_exact(width))
+            .zip(rgb.chunks_exact(3 * width));
+        for (y, ((row, edge), rgb)) in rows.enumerate() {
+            stereo.disparities(row, &mut disparity);
+            if m.stereo_shadow {
+                stereo.mark_shadow(row, &disparity, &mut shadow);
             }
+            self.field.row(y, &mut field);
+            // One draw per pixel, holes included: the pixel loop then has no branch and no
+            // dependency between pixels.
+            draws.iter_mut().for_each(|r| *r = rng.next_u64());
+            let inputs = Row {
+                edge,
+                shadow: &shadow,
+                rgb,
+                field: &field,
+                disparity: &disparity,
+                draws: &draws,
+            };
+            depth::corrupt_row(&stereo, &holes, &inputs, row);
         }
     }
 }

@@ -1,6 +1,7 @@
 //! Statistics of each effect on small synthetic frames.
 
 use super::*;
+use rand::Rng;
 
 const SCALE: f64 = 0.001;
 
@@ -316,19 +317,102 @@ fn gaussian_has_unit_variance() {
     let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / xs.len() as f32;
     assert!(mean.abs() < 0.02, "mean {mean}");
     assert!((var - 1.0).abs() < 0.03, "variance {var}");
-    let pairs: Vec<(f32, f32)> = (0..50_000)
-        .map(|_| colour::gaussian_pair(&mut rng))
+}
+
+/// Standard deviation and mean of the pixel noise on mid grey (neutral exposure).
+fn pixel_noise_stats(sigma: f32) -> (f64, f64) {
+    let model = NoiseModel {
+        rgb_sigma: sigma,
+        ..quiet()
+    };
+    let (w, h) = (160, 120);
+    let mut noise = SensorNoise::new(model, 11);
+    let mut diffs = Vec::new();
+    for frame in 0..4 {
+        let (mut rgb, mut depth) = flat(w, h, 0.4, 128);
+        noise.apply(frame, w, h, SCALE, &mut rgb, &mut depth);
+        diffs.extend(rgb.iter().map(|&c| c as f64 - 128.0));
+    }
+    let mean = diffs.iter().sum::<f64>() / diffs.len() as f64;
+    let var = diffs.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / diffs.len() as f64;
+    (var.sqrt(), mean)
+}
+
+#[test]
+fn pixel_noise_has_the_configured_sigma_rounded_to_whole_levels() {
+    for sigma in [0.8f32, 2.0, 6.0] {
+        let (sd, mean) = pixel_noise_stats(sigma);
+        // Rounding to whole levels adds a uniform error of variance 1/12.
+        let expected = (sigma as f64 * sigma as f64 + 1.0 / 12.0).sqrt();
+        assert!(
+            (sd / expected - 1.0).abs() < 0.03 && mean.abs() < 0.05,
+            "sigma {sigma}: sd {sd} (expected {expected}), mean {mean}"
+        );
+        println!("pixel noise sigma {sigma}: sd {sd:.3} (expected {expected:.3}), mean {mean:+.3}");
+    }
+    // Frames and channels draw independent values: neighbouring values do not co-vary.
+    let model = NoiseModel {
+        rgb_sigma: 2.0,
+        ..quiet()
+    };
+    let (mut rgb, mut depth) = flat(64, 64, 0.4, 128);
+    SensorNoise::new(model, 3).apply(0, 64, 64, SCALE, &mut rgb, &mut depth);
+    let centred: Vec<f64> = rgb.iter().map(|&c| c as f64 - 128.0).collect();
+    let var = centred.iter().map(|c| c * c).sum::<f64>() / centred.len() as f64;
+    for lag in [1, 3, 5, 15] {
+        let cov = centred.windows(lag + 1).map(|p| p[0] * p[lag]).sum::<f64>()
+            / (centred.len() - lag) as f64;
+        assert!(
+            cov.abs() < 0.03 * var,
+            "lag {lag}: covariance {cov}, variance {var}"
+        );
+    }
+    assert_eq!(pixel_noise_stats(0.0), (0.0, 0.0));
+}
+
+#[test]
+fn edge_band_is_the_square_dilation_of_the_jumps() {
+    // Random blocks of depth with holes: the fast band must equal its definition, every
+    // pixel within `radius` (a square) of either pixel of a differing 4-neighbour pair.
+    let (w, h) = (53, 41);
+    let mut rng = SmallRng::seed_from_u64(8);
+    let depth: Vec<u16> = (0..w * h)
+        .map(|i| {
+            let block = (i % w) / 7 + 11 * ((i / w) / 5);
+            let base = [0u16, 400, 405, 430, 600][(block * 7 + 3) % 5];
+            if base == 0 || rng.random::<f32>() < 0.02 {
+                0
+            } else {
+                base + rng.random_range(0..3)
+            }
+        })
         .collect();
-    let ys: Vec<f32> = pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
-    let mean = ys.iter().sum::<f32>() / ys.len() as f32;
-    let var = ys.iter().map(|y| (y - mean).powi(2)).sum::<f32>() / ys.len() as f32;
-    let cov = pairs.iter().map(|&(a, b)| a * b).sum::<f32>() / pairs.len() as f32;
-    assert!(
-        mean.abs() < 0.02 && (var - 1.0).abs() < 0.03,
-        "pair mean {mean} var {var}"
-    );
-    assert!(
-        cov.abs() < 0.02,
-        "pair samples must be independent: cov {cov}"
-    );
+    let jump = 8;
+    let differs = |a: u16, b: u16| (a == 0) != (b == 0) || a.abs_diff(b) > jump;
+    let mut seeds = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if x + 1 < w && differs(depth[i], depth[i + 1]) {
+                seeds[i] = true;
+                seeds[i + 1] = true;
+            }
+            if y + 1 < h && differs(depth[i], depth[i + w]) {
+                seeds[i] = true;
+                seeds[i + w] = true;
+            }
+        }
+    }
+    for radius in [0usize, 1, 2, 3, 5, 9] {
+        let (mut band, mut spare) = (Vec::new(), Vec::new());
+        depth::mark_edge_band(w, &depth, jump, radius, &mut band, &mut spare);
+        for y in 0..h {
+            for x in 0..w {
+                let near = (y.saturating_sub(radius)..(y + radius + 1).min(h)).any(|v| {
+                    (x.saturating_sub(radius)..(x + radius + 1).min(w)).any(|u| seeds[v * w + u])
+                });
+                assert_eq!(band[y * w + x] != 0, near, "radius {radius} at ({x}, {y})");
+            }
+        }
+    }
 }
