@@ -71,6 +71,78 @@ impl Laps {
     }
 }
 
+/// What the noise did to the frames, to show the two implementations make the same noise.
+#[derive(Default)]
+struct Effects {
+    /// Pixels with a clean depth.
+    valid: usize,
+    /// Of those, the ones that read 0.
+    holes: usize,
+    /// 4-connected groups of those holes.
+    blobs: usize,
+    /// Squared depth error of the measured pixels (units²) and their count.
+    depth_sq: f64,
+    measured: usize,
+    /// Squared colour change (levels²) and the number of values.
+    rgb_sq: f64,
+    values: usize,
+}
+
+impl Effects {
+    fn add(&mut self, w: usize, clean: (&[u8], &[u16]), noisy: (&[u8], &[u16])) {
+        let hole = |i: usize| clean.1[i] != 0 && noisy.1[i] == 0;
+        for (&c, &n) in clean.1.iter().zip(noisy.1) {
+            if c != 0 {
+                self.valid += 1;
+                if n == 0 {
+                    self.holes += 1;
+                } else {
+                    self.depth_sq += (n as f64 - c as f64).powi(2);
+                    self.measured += 1;
+                }
+            }
+        }
+        let mut seen = vec![false; noisy.1.len()];
+        for start in 0..noisy.1.len() {
+            if !hole(start) || seen[start] {
+                continue;
+            }
+            self.blobs += 1;
+            seen[start] = true;
+            let mut stack = vec![start];
+            while let Some(i) = stack.pop() {
+                let (x, y) = (i % w, i / w);
+                let next = [
+                    (x > 0).then(|| i - 1),
+                    (x + 1 < w).then(|| i + 1),
+                    (y > 0).then(|| i - w),
+                    (i + w < noisy.1.len()).then(|| i + w),
+                ];
+                for j in next.into_iter().flatten() {
+                    if hole(j) && !seen[j] {
+                        seen[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        for (&c, &n) in clean.0.iter().zip(noisy.0) {
+            self.rgb_sq += (n as f64 - c as f64).powi(2);
+        }
+        self.values += clean.0.len();
+    }
+
+    fn print(&self, label: &str) {
+        println!(
+            "  {label:<4} holes {:5.2} % of valid depth in blobs of {:5.1} px; depth RMS {:.3} units; colour RMS change {:.2} levels",
+            100.0 * self.holes as f64 / self.valid as f64,
+            self.holes as f64 / self.blobs.max(1) as f64,
+            (self.depth_sq / self.measured as f64).sqrt(),
+            (self.rgb_sq / self.values as f64).sqrt()
+        );
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     let scene =
         Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml"))?;
@@ -110,6 +182,7 @@ fn main() -> anyhow::Result<()> {
     let (mut rgb, mut depth) = (vec![0u8; w * h * 3], vec![0u16; w * h]);
     let mut field_rows = Vec::with_capacity(frames);
     let mut sink = 0.0f32;
+    let (mut old_effects, mut new_effects) = (Effects::default(), Effects::default());
     for i in 0..frames {
         let (clean_rgb, clean_depth) = &views[i % VIEWS];
         let frame = i as u64;
@@ -117,6 +190,7 @@ fn main() -> anyhow::Result<()> {
         depth.copy_from_slice(clean_depth);
         let t_old = old_laps
             .time(|lap| old.apply(frame, w, h, 0.001, &mut rgb, &mut depth, &mut |n| lap(n)));
+        old_effects.add(w, (clean_rgb, clean_depth), (&rgb, &depth));
         let t0 = thread_cpu_ms();
         sink += old.field_rows(w, h);
         field_rows.push(thread_cpu_ms() - t0);
@@ -125,6 +199,7 @@ fn main() -> anyhow::Result<()> {
         let t_new =
             new_laps.time(|lap| new.apply_with_laps(frame, w, h, 0.001, &mut rgb, &mut depth, lap));
         ratios.push(t_old / t_new);
+        new_effects.add(w, (clean_rgb, clean_depth), (&rgb, &depth));
     }
     std::hint::black_box(sink);
 
@@ -149,5 +224,8 @@ fn main() -> anyhow::Result<()> {
         median(&old_laps.total) / median(&render_ms),
         median(&new_laps.total) / median(&render_ms)
     );
+    println!("effects over all frames:");
+    old_effects.print("old");
+    new_effects.print("new");
     Ok(())
 }
