@@ -5,6 +5,9 @@
 //! ratio as the median of the per-frame ratios (the two run in turn on the same frame).
 //!
 //! `cargo bench -p sim --bench noise`; `NOISE_FRAMES=n` sets the number of frames (120).
+//! `NOISE_CAMERA=old|new|clean` instead renders and corrupts `NOISE_FRAMES` frames the way
+//! the camera process does, with one implementation or none, so whole processes can be
+//! timed against each other (`/usr/bin/time`, or any tool that runs two commands in turn).
 
 #[path = "noise_reference/mod.rs"]
 mod noise_reference;
@@ -143,6 +146,53 @@ impl Effects {
     }
 }
 
+/// The `i`th camera pose: a slow circle around the start, turning a little.
+fn view(start: &Isometry3<f64>, i: usize) -> Isometry3<f64> {
+    let a = i as f64 * 0.5;
+    Isometry3::new(
+        Vector3::new(0.02 * a.cos(), 0.02 * a.sin(), 0.0),
+        Vector3::z() * 0.1 * a.sin(),
+    ) * start
+}
+
+/// `frames` frames rendered and corrupted by the `which` implementation ("clean": none),
+/// as the camera process makes them; prints the median thread CPU time per frame.
+fn camera(scene: &Scene, which: &str, frames: usize) -> anyhow::Result<()> {
+    let (w, h) = (scene.camera.width as usize, scene.camera.height as usize);
+    let model = scene.noise_model();
+    let (mut old, mut new) = match which {
+        "old" => (Some(noise_reference::SensorNoise::new(model, 1)), None),
+        "new" => (None, Some(SensorNoise::new(model, 1))),
+        "clean" => (None, None),
+        other => anyhow::bail!("NOISE_CAMERA must be old, new or clean, got {other:?}"),
+    };
+    let (mut rgb, mut depth) = (vec![0u8; w * h * 3], vec![0u16; w * h]);
+    let start = scene.start_camera_pose();
+    let mut cpu = Vec::with_capacity(frames);
+    for i in 0..frames {
+        let t0 = thread_cpu_ms();
+        render_with(
+            scene,
+            &view(&start, i),
+            &RenderOptions::default(),
+            &mut rgb,
+            &mut depth,
+        )?;
+        if let Some(n) = &mut old {
+            n.apply(i as u64, w, h, 0.001, &mut rgb, &mut depth, &mut |_| {});
+        }
+        if let Some(n) = &mut new {
+            n.apply(i as u64, w, h, 0.001, &mut rgb, &mut depth);
+        }
+        cpu.push(thread_cpu_ms() - t0);
+    }
+    println!(
+        "{which}: {frames} frames, median {:.2} ms a frame (thread CPU)",
+        median(&cpu)
+    );
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
     let scene =
         Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes/tabletop.toml"))?;
@@ -152,14 +202,13 @@ fn main() -> anyhow::Result<()> {
         .and_then(|v| v.parse().ok())
         .unwrap_or(120);
     let start = scene.start_camera_pose();
+    if let Ok(which) = std::env::var("NOISE_CAMERA") {
+        return camera(&scene, &which, frames);
+    }
     let mut render_ms = Vec::new();
     let views: Vec<(Vec<u8>, Vec<u16>)> = (0..VIEWS)
         .map(|i| {
-            let a = i as f64 * 0.5;
-            let pose = Isometry3::new(
-                Vector3::new(0.02 * a.cos(), 0.02 * a.sin(), 0.0),
-                Vector3::z() * 0.1 * a.sin(),
-            ) * start;
+            let pose = view(&start, i);
             let (mut rgb, mut depth) = (vec![0u8; w * h * 3], vec![0u16; w * h]);
             let t0 = thread_cpu_ms();
             render_with(
