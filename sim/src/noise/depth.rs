@@ -105,8 +105,8 @@ pub(super) struct Row<'a> {
     pub(super) field: &'a [f32],
     /// The clean disparity, steps.
     pub(super) disparity: &'a [f32],
-    /// A random draw per pixel for its disparity noise.
-    pub(super) draws: &'a [u64],
+    /// 32 random bits per pixel for its disparity noise.
+    pub(super) draws: &'a [u32],
 }
 
 /// Turns one row of clean depth into what the sensor reports: 0 in the shadow and the
@@ -150,7 +150,7 @@ fn corrupt_row_generic(stereo: &Stereo, holes: &Holes, inputs: &Row, depth: &mut
             t = t.max(holes.bright);
         }
         let hole = (*d == 0) | (shadow != 0) | (f < t);
-        let measured = stereo.measure(disparity, super::colour::gaussian_from(r));
+        let measured = stereo.measure(disparity, super::colour::gaussian_from_u32(r));
         *d = if hole { 0 } else { measured };
     }
 }

@@ -270,7 +270,7 @@ impl SensorNoise {
             scale,
         );
         let (mut field, mut disparity) = (vec![0.0f32; width], vec![0.0f32; width]);
-        let (mut draws, mut shadow) = (vec![0u64; width], vec![0u8; width]);
+        let (mut draws, mut shadow) = (vec![0u32; width], vec![0u8; width]);
         let rows = depth
             .chunks_exact_mut(width)
             .zip(self.edge.chunks_exact(width))
@@ -281,9 +281,15 @@ impl SensorNoise {
                 stereo.mark_shadow(row, &disparity, &mut shadow);
             }
             self.field.row(y, &mut field);
-            // One draw per pixel, holes included: the pixel loop then has no branch and no
+            // 32 random bits per pixel, holes included: the pixel loop then has no branch and no
             // dependency between pixels.
-            draws.iter_mut().for_each(|r| *r = rng.next_u64());
+            for pair in draws.chunks_mut(2) {
+                let r = rng.next_u64();
+                pair[0] = r as u32;
+                if let Some(second) = pair.get_mut(1) {
+                    *second = (r >> 32) as u32;
+                }
+            }
             let inputs = Row {
                 edge,
                 shadow: &shadow,

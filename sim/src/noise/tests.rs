@@ -317,6 +317,30 @@ fn gaussian_has_unit_variance() {
     let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / xs.len() as f32;
     assert!(mean.abs() < 0.02, "mean {mean}");
     assert!((var - 1.0).abs() < 0.03, "variance {var}");
+    // The 32-bit sampler the disparity noise uses: also unit variance, and the two halves
+    // of one 64-bit draw independent.
+    let pairs: Vec<(f32, f32)> = (0..50_000)
+        .map(|_| {
+            let r = rng.next_u64();
+            (
+                colour::gaussian_from_u32(r as u32),
+                colour::gaussian_from_u32((r >> 32) as u32),
+            )
+        })
+        .collect();
+    let ys: Vec<f32> = pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
+    let mean = ys.iter().sum::<f32>() / ys.len() as f32;
+    let var = ys.iter().map(|y| (y - mean).powi(2)).sum::<f32>() / ys.len() as f32;
+    let cov = pairs.iter().map(|&(a, b)| a * b).sum::<f32>() / pairs.len() as f32;
+    assert!(
+        mean.abs() < 0.02 && (var - 1.0).abs() < 0.03,
+        "32-bit mean {mean} var {var}"
+    );
+    assert!(cov.abs() < 0.02, "halves must be independent: cov {cov}");
+    assert!(
+        ys.iter().all(|y| y.abs() < 3.46),
+        "bounded by the byte sums"
+    );
 }
 
 /// Standard deviation and mean of the pixel noise on mid grey (neutral exposure).
