@@ -12,12 +12,16 @@ use rand::{Rng, SeedableRng};
 pub(super) struct BlobField {
     cols: usize,
     cell: f32,
-    /// A random shift of the grid (pixels), so blob centres of two fields do not line up.
+    /// A random shift of the grid (pixels), so the blobs of two seeds do not sit on the
+    /// same lattice.
     offset: (f32, f32),
     grid: Vec<f32>,
-    /// Per image column: its grid column, the weight of the next one, and the inverse norm
-    /// of the two weights.
-    columns: Vec<(usize, f32, f32)>,
+    /// Runs of image columns between the same two grid columns: the first grid column
+    /// and the run's image columns (start, end exclusive).
+    spans: Vec<(usize, usize, usize)>,
+    /// Per image column: the weights of its two grid columns, each divided by the norm of
+    /// the two.
+    column_weights: (Vec<f32>, Vec<f32>),
     /// The two grid rows of the current image row, blended.
     blended: Vec<f32>,
 }
@@ -34,11 +38,19 @@ impl BlobField {
         self.grid.clear();
         self.grid
             .extend((0..self.cols * rows).map(|_| super::colour::gaussian(&mut rng)));
-        self.columns.clear();
-        self.columns.extend((0..width).map(|x| {
+        self.spans.clear();
+        let (w0, w1) = &mut self.column_weights;
+        w0.clear();
+        w1.clear();
+        for x in 0..width {
             let (i, a, inv_norm) = weights(x as f32 + self.offset.0, cell);
-            (i, a, inv_norm)
-        }));
+            w0.push((1.0 - a) * inv_norm);
+            w1.push(a * inv_norm);
+            match self.spans.last_mut() {
+                Some((last, _, end)) if *last == i => *end = x + 1,
+                _ => self.spans.push((i, x, x + 1)),
+            }
+        }
     }
 
     /// The grid values: N(0, 1) each. Interpolation is linear, so a field whose grid is
@@ -55,7 +67,9 @@ impl BlobField {
 
     /// Row `y` of the field into `out` (one value per image column). Bilinear
     /// interpolation is separable and so is the norm of its weights: a row costs one blend
-    /// of two grid rows, then two multiply-adds and a multiply per pixel.
+    /// of two grid rows, then per run of columns between the same two grid columns, two
+    /// multiply-adds per pixel with the two grid values fixed.
+    #[inline]
     pub(super) fn row(&mut self, y: usize, out: &mut [f32]) {
         let (iy, ay, inv_ny) = weights(y as f32 + self.offset.1, self.cell);
         let c = self.cols;
@@ -69,9 +83,16 @@ impl BlobField {
                 .zip(g1)
                 .map(|(a, b)| ((1.0 - ay) * a + ay * b) * inv_ny),
         );
-        let b = &self.blended;
-        for (o, &(ix, ax, inv_nx)) in out.iter_mut().zip(&self.columns) {
-            *o = ((1.0 - ax) * b[ix] + ax * b[ix + 1]) * inv_nx;
+        let (b, (w0, w1)) = (&self.blended, &self.column_weights);
+        for &(ix, start, end) in &self.spans {
+            let (left, right) = (b[ix], b[ix + 1]);
+            let run = out[start..end]
+                .iter_mut()
+                .zip(&w0[start..end])
+                .zip(&w1[start..end]);
+            for ((o, &w0), &w1) in run {
+                *o = w0 * left + w1 * right;
+            }
         }
     }
 }
