@@ -1,8 +1,7 @@
 //! The colour half of the sensor: an episode's exposure and white balance, and per-frame
-//! pixel noise; and the cheap near-Gaussian sampler the depth half and the hole field
-//! draw from.
+//! pixel noise.
 
-use super::field::normal_quantile;
+use super::normal::normal_quantile;
 use rand::rngs::SmallRng;
 use rand::{Rng, RngCore};
 
@@ -141,32 +140,4 @@ pub(super) fn expose(
             noisy(c, table, draw >> (k as u32 * NOISE_BITS));
         }
     }
-}
-
-/// A unit-variance, near-Gaussian sample from one 64-bit draw: the Irwin-Hall sum of four
-/// 16-bit uniforms. Several times cheaper than an exact normal, and a sensor-noise model
-/// does not need tails beyond 3.5 sigma.
-#[inline]
-pub(super) fn gaussian(rng: &mut SmallRng) -> f32 {
-    gaussian_from(rng.next_u64())
-}
-
-/// [`gaussian`] of a draw `r` already made.
-#[inline]
-fn gaussian_from(r: u64) -> f32 {
-    let sum = (r & 0xFFFF) + ((r >> 16) & 0xFFFF) + ((r >> 32) & 0xFFFF) + (r >> 48);
-    // Mean 2 * 65535, variance 4/12 in units of 65536^2.
-    (sum as f32 / 65536.0 - 2.0) * 3.0f32.sqrt()
-}
-
-/// A coarser unit-variance, near-Gaussian sample from 32 random bits (four bytes summed):
-/// 1021 levels to ±3.45 sigma, plenty for a disparity error that is then rounded to steps
-/// of 0.4 sigma; a 64-bit draw makes two. A loop can draw a row's worth first and then turn
-/// them into samples without a dependency between pixels.
-#[inline]
-pub(super) fn gaussian_from_u32(r: u32) -> f32 {
-    let sum = (r & 0xFF) + ((r >> 8) & 0xFF) + ((r >> 16) & 0xFF) + (r >> 24);
-    // Mean 4 * 127.5, standard deviation sqrt(4 * (256^2 - 1) / 12).
-    const SD: f32 = 147.801_22;
-    (sum as f32 - 510.0) / SD
 }

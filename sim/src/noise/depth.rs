@@ -150,7 +150,7 @@ fn corrupt_row_generic(stereo: &Stereo, holes: &Holes, inputs: &Row, depth: &mut
             t = t.max(holes.bright);
         }
         let hole = (*d == 0) | (shadow != 0) | (f < t);
-        let measured = stereo.measure(disparity, super::colour::gaussian_from_u32(r));
+        let measured = stereo.measure(disparity, super::normal::gaussian_from_u32(r));
         *d = if hole { 0 } else { measured };
     }
 }

@@ -12,6 +12,7 @@
 mod colour;
 mod depth;
 mod field;
+mod normal;
 #[cfg(test)]
 mod tests;
 
@@ -19,7 +20,8 @@ pub use colour::Exposure;
 
 use colour::PixelNoise;
 use depth::{Holes, Row, Stereo};
-use field::{BlobField, normal_quantile};
+use field::BlobField;
+use normal::normal_quantile;
 use rand::rngs::SmallRng;
 use rand::{RngCore, SeedableRng};
 
@@ -235,7 +237,7 @@ impl SensorNoise {
         let (a, b) = ((1.0 - flicker).sqrt(), flicker.sqrt());
         let mut rng = SmallRng::seed_from_u64(frame_seed ^ 0xF11C);
         for (g, &s) in self.field.grid_mut().iter_mut().zip(&self.steady) {
-            *g = a * s + b * colour::gaussian(&mut rng);
+            *g = a * s + b * normal::gaussian(&mut rng);
         }
     }
 

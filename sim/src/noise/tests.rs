@@ -312,7 +312,7 @@ fn quantile_and_field_are_standard_normal() {
 #[test]
 fn gaussian_has_unit_variance() {
     let mut rng = SmallRng::seed_from_u64(1);
-    let xs: Vec<f32> = (0..100_000).map(|_| colour::gaussian(&mut rng)).collect();
+    let xs: Vec<f32> = (0..100_000).map(|_| normal::gaussian(&mut rng)).collect();
     let mean = xs.iter().sum::<f32>() / xs.len() as f32;
     let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / xs.len() as f32;
     assert!(mean.abs() < 0.02, "mean {mean}");
@@ -323,8 +323,8 @@ fn gaussian_has_unit_variance() {
         .map(|_| {
             let r = rng.next_u64();
             (
-                colour::gaussian_from_u32(r as u32),
-                colour::gaussian_from_u32((r >> 32) as u32),
+                normal::gaussian_from_u32(r as u32),
+                normal::gaussian_from_u32((r >> 32) as u32),
             )
         })
         .collect();
