@@ -13,8 +13,11 @@ const UP: Duration = Duration::from_secs(30);
 #[test]
 fn frames_flow_at_the_configured_rate_with_increasing_sequence_numbers() {
     // The rate is the pipeline's promise; the simulated sensor's noise is the simulator's
-    // own cost (about 12 ms of a 33 ms frame, which a loaded 2-core VM cannot always spare:
-    // 19.5 Hz measured in a clean-clone CI run), so this test renders clean frames.
+    // own cost, so this test renders clean frames. The noise now costs about 3 ms of a
+    // 33 ms frame (`cargo bench -p sim --bench noise`; it was 12 ms, and a loaded
+    // clean-clone CI run measured 19.5 Hz with it), the render about 24 ms: a noisy frame
+    // is 1.14x a clean one's CPU, and on a 2-core VM at load 6-9 the camera's rate then
+    // fell by about a tenth (median 21.3 against 24.0 Hz), below this test's 22 Hz floor.
     let p = Supervised::start("flow", &["control", "camera"], |t| {
         if let Some(toml::Value::Table(camera)) = t.get_mut("camera") {
             camera.insert("noise".into(), false.into());
@@ -32,6 +35,7 @@ fn frames_flow_at_the_configured_rate_with_increasing_sequence_numbers() {
     );
     let span = frames.last().unwrap().1 - frames[0].1;
     let rate = (frames.len() - 1) as f64 / span.as_secs_f64();
+    println!("frame rate {rate:.1} Hz over {} frames", frames.len());
     // Configured 30 Hz; a loaded 2-core VM may lose a few frames but must not drift far.
     assert!(
         (22.0..=34.0).contains(&rate),
