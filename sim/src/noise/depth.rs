@@ -130,7 +130,7 @@ fn corrupt_row_avx2(stereo: &Stereo, holes: &Holes, inputs: &Row, depth: &mut [u
 }
 
 #[inline(always)]
-fn corrupt_row_generic(stereo: &Stereo, holes: &Holes, inputs: &Row, depth: &mut [u16]) {
+pub(super) fn corrupt_row_generic(stereo: &Stereo, holes: &Holes, inputs: &Row, depth: &mut [u16]) {
     let pixels = depth
         .iter_mut()
         .zip(inputs.edge.iter().zip(inputs.shadow))

@@ -440,3 +440,55 @@ fn edge_band_is_the_square_dilation_of_the_jumps() {
         }
     }
 }
+
+#[test]
+fn the_avx2_build_of_the_depth_row_gives_the_same_depths() {
+    // Same operations in the same order, no fused multiply-adds: where the CPU has AVX2
+    // (checked by `corrupt_row`), its build must give the baseline build's depths exactly.
+    let w = 1000;
+    let mut rng = SmallRng::seed_from_u64(12);
+    let stereo = depth::Stereo::new(615.0 * 0.05, 0.08, 1.0 / 32.0, 0.001);
+    let holes = depth::Holes {
+        any: -2.7,
+        edge: -0.5,
+        dark: 0.0,
+        bright: -0.5,
+        dark_luma: 15_300,
+        bright_luma: 249_900,
+    };
+    let clean: Vec<u16> = (0..w)
+        .map(|_| {
+            if rng.random::<f32>() < 0.05 {
+                0
+            } else {
+                rng.random_range(150..6000)
+            }
+        })
+        .collect();
+    let mut disparity = vec![0.0; w];
+    stereo.disparities(&clean, &mut disparity);
+    let bytes = |rng: &mut SmallRng, n: usize, p: f32| -> Vec<u8> {
+        (0..n).map(|_| (rng.random::<f32>() < p) as u8).collect()
+    };
+    let (edge, shadow) = (bytes(&mut rng, w, 0.2), bytes(&mut rng, w, 0.1));
+    let rgb: Vec<u8> = (0..3 * w).map(|_| rng.random()).collect();
+    let field: Vec<f32> = (0..w).map(|_| normal::gaussian(&mut rng)).collect();
+    let draws: Vec<u32> = (0..w).map(|_| rng.random()).collect();
+    let row = depth::Row {
+        edge: &edge,
+        shadow: &shadow,
+        rgb: &rgb,
+        field: &field,
+        disparity: &disparity,
+        draws: &draws,
+    };
+    let (mut fast, mut baseline) = (clean.clone(), clean.clone());
+    depth::corrupt_row(&stereo, &holes, &row, &mut fast);
+    depth::corrupt_row_generic(&stereo, &holes, &row, &mut baseline);
+    assert_eq!(fast, baseline);
+    let changed = fast.iter().zip(&clean).filter(|(a, b)| a != b).count();
+    assert!(
+        changed > w / 4,
+        "the row must be corrupted: {changed} of {w} changed"
+    );
+}
