@@ -1,6 +1,7 @@
 //! Statistics of each effect on small synthetic frames.
 
 use super::*;
+use rand::Rng;
 
 const SCALE: f64 = 0.001;
 
@@ -311,13 +312,21 @@ fn quantile_and_field_are_standard_normal() {
 #[test]
 fn gaussian_has_unit_variance() {
     let mut rng = SmallRng::seed_from_u64(1);
-    let xs: Vec<f32> = (0..100_000).map(|_| colour::gaussian(&mut rng)).collect();
+    let xs: Vec<f32> = (0..100_000).map(|_| normal::gaussian(&mut rng)).collect();
     let mean = xs.iter().sum::<f32>() / xs.len() as f32;
     let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / xs.len() as f32;
     assert!(mean.abs() < 0.02, "mean {mean}");
     assert!((var - 1.0).abs() < 0.03, "variance {var}");
+    // The 32-bit sampler the disparity noise uses: also unit variance, and the two halves
+    // of one 64-bit draw independent.
     let pairs: Vec<(f32, f32)> = (0..50_000)
-        .map(|_| colour::gaussian_pair(&mut rng))
+        .map(|_| {
+            let r = rng.next_u64();
+            (
+                normal::gaussian_from_u32(r as u32),
+                normal::gaussian_from_u32((r >> 32) as u32),
+            )
+        })
         .collect();
     let ys: Vec<f32> = pairs.iter().flat_map(|&(a, b)| [a, b]).collect();
     let mean = ys.iter().sum::<f32>() / ys.len() as f32;
@@ -325,10 +334,161 @@ fn gaussian_has_unit_variance() {
     let cov = pairs.iter().map(|&(a, b)| a * b).sum::<f32>() / pairs.len() as f32;
     assert!(
         mean.abs() < 0.02 && (var - 1.0).abs() < 0.03,
-        "pair mean {mean} var {var}"
+        "32-bit mean {mean} var {var}"
     );
+    assert!(cov.abs() < 0.02, "halves must be independent: cov {cov}");
     assert!(
-        cov.abs() < 0.02,
-        "pair samples must be independent: cov {cov}"
+        ys.iter().all(|y| y.abs() < 3.46),
+        "bounded by the byte sums"
+    );
+}
+
+/// Standard deviation and mean of the pixel noise on mid grey (neutral exposure).
+fn pixel_noise_stats(sigma: f32) -> (f64, f64) {
+    let model = NoiseModel {
+        rgb_sigma: sigma,
+        ..quiet()
+    };
+    let (w, h) = (160, 120);
+    let mut noise = SensorNoise::new(model, 11);
+    let mut diffs = Vec::new();
+    for frame in 0..4 {
+        let (mut rgb, mut depth) = flat(w, h, 0.4, 128);
+        noise.apply(frame, w, h, SCALE, &mut rgb, &mut depth);
+        diffs.extend(rgb.iter().map(|&c| c as f64 - 128.0));
+    }
+    let mean = diffs.iter().sum::<f64>() / diffs.len() as f64;
+    let var = diffs.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / diffs.len() as f64;
+    (var.sqrt(), mean)
+}
+
+#[test]
+fn pixel_noise_has_the_configured_sigma_rounded_to_whole_levels() {
+    for sigma in [0.8f32, 2.0, 6.0] {
+        let (sd, mean) = pixel_noise_stats(sigma);
+        // Rounding to whole levels adds a uniform error of variance 1/12.
+        let expected = (sigma as f64 * sigma as f64 + 1.0 / 12.0).sqrt();
+        assert!(
+            (sd / expected - 1.0).abs() < 0.03 && mean.abs() < 0.05,
+            "sigma {sigma}: sd {sd} (expected {expected}), mean {mean}"
+        );
+        println!("pixel noise sigma {sigma}: sd {sd:.3} (expected {expected:.3}), mean {mean:+.3}");
+    }
+    // Frames and channels draw independent values: neighbouring values do not co-vary.
+    let model = NoiseModel {
+        rgb_sigma: 2.0,
+        ..quiet()
+    };
+    let (mut rgb, mut depth) = flat(64, 64, 0.4, 128);
+    SensorNoise::new(model, 3).apply(0, 64, 64, SCALE, &mut rgb, &mut depth);
+    let centred: Vec<f64> = rgb.iter().map(|&c| c as f64 - 128.0).collect();
+    let var = centred.iter().map(|c| c * c).sum::<f64>() / centred.len() as f64;
+    for lag in [1, 3, 5, 15] {
+        let cov = centred.windows(lag + 1).map(|p| p[0] * p[lag]).sum::<f64>()
+            / (centred.len() - lag) as f64;
+        assert!(
+            cov.abs() < 0.03 * var,
+            "lag {lag}: covariance {cov}, variance {var}"
+        );
+    }
+    assert_eq!(pixel_noise_stats(0.0), (0.0, 0.0));
+}
+
+#[test]
+fn edge_band_is_the_square_dilation_of_the_jumps() {
+    // Random blocks of depth with holes: the fast band must equal its definition, every
+    // pixel within `radius` (a square) of either pixel of a differing 4-neighbour pair.
+    let (w, h) = (53, 41);
+    let mut rng = SmallRng::seed_from_u64(8);
+    let depth: Vec<u16> = (0..w * h)
+        .map(|i| {
+            let block = (i % w) / 7 + 11 * ((i / w) / 5);
+            let base = [0u16, 400, 405, 430, 600][(block * 7 + 3) % 5];
+            if base == 0 || rng.random::<f32>() < 0.02 {
+                0
+            } else {
+                base + rng.random_range(0..3)
+            }
+        })
+        .collect();
+    let jump = 8;
+    let differs = |a: u16, b: u16| (a == 0) != (b == 0) || a.abs_diff(b) > jump;
+    let mut seeds = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if x + 1 < w && differs(depth[i], depth[i + 1]) {
+                seeds[i] = true;
+                seeds[i + 1] = true;
+            }
+            if y + 1 < h && differs(depth[i], depth[i + w]) {
+                seeds[i] = true;
+                seeds[i + w] = true;
+            }
+        }
+    }
+    for radius in [0usize, 1, 2, 3, 5, 9] {
+        let (mut band, mut spare) = (Vec::new(), Vec::new());
+        depth::mark_edge_band(w, &depth, jump, radius, &mut band, &mut spare);
+        for y in 0..h {
+            for x in 0..w {
+                let near = (y.saturating_sub(radius)..(y + radius + 1).min(h)).any(|v| {
+                    (x.saturating_sub(radius)..(x + radius + 1).min(w)).any(|u| seeds[v * w + u])
+                });
+                assert_eq!(band[y * w + x] != 0, near, "radius {radius} at ({x}, {y})");
+            }
+        }
+    }
+}
+
+#[test]
+fn the_avx2_build_of_the_depth_row_gives_the_same_depths() {
+    // Same operations in the same order, no fused multiply-adds: where the CPU has AVX2
+    // (checked by `corrupt_row`), its build must give the baseline build's depths exactly.
+    let w = 1000;
+    let mut rng = SmallRng::seed_from_u64(12);
+    let stereo = depth::Stereo::new(615.0 * 0.05, 0.08, 1.0 / 32.0, 0.001);
+    let holes = depth::Holes {
+        any: -2.7,
+        edge: -0.5,
+        dark: 0.0,
+        bright: -0.5,
+        dark_luma: 15_300,
+        bright_luma: 249_900,
+    };
+    let clean: Vec<u16> = (0..w)
+        .map(|_| {
+            if rng.random::<f32>() < 0.05 {
+                0
+            } else {
+                rng.random_range(150..6000)
+            }
+        })
+        .collect();
+    let mut disparity = vec![0.0; w];
+    stereo.disparities(&clean, &mut disparity);
+    let bytes = |rng: &mut SmallRng, n: usize, p: f32| -> Vec<u8> {
+        (0..n).map(|_| (rng.random::<f32>() < p) as u8).collect()
+    };
+    let (edge, shadow) = (bytes(&mut rng, w, 0.2), bytes(&mut rng, w, 0.1));
+    let rgb: Vec<u8> = (0..3 * w).map(|_| rng.random()).collect();
+    let field: Vec<f32> = (0..w).map(|_| normal::gaussian(&mut rng)).collect();
+    let draws: Vec<u32> = (0..w).map(|_| rng.random()).collect();
+    let row = depth::Row {
+        edge: &edge,
+        shadow: &shadow,
+        rgb: &rgb,
+        field: &field,
+        disparity: &disparity,
+        draws: &draws,
+    };
+    let (mut fast, mut baseline) = (clean.clone(), clean.clone());
+    depth::corrupt_row(&stereo, &holes, &row, &mut fast);
+    depth::corrupt_row_generic(&stereo, &holes, &row, &mut baseline);
+    assert_eq!(fast, baseline);
+    let changed = fast.iter().zip(&clean).filter(|(a, b)| a != b).count();
+    assert!(
+        changed > w / 4,
+        "the row must be corrupted: {changed} of {w} changed"
     );
 }
