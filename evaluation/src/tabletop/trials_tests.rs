@@ -377,7 +377,9 @@ fn smoke_run_reports_in_the_documented_shape() {
 /// `YAW_SPLIT=test` for the test classes): with another object of the class placed where the
 /// demo object's frame was, turned by a known yaw, and the arm at the demo's bottleneck pose,
 /// which candidate turn of the live crop agrees best with the bottleneck crop
-/// (`perception_proc::yaw_check`), and by what margin.
+/// (`perception_proc::yaw_check`), and by what margin. `YAW_FINE=1`: turns of 3° over ±24°
+/// around the truth instead of the whole circle (where the agreement peaks on another object
+/// of the class against the hand-placed frames).
 #[test]
 #[ignore]
 fn yaw_check_at_truth() {
@@ -393,7 +395,17 @@ fn yaw_check_at_truth() {
         .into_iter()
         .filter(|o| o.split == split)
         .collect();
-    let turns: Vec<f64> = (0..12).map(|k| f64::from(k) * 30.0).collect();
+    let fine_turns = std::env::var("YAW_FINE").is_ok();
+    let turns: Vec<f64> = if fine_turns {
+        (-8..=8).map(|k| f64::from(k) * 3.0).collect()
+    } else {
+        (0..12).map(|k| f64::from(k) * 30.0).collect()
+    };
+    let placed: &[f64] = if fine_turns {
+        &[0.0, 10.0]
+    } else {
+        &[0.0, 60.0, 120.0, 180.0, -90.0]
+    };
     let only = std::env::var("YAW_CLASSES").ok();
     for (ti, t) in objects.iter().enumerate() {
         if t.role != Role::Train || only.as_deref().is_some_and(|c| !c.contains(&t.class)) {
@@ -408,7 +420,7 @@ fn yaw_check_at_truth() {
             if u.class != t.class || (ui != ti && u.role == Role::Train && ui < ti) {
                 continue;
             }
-            for turn in [0.0f64, 60.0, 120.0, 180.0, -90.0] {
+            for &turn in placed {
                 let live = at.live(u, &frame_t, turn, &cam_pose);
                 let size = (live.width as usize, live.height as usize);
                 let s = yaw_check::score(
@@ -427,53 +439,6 @@ fn yaw_check_at_truth() {
                     u.name(),
                     t.name(),
                     s.margin(45.0),
-                    scores.join(" ")
-                );
-            }
-        }
-    }
-}
-
-/// Diagnosis (`cargo test -p evaluation --lib yaw_profile_at_truth -- --ignored
-/// --nocapture`): the DINO agreement of fine turns of the live crop around the truth, for
-/// the object itself and the other objects of its class turned by a known yaw: where its
-/// peak lies against the hand-placed frames.
-#[test]
-#[ignore]
-fn yaw_profile_at_truth() {
-    use perception_proc::yaw_check;
-    let mut at = AtTruth::open();
-    let objects: Vec<_> = BenchObjects::load(&repo().join("bench/tabletop_objects.toml"))
-        .unwrap()
-        .objects
-        .into_iter()
-        .filter(|o| o.split == crate::tabletop::Split::Dev && o.role != Role::Distractor)
-        .collect();
-    let turns: Vec<f64> = (-8..=8).map(|k| f64::from(k) * 3.0).collect();
-    for t in objects.iter().filter(|o| o.role == Role::Train) {
-        let (frame_t, cam_pose, b) = at.demo(t);
-        let Some(fine) = b.fine.as_ref() else {
-            continue;
-        };
-        for u in objects.iter().filter(|u| u.class == t.class) {
-            for turn in [0.0f64, 10.0] {
-                let live = at.live(u, &frame_t, turn, &cam_pose);
-                let size = (live.width as usize, live.height as usize);
-                let s = yaw_check::score(
-                    at.perception.dino(),
-                    fine,
-                    &live.rgb,
-                    size,
-                    fine.features.map,
-                    &turns,
-                )
-                .unwrap();
-                let (best, score) = s.best();
-                let scores: Vec<String> = s.scores.iter().map(|v| format!("{v:.3}")).collect();
-                println!(
-                    "{} -> {} turned {turn:>4}: peak {best:>5} ({score:.3}) [{}]",
-                    u.name(),
-                    t.name(),
                     scores.join(" ")
                 );
             }
