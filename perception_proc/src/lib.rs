@@ -55,6 +55,7 @@ pub mod numeric;
 pub mod object_crop;
 pub(crate) mod onnx;
 pub mod pacing;
+pub mod patch_sets;
 pub mod photometric;
 pub mod pick;
 pub mod pipeline;

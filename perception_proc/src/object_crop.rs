@@ -330,6 +330,19 @@ pub fn foreground_mean(
     world_from_camera: Option<&Isometry3<f64>>,
     window: &ObjectWindow,
 ) -> Option<Vec<f32>> {
+    let mask = foreground_mask(perception, crop, rgbd, world_from_camera, window)?;
+    mean_descriptor(crop, &mask)
+}
+
+/// The crop's object patches: its own depth foreground on the whole frame's plane, on the
+/// object's cells when the frame shows several; None when the crop has no foreground.
+pub fn foreground_mask(
+    perception: &Perception,
+    crop: &Features,
+    rgbd: &RgbdView<'_>,
+    world_from_camera: Option<&Isometry3<f64>>,
+    window: &ObjectWindow,
+) -> Option<Vec<bool>> {
     let view = view::prepare_view_on(
         crop.clone(),
         rgbd,
@@ -343,7 +356,7 @@ pub fn foreground_mean(
         Some(o) => view.keep_only(o, "retrieval crop").ok()?,
         None => view,
     };
-    mean_descriptor(crop, &view.mask)
+    Some(view.mask)
 }
 
 /// Mean of `features`' patch descriptors where `mask` holds, L2-normalised; None when the
