@@ -75,6 +75,7 @@ fn run_condition(config_path: &Path, opts: &Options) -> Result<Report, TabletopE
         control,
         perception,
         pacing: pcfg.pacing(),
+        kind: pcfg.embedding.kind(),
         params: TeacherParams::default(),
         perception_ms: Vec::new(),
         bar,

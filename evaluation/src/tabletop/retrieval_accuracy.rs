@@ -1,23 +1,26 @@
 //! `supervisor bench retrieval`: retrieval accuracy per embedding on the tabletop trials'
-//! start frames. The same scenes, poses (same seed, same draw order) and trial start as
-//! `bench tabletop`; each training object's demo bottleneck is embedded every way, each
-//! trial's live start frame too, and every embedding ranks the demos by cosine: right when
-//! the best demo's class is the live object's. No servoing: only retrieval is measured.
+//! start frames. The same scenes, poses (same seed, same draw order), distractors, sensor
+//! noise and trial start as `bench tabletop`; each training object's demo bottleneck is
+//! embedded every way, each trial's live start frame too, and every embedding ranks the
+//! demos by cosine: right when the best demo's class is the live object's (the target's:
+//! a start over a distractor is wrong whatever it retrieves, and counted). No servoing:
+//! only retrieval is measured.
 //!
 //! Embeddings ([`Variant`]): the whole frame's CLS (what retrieval used first), the CLS of
 //! the object's crop (`object_crop`, the alignment's object window re-imaged), the crop with
 //! its background painted grey, the crop's and the whole frame's CLS fused, and the mean of
 //! the crop's foreground patch descriptors.
 
+use super::cli::SceneArgs;
 use super::clutter::{self, Episode};
-use super::conditions::{Condition, Switch};
 use super::objects::Role;
 use super::rig::Rig;
 use super::setup::{BenchSetup, object_world, progress_bar, sample_pose};
-use super::start::coarse_start;
+use super::start::start_most_like;
 use super::{Options, TabletopError};
 use dinobot::retrieval::cosine;
 use perception_proc::object_crop::{self, Fallback};
+use perception_proc::pick;
 use perception_proc::pipeline::{Perception, view_of};
 use rand::{SeedableRng, rngs::StdRng};
 use serde::Serialize;
@@ -29,26 +32,22 @@ use std::path::Path;
 use std::time::Instant;
 
 /// Flags of `bench retrieval`: the tabletop benches' objects, trials and poses (the same
-/// poses as `bench tabletop --seed S`), and the sensor noise.
+/// poses as `bench tabletop --seed S`), the sensor noise and the distractors.
 #[derive(Debug, Clone, clap::Args)]
 pub struct RetrievalArgs {
     /// Objects, trials, poses, output.
     #[command(flatten)]
     pub trials: super::cli::TrialArgs,
-    /// The simulated camera's D435-like sensor noise (as `bench tabletop --noise`).
-    #[arg(long, value_enum, default_value_t = Switch::On)]
-    pub noise: Switch,
+    /// Noise and distractors (as `bench tabletop --noise --distractors`).
+    #[command(flatten)]
+    pub scene: SceneArgs,
 }
 
-/// The tabletop options of `args`, without VINN (retrieval only), one object alone on the
-/// table.
+/// The tabletop options of `args`, without VINN (retrieval only).
 pub fn options(args: &RetrievalArgs) -> Options {
     Options {
         vinn: false,
-        condition: Condition {
-            noise: args.noise.on(),
-            distractors: 0,
-        },
+        condition: args.scene.condition(),
         ..args.trials.options()
     }
 }
@@ -71,11 +70,19 @@ pub enum Variant {
     WholeForegroundMean,
     /// Crop foreground mean + crop CLS, normalised.
     ForegroundMeanPlusCrop,
+    /// Crop foreground mean + masked crop CLS, normalised.
+    ForegroundMeanPlusMasked,
+    /// The crop's object patch descriptors as a set, compared by their mean best match
+    /// (each patch's highest cosine on the other side, averaged, both ways).
+    PatchMatch,
+    /// That set compared by best buddies: the share of patches whose nearest patch on the
+    /// other side has them as its nearest too.
+    BestBuddies,
 }
 
 impl Variant {
     /// Every variant, in table order.
-    pub const ALL: [Variant; 7] = [
+    pub const ALL: [Variant; 10] = [
         Variant::Whole,
         Variant::Crop,
         Variant::MaskedCrop,
@@ -83,15 +90,22 @@ impl Variant {
         Variant::ForegroundMean,
         Variant::WholeForegroundMean,
         Variant::ForegroundMeanPlusCrop,
+        Variant::ForegroundMeanPlusMasked,
+        Variant::PatchMatch,
+        Variant::BestBuddies,
     ];
 
-    /// The column of the embedding retrieval uses by default.
-    pub fn of_default() -> Variant {
-        match dinobot::retrieval::DEFAULT_KIND {
+    /// The index in [`Variant::ALL`] of the variant an embedding of `kind` is.
+    pub fn of_kind(kind: EmbeddingKind) -> usize {
+        let v = match kind {
             EmbeddingKind::Whole => Variant::Whole,
             EmbeddingKind::ObjectCrop => Variant::Crop,
             EmbeddingKind::ObjectPatches => Variant::ForegroundMean,
-        }
+        };
+        Variant::ALL
+            .iter()
+            .position(|&a| a == v)
+            .expect("every kind is a variant")
     }
 
     /// Column name.
@@ -104,9 +118,25 @@ impl Variant {
             Variant::ForegroundMean => "crop fg mean",
             Variant::WholeForegroundMean => "whole fg mean",
             Variant::ForegroundMeanPlusCrop => "fg mean+crop",
+            Variant::ForegroundMeanPlusMasked => "fg+masked",
+            Variant::PatchMatch => "patch match",
+            Variant::BestBuddies => "best buddies",
+        }
+    }
+
+    /// How alike two of its embeddings are: the cosine, or for the patch sets (flattened
+    /// descriptors) their set similarity.
+    pub fn similarity(self, a: &[f32], b: &[f32]) -> f32 {
+        match self {
+            Variant::PatchMatch => perception_proc::patch_sets::mean_best_match(a, b, DIM),
+            Variant::BestBuddies => perception_proc::patch_sets::best_buddies(a, b, DIM),
+            _ => cosine(a, b),
         }
     }
 }
+
+/// Descriptor length of the patch-set variants.
+const DIM: usize = 384;
 
 /// A view embedded every way (`Variant::ALL` order) and whether it fell back to the whole
 /// frame (then every variant is the whole frame's CLS).
@@ -132,6 +162,9 @@ pub struct ObjectRow {
     pub fallbacks: usize,
     /// Trials whose object was not located in the overview (not counted).
     pub not_started: usize,
+    /// Trials (run) whose start was over a distractor, not the object: wrong for every
+    /// variant, whatever they retrieve.
+    pub on_distractor: usize,
     /// The class of the demo the default embedding retrieved, per trial run.
     pub retrieved: Vec<String>,
 }
@@ -168,6 +201,16 @@ pub struct RetrievalReport {
     pub seed: u64,
     /// Sensor noise on.
     pub noise: bool,
+    /// Distractors on the table in every scene (demo and trial).
+    pub distractors: usize,
+    /// The demos whose bottleneck had no object crop, and why (embedded whole).
+    pub demo_fallbacks: Vec<String>,
+    /// The embedding retrieval ranks by (`[perception] embedding`): the trial start's
+    /// choice among blobs, the per-class figures and the timed default.
+    #[serde(skip)]
+    pub kind: EmbeddingKind,
+    /// Its name.
+    pub embedding: &'static str,
     /// Model input size.
     pub input_size: usize,
     /// The execution provider the model ran on (`cpu` after a fallback).
@@ -193,6 +236,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         return Err(TabletopError::Invalid("--trials must be at least 1".into()));
     }
     let BenchSetup {
+        bench_file,
         objects,
         scene_path,
         base_scene: base,
@@ -202,6 +246,12 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         ..
     } = BenchSetup::load(config_path, &opts.objects, opts.split, opts.max_objects)?;
     let params = TeacherParams::default();
+    // What `supervisor task` ranks by: the config's `[perception] embedding`.
+    let kind = pcfg.embedding.kind();
+    // Distractors come from the whole split, as `bench tabletop` draws them.
+    let pool = clutter::pool(&base, &scene_path, &bench_file.objects, |s| {
+        opts.split.takes(s)
+    })?;
     let train = objects.iter().filter(|o| o.role == Role::Train).count();
     let bar = progress_bar(opts.progress, (train + objects.len() * opts.trials) as u64);
     let mut worlds = objects
@@ -212,25 +262,27 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
     let (mut default_ms, mut whole_ms) = (Vec::new(), Vec::new());
 
     let mut demos: Vec<(String, Views)> = Vec::new();
+    let mut demo_fallbacks = Vec::new();
     for (k, (o, world)) in objects.iter().zip(&mut worlds).enumerate() {
         if o.role != Role::Train {
             continue;
         }
         bar.set_message(format!("demo bottleneck: {}", o.name()));
+        // As `bench tabletop` records its demo: at the table centre, yaw 0, the demo
+        // episode's distractors around it.
+        world.sim.scene.set_object_pose(0, 0.0, 0.0, 0.0)?;
         clutter::set_table(
             world,
-            &[],
+            &pool,
             opts.condition,
             opts.area_m,
             Episode::Demo.seed(opts.seed, k),
         )?;
         let image = bottleneck_image(world, &params)?;
         let views = timed(&mut embed_ms, || embed_all(&mut perception, &image))?;
+        // As `bench tabletop` keeps such a demo: embedded whole (every variant its CLS).
         if let Some(why) = views.fallback {
-            return Err(TabletopError::Invalid(format!(
-                "the demo bottleneck of {} has no object crop: {why}",
-                o.name()
-            )));
+            demo_fallbacks.push(format!("{}: {why}", o.name()));
         }
         demos.push((o.class.clone(), views));
         bar.inc(1);
@@ -256,22 +308,35 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             correct: vec![0; Variant::ALL.len()],
             fallbacks: 0,
             not_started: 0,
+            on_distractor: 0,
             retrieved: Vec::new(),
         };
         for (n, &(x, y, yaw)) in poses.iter().enumerate() {
             bar.set_message(format!("trial {}/{} on {}", n + 1, opts.trials, o.name()));
             world.sim.scene.set_object_pose(0, x, y, yaw.to_radians())?;
             let seed = Episode::Trial(n).seed(opts.seed, k);
-            clutter::set_table(world, &[], opts.condition, opts.area_m, seed)?;
-            if coarse_start(world, &params)?.is_none() {
+            clutter::set_table(world, &pool, opts.condition, opts.area_m, seed)?;
+            // The tabletop's start: with distractors, over the blob most like a demo by
+            // the default embedding.
+            let start = start_most_like(world, &params, |image| {
+                let live = dinobot::retrieval::embed_image(&mut perception, image, kind);
+                let live = live.ok()?;
+                let v = Variant::of_kind(live.kind);
+                (demos.iter())
+                    .map(|(_, d)| Variant::ALL[v].similarity(&live.values, &d.values[v]))
+                    .max_by(f32::total_cmp)
+            })?;
+            let Some(start) = start else {
                 row.not_started += 1;
                 bar.inc(1);
                 continue;
-            }
+            };
+            let at = start.translation.vector;
+            let on_distractor = sim::clutter::on_distractor(&world.sim.scene.objects, [at.x, at.y]);
             let live = world.capture()?;
             let views = timed(&mut embed_ms, || embed_all(&mut perception, &live))?;
             for (kind, times) in [
-                (dinobot::retrieval::DEFAULT_KIND, &mut default_ms),
+                (kind, &mut default_ms),
                 (EmbeddingKind::Whole, &mut whole_ms),
             ] {
                 timed(times, || {
@@ -281,16 +346,18 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             }
             row.trials += 1;
             row.fallbacks += usize::from(views.fallback.is_some());
-            let default = Variant::ALL
-                .iter()
-                .position(|&v| v == Variant::of_default());
-            if let Some(class) = default.and_then(|v| top_class(&views.values[v], v, &demos)) {
+            row.on_distractor += usize::from(on_distractor);
+            let default = Some(Variant::of_kind(kind));
+            if on_distractor {
+                row.retrieved.push(DISTRACTOR_START.to_string());
+            } else if let Some(class) = default.and_then(|v| top_class(&views.values[v], v, &demos))
+            {
                 row.retrieved.push(class.to_string());
             }
             for (v, values) in views.values.iter().enumerate() {
                 let (right, margin) = judge(values, v, &o.class, &demos);
-                row.correct[v] += usize::from(right);
-                margins[v].extend(margin);
+                row.correct[v] += usize::from(right && !on_distractor);
+                margins[v].extend(margin.filter(|_| !on_distractor));
             }
             bar.inc(1);
         }
@@ -316,6 +383,10 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         trials: opts.trials,
         seed: opts.seed,
         noise: opts.condition.noise,
+        distractors: opts.condition.distractors,
+        demo_fallbacks,
+        kind,
+        embedding: kind.name(),
         input_size: pcfg.input_size,
         provider: perception.dino().provider().name(),
         embed_ms_median: super::report::median(embed_ms),
@@ -326,10 +397,12 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
     })
 }
 
-/// The demo's bottleneck view of the world's object placed at the table centre, yaw 0 (as
-/// `bench tabletop` records its demos).
+/// What the per-class confusions list for a trial started over a distractor.
+const DISTRACTOR_START: &str = "(a distractor)";
+
+/// The demo's bottleneck view of the world's object where it is (as `bench tabletop`
+/// records its demos: the teacher's bottleneck pose over it).
 fn bottleneck_image(world: &mut Rig, params: &TeacherParams) -> Result<RgbdImage, TabletopError> {
-    world.sim.scene.set_object_pose(0, 0.0, 0.0, 0.0)?;
     let pose = world.sim.scene.objects[0].world_pose();
     world.reset_arm(&teacher::bottleneck_pose(&pose, params))?;
     world.capture()
@@ -342,13 +415,18 @@ fn timed<T>(times: &mut Vec<f64>, f: impl FnOnce() -> T) -> T {
     out
 }
 
-/// Every variant's embedding of `image` (three forward passes: whole, crop, masked crop).
+/// Every variant's embedding of `image` (three forward passes: whole, crop, masked crop),
+/// of the object under the gripper when it shows several (as [`dinobot::retrieval::embed_image`]).
 fn embed_all(perception: &mut Perception, image: &RgbdImage) -> Result<Views, TabletopError> {
     let view = view_of(image);
     let wfc = image.world_from_camera;
     let (features, _) = perception.features(&view)?;
     let whole = features.cls.clone();
-    let window = match object_crop::find_window(perception, &features, &view, wfc.as_ref())? {
+    let sight = perception.sight(&view);
+    let aim = pick::grasp_px(image, sight.plane);
+    let object = pick::demo_object(&sight, aim).map(|c| &c.cells);
+    let window = object_crop::find_window_of(perception, &features, &view, wfc.as_ref(), object)?;
+    let window = match window {
         Ok(w) => w,
         Err(why) => {
             return Ok(Views {
@@ -359,14 +437,32 @@ fn embed_all(perception: &mut Perception, image: &RgbdImage) -> Result<Views, Ta
     };
     let crop = object_crop::crop_features(perception, &view, &window)?;
     let masked = object_crop::masked_crop_cls(perception, &view, &window)?;
-    let fg = object_crop::foreground_mean(perception, &crop, &view, wfc.as_ref(), &window)
+    let mask = object_crop::foreground_mask(perception, &crop, &view, wfc.as_ref(), &window);
+    let fg = (mask.as_ref())
+        .and_then(|m| object_crop::mean_descriptor(&crop, m))
         .unwrap_or_else(|| crop.cls.clone());
+    let patches: Vec<f32> = (0..crop.patches())
+        .filter(|&i| mask.as_ref().is_some_and(|m| m[i]))
+        .flat_map(|i| crop.descriptor(i).iter().copied())
+        .collect();
     let fused = object_crop::fused(&crop.cls, &whole);
     let whole_fg =
         object_crop::mean_descriptor(&features, &window.mask).unwrap_or_else(|| whole.clone());
     let fg_crop = object_crop::fused(&fg, &crop.cls);
+    let fg_masked = object_crop::fused(&fg, &masked);
     Ok(Views {
-        values: vec![whole, crop.cls, masked, fused, fg, whole_fg, fg_crop],
+        values: vec![
+            whole,
+            crop.cls,
+            masked,
+            fused,
+            fg,
+            whole_fg,
+            fg_crop,
+            fg_masked,
+            patches.clone(),
+            patches,
+        ],
         fallback: None,
     })
 }
@@ -375,7 +471,7 @@ fn embed_all(perception: &mut Perception, image: &RgbdImage) -> Result<Views, Ta
 fn top_class<'a>(live: &[f32], v: usize, demos: &'a [(String, Views)]) -> Option<&'a str> {
     demos
         .iter()
-        .map(|(c, d)| (c.as_str(), cosine(live, &d.values[v])))
+        .map(|(c, d)| (c.as_str(), Variant::ALL[v].similarity(live, &d.values[v])))
         .max_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(c, _)| c)
 }
@@ -396,7 +492,7 @@ fn judge(live: &[f32], v: usize, class: &str, demos: &[(String, Views)]) -> (boo
         demos
             .iter()
             .filter(|(c, _)| (c == class) == same)
-            .map(|(_, d)| f64::from(cosine(live, &d.values[v])))
+            .map(|(_, d)| f64::from(Variant::ALL[v].similarity(live, &d.values[v])))
             .max_by(f64::total_cmp)
     };
     let (same, other) = (best(true), best(false));
@@ -422,12 +518,13 @@ pub fn table(r: &RetrievalReport) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "retrieval accuracy on the tabletop trials' start frames ({} trials per object, seed {}, {} px input, provider {}, sensor noise {})",
+        "retrieval accuracy on the tabletop trials' start frames ({} trials per object, seed {}, {} px input, provider {}, sensor noise {}, {} distractors)",
         r.trials,
         r.seed,
         r.input_size,
         r.provider,
-        if r.noise { "on" } else { "off" }
+        if r.noise { "on" } else { "off" },
+        r.distractors
     );
     let _ = write!(s, "{:<28} {:<10} {:<6}", "object", "class", "role");
     for v in Variant::ALL {
@@ -447,6 +544,9 @@ pub fn table(r: &RetrievalReport) -> String {
         let _ = write!(s, "  {}", o.fallbacks);
         if o.not_started > 0 {
             let _ = write!(s, " ({} not located)", o.not_started);
+        }
+        if o.on_distractor > 0 {
+            let _ = write!(s, " ({} started over a distractor)", o.on_distractor);
         }
         let _ = writeln!(s);
     }
@@ -475,8 +575,8 @@ pub fn table(r: &RetrievalReport) -> String {
     let _ = writeln!(
         s,
         "retrieval by default (supervisor task, bench tabletop's DINOBot and VINN): `{}` = {}",
-        dinobot::retrieval::DEFAULT_KIND.name(),
-        Variant::of_default().name()
+        r.kind.name(),
+        Variant::ALL[Variant::of_kind(r.kind)].name()
     );
     let _ = writeln!(s, "per class of the live object, default embedding:");
     for c in &r.per_class {
@@ -498,6 +598,9 @@ pub fn table(r: &RetrievalReport) -> String {
             }
         );
     }
+    for d in &r.demo_fallbacks {
+        let _ = writeln!(s, "demo without an object crop (embedded whole): {d}");
+    }
     let ms = |m: Option<f64>| m.map_or("-".into(), |m| format!("{m:.0} ms"));
     let _ = writeln!(
         s,
@@ -514,4 +617,41 @@ pub fn table(r: &RetrievalReport) -> String {
         r.load_average
     );
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A short run through the real model under the targets' condition (noise and two
+    /// distractors): every object's trial is accounted for, the report says its condition,
+    /// and each training object (its own demo is in memory) retrieves its class.
+    #[test]
+    fn a_run_with_distractors_retrieves_the_training_objects_class() {
+        let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let opts = Options {
+            objects: repo.join("bench/tabletop_objects.toml"),
+            trials: 1,
+            // Two classes: two training objects and one unseen each.
+            max_objects: Some(6),
+            progress: false,
+            condition: super::super::conditions::Condition {
+                noise: true,
+                distractors: 2,
+            },
+            ..Options::default()
+        };
+        let r = run(&repo.join("dinobot.toml"), &opts).unwrap();
+        assert_eq!((r.distractors, r.noise, r.objects.len()), (2, true, 6));
+        for o in &r.objects {
+            assert_eq!(o.trials + o.not_started, 1, "{}", o.object);
+            assert!(o.on_distractor <= o.trials);
+            assert_eq!(o.correct.len(), Variant::ALL.len());
+        }
+        let default = &r.variants[Variant::of_kind(r.kind)];
+        assert_eq!(default.train, 1.0, "{}", table(&r));
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["distractors"], 2);
+        assert!(json["per_class"].is_array());
+    }
 }

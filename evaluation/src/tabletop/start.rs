@@ -98,6 +98,39 @@ pub fn coarse_start(
     Ok((world.go_to(start, None) == JobState::Done).then_some(start))
 }
 
+/// The trial start with distractors: over the overview's blob whose wrist view from the
+/// start height `likeness` scores highest (None: the view has no score), or the only blob
+/// when there is one (the old start exactly). The start pose reached; None when nothing is
+/// located, no view has a score or the arm does not get there.
+pub fn start_most_like(
+    world: &mut Rig,
+    params: &TeacherParams,
+    mut likeness: impl FnMut(&RgbdImage) -> Option<f32>,
+) -> Result<Option<Isometry3<f64>>, TabletopError> {
+    let starts = start_poses(world, params)?;
+    if starts.len() < 2 {
+        return Ok(starts
+            .first()
+            .copied()
+            .filter(|&pose| world.go_to(pose, None) == JobState::Done));
+    }
+    let mut best: Option<(f32, Isometry3<f64>)> = None;
+    for &pose in &starts {
+        if world.go_to(pose, None) != JobState::Done {
+            continue;
+        }
+        let Some(score) = likeness(&world.capture()?) else {
+            continue;
+        };
+        if best.is_none_or(|b| score > b.0) {
+            best = Some((score, pose));
+        }
+    }
+    Ok(best
+        .map(|(_, pose)| pose)
+        .filter(|&pose| world.go_to(pose, None) == JobState::Done))
+}
+
 /// Rig (x, y) of the largest blob's centroid; None when nothing is located.
 pub fn locate(image: &RgbdImage) -> Option<(f64, f64)> {
     locate_all(image).first().map(|b| b.centre)

@@ -48,6 +48,8 @@ pub(super) struct Bench<'a> {
     pub(super) perception: Perception,
     /// Which frames a servo perceives (`[perception] pacing`).
     pub(super) pacing: PacingConfig,
+    /// The retrieval embedding (`[perception] embedding`, as `supervisor task` ranks by).
+    pub(super) kind: EmbeddingKind,
     pub(super) params: TeacherParams,
     /// Every object of the split as its own world holds it: distractors are drawn from these.
     pub(super) pieces: Vec<SceneObject>,
@@ -113,31 +115,12 @@ impl Bench<'_> {
     /// whose wrist view is most like a training demo's bottleneck. False when nothing is
     /// located or the arm gets nowhere.
     fn start(&mut self, world: &mut Rig, demos: &[DinoDemo]) -> Result<bool, TabletopError> {
-        let starts = start::start_poses(world, &self.params)?;
-        if starts.len() < 2 {
-            return Ok(match starts.first() {
-                Some(&pose) => world.go_to(pose, None) == JobState::Done,
-                None => false,
-            });
-        }
-        let mut best: Option<(f32, Isometry3<f64>)> = None;
-        for &pose in &starts {
-            if world.go_to(pose, None) != JobState::Done {
-                continue;
-            }
-            let image = world.capture()?;
-            let Some(live) = self.perceive_embedding(&image) else {
-                continue;
-            };
-            let score = self.best_cosine(&live, demos);
-            if best.is_none_or(|b| score > b.0) {
-                best = Some((score, pose));
-            }
-        }
-        let Some((_, pose)) = best else {
-            return Ok(false);
-        };
-        Ok(world.go_to(pose, None) == JobState::Done)
+        let params = self.params;
+        let start = start::start_most_like(world, &params, |image| {
+            let live = self.perceive_embedding(image)?;
+            Some(self.best_cosine(&live, demos))
+        })?;
+        Ok(start.is_some())
     }
 
     /// The highest cosine of `live` to a demo's bottleneck embedding of its kind.
@@ -170,10 +153,10 @@ impl Bench<'_> {
         frame::object_frame(&world.sim.scene.objects[0], &self.objects[i])
     }
 
-    /// The retrieval embedding both methods use ([`retrieval::DEFAULT_KIND`], as
-    /// `supervisor task` ranks by); None when the model failed on the image.
+    /// The retrieval embedding both methods use (`[perception] embedding`, as `supervisor
+    /// task` ranks by); None when the model failed on the image.
     fn perceive_embedding(&mut self, image: &RgbdImage) -> Option<Embedded> {
-        retrieval::embed_image(&mut self.perception, image, retrieval::DEFAULT_KIND).ok()
+        retrieval::embed_image(&mut self.perception, image, self.kind).ok()
     }
 
     /// `demo`'s bottleneck embedding of `kind`: cached, or computed from its bottleneck.

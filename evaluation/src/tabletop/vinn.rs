@@ -1,7 +1,7 @@
 //! VINN (Pari et al., "The Surprising Effectiveness of Representation Learning for Visual
 //! Imitation"), the paper's nearest-neighbour baseline, on the same DINO image embedding
-//! DINOBot retrieves by (`retrieval::DEFAULT_KIND`: the object crop's CLS), so the two are
-//! compared on one representation. Frames only meet frames of the same embedding kind (a
+//! DINOBot retrieves by (`[perception] embedding`), so the two are compared on one
+//! representation. Frames only meet frames of the same embedding kind (a
 //! view without an object crop is embedded whole, in the demos and live alike).
 //!
 //! Memory: every demonstration's wrist frames, embedded along its trajectory at a fixed
