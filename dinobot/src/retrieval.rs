@@ -193,7 +193,8 @@ pub fn demo_embedding(
 pub struct Ranked {
     /// The demo.
     pub demo: Demo,
-    /// Cosine similarity of the embeddings ([`node::stats::cosine`]), in [-1, 1].
+    /// Similarity of the embeddings ([`object_crop::similarity`]: their cosine, or a patch
+    /// set's mean best match), in [-1, 1].
     pub score: f32,
 }
 
@@ -203,13 +204,14 @@ pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
     node::stats::cosine(a, b) as f32
 }
 
-/// The demos ranked best first. Each comes with its embedding; demos of another task must
-/// already have been filtered out by the caller.
-pub fn rank(live: &[f32], demos: Vec<(Demo, Vec<f32>)>) -> Vec<Ranked> {
+/// The demos ranked best first by their similarity of `kind` to `live`
+/// ([`object_crop::similarity`]). Each comes with its embedding; demos of another task
+/// must already have been filtered out by the caller.
+pub fn rank(live: &[f32], kind: EmbeddingKind, demos: Vec<(Demo, Vec<f32>)>) -> Vec<Ranked> {
     let mut ranked: Vec<Ranked> = demos
         .into_iter()
         .map(|(demo, e)| Ranked {
-            score: cosine(live, &e),
+            score: object_crop::similarity(kind, live, &e),
             demo,
         })
         .collect();
@@ -245,6 +247,7 @@ mod tests {
         let live = [1.0, 0.2, 0.0];
         let ranked = rank(
             &live,
+            EmbeddingKind::ObjectPatches,
             vec![
                 (demo("far"), vec![0.0, 0.0, 1.0]),
                 (demo("near"), vec![1.0, 0.25, 0.0]),

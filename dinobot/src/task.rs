@@ -11,8 +11,8 @@ use nalgebra::Isometry3;
 use shm_types::bus::Ipc;
 use shm_types::topics::{Alignments, Heartbeats};
 use shm_types::{
-    AlignmentEstimate, CommandKind, ControlMode, EstimateStatus, Heartbeat, JobFailure, JobState,
-    RobotState, Stage, SupervisorCommand, monotonic_ns,
+    AlignmentEstimate, CommandKind, ControlMode, EmbeddingKind, EstimateStatus, Heartbeat,
+    JobFailure, JobState, RobotState, Stage, SupervisorCommand, monotonic_ns,
 };
 use sim::teacher::{self, GripperEdges, Skill, TeacherParams};
 use std::time::{Duration, Instant};
@@ -319,6 +319,51 @@ pub fn run_stage(
     Ok(report)
 }
 
+/// The live view's retrieval embedding, wherever it was computed.
+struct Live {
+    values: Vec<f32>,
+    kind: EmbeddingKind,
+    model_tag: u64,
+}
+
+/// The live object's patch set, embedded in this process from the next camera frame: a set
+/// is longer than perception's embedding payload holds (perception publishes its mean).
+/// One whole-frame and one crop pass here, once per retrieval (twice when the arm rises to
+/// look wider, as for a published embedding without an object crop: [`look_wider`]).
+fn live_set(
+    client: &mut PipelineClient,
+    embedder: &mut Embedder,
+    here: &Isometry3<f64>,
+    timeouts: &Timeouts,
+    progress: &mut dyn FnMut(&str),
+) -> Result<Live> {
+    let kind = EmbeddingKind::ObjectPatchSet;
+    let live = set_of_next_frame(client, embedder, timeouts)?;
+    if live.kind == kind {
+        return Ok(live);
+    }
+    let first = client.embedding_after(monotonic_ns(), timeouts.perception)?;
+    let wider = look_wider(client, here, first, kind.published(), timeouts, progress)?;
+    if wider.kind != kind.published() {
+        return Ok(live);
+    }
+    set_of_next_frame(client, embedder, timeouts)
+}
+
+fn set_of_next_frame(
+    client: &mut PipelineClient,
+    embedder: &mut Embedder,
+    timeouts: &Timeouts,
+) -> Result<Live> {
+    let frame = client.frame_after(monotonic_ns(), timeouts.perception)?;
+    let e = embedder.embed(&frame, EmbeddingKind::ObjectPatchSet)?;
+    Ok(Live {
+        values: e.values,
+        kind: e.kind,
+        model_tag: embedder.perception()?.model_tag(),
+    })
+}
+
 /// Ranks the demos of `task` against the live view; returns the best and the runner-up.
 fn retrieve(
     client: &mut PipelineClient,
@@ -348,10 +393,19 @@ fn retrieve(
         .to_isometry();
     // The kind `[perception] embedding` sets: a live embedding of another kind fell back.
     let wanted = embedder.kind()?;
-    let mut live = client.embedding_after(shm_types::monotonic_ns(), timeouts.perception)?;
-    if live.kind != wanted {
-        live = look_wider(client, &here, live, wanted, timeouts, progress)?;
-    }
+    let live = if wanted == EmbeddingKind::ObjectPatchSet {
+        live_set(client, embedder, &here, timeouts, progress)?
+    } else {
+        let mut live = client.embedding_after(shm_types::monotonic_ns(), timeouts.perception)?;
+        if live.kind != wanted {
+            live = look_wider(client, &here, live, wanted, timeouts, progress)?;
+        }
+        Live {
+            values: live.as_slice().to_vec(),
+            kind: live.kind,
+            model_tag: live.model_tag,
+        }
+    };
     if live.kind != wanted {
         progress(&format!(
             "retrieve: perception sent a `{}` embedding (no object crop in view), ranking by it",
@@ -382,13 +436,13 @@ fn retrieve(
             Err(e) => progress(&format!("memory: skipped {}: {e}", d.meta.id)),
         }
     }
-    let mut ranked = retrieval::rank(live.as_slice(), with_embeddings).into_iter();
+    let mut ranked = retrieval::rank(&live.values, live.kind, with_embeddings).into_iter();
     let best = ranked
         .next()
         .with_context(|| format!("no demonstration of `{task}` has a usable bottleneck"))?;
     let runner_up = ranked.next();
     progress(&format!(
-        "retrieve: `{}` ({} cosine {:.3}){}",
+        "retrieve: `{}` ({} score {:.3}){}",
         best.demo.meta.id,
         live.kind.name(),
         best.score,

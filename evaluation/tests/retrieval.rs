@@ -77,7 +77,7 @@ fn retrieval_picks_the_same_class_demo_of_a_small_fixed_set() {
                 (d.clone(), e)
             })
             .collect();
-        let ranked = rank(&live.values, with);
+        let ranked = rank(&live.values, live.kind, with);
         let got = ranked[0].demo.meta.object_class.as_deref();
         assert_eq!(
             got,

@@ -55,9 +55,14 @@
 //! pacing_max_gap_ms = 350       # ...unless the next estimate would come later than this
 //!                               # after the last (keep below control's estimate_timeout_ms)
 //! frame_timeout_ms = 100        # longest blocking wait between frames
-//! embedding = "crop_patch_mean" # retrieval embedding: "crop_patch_mean" (mean of the object's
-//!                               # patch descriptors in a crop around it), "crop_cls" (that
-//!                               # crop's CLS) or "cls" (the whole frame's CLS)
+//! embedding = "crop_patch_set"  # retrieval embedding: "crop_patch_set" (the object's patch
+//!                               # descriptors in a crop around it as a set, with the crop's
+//!                               # CLS, compared by gist and part by part: too long to
+//!                               # publish, so the supervisor embeds the live frame itself
+//!                               # while perception publishes their mean), "crop_patch_mean"
+//!                               # (mean of those descriptors),
+//!                               # "crop_patch_mean_cls" (the mean plus the crop's CLS),
+//!                               # "crop_cls" (that crop's CLS) or "cls" (the whole frame's CLS)
 //! artificial_delay_ms = 0       # fault tests: extra latency per frame
 //! ```
 
@@ -80,8 +85,16 @@ pub use node::config::ConfigError;
 pub enum EmbeddingSetting {
     /// The mean of the object's patch descriptors in a crop around it
     /// ([`EmbeddingKind::ObjectPatches`]).
-    #[default]
     CropPatchMean,
+    /// Those patch descriptors as a set with the crop's CLS, compared by gist and part by
+    /// part ([`EmbeddingKind::ObjectPatchSet`]). A set does not fit an embedding payload:
+    /// perception publishes the mean ([`EmbeddingSetting::published`]) and the supervisor
+    /// embeds the set from the live frame in its own process.
+    #[default]
+    CropPatchSet,
+    /// The patch mean plus the crop's CLS token, normalised
+    /// ([`EmbeddingKind::ObjectPatchesCls`]).
+    CropPatchMeanCls,
     /// The CLS token of that crop ([`EmbeddingKind::ObjectCrop`]).
     CropCls,
     /// The CLS token of the whole frame ([`EmbeddingKind::Whole`]).
@@ -93,9 +106,16 @@ impl EmbeddingSetting {
     pub fn kind(self) -> EmbeddingKind {
         match self {
             Self::CropPatchMean => EmbeddingKind::ObjectPatches,
+            Self::CropPatchSet => EmbeddingKind::ObjectPatchSet,
+            Self::CropPatchMeanCls => EmbeddingKind::ObjectPatchesCls,
             Self::CropCls => EmbeddingKind::ObjectCrop,
             Self::Cls => EmbeddingKind::Whole,
         }
+    }
+
+    /// The kind perception publishes for it ([`EmbeddingKind::published`]).
+    pub fn published(self) -> EmbeddingKind {
+        self.kind().published()
     }
 }
 
@@ -597,6 +617,14 @@ mod tests {
         assert_eq!(
             kind("embedding = \"crop_patch_mean\""),
             EmbeddingKind::ObjectPatches
+        );
+        assert_eq!(
+            kind("embedding = \"crop_patch_set\""),
+            EmbeddingKind::ObjectPatchSet
+        );
+        assert_eq!(
+            kind("embedding = \"crop_patch_mean_cls\""),
+            EmbeddingKind::ObjectPatchesCls
         );
         assert_eq!(kind("embedding = \"crop_cls\""), EmbeddingKind::ObjectCrop);
         assert_eq!(kind("embedding = \"cls\""), EmbeddingKind::Whole);

@@ -308,7 +308,9 @@ impl PerceptionNode {
         let (jobs, events, worker) = worker::spawn(
             perception,
             Duration::from_millis(config.artificial_delay_ms),
-            config.embedding.kind(),
+            // A patch set does not fit the payload: the mean goes out (the supervisor
+            // embeds the set itself).
+            config.embedding.published(),
         );
         Self {
             ports,

@@ -2,10 +2,14 @@
 //! dominated by the table texture, which differs with every placement, so retrieval embeds
 //! a square crop around the object (depth above the support plane: the same object window
 //! the alignment's refinement images) re-imaged at the model's input size: its CLS
-//! ([`EmbeddingKind::ObjectCrop`]) or, the default, the mean of the crop's object patch
-//! descriptors ([`EmbeddingKind::ObjectPatches`]), which leaves out the table the crop
-//! still shows around the object (`supervisor bench retrieval`: 179/180 right over two
-//! seeds of the 9-object tabletop set, against 158/180 for the whole frame's CLS).
+//! ([`EmbeddingKind::ObjectCrop`]), the mean of the crop's object patch descriptors
+//! ([`EmbeddingKind::ObjectPatches`]), which leaves out the table the crop still shows
+//! around the object (`supervisor bench retrieval`: 179/180 right over two seeds of the
+//! 9-object tabletop set, against 158/180 for the whole frame's CLS), or, the default,
+//! those patch descriptors as a set with the crop's CLS ([`EmbeddingKind::ObjectPatchSet`],
+//! compared by gist and part by part: [`similarity`]), which a crop's stray or missing
+//! patches disturb less than a mean (dev split, sensor noise and two distractors: right
+//! 0.854 against the mean's 0.785, another object of the class 0.771 against 0.625).
 //!
 //! With several objects above the table the crop is one object's (a connected component,
 //! [`crate::components`]): [`embed`] takes the one nearest the grasp ([`pick::grasp_px`],
@@ -19,6 +23,7 @@
 use crate::components::CellMask;
 use crate::geometry::{Plane, RgbdView};
 use crate::model::{Features, normalise};
+use crate::patch_sets;
 use crate::pick;
 use crate::pipeline::{CROP_MARGIN, Perception, PerceptionError};
 use crate::preprocess::CropMap;
@@ -26,9 +31,10 @@ use crate::view::{self, AlignConfig, AlignError, PreparedView};
 use nalgebra::Isometry3;
 use shm_types::EmbeddingKind;
 
-/// The retrieval embedding perception publishes and demos are ranked by (measured by
-/// `supervisor bench retrieval`).
-pub const DEFAULT_KIND: EmbeddingKind = EmbeddingKind::ObjectPatches;
+/// The retrieval embedding demos are ranked by (measured by `supervisor bench retrieval`:
+/// the README's figures); perception publishes its patches' mean
+/// ([`EmbeddingKind::published`]).
+pub const DEFAULT_KIND: EmbeddingKind = EmbeddingKind::ObjectPatchSet;
 
 /// Grey painted over the non-object pixels of a masked crop: the model's mean colour
 /// (ImageNet's), which normalises to zero input.
@@ -234,13 +240,40 @@ pub fn embed_each(
     Ok(out)
 }
 
-/// The best cosine of a demo's embedding `demo` to any of the live `objects`' of the same
-/// kind, and which object gave it; None when no live object is of `kind`.
+/// The best similarity ([`similarity`]) of a demo's embedding `demo` to any of the live
+/// `objects`' of the same kind, and which object gave it; None when no live object is of
+/// `kind`.
 pub fn best_of(objects: &[Embedded], demo: &[f32], kind: EmbeddingKind) -> Option<(usize, f32)> {
     (0..objects.len())
         .filter(|&i| objects[i].kind == kind)
-        .map(|i| (i, node::stats::cosine(&objects[i].values, demo) as f32))
+        .map(|i| (i, similarity(kind, &objects[i].values, demo)))
         .max_by(|a, b| a.1.total_cmp(&b.1))
+}
+
+/// How alike two embeddings of `kind` are: the cosine ([`node::stats::cosine`]: 0, never
+/// NaN, for mismatched lengths or zero vectors), or for patch sets the mean of the crop
+/// CLS's cosine and the patches' mean best match ([`patch_sets::object_similarity`]); in
+/// [-1, 1] either way.
+pub fn similarity(kind: EmbeddingKind, a: &[f32], b: &[f32]) -> f32 {
+    match kind {
+        EmbeddingKind::ObjectPatchSet => patch_sets::object_similarity(a, b),
+        _ => node::stats::cosine(a, b) as f32,
+    }
+}
+
+/// The crop's CLS and its object patch descriptors where `mask` holds, packed as an
+/// object's set ([`patch_sets::pack_object`]); None when the mask selects nothing.
+pub fn patch_set(features: &Features, mask: &[bool]) -> Option<Vec<f32>> {
+    let rows = object_rows(features, mask);
+    (!rows.is_empty()).then(|| patch_sets::pack_object(&features.cls, &rows))
+}
+
+/// The patch descriptors of `features` where `mask` holds, one after another.
+pub fn object_rows(features: &Features, mask: &[bool]) -> Vec<f32> {
+    (0..features.patches())
+        .filter(|&i| mask.get(i) == Some(&true))
+        .flat_map(|i| features.descriptor(i).iter().copied())
+        .collect()
 }
 
 fn embed_window(
@@ -256,14 +289,17 @@ fn embed_window(
         Err(why) => return Ok(Embedded::whole(features, Some(why))),
     };
     let crop = crop_features(perception, rgbd, &window)?;
+    let object = || foreground_mask(perception, &crop, rgbd, world_from_camera, &window);
     let values = match kind {
-        EmbeddingKind::ObjectPatches => {
-            match foreground_mean(perception, &crop, rgbd, world_from_camera, &window) {
-                Some(v) => v,
-                None => return Ok(Embedded::whole(features, Some(Fallback::NoForeground))),
-            }
-        }
-        _ => crop.cls,
+        EmbeddingKind::ObjectPatches => object().and_then(|m| mean_descriptor(&crop, &m)),
+        EmbeddingKind::ObjectPatchSet => object().and_then(|m| patch_set(&crop, &m)),
+        EmbeddingKind::ObjectPatchesCls => (object())
+            .and_then(|m| mean_descriptor(&crop, &m))
+            .map(|mean| fused(&mean, &crop.cls)),
+        _ => Some(crop.cls.clone()),
+    };
+    let Some(values) = values else {
+        return Ok(Embedded::whole(features, Some(Fallback::NoForeground)));
     };
     Ok(Embedded {
         values,

@@ -81,12 +81,14 @@ pub enum Event {
 }
 
 /// Starts the worker with a ready model. `delay` is added to every frame (fault tests);
-/// without a goal, frames are embedded as `kind` (`[perception] embedding`).
+/// without a goal, frames are embedded as `kind` (`[perception] embedding`), or as the
+/// kind a payload carries for it ([`EmbeddingKind::published`]).
 pub fn spawn(
     mut perception: Perception,
     delay: Duration,
     kind: EmbeddingKind,
 ) -> (Sender<Job>, Receiver<Event>, JoinHandle<()>) {
+    let kind = kind.published();
     let (job_tx, job_rx) = mpsc::channel::<Job>();
     let (event_tx, event_rx) = mpsc::channel::<Event>();
     let handle = std::thread::Builder::new()

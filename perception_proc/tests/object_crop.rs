@@ -5,7 +5,7 @@
 use evaluation::scenario;
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use perception_proc::model::DinoOptions;
-use perception_proc::object_crop::{DEFAULT_KIND, Embedded, Fallback, embed};
+use perception_proc::object_crop::{Embedded, Fallback, embed};
 use perception_proc::pipeline::{Perception, view_of};
 use perception_proc::view::AlignConfig;
 use shm_types::EmbeddingKind;
@@ -55,7 +55,7 @@ fn crop_kinds_embed_the_object_and_fall_back_to_the_whole_frame_without_one() {
     // The same object moved on the table: its patches' mean stays closer than the
     // whole frame's CLS does (the table around it changed).
     let moved = pear_view(-0.06, 0.05);
-    let kind = DEFAULT_KIND;
+    let kind = EmbeddingKind::ObjectPatches;
     let (a, b) = (
         embed_image(&mut p, &image, kind),
         embed_image(&mut p, &moved, kind),

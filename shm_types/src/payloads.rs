@@ -405,11 +405,26 @@ pub enum EmbeddingKind {
     /// The mean of the object's patch descriptors in that crop (the patches above the
     /// support plane), L2-normalised.
     ObjectPatches = 2,
+    /// Those patch descriptors as a set, with the crop's CLS as its first row (their row
+    /// length, then the rows), compared by gist and part by part
+    /// (perception_proc::patch_sets). Longer than an [`Embedding`] holds: computed where
+    /// it is compared, never published.
+    ObjectPatchSet = 3,
+    /// That crop's patch mean ([`EmbeddingKind::ObjectPatches`]) plus its CLS token
+    /// ([`EmbeddingKind::ObjectCrop`]), L2-normalised: the object's parts and the crop's
+    /// gist in one vector.
+    ObjectPatchesCls = 4,
 }
 
 impl EmbeddingKind {
     /// Every kind.
-    pub const ALL: [EmbeddingKind; 3] = [Self::Whole, Self::ObjectCrop, Self::ObjectPatches];
+    pub const ALL: [EmbeddingKind; 5] = [
+        Self::Whole,
+        Self::ObjectCrop,
+        Self::ObjectPatches,
+        Self::ObjectPatchSet,
+        Self::ObjectPatchesCls,
+    ];
 
     /// A short stable name (file names, logs, JSON).
     pub fn name(self) -> &'static str {
@@ -417,6 +432,17 @@ impl EmbeddingKind {
             Self::Whole => "whole",
             Self::ObjectCrop => "crop",
             Self::ObjectPatches => "crop-patches",
+            Self::ObjectPatchSet => "crop-patch-set",
+            Self::ObjectPatchesCls => "crop-patches-cls",
+        }
+    }
+
+    /// The kind an [`Embedding`] payload carries for this one: itself, or for a patch set
+    /// (longer than a payload holds) its patches' mean.
+    pub fn published(self) -> Self {
+        match self {
+            Self::ObjectPatchSet => Self::ObjectPatches,
+            kind => kind,
         }
     }
 }

@@ -145,7 +145,7 @@ fn an_object_out_of_view_is_searched_for_then_grasped() {
     let stdout = far_move_is_grasped("search", ("1", "26"), "(+24.7, +9.9) cm", &[]);
     // Retrieval looks wider first, so that it ranks the object's crop, not an empty table.
     assert!(
-        stdout.contains("raising the arm") && stdout.contains("(crop-patches cosine"),
+        stdout.contains("raising the arm") && stdout.contains("(crop-patch-set score"),
         "retrieval did not look wider:\n{stdout}"
     );
 }

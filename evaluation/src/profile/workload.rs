@@ -113,7 +113,8 @@ pub fn prepare(
                     .map(|e| (d, e))
             })
             .collect();
-        if let Some(best) = retrieval::rank(live.as_slice(), usable).into_iter().next() {
+        let ranked = retrieval::rank(live.as_slice(), live.kind, usable);
+        if let Some(best) = ranked.into_iter().next() {
             say(&format!(
                 "workload: servoing to stored demo `{}` (cosine {:.3})",
                 best.demo.meta.id, best.score

@@ -78,11 +78,14 @@ pub enum Variant {
     /// That set compared by best buddies: the share of patches whose nearest patch on the
     /// other side has them as its nearest too.
     BestBuddies,
+    /// The patch match and the crop CLS's cosine, averaged (`[perception] embedding =
+    /// "crop_patch_set"`).
+    PatchMatchPlusCrop,
 }
 
 impl Variant {
     /// Every variant, in table order.
-    pub const ALL: [Variant; 10] = [
+    pub const ALL: [Variant; 11] = [
         Variant::Whole,
         Variant::Crop,
         Variant::MaskedCrop,
@@ -93,6 +96,7 @@ impl Variant {
         Variant::ForegroundMeanPlusMasked,
         Variant::PatchMatch,
         Variant::BestBuddies,
+        Variant::PatchMatchPlusCrop,
     ];
 
     /// The index in [`Variant::ALL`] of the variant an embedding of `kind` is.
@@ -101,6 +105,8 @@ impl Variant {
             EmbeddingKind::Whole => Variant::Whole,
             EmbeddingKind::ObjectCrop => Variant::Crop,
             EmbeddingKind::ObjectPatches => Variant::ForegroundMean,
+            EmbeddingKind::ObjectPatchSet => Variant::PatchMatchPlusCrop,
+            EmbeddingKind::ObjectPatchesCls => Variant::ForegroundMeanPlusCrop,
         };
         Variant::ALL
             .iter()
@@ -121,22 +127,21 @@ impl Variant {
             Variant::ForegroundMeanPlusMasked => "fg+masked",
             Variant::PatchMatch => "patch match",
             Variant::BestBuddies => "best buddies",
+            Variant::PatchMatchPlusCrop => "match+crop",
         }
     }
 
-    /// How alike two of its embeddings are: the cosine, or for the patch sets (flattened
-    /// descriptors) their set similarity.
+    /// How alike two of its embeddings are: the cosine, or for the patch sets (packed:
+    /// `perception_proc::patch_sets::pack`) their set similarity.
     pub fn similarity(self, a: &[f32], b: &[f32]) -> f32 {
         match self {
-            Variant::PatchMatch => perception_proc::patch_sets::mean_best_match(a, b, DIM),
-            Variant::BestBuddies => perception_proc::patch_sets::best_buddies(a, b, DIM),
+            Variant::PatchMatch => perception_proc::patch_sets::mean_best_match(a, b),
+            Variant::BestBuddies => perception_proc::patch_sets::best_buddies(a, b),
+            Variant::PatchMatchPlusCrop => perception_proc::patch_sets::object_similarity(a, b),
             _ => cosine(a, b),
         }
     }
 }
-
-/// Descriptor length of the patch-set variants.
-const DIM: usize = 384;
 
 /// A view embedded every way (`Variant::ALL` order) and whether it fell back to the whole
 /// frame (then every variant is the whole frame's CLS).
@@ -197,6 +202,8 @@ pub struct RetrievalReport {
     pub per_class: Vec<super::report::ClassRetrieval>,
     /// Trials per object asked for.
     pub trials: usize,
+    /// Demos in memory (one per training object).
+    pub demos: usize,
     /// Seed.
     pub seed: u64,
     /// Sensor noise on.
@@ -205,8 +212,9 @@ pub struct RetrievalReport {
     pub distractors: usize,
     /// The demos whose bottleneck had no object crop, and why (embedded whole).
     pub demo_fallbacks: Vec<String>,
-    /// The embedding retrieval ranks by (`[perception] embedding`): the trial start's
-    /// choice among blobs, the per-class figures and the timed default.
+    /// The embedding retrieval ranks by (`[perception] embedding`): the per-class figures
+    /// and the timed default (the trial start chooses among blobs by the kind perception
+    /// publishes for it, as `bench tabletop` does).
     #[serde(skip)]
     pub kind: EmbeddingKind,
     /// Its name.
@@ -222,6 +230,9 @@ pub struct RetrievalReport {
     pub default_ms_median: Option<f64>,
     /// Median time of one live view's whole-frame CLS alone, ms.
     pub whole_ms_median: Option<f64>,
+    /// Median time of ranking every demo by the default embedding, given the embeddings, ms
+    /// (a patch set's similarity costs what a cosine does not).
+    pub rank_ms_median: Option<f64>,
     /// Wall time, s.
     pub wall_s: f64,
     /// 1-minute load average at the start (other work on the machine).
@@ -248,6 +259,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
     let params = TeacherParams::default();
     // What `supervisor task` ranks by: the config's `[perception] embedding`.
     let kind = pcfg.embedding.kind();
+    let published = kind.published();
     // Distractors come from the whole split, as `bench tabletop` draws them.
     let pool = clutter::pool(&base, &scene_path, &bench_file.objects, |s| {
         opts.split.takes(s)
@@ -259,7 +271,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         .map(|o| object_world(&base, &scene_path, &control, o))
         .collect::<Result<Vec<_>, _>>()?;
     let mut embed_ms = Vec::new();
-    let (mut default_ms, mut whole_ms) = (Vec::new(), Vec::new());
+    let (mut default_ms, mut whole_ms, mut rank_ms) = (Vec::new(), Vec::new(), Vec::new());
 
     let mut demos: Vec<(String, Views)> = Vec::new();
     let mut demo_fallbacks = Vec::new();
@@ -317,9 +329,9 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             let seed = Episode::Trial(n).seed(opts.seed, k);
             clutter::set_table(world, &pool, opts.condition, opts.area_m, seed)?;
             // The tabletop's start: with distractors, over the blob most like a demo by
-            // the default embedding.
+            // the embedding perception publishes.
             let start = start_most_like(world, &params, |image| {
-                let live = dinobot::retrieval::embed_image(&mut perception, image, kind);
+                let live = dinobot::retrieval::embed_image(&mut perception, image, published);
                 let live = live.ok()?;
                 let v = Variant::of_kind(live.kind);
                 (demos.iter())
@@ -347,11 +359,11 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             row.trials += 1;
             row.fallbacks += usize::from(views.fallback.is_some());
             row.on_distractor += usize::from(on_distractor);
-            let default = Some(Variant::of_kind(kind));
+            let v = Variant::of_kind(kind);
+            let top = timed(&mut rank_ms, || top_class(&views.values[v], v, &demos));
             if on_distractor {
                 row.retrieved.push(DISTRACTOR_START.to_string());
-            } else if let Some(class) = default.and_then(|v| top_class(&views.values[v], v, &demos))
-            {
+            } else if let Some(class) = top {
                 row.retrieved.push(class.to_string());
             }
             for (v, values) in views.values.iter().enumerate() {
@@ -381,6 +393,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         variants,
         per_class,
         trials: opts.trials,
+        demos: demos.len(),
         seed: opts.seed,
         noise: opts.condition.noise,
         distractors: opts.condition.distractors,
@@ -392,6 +405,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         embed_ms_median: super::report::median(embed_ms),
         default_ms_median: super::report::median(default_ms),
         whole_ms_median: super::report::median(whole_ms),
+        rank_ms_median: super::report::median(rank_ms),
         wall_s: t0.elapsed().as_secs_f64(),
         load_average,
     })
@@ -441,10 +455,12 @@ fn embed_all(perception: &mut Perception, image: &RgbdImage) -> Result<Views, Ta
     let fg = (mask.as_ref())
         .and_then(|m| object_crop::mean_descriptor(&crop, m))
         .unwrap_or_else(|| crop.cls.clone());
-    let patches: Vec<f32> = (0..crop.patches())
-        .filter(|&i| mask.as_ref().is_some_and(|m| m[i]))
-        .flat_map(|i| crop.descriptor(i).iter().copied())
-        .collect();
+    let rows = (mask.as_ref()).map_or_else(Vec::new, |m| object_crop::object_rows(&crop, m));
+    let patches = perception_proc::patch_sets::pack(&rows, crop.dim);
+    // Exactly as `[perception] embedding = "crop_patch_set"` embeds it.
+    let set_crop = (mask.as_ref())
+        .and_then(|m| object_crop::patch_set(&crop, m))
+        .unwrap_or_default();
     let fused = object_crop::fused(&crop.cls, &whole);
     let whole_fg =
         object_crop::mean_descriptor(&features, &window.mask).unwrap_or_else(|| whole.clone());
@@ -462,6 +478,7 @@ fn embed_all(perception: &mut Perception, image: &RgbdImage) -> Result<Views, Ta
             fg_masked,
             patches.clone(),
             patches,
+            set_crop,
         ],
         fallback: None,
     })
@@ -604,9 +621,13 @@ pub fn table(r: &RetrievalReport) -> String {
     let ms = |m: Option<f64>| m.map_or("-".into(), |m| format!("{m:.0} ms"));
     let _ = writeln!(
         s,
-        "one live view, median: default embedding {}, whole-frame CLS {}",
+        "one live view, median: default embedding {}, whole-frame CLS {}; ranking the {} \
+         demos by the default {}",
         ms(r.default_ms_median),
-        ms(r.whole_ms_median)
+        ms(r.whole_ms_median),
+        r.demos,
+        r.rank_ms_median
+            .map_or("-".into(), |m| format!("{m:.1} ms"))
     );
     let _ = writeln!(
         s,

@@ -15,7 +15,7 @@ use dinobot::memory::{Demo, DemoStore, NewDemo};
 use dinobot::retrieval;
 use indicatif::ProgressBar;
 use nalgebra::Isometry3;
-use perception_proc::object_crop::Embedded;
+use perception_proc::object_crop::{self, Embedded};
 use perception_proc::pacing::{Pacing, PacingConfig};
 use perception_proc::pipeline::{Bottleneck, Perception, view_of};
 use rand::{SeedableRng, rngs::StdRng};
@@ -116,19 +116,24 @@ impl Bench<'_> {
     /// located or the arm gets nowhere.
     fn start(&mut self, world: &mut Rig, demos: &[DinoDemo]) -> Result<bool, TabletopError> {
         let params = self.params;
+        // Which blob is the object: by the embedding perception publishes (a patch set's
+        // mean), as perception picks the live object among several. A patch set ranks the
+        // demos better but also finds more in a distractor (dev split: 12 starts over one in
+        // 72 trials against 4).
+        let kind = self.kind.published();
         let start = start::start_most_like(world, &params, |image| {
-            let live = self.perceive_embedding(image)?;
-            Some(self.best_cosine(&live, demos))
+            let live = retrieval::embed_image(&mut self.perception, image, kind).ok()?;
+            Some(self.best_similarity(&live, demos))
         })?;
         Ok(start.is_some())
     }
 
-    /// The highest cosine of `live` to a demo's bottleneck embedding of its kind.
-    fn best_cosine(&mut self, live: &Embedded, demos: &[DinoDemo]) -> f32 {
+    /// The highest similarity of `live` to a demo's bottleneck embedding of its kind.
+    fn best_similarity(&mut self, live: &Embedded, demos: &[DinoDemo]) -> f32 {
         demos
             .iter()
             .filter_map(|d| self.demo_embedding(d, live.kind))
-            .map(|e| retrieval::cosine(&live.values, &e))
+            .map(|e| object_crop::similarity(live.kind, &live.values, &e))
             .fold(f32::MIN, f32::max)
     }
 
@@ -250,7 +255,7 @@ impl Bench<'_> {
             .iter()
             .filter_map(|d| Some((d.demo.clone(), self.demo_embedding(d, embedded.kind)?)))
             .collect();
-        let ranked = retrieval::rank(&embedded.values, candidates);
+        let ranked = retrieval::rank(&embedded.values, embedded.kind, candidates);
         let Some(best) = ranked.first() else {
             trial.outcome = "no demo with an embedding".into();
             return Ok(trial);
