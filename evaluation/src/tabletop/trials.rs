@@ -118,7 +118,7 @@ impl Bench<'_> {
         let params = self.params;
         // Which blob is the object: by the embedding perception publishes (a patch set's
         // mean), as perception picks the live object among several. A patch set ranks the
-        // demos better but also finds more in a distractor (dev split: 12 starts over one in
+        // demos better but also finds more in a distractor (dev split: 11 starts over one in
         // 72 trials against 4).
         let kind = self.kind.published();
         let start = start::start_most_like(world, &params, |image| {
