@@ -15,7 +15,7 @@ use dinobot::memory::{Demo, DemoStore, NewDemo};
 use dinobot::retrieval;
 use indicatif::ProgressBar;
 use nalgebra::Isometry3;
-use perception_proc::object_crop::Embedded;
+use perception_proc::object_crop::{self, Embedded};
 use perception_proc::pacing::{Pacing, PacingConfig};
 use perception_proc::pipeline::{Bottleneck, Perception, view_of};
 use rand::{SeedableRng, rngs::StdRng};
@@ -48,6 +48,8 @@ pub(super) struct Bench<'a> {
     pub(super) perception: Perception,
     /// Which frames a servo perceives (`[perception] pacing`).
     pub(super) pacing: PacingConfig,
+    /// The retrieval embedding (`[perception] embedding`, as `supervisor task` ranks by).
+    pub(super) kind: EmbeddingKind,
     pub(super) params: TeacherParams,
     /// Every object of the split as its own world holds it: distractors are drawn from these.
     pub(super) pieces: Vec<SceneObject>,
@@ -113,39 +115,25 @@ impl Bench<'_> {
     /// whose wrist view is most like a training demo's bottleneck. False when nothing is
     /// located or the arm gets nowhere.
     fn start(&mut self, world: &mut Rig, demos: &[DinoDemo]) -> Result<bool, TabletopError> {
-        let starts = start::start_poses(world, &self.params)?;
-        if starts.len() < 2 {
-            return Ok(match starts.first() {
-                Some(&pose) => world.go_to(pose, None) == JobState::Done,
-                None => false,
-            });
-        }
-        let mut best: Option<(f32, Isometry3<f64>)> = None;
-        for &pose in &starts {
-            if world.go_to(pose, None) != JobState::Done {
-                continue;
-            }
-            let image = world.capture()?;
-            let Some(live) = self.perceive_embedding(&image) else {
-                continue;
-            };
-            let score = self.best_cosine(&live, demos);
-            if best.is_none_or(|b| score > b.0) {
-                best = Some((score, pose));
-            }
-        }
-        let Some((_, pose)) = best else {
-            return Ok(false);
-        };
-        Ok(world.go_to(pose, None) == JobState::Done)
+        let params = self.params;
+        // Which blob is the object: by the embedding perception publishes (a patch set's
+        // mean), as perception picks the live object among several. A patch set ranks the
+        // demos better but also finds more in a distractor (dev split: 11 starts over one in
+        // 72 trials against 4).
+        let kind = self.kind.published();
+        let start = start::start_most_like(world, &params, |image| {
+            let live = retrieval::embed_image(&mut self.perception, image, kind).ok()?;
+            Some(self.best_similarity(&live, demos))
+        })?;
+        Ok(start.is_some())
     }
 
-    /// The highest cosine of `live` to a demo's bottleneck embedding of its kind.
-    fn best_cosine(&mut self, live: &Embedded, demos: &[DinoDemo]) -> f32 {
+    /// The highest similarity of `live` to a demo's bottleneck embedding of its kind.
+    fn best_similarity(&mut self, live: &Embedded, demos: &[DinoDemo]) -> f32 {
         demos
             .iter()
             .filter_map(|d| self.demo_embedding(d, live.kind))
-            .map(|e| retrieval::cosine(&live.values, &e))
+            .map(|e| object_crop::similarity(live.kind, &live.values, &e))
             .fold(f32::MIN, f32::max)
     }
 
@@ -170,10 +158,10 @@ impl Bench<'_> {
         frame::object_frame(&world.sim.scene.objects[0], &self.objects[i])
     }
 
-    /// The retrieval embedding both methods use ([`retrieval::DEFAULT_KIND`], as
-    /// `supervisor task` ranks by); None when the model failed on the image.
+    /// The retrieval embedding both methods use (`[perception] embedding`, as `supervisor
+    /// task` ranks by); None when the model failed on the image.
     fn perceive_embedding(&mut self, image: &RgbdImage) -> Option<Embedded> {
-        retrieval::embed_image(&mut self.perception, image, retrieval::DEFAULT_KIND).ok()
+        retrieval::embed_image(&mut self.perception, image, self.kind).ok()
     }
 
     /// `demo`'s bottleneck embedding of `kind`: cached, or computed from its bottleneck.
@@ -267,7 +255,7 @@ impl Bench<'_> {
             .iter()
             .filter_map(|d| Some((d.demo.clone(), self.demo_embedding(d, embedded.kind)?)))
             .collect();
-        let ranked = retrieval::rank(&embedded.values, candidates);
+        let ranked = retrieval::rank(&embedded.values, embedded.kind, candidates);
         let Some(best) = ranked.first() else {
             trial.outcome = "no demo with an embedding".into();
             return Ok(trial);
