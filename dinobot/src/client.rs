@@ -175,8 +175,8 @@ impl PipelineClient {
                 each(s);
                 match s.job_state {
                     JobState::Running => seen_running = true,
-                    JobState::Done | JobState::Failed | JobState::Settled => ended = Some(*s),
-                    JobState::None => {}
+                    state if state.ended() => ended = Some(*s),
+                    _ => {}
                 }
             })?;
             if let Some(last) = ended {

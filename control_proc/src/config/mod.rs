@@ -312,10 +312,8 @@ impl ServoConfig {
     /// move (`step_m`, `step_rad`) under `converge_mm` / `converge_deg`, its fit residual
     /// (metres) under `converge_residual_mm`, whatever its confidence.
     pub fn may_settle_on(&self, stage: u32, step_m: f64, step_rad: f64, residual_m: f64) -> bool {
-        stage >= self.converge_min_stage
-            && step_m * 1e3 < self.converge_mm
-            && step_rad.to_degrees() < self.converge_deg
-            && residual_m * 1e3 < self.converge_residual_mm
+        let limits = (self.converge_mm, self.converge_deg);
+        self.refined_within(stage, (step_m, step_rad), residual_m, limits)
     }
 
     /// What an estimate of `stage` and `confidence` does to the `unsure_s` count.
@@ -357,6 +355,20 @@ impl ServoConfig {
         (mm, deg): (f64, f64),
     ) -> bool {
         self.may_converge_on(stage, confidence)
+            && self.refined_within(stage, (step_m, step_rad), residual_m, (mm, deg))
+    }
+
+    /// Refined, asking for a move under `(mm, deg)`, its fit residual under
+    /// `converge_residual_mm`: what a claim and a settling estimate both need, confidence
+    /// aside.
+    fn refined_within(
+        &self,
+        stage: u32,
+        (step_m, step_rad): (f64, f64),
+        residual_m: f64,
+        (mm, deg): (f64, f64),
+    ) -> bool {
+        stage >= self.converge_min_stage
             && step_m * 1e3 < mm
             && step_rad.to_degrees() < deg
             && residual_m * 1e3 < self.converge_residual_mm
