@@ -13,23 +13,15 @@
 //! Measured here (log-binned descriptors, K = 32): apple 7.2 mm / 10.1°, mug 7.6 mm /
 //! 12.8°, other apple see the test output.
 
+mod common;
+
+use common::perception;
 use evaluation::scenario::{self, Motion};
 use nalgebra::{Isometry3, Vector3};
 use perception_proc::align;
-use perception_proc::model::DinoOptions;
 use perception_proc::pipeline::{Perception, PerceptionError, view_of};
 use perception_proc::rigid::Dof;
-use perception_proc::view::{self, AlignConfig, AlignError};
-use std::sync::{Mutex, OnceLock};
-
-fn perception() -> std::sync::MutexGuard<'static, Perception> {
-    static P: OnceLock<Mutex<Perception>> = OnceLock::new();
-    P.get_or_init(|| {
-        Mutex::new(Perception::new(DinoOptions::default(), AlignConfig::default()).expect("model"))
-    })
-    .lock()
-    .unwrap_or_else(|e| e.into_inner())
-}
+use perception_proc::view::{self, AlignError};
 
 const MOTIONS: [(f64, f64, f64); 6] = [
     (0.04, -0.03, 0.0),

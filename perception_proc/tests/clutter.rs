@@ -4,25 +4,16 @@
 //! chosen component lies on the target's footprint); retrieval ranks demos by their best
 //! live component; one object alone is aligned as without the choice.
 
+mod common;
+
+use common::perception;
 use evaluation::scenario;
 use nalgebra::{Isometry3, Point3};
-use perception_proc::model::DinoOptions;
 use perception_proc::object_crop::{self, DEFAULT_KIND, Embedded};
 use perception_proc::pipeline::{Perception, view_of};
-use perception_proc::view::AlignConfig;
 use shm_types::RgbdImage;
 use sim::Scene;
 use sim::scene::SceneObject;
-use std::sync::{Mutex, OnceLock};
-
-fn perception() -> std::sync::MutexGuard<'static, Perception> {
-    static P: OnceLock<Mutex<Perception>> = OnceLock::new();
-    P.get_or_init(|| {
-        Mutex::new(Perception::new(DinoOptions::default(), AlignConfig::default()).expect("model"))
-    })
-    .lock()
-    .unwrap_or_else(|e| e.into_inner())
-}
 
 const PEAR: (&str, f64) = ("food/fruit/pear.png", 0.10);
 const MUG: (&str, f64) = ("food/beverages/mug.png", 0.11);

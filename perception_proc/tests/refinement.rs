@@ -8,21 +8,12 @@
 //! Tolerances asserted: refined within 1.5 mm and 0.5 degree; coarse at least 1 degree off
 //! for motions of 2 degrees or more (the dead zone this stage exists for).
 
+mod common;
+
+use common::perception;
 use evaluation::scenario::{self, Motion, Trial};
 use perception_proc::cues::TurnCue;
-use perception_proc::model::DinoOptions;
 use perception_proc::pipeline::{Perception, view_of};
-use perception_proc::view::AlignConfig;
-use std::sync::{Mutex, OnceLock};
-
-fn perception() -> std::sync::MutexGuard<'static, Perception> {
-    static P: OnceLock<Mutex<Perception>> = OnceLock::new();
-    P.get_or_init(|| {
-        Mutex::new(Perception::new(DinoOptions::default(), AlignConfig::default()).expect("model"))
-    })
-    .lock()
-    .unwrap_or_else(|e| e.into_inner())
-}
 
 /// The estimate of one live frame of trial `t`.
 fn aligned(p: &mut Perception, t: &Trial) -> perception_proc::align::Alignment {
