@@ -63,6 +63,8 @@
 //!                               # (mean of those descriptors),
 //!                               # "crop_patch_mean_cls" (the mean plus the crop's CLS),
 //!                               # "crop_cls" (that crop's CLS) or "cls" (the whole frame's CLS)
+//! retrieval_turns = 12          # a demo's crop embedded at this many turns over the circle
+//!                               # (`turns`), a live view scoring by its best (1 = as it lay)
 //! artificial_delay_ms = 0       # fault tests: extra latency per frame
 //! ```
 
@@ -221,7 +223,15 @@ pub struct PerceptionConfig {
     pub artificial_delay_ms: u64,
     /// The retrieval embedding published while no goal is set.
     pub embedding: EmbeddingSetting,
+    /// Turns over the circle a demo's crop is embedded at for retrieval ([`crate::turns`]);
+    /// 1 = only as it lay.
+    pub retrieval_turns: usize,
 }
+
+/// Turns a demo's crop is embedded at by default: 30° apart (README: retrieval figures).
+pub const DEFAULT_RETRIEVAL_TURNS: usize = 12;
+/// Most turns: 10° apart, already finer than the yaw a crop pass tells apart.
+pub const MAX_RETRIEVAL_TURNS: usize = 36;
 
 impl Default for PerceptionConfig {
     fn default() -> Self {
@@ -271,6 +281,7 @@ impl Default for PerceptionConfig {
             frame_timeout_ms: 100,
             artificial_delay_ms: 0,
             embedding: EmbeddingSetting::default(),
+            retrieval_turns: DEFAULT_RETRIEVAL_TURNS,
         }
     }
 }
@@ -346,6 +357,15 @@ impl PerceptionConfig {
         }
         if self.dof != 4 && self.dof != 6 {
             return bad("dof", format!("must be 4 or 6, got {}", self.dof));
+        }
+        if !(1..=MAX_RETRIEVAL_TURNS).contains(&self.retrieval_turns) {
+            return bad(
+                "retrieval_turns",
+                format!(
+                    "must be in [1, {MAX_RETRIEVAL_TURNS}], got {}",
+                    self.retrieval_turns
+                ),
+            );
         }
         self.validate_refinement(path)?;
         if !(self.pacing_progress.is_finite() && (0.0..1.0).contains(&self.pacing_progress)) {
@@ -602,6 +622,18 @@ mod tests {
         let cfg = PerceptionConfig::from_toml(text, p).unwrap();
         assert!(!cfg.pacing().enabled);
         assert_eq!(cfg.pacing().max_gap_ms, 250.0);
+    }
+
+    #[test]
+    fn retrieval_turns_default_to_twelve_and_are_bounded() {
+        let p = Path::new("dinobot.toml");
+        let turns = |text: &str| PerceptionConfig::from_toml(text, p).map(|c| c.retrieval_turns);
+        assert_eq!(turns("").unwrap(), DEFAULT_RETRIEVAL_TURNS);
+        assert_eq!(turns("[perception]\nretrieval_turns = 1\n").unwrap(), 1);
+        for bad in ["0", "37"] {
+            let e = turns(&format!("[perception]\nretrieval_turns = {bad}\n")).unwrap_err();
+            assert!(e.to_string().contains("perception.retrieval_turns"), "{e}");
+        }
     }
 
     #[test]

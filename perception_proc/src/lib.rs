@@ -63,6 +63,7 @@ pub mod preprocess;
 pub mod quantize;
 pub mod rigid;
 pub mod silhouette;
+pub mod turns;
 pub mod view;
 pub mod window;
 pub mod wire;

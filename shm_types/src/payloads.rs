@@ -455,6 +455,14 @@ impl EmbeddingKind {
         }
     }
 
+    /// Whether it is made of the crop's object patches (and so falls back without them).
+    pub fn needs_patches(self) -> bool {
+        matches!(
+            self,
+            Self::ObjectPatches | Self::ObjectPatchSet | Self::ObjectPatchesCls
+        )
+    }
+
     /// The kind an [`Embedding`] payload carries for this one: itself, or for a patch set
     /// (longer than a payload holds) its patches' mean.
     pub fn published(self) -> Self {
