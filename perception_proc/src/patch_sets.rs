@@ -8,16 +8,21 @@
 //! ([`object_similarity`]) carries its crop's CLS as the first row: the crop's gist and its
 //! parts, each half of the score.
 
-/// The cosine of every row of `a` with every row of `b`, `b`'s index fastest.
-fn cosines(a: &[f32], b: &[f32], dim: usize) -> Vec<f32> {
-    let mut out = Vec::with_capacity(a.len() / dim * (b.len() / dim));
-    for p in a.chunks_exact(dim) {
-        out.extend(
-            b.chunks_exact(dim)
-                .map(|q| p.iter().zip(q).map(|(x, y)| x * y).sum::<f32>()),
-        );
-    }
-    out
+use ndarray::{Array2, ArrayView2};
+
+/// The cosine of every row of `a` with every row of `b` (rows `dim` long, unit length): one
+/// GEMM (ndarray's, matrixmultiply), as the alignment's matcher computes its similarities. A
+/// ranking compares a live set with every demo at every turn, so this is its cost
+/// (`cargo bench -p perception_proc --bench patch_sets`).
+fn cosines(a: &[f32], b: &[f32], dim: usize) -> Array2<f32> {
+    matrix(a, dim).dot(&matrix(b, dim).t())
+}
+
+/// The whole `dim`-long rows of `rows` as a matrix view.
+fn matrix(rows: &[f32], dim: usize) -> ArrayView2<'_, f32> {
+    let n = rows.len() / dim;
+    ArrayView2::from_shape((n, dim), &rows[..n * dim])
+        .expect("a slice of whole rows is a matrix of them")
 }
 
 /// The rows of a packed set and their length; None when it is not one.
@@ -41,13 +46,13 @@ pub fn pack(rows: &[f32], dim: usize) -> Vec<f32> {
 type Nearest = (Vec<(usize, f32)>, Vec<(usize, f32)>);
 
 fn nearest(a: &[f32], b: &[f32], dim: usize) -> Nearest {
-    let (na, nb) = (a.len() / dim, b.len() / dim);
     let c = cosines(a, b, dim);
+    let (na, nb) = c.dim();
     let mut ab = vec![(0, f32::MIN); na];
     let mut ba = vec![(0, f32::MIN); nb];
     for i in 0..na {
         for j in 0..nb {
-            let v = c[i * nb + j];
+            let v = c[[i, j]];
             if v > ab[i].1 {
                 ab[i] = (j, v);
             }
