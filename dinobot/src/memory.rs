@@ -15,6 +15,7 @@
 //! open of the store removes; a demo folder that exists is whole.
 
 use motion::trajectory::Trajectory;
+use perception_proc::turns::Turned;
 use serde::{Deserialize, Serialize};
 use shm_types::EmbeddingKind;
 use shm_types::rgbd::{RgbdImage, load_rgbd, save_rgbd};
@@ -384,12 +385,54 @@ impl Demo {
         kind: EmbeddingKind,
         values: &[f32],
     ) -> Result<(), MemoryError> {
-        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        let path = self.embedding_path(model_tag, kind);
-        let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-        write_synced(&tmp, &bytes)?;
-        fs::rename(&tmp, &path).map_err(io("move into place", &path))
+        write_embedding(&self.embedding_path(model_tag, kind), values)
     }
+
+    /// The cached `kind` embedding at `turns` turns of the bottleneck's crop
+    /// ([`perception_proc::turns`]) for the model with `model_tag`, if computed before; at
+    /// one turn, the plain cached embedding.
+    pub fn cached_turned(
+        &self,
+        model_tag: u64,
+        kind: EmbeddingKind,
+        turns: usize,
+    ) -> Option<Turned> {
+        if turns <= 1 {
+            return self.cached_embedding(model_tag, kind).map(Turned::one);
+        }
+        Turned::unpack(&read_embedding(&self.turned_path(model_tag, kind, turns))?)
+    }
+
+    /// Caches the `kind` embedding at `turns` turns (atomically); at one turn, as the plain
+    /// embedding.
+    pub fn cache_turned(
+        &self,
+        model_tag: u64,
+        kind: EmbeddingKind,
+        turns: usize,
+        turned: &Turned,
+    ) -> Result<(), MemoryError> {
+        match turned.parts.as_slice() {
+            [one] if turns <= 1 => self.cache_embedding(model_tag, kind, one),
+            _ => write_embedding(&self.turned_path(model_tag, kind, turns), &turned.pack()),
+        }
+    }
+
+    fn turned_path(&self, model_tag: u64, kind: EmbeddingKind, turns: usize) -> PathBuf {
+        self.dir.join(format!(
+            "embedding-{model_tag:016x}-{}-turns{turns}.f32",
+            kind.name()
+        ))
+    }
+}
+
+/// Writes `values` as little-endian f32s at `path`, atomically (a temporary file moved into
+/// place).
+fn write_embedding(path: &Path, values: &[f32]) -> Result<(), MemoryError> {
+    let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    write_synced(&tmp, &bytes)?;
+    fs::rename(&tmp, path).map_err(io("move into place", path))
 }
 
 /// Little-endian f32s; None for a missing, empty, ragged or non-finite file.
@@ -556,6 +599,28 @@ mod tests {
             demo.cached_embedding(1, EmbeddingKind::ObjectPatches)
                 .is_none()
         );
+    }
+
+    #[test]
+    fn turned_embeddings_are_cached_per_count_of_turns() {
+        let tmp = tempfile::tempdir().unwrap();
+        let store = DemoStore::open(tmp.path()).unwrap();
+        let demo = save(&store, "grasp");
+        let set = EmbeddingKind::ObjectPatchSet;
+        let turned = Turned {
+            parts: vec![vec![1.0, 0.0], vec![0.0, 1.0, 0.5]],
+        };
+        assert!(demo.cached_turned(1, set, 12).is_none());
+        demo.cache_turned(1, set, 12, &turned).unwrap();
+        assert_eq!(demo.cached_turned(1, set, 12), Some(turned));
+        // Another count of turns, or none, is another embedding.
+        assert!(demo.cached_turned(1, set, 8).is_none());
+        assert!(demo.cached_turned(1, set, 1).is_none());
+        // One turn is the plain embedding, both ways.
+        demo.cache_turned(1, set, 1, &Turned::one(vec![0.5]))
+            .unwrap();
+        assert_eq!(demo.cached_embedding(1, set), Some(vec![0.5]));
+        assert_eq!(demo.cached_turned(1, set, 1), Some(Turned::one(vec![0.5])));
     }
 
     #[test]

@@ -4,12 +4,15 @@
 //! whole frame is mostly table) and are only compared at the same model and kind; a demo
 //! that lacks the live embedding's kind (recorded before kinds, or the live frame fell back
 //! to the whole frame) has it computed from its stored bottleneck on first use and cached.
+//! A demo's side is embedded at several turns of its crop ([`perception_proc::turns`]), and
+//! a live view scores by the best: the live object lies at another yaw than the demo's.
 
 use crate::memory::{Demo, MemoryError};
 use perception_proc::config::PerceptionConfig;
-use perception_proc::object_crop::{self, Embedded};
+use perception_proc::object_crop::{self, Embedded, TurnedEmbedding};
 use perception_proc::pick;
 use perception_proc::pipeline::{Perception, PerceptionError, view_of};
+use perception_proc::turns::{self, Turned};
 use shm_types::EmbeddingKind;
 use shm_types::RgbdImage;
 use std::path::{Path, PathBuf};
@@ -85,6 +88,27 @@ impl Embedder {
         Ok(PerceptionConfig::load(&self.config)?.embedding.kind())
     }
 
+    /// Turns of a demo's crop retrieval compares at: `[perception] retrieval_turns` of the
+    /// config (the default for an embedder on an open model).
+    pub fn turns(&self) -> Result<usize, RetrievalError> {
+        if self.config.as_os_str().is_empty() {
+            return Ok(PerceptionConfig::default().retrieval_turns);
+        }
+        Ok(PerceptionConfig::load(&self.config)?.retrieval_turns)
+    }
+
+    /// A demo bottleneck `image`'s `kind` embedding at `turns` turns of its crop
+    /// ([`embed_turned`]).
+    pub fn embed_demo(
+        &mut self,
+        image: &RgbdImage,
+        kind: EmbeddingKind,
+        turns: usize,
+    ) -> Result<TurnedEmbedding, RetrievalError> {
+        let mut e = embed_turned(self.perception()?, image, &[kind], turns)?;
+        Ok(e.remove(0))
+    }
+
     /// The `kind` embedding of `image` (one forward pass, two for the crop kinds).
     pub fn embed(
         &mut self,
@@ -116,6 +140,29 @@ pub fn embed_image(
     )?)
 }
 
+/// A demo bottleneck `image`'s embedding of each of `kinds` at `turns` turns of its crop
+/// ([`object_crop::embed_turned`]: one crop pass a turn), of the object under the gripper
+/// when it shows several.
+pub fn embed_turned(
+    perception: &mut Perception,
+    image: &RgbdImage,
+    kinds: &[EmbeddingKind],
+    turns: usize,
+) -> Result<Vec<TurnedEmbedding>, RetrievalError> {
+    let view = view_of(image);
+    let (features, _) = perception.features(&view)?;
+    let wfc = image.world_from_camera;
+    let aim = pick::grasp_px(image, perception.sight(&view).plane);
+    Ok(object_crop::embed_turned(
+        perception,
+        &features,
+        &view,
+        wfc.as_ref(),
+        (kinds, aim),
+        &turns::turns_deg(turns),
+    )?)
+}
+
 /// The `kind` embedding of each object `image` shows ([`object_crop::embed_each`]: one per
 /// object when it shows several, for the largest few; else the one [`embed_image`] gives).
 pub fn embed_image_each(
@@ -136,17 +183,22 @@ pub fn embed_image_each(
 }
 
 /// The demos ranked best first by their best live object: a demo's score is the highest
-/// cosine of its embedding to any of `live`'s objects of `kind` (the clutter around the
-/// object is no demo's). Demos of another task must already have been filtered out.
+/// similarity of its embedding (at its best turn) to any of `live`'s objects of `kind` (the
+/// clutter around the object is no demo's). Demos of another task must already have been
+/// filtered out.
 pub fn rank_by_objects(
     live: &[Embedded],
     kind: EmbeddingKind,
-    demos: Vec<(Demo, Vec<f32>)>,
+    demos: Vec<(Demo, Turned)>,
 ) -> Vec<Ranked> {
     let mut ranked: Vec<Ranked> = demos
         .into_iter()
         .map(|(demo, e)| Ranked {
-            score: object_crop::best_of(live, &e, kind).map_or(0.0, |(_, s)| s),
+            score: (live.iter())
+                .filter(|o| o.kind == kind)
+                .map(|o| e.similarity(kind, &o.values))
+                .reduce(f32::max)
+                .unwrap_or(0.0),
             demo,
         })
         .collect();
@@ -154,17 +206,19 @@ pub fn rank_by_objects(
     ranked
 }
 
-/// `demo`'s bottleneck embedding of `kind` for the model `model_tag`: from its cache, or
-/// computed from the stored bottleneck and cached. A bottleneck whose crop falls back (no
-/// object found in it) keeps its whole-frame CLS under `kind`: it is what the live side's
-/// rule gives that view too. The flag says whether it was computed now.
+/// `demo`'s bottleneck embedding of `kind` for the model `model_tag`, at the embedder's
+/// turns of its crop ([`Embedder::turns`]): from its cache, or computed from the stored
+/// bottleneck and cached. A bottleneck whose crop falls back (no object found in it) keeps
+/// its whole-frame CLS under `kind`: it is what the live side's rule gives that view too.
+/// The flag says whether it was computed now.
 pub fn demo_embedding(
     demo: &Demo,
     model_tag: u64,
     kind: EmbeddingKind,
     embedder: &mut Embedder,
-) -> Result<(Vec<f32>, bool), RetrievalError> {
-    if let Some(e) = demo.cached_embedding(model_tag, kind) {
+) -> Result<(Turned, bool), RetrievalError> {
+    let turns = embedder.turns()?;
+    if let Some(e) = demo.cached_turned(model_tag, kind, turns) {
         return Ok((e, false));
     }
     let perception = embedder.perception()?;
@@ -177,15 +231,15 @@ pub fn demo_embedding(
         });
     }
     let image = demo.bottleneck()?;
-    let e = embedder.embed(&image, kind)?;
+    let e = embedder.embed_demo(&image, kind, turns)?;
     if let Some(why) = e.fallback {
         tracing::warn!(
             "demo {}: no object crop in its bottleneck ({why}); its whole-frame CLS stands in",
             demo.meta.id
         );
     }
-    demo.cache_embedding(model_tag, kind, &e.values)?;
-    Ok((e.values, true))
+    demo.cache_turned(model_tag, kind, turns, &e.turned)?;
+    Ok((e.turned, true))
 }
 
 /// A demo and its similarity to the live frame.
@@ -204,14 +258,14 @@ pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
     node::stats::cosine(a, b) as f32
 }
 
-/// The demos ranked best first by their similarity of `kind` to `live`
-/// ([`object_crop::similarity`]). Each comes with its embedding; demos of another task
-/// must already have been filtered out by the caller.
-pub fn rank(live: &[f32], kind: EmbeddingKind, demos: Vec<(Demo, Vec<f32>)>) -> Vec<Ranked> {
+/// The demos ranked best first by their similarity of `kind` to `live` at their best turn
+/// ([`Turned::similarity`]). Each comes with its embedding; demos of another task must
+/// already have been filtered out by the caller.
+pub fn rank(live: &[f32], kind: EmbeddingKind, demos: Vec<(Demo, Turned)>) -> Vec<Ranked> {
     let mut ranked: Vec<Ranked> = demos
         .into_iter()
         .map(|(demo, e)| Ranked {
-            score: object_crop::similarity(kind, live, &e),
+            score: e.similarity(kind, live),
             demo,
         })
         .collect();
@@ -249,13 +303,31 @@ mod tests {
             &live,
             EmbeddingKind::ObjectPatches,
             vec![
-                (demo("far"), vec![0.0, 0.0, 1.0]),
-                (demo("near"), vec![1.0, 0.25, 0.0]),
-                (demo("mid"), vec![0.5, 0.5, 0.2]),
+                (demo("far"), Turned::one(vec![0.0, 0.0, 1.0])),
+                (demo("near"), Turned::one(vec![1.0, 0.25, 0.0])),
+                (demo("mid"), Turned::one(vec![0.5, 0.5, 0.2])),
             ],
         );
         let ids: Vec<_> = ranked.iter().map(|r| r.demo.meta.id.as_str()).collect();
         assert_eq!(ids, ["near", "mid", "far"]);
+    }
+
+    #[test]
+    fn a_turned_demo_scores_by_its_best_turn() {
+        let live = [0.0, 1.0, 0.0];
+        let turned = Turned {
+            parts: vec![vec![1.0, 0.0, 0.0], vec![0.0, 1.0, 0.1]],
+        };
+        let ranked = rank(
+            &live,
+            EmbeddingKind::ObjectPatches,
+            vec![
+                (demo("as it lay"), Turned::one(vec![0.5, 0.5, 0.0])),
+                (demo("turned"), turned),
+            ],
+        );
+        assert_eq!(ranked[0].demo.meta.id, "turned");
+        assert!(ranked[0].score > 0.99, "{}", ranked[0].score);
     }
 
     #[test]
@@ -276,9 +348,9 @@ mod tests {
             &live,
             kind,
             vec![
-                (demo("other"), vec![0.0, 0.0, 1.0]),
-                (demo("second"), vec![0.1, 1.0, 0.0]),
-                (demo("first"), vec![1.0, 0.05, 0.0]),
+                (demo("other"), Turned::one(vec![0.0, 0.0, 1.0])),
+                (demo("second"), Turned::one(vec![0.1, 1.0, 0.0])),
+                (demo("first"), Turned::one(vec![1.0, 0.05, 0.0])),
             ],
         );
         let ids: Vec<_> = ranked.iter().map(|r| r.demo.meta.id.as_str()).collect();

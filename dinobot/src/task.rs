@@ -8,6 +8,7 @@ use anyhow::{Context, Result, bail};
 use iceoryx2::port::subscriber::Subscriber;
 use motion::trajectory::{Trajectory, TrajectorySample};
 use nalgebra::Isometry3;
+use perception_proc::turns::Turned;
 use shm_types::bus::Ipc;
 use shm_types::topics::{Alignments, Heartbeats};
 use shm_types::{
@@ -418,7 +419,7 @@ fn retrieve(
             live.kind.name()
         ));
     }
-    let mut with_embeddings: Vec<(Demo, Vec<f32>)> = Vec::new();
+    let mut with_embeddings: Vec<(Demo, Turned)> = Vec::new();
     for d in demos {
         match retrieval::demo_embedding(&d, live.model_tag, live.kind, embedder) {
             Ok((e, computed)) => {

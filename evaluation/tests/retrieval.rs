@@ -3,6 +3,7 @@
 use dinobot::memory::Demo;
 use dinobot::retrieval::{DEFAULT_KIND, Embedder, RetrievalError, demo_embedding, rank};
 use perception_proc::config::PerceptionConfig;
+use perception_proc::turns::Turned;
 use shm_types::EmbeddingKind;
 
 /// The real model on a small fixed set: the tabletop bench's training demos (two per
@@ -70,7 +71,7 @@ fn retrieval_picks_the_same_class_demo_of_a_small_fixed_set() {
             .embed(&world.capture().unwrap(), DEFAULT_KIND)
             .unwrap();
         assert_eq!(live.kind, DEFAULT_KIND, "{}: {:?}", o.name(), live.fallback);
-        let with: Vec<(Demo, Vec<f32>)> = demos
+        let with: Vec<(Demo, Turned)> = demos
             .iter()
             .map(|d| {
                 let (e, _) = demo_embedding(d, tag, live.kind, &mut embedder).unwrap();
@@ -87,9 +88,12 @@ fn retrieval_picks_the_same_class_demo_of_a_small_fixed_set() {
             ranked.iter().map(|r| r.score).collect::<Vec<_>>()
         );
     }
-    // Computed once, then cached under the model and kind.
+    // Computed once, at every turn of the config, then cached under the model, kind and
+    // turns.
+    let turns = pcfg.retrieval_turns;
     for d in &demos {
-        assert!(d.cached_embedding(tag, DEFAULT_KIND).is_some());
+        let cached = d.cached_turned(tag, DEFAULT_KIND, turns).unwrap();
+        assert_eq!(cached.parts.len(), turns);
         let (_, computed) = demo_embedding(d, tag, DEFAULT_KIND, &mut embedder).unwrap();
         assert!(!computed);
     }
@@ -98,4 +102,57 @@ fn retrieval_picks_the_same_class_demo_of_a_small_fixed_set() {
         demo_embedding(&demos[0], tag ^ 1, EmbeddingKind::ObjectCrop, &mut embedder).unwrap_err();
     assert!(matches!(err, RetrievalError::OtherModel { .. }), "{err}");
     assert!(err.to_string().contains("same config"), "{err}");
+}
+
+/// The real model on one object: its demo crop turned by the yaw the live object lies at
+/// agrees with the live view best, by every kind made of the crop's patches (their turned
+/// foreground matches the turned pixels) and by more than the crop as it lay.
+#[test]
+fn a_demo_crop_turned_by_the_live_yaw_agrees_best() {
+    use evaluation::tabletop::{BenchObjects, setup};
+    use sim::teacher::{self, TeacherParams};
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let config = repo.join("dinobot.toml");
+    let scene_path = dinobot::showcase::scene_path(&config).unwrap();
+    let base: toml::Table = toml::from_str(&std::fs::read_to_string(&scene_path).unwrap()).unwrap();
+    let control = control_proc::config::load(&config).unwrap();
+    // The bench file's first mug: a handle, so no turn of it looks like another.
+    let objects = BenchObjects::load(&repo.join("bench/tabletop_objects.toml")).unwrap();
+    let mug = objects.objects.iter().find(|o| o.class == "mug").unwrap();
+    let mut world = setup::object_world(&base, &scene_path, &control, mug).unwrap();
+    let params = TeacherParams::default();
+    let pose = world.sim.scene.objects[0].world_pose();
+    world
+        .reset_arm(&teacher::bottleneck_pose(&pose, &params))
+        .unwrap();
+    let demo = world.capture().unwrap();
+    world
+        .sim
+        .scene
+        .set_object_pose(0, 0.0, 0.0, 60f64.to_radians())
+        .unwrap();
+    let live = world.capture().unwrap();
+    let pcfg = PerceptionConfig::load(&config).unwrap();
+    let mut perception = pcfg.open_session().unwrap();
+    let kinds = [EmbeddingKind::ObjectPatches, EmbeddingKind::ObjectPatchSet];
+    let turned = dinobot::retrieval::embed_turned(&mut perception, &demo, &kinds, 12).unwrap();
+    let mut best_turns = Vec::new();
+    for (kind, t) in kinds.iter().zip(&turned) {
+        assert_eq!(
+            (t.kind, t.fallback, t.turned.parts.len()),
+            (*kind, None, 12)
+        );
+        let live = dinobot::retrieval::embed_image(&mut perception, &live, *kind).unwrap();
+        let scores: Vec<f32> = (t.turned.parts.iter())
+            .map(|p| perception_proc::object_crop::similarity(*kind, &live.values, p))
+            .collect();
+        let best = (0..scores.len())
+            .max_by(|&a, &b| scores[a].total_cmp(&scores[b]))
+            .unwrap();
+        // 60° one way or the other, as the camera is mounted.
+        assert!([2, 10].contains(&best), "{kind:?}: {scores:?}");
+        assert!(scores[best] > scores[0] + 0.01, "{kind:?}: {scores:?}");
+        best_turns.push(best);
+    }
+    assert_eq!(best_turns[0], best_turns[1]);
 }

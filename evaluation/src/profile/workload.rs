@@ -8,6 +8,7 @@ use dinobot::memory::{Demo, DemoStore};
 use dinobot::retrieval;
 use dinobot::task::{self, SimObject, Timeouts};
 use nalgebra::{Isometry3, Vector3};
+use perception_proc::turns::Turned;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 use shm_types::{CommandKind, FixedStr, JobState, SupervisorCommand};
@@ -106,11 +107,13 @@ pub fn prepare(
     if !demos.is_empty() {
         client.reset_arm(&teacher::bottleneck_pose(&pose, &params))?;
         let live = client.embedding_after(shm_types::monotonic_ns(), timeouts.perception)?;
-        let usable: Vec<(Demo, Vec<f32>)> = demos
+        // The embedding cached at recording, as the demo lay: the workload needs a demo to
+        // servo to, not the best ranking.
+        let usable: Vec<(Demo, Turned)> = demos
             .into_iter()
             .filter_map(|d| {
                 d.cached_embedding(live.model_tag, live.kind)
-                    .map(|e| (d, e))
+                    .map(|e| (d, Turned::one(e)))
             })
             .collect();
         let ranked = retrieval::rank(live.as_slice(), live.kind, usable);

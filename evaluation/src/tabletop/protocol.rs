@@ -76,6 +76,7 @@ fn run_condition(config_path: &Path, opts: &Options) -> Result<Report, TabletopE
         perception,
         pacing: pcfg.pacing(),
         kind: pcfg.embedding.kind(),
+        retrieval_turns: pcfg.retrieval_turns,
         params: TeacherParams::default(),
         perception_ms: Vec::new(),
         bar,

@@ -15,9 +15,10 @@ use dinobot::memory::{Demo, DemoStore, NewDemo};
 use dinobot::retrieval;
 use indicatif::ProgressBar;
 use nalgebra::Isometry3;
-use perception_proc::object_crop::{self, Embedded};
+use perception_proc::object_crop::Embedded;
 use perception_proc::pacing::{Pacing, PacingConfig};
 use perception_proc::pipeline::{Bottleneck, Perception, view_of};
+use perception_proc::turns::Turned;
 use rand::{SeedableRng, rngs::StdRng};
 use shm_types::RgbdImage;
 use shm_types::{AlignmentEstimate, EmbeddingKind, JobState, Pose};
@@ -50,6 +51,8 @@ pub(super) struct Bench<'a> {
     pub(super) pacing: PacingConfig,
     /// The retrieval embedding (`[perception] embedding`, as `supervisor task` ranks by).
     pub(super) kind: EmbeddingKind,
+    /// Turns of a demo's crop retrieval compares at (`[perception] retrieval_turns`).
+    pub(super) retrieval_turns: usize,
     pub(super) params: TeacherParams,
     /// Every object of the split as its own world holds it: distractors are drawn from these.
     pub(super) pieces: Vec<SceneObject>,
@@ -117,9 +120,10 @@ impl Bench<'_> {
     fn start(&mut self, world: &mut Rig, demos: &[DinoDemo]) -> Result<bool, TabletopError> {
         let params = self.params;
         // Which blob is the object: by the embedding perception publishes (a patch set's
-        // mean), as perception picks the live object among several. A patch set ranks the
-        // demos better but also finds more in a distractor (dev split: 11 starts over one in
-        // 72 trials against 4).
+        // mean), as perception picks the live object among several, against the demos at
+        // their turns. A patch set ranks the demos better but also finds more in a
+        // distractor (dev split: 11 starts over one in 72 trials against 4); turned demos
+        // start over a distractor about as often as unturned ones (README).
         let kind = self.kind.published();
         let start = start::start_most_like(world, &params, |image| {
             let live = retrieval::embed_image(&mut self.perception, image, kind).ok()?;
@@ -128,12 +132,13 @@ impl Bench<'_> {
         Ok(start.is_some())
     }
 
-    /// The highest similarity of `live` to a demo's bottleneck embedding of its kind.
+    /// The highest similarity of `live` to a demo's bottleneck embedding of its kind, at
+    /// the demo's best turn.
     fn best_similarity(&mut self, live: &Embedded, demos: &[DinoDemo]) -> f32 {
         demos
             .iter()
-            .filter_map(|d| self.demo_embedding(d, live.kind))
-            .map(|e| object_crop::similarity(live.kind, &live.values, &e))
+            .filter_map(|d| self.demo_turned(d, live.kind))
+            .map(|e| e.similarity(live.kind, &live.values))
             .fold(f32::MIN, f32::max)
     }
 
@@ -153,6 +158,28 @@ impl Bench<'_> {
         Ok(nearest.is_some_and(|pose| world.go_to(pose, None) == JobState::Done))
     }
 
+    /// `demo`'s bottleneck embedding of `kind` at the bench's turns of its crop, as
+    /// `supervisor task` ranks demos by: cached, or computed from its bottleneck (with the
+    /// other kind the trials ask for, retrieval's or the start's, in the same crop passes).
+    fn demo_turned(&mut self, demo: &DinoDemo, kind: EmbeddingKind) -> Option<Turned> {
+        let (tag, turns) = (self.perception.model_tag(), self.retrieval_turns);
+        if let Some(e) = demo.demo.cached_turned(tag, kind, turns) {
+            return Some(e);
+        }
+        let mut kinds = vec![kind];
+        for k in [self.kind, self.kind.published()] {
+            if !kinds.contains(&k) {
+                kinds.push(k);
+            }
+        }
+        let image = &demo.bottleneck.image;
+        let all = retrieval::embed_turned(&mut self.perception, image, &kinds, turns).ok()?;
+        for (k, e) in kinds.iter().zip(&all) {
+            demo.demo.cache_turned(tag, *k, turns, &e.turned).ok()?;
+        }
+        all.into_iter().next().map(|e| e.turned)
+    }
+
     /// The drawn object's frame of bench object `i` where `world` has it now.
     fn frame_of(&self, world: &Rig, i: usize) -> Isometry3<f64> {
         frame::object_frame(&world.sim.scene.objects[0], &self.objects[i])
@@ -162,17 +189,6 @@ impl Bench<'_> {
     /// task` ranks by); None when the model failed on the image.
     fn perceive_embedding(&mut self, image: &RgbdImage) -> Option<Embedded> {
         retrieval::embed_image(&mut self.perception, image, self.kind).ok()
-    }
-
-    /// `demo`'s bottleneck embedding of `kind`: cached, or computed from its bottleneck.
-    fn demo_embedding(&mut self, demo: &DinoDemo, kind: EmbeddingKind) -> Option<Vec<f32>> {
-        let tag = self.perception.model_tag();
-        if let Some(e) = demo.demo.cached_embedding(tag, kind) {
-            return Some(e);
-        }
-        let e = retrieval::embed_image(&mut self.perception, &demo.bottleneck.image, kind).ok()?;
-        demo.demo.cache_embedding(tag, kind, &e.values).ok()?;
-        Some(e.values)
     }
 
     /// The teacher's demo at the area centre, yaw 0: bottleneck image, features, the
@@ -251,9 +267,9 @@ impl Bench<'_> {
             trial.outcome = "no embedding for the live view".into();
             return Ok(trial);
         };
-        let candidates: Vec<(Demo, Vec<f32>)> = demos
+        let candidates: Vec<(Demo, Turned)> = demos
             .iter()
-            .filter_map(|d| Some((d.demo.clone(), self.demo_embedding(d, embedded.kind)?)))
+            .filter_map(|d| Some((d.demo.clone(), self.demo_turned(d, embedded.kind)?)))
             .collect();
         let ranked = retrieval::rank(&embedded.values, embedded.kind, candidates);
         let Some(best) = ranked.first() else {
