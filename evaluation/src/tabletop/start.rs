@@ -105,30 +105,42 @@ pub fn coarse_start(
 pub fn start_most_like(
     world: &mut Rig,
     params: &TeacherParams,
-    mut likeness: impl FnMut(&RgbdImage) -> Option<f32>,
+    likeness: impl FnMut(&RgbdImage) -> Option<f32>,
 ) -> Result<Option<Isometry3<f64>>, TabletopError> {
+    let views = survey(world, params, likeness)?;
+    let best = views.iter().max_by(|a, b| a.1.total_cmp(&b.1));
+    Ok(best
+        .map(|&(pose, _)| pose)
+        .filter(|&pose| world.go_to(pose, None) == JobState::Done))
+}
+
+/// What `look` reads in the wrist view from the start height over each of the overview's
+/// blobs (largest first; blobs the arm does not reach, or whose view `look` has nothing
+/// for, are left out), with the start pose. With one blob it is not looked at: its start
+/// is the only one, and reads as `T::default()`.
+pub fn survey<T: Default>(
+    world: &mut Rig,
+    params: &TeacherParams,
+    mut look: impl FnMut(&RgbdImage) -> Option<T>,
+) -> Result<Vec<(Isometry3<f64>, T)>, TabletopError> {
     let starts = start_poses(world, params)?;
     if starts.len() < 2 {
         return Ok(starts
             .first()
-            .copied()
-            .filter(|&pose| world.go_to(pose, None) == JobState::Done));
+            .map(|&p| (p, T::default()))
+            .into_iter()
+            .collect());
     }
-    let mut best: Option<(f32, Isometry3<f64>)> = None;
+    let mut out = Vec::with_capacity(starts.len());
     for &pose in &starts {
         if world.go_to(pose, None) != JobState::Done {
             continue;
         }
-        let Some(score) = likeness(&world.capture()?) else {
-            continue;
-        };
-        if best.is_none_or(|b| score > b.0) {
-            best = Some((score, pose));
+        if let Some(seen) = look(&world.capture()?) {
+            out.push((pose, seen));
         }
     }
-    Ok(best
-        .map(|(_, pose)| pose)
-        .filter(|&pose| world.go_to(pose, None) == JobState::Done))
+    Ok(out)
 }
 
 /// Rig (x, y) of the largest blob's centroid; None when nothing is located.

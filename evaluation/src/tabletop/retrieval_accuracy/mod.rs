@@ -11,12 +11,22 @@
 //! its background painted grey, the crop's and the whole frame's CLS fused, and the mean of
 //! the crop's foreground patch descriptors.
 
+mod starts;
+mod table;
+
+pub use starts::{BlobRecord, START_VARIANTS, StartRecord, StartRule};
+use starts::{
+    START_KINDS, TurnedDemo, demo_similarities, start_record, start_rules, top_turned,
+    turned_similarity,
+};
+pub use table::table;
+
 use super::cli::SceneArgs;
 use super::clutter::{self, Episode};
 use super::objects::Role;
 use super::rig::Rig;
 use super::setup::{BenchSetup, object_world, progress_bar, sample_pose};
-use super::start::start_most_like;
+use super::start::survey;
 use super::{Options, TabletopError};
 use dinobot::retrieval::cosine;
 use perception_proc::object_crop::{self, Fallback};
@@ -24,10 +34,9 @@ use perception_proc::pick;
 use perception_proc::pipeline::{Perception, view_of};
 use rand::{SeedableRng, rngs::StdRng};
 use serde::Serialize;
-use shm_types::EmbeddingKind;
 use shm_types::RgbdImage;
+use shm_types::{EmbeddingKind, JobState};
 use sim::teacher::{self, TeacherParams};
-use std::fmt::Write;
 use std::path::Path;
 use std::time::Instant;
 
@@ -144,7 +153,9 @@ impl Variant {
 }
 
 /// A view embedded every way (`Variant::ALL` order) and whether it fell back to the whole
-/// frame (then every variant is the whole frame's CLS).
+/// frame (then every variant is the whole frame's CLS). Empty: not embedded (a start
+/// with one blob is not looked at).
+#[derive(Default)]
 struct Views {
     values: Vec<Vec<f32>>,
     fallback: Option<Fallback>,
@@ -163,6 +174,8 @@ pub struct ObjectRow {
     pub trials: usize,
     /// Right retrievals per variant (`Variant::ALL` order).
     pub correct: Vec<usize>,
+    /// Right retrievals per [`START_VARIANTS`] variant with the demos turned.
+    pub correct_turned: Vec<usize>,
     /// Trials whose live view had no object crop (embedded whole by every variant).
     pub fallbacks: usize,
     /// Trials whose object was not located in the overview (not counted).
@@ -190,6 +203,19 @@ pub struct VariantFigures {
     pub margin_median: Option<f64>,
 }
 
+/// Accuracy of one variant with the demos turned.
+#[derive(Debug, Clone, Serialize)]
+pub struct TurnedFigures {
+    /// The variant.
+    pub variant: Variant,
+    /// Over every trial.
+    pub overall: f64,
+    /// Over the training objects' trials.
+    pub train: f64,
+    /// Over the unseen objects' trials.
+    pub unseen: f64,
+}
+
 /// The figures of a run.
 #[derive(Debug, Clone, Serialize)]
 pub struct RetrievalReport {
@@ -197,6 +223,12 @@ pub struct RetrievalReport {
     pub objects: Vec<ObjectRow>,
     /// Per variant.
     pub variants: Vec<VariantFigures>,
+    /// Per [`START_VARIANTS`] variant, with the demos turned.
+    pub turned: Vec<TurnedFigures>,
+    /// Turns of the demos' crops (`[perception] retrieval_turns`).
+    pub turns: usize,
+    /// Ways of choosing the trial start's blob, side by side on the same views.
+    pub start_rules: Vec<StartRule>,
     /// The default embedding's accuracy per class of the live object, with the classes it
     /// retrieved instead.
     pub per_class: Vec<super::report::ClassRetrieval>,
@@ -212,6 +244,13 @@ pub struct RetrievalReport {
     pub distractors: usize,
     /// The demos whose bottleneck had no object crop, and why (embedded whole).
     pub demo_fallbacks: Vec<String>,
+    /// Every trial start among several blobs: each blob's similarity to every demo.
+    pub starts: Vec<StartRecord>,
+    /// The demos' classes, in the order of the similarities.
+    pub demo_classes: Vec<String>,
+    /// Each of [`START_VARIANTS`]' demo-by-demo similarities: how alike the demos are
+    /// among themselves (what a hubness correction reads).
+    pub demo_similarities: Vec<Vec<Vec<f32>>>,
     /// The embedding retrieval ranks by (`[perception] embedding`): the per-class figures
     /// and the timed default (the trial start chooses among blobs by the kind perception
     /// publishes for it, as `bench tabletop` does).
@@ -274,6 +313,8 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
     let (mut default_ms, mut whole_ms, mut rank_ms) = (Vec::new(), Vec::new(), Vec::new());
 
     let mut demos: Vec<(String, Views)> = Vec::new();
+    let mut turned: Vec<TurnedDemo> = Vec::new();
+    let turns = pcfg.retrieval_turns;
     let mut demo_fallbacks = Vec::new();
     for (k, (o, world)) in objects.iter().zip(&mut worlds).enumerate() {
         if o.role != Role::Train {
@@ -297,6 +338,8 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             demo_fallbacks.push(format!("{}: {why}", o.name()));
         }
         demos.push((o.class.clone(), views));
+        let t = dinobot::retrieval::embed_turned(&mut perception, &image, &START_KINDS, turns);
+        turned.push(t.map_err(|e| TabletopError::Invalid(e.to_string()))?);
         bar.inc(1);
     }
     // The same draws in the same order as `bench tabletop`: the same trial poses.
@@ -311,6 +354,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         .collect();
     let mut rows = Vec::new();
     let mut margins: Vec<Vec<f64>> = vec![Vec::new(); Variant::ALL.len()];
+    let mut starts = Vec::new();
     for (k, ((o, world), poses)) in objects.iter().zip(&mut worlds).zip(&poses).enumerate() {
         let mut row = ObjectRow {
             object: o.name(),
@@ -318,6 +362,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             role: o.role,
             trials: 0,
             correct: vec![0; Variant::ALL.len()],
+            correct_turned: vec![0; START_KINDS.len()],
             fallbacks: 0,
             not_started: 0,
             on_distractor: 0,
@@ -328,16 +373,41 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             world.sim.scene.set_object_pose(0, x, y, yaw.to_radians())?;
             let seed = Episode::Trial(n).seed(opts.seed, k);
             clutter::set_table(world, &pool, opts.condition, opts.area_m, seed)?;
-            // The tabletop's start: with distractors, over the blob most like a demo by
-            // the embedding perception publishes.
-            let start = start_most_like(world, &params, |image| {
-                let live = dinobot::retrieval::embed_image(&mut perception, image, published);
-                let live = live.ok()?;
-                let v = Variant::of_kind(live.kind);
-                (demos.iter())
-                    .map(|(_, d)| Variant::ALL[v].similarity(&live.values, &d.values[v]))
-                    .max_by(f32::total_cmp)
+            // The tabletop's start: with distractors, over the blob most like a demo (at
+            // its turns) by the embedding perception publishes. Every blob's view is
+            // embedded every way, so the start rules compare on the same views (`starts`).
+            let seen = survey(world, &params, |image| {
+                embed_all(&mut perception, image).ok()
             })?;
+            let p = Variant::of_kind(published);
+            let k = START_KINDS.iter().position(|&k| k == published);
+            let best = |views: &Views| {
+                let Some(live) = views.values.get(p) else {
+                    return f32::MIN;
+                };
+                match k {
+                    Some(k) => (turned.iter())
+                        .map(|t| turned_similarity(views, t, k))
+                        .fold(f32::MIN, f32::max),
+                    None => (demos.iter())
+                        .map(|(_, d)| Variant::ALL[p].similarity(live, &d.values[p]))
+                        .fold(f32::MIN, f32::max),
+                }
+            };
+            let chosen = (seen.iter())
+                .max_by(|a, b| best(&a.1).total_cmp(&best(&b.1)))
+                .map(|&(pose, _)| pose);
+            if seen.len() > 1 {
+                starts.push(start_record(
+                    o,
+                    n,
+                    &seen,
+                    &world.sim.scene.objects,
+                    &demos,
+                    &turned,
+                ));
+            }
+            let start = chosen.filter(|&pose| world.go_to(pose, None) == JobState::Done);
             let Some(start) = start else {
                 row.not_started += 1;
                 bar.inc(1);
@@ -360,7 +430,15 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             row.fallbacks += usize::from(views.fallback.is_some());
             row.on_distractor += usize::from(on_distractor);
             let v = Variant::of_kind(kind);
-            let top = timed(&mut rank_ms, || top_class(&views.values[v], v, &demos));
+            // What `supervisor task` ranks by: the default kind at the demos' turns.
+            let top = match START_KINDS.iter().position(|&k| k == kind) {
+                Some(k) => timed(&mut rank_ms, || top_turned(&views, k, &demos, &turned)),
+                None => timed(&mut rank_ms, || top_class(&views.values[v], v, &demos)),
+            };
+            for k in 0..START_KINDS.len() {
+                let right = top_turned(&views, k, &demos, &turned) == Some(o.class.as_str());
+                row.correct_turned[k] += usize::from(right && !on_distractor);
+            }
             if on_distractor {
                 row.retrieved.push(DISTRACTOR_START.to_string());
             } else if let Some(class) = top {
@@ -376,6 +454,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         rows.push(row);
     }
     bar.finish_and_clear();
+    let demo_similarities = demo_similarities(&demos);
     let variants = Variant::ALL
         .iter()
         .enumerate()
@@ -387,10 +466,22 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             margin_median: super::report::median(margins[v].iter().copied()),
         })
         .collect();
+    let turned_figures = (0..START_KINDS.len())
+        .map(|k| TurnedFigures {
+            variant: START_VARIANTS[k],
+            overall: accuracy_of(&rows, |r| r.correct_turned[k], |_| true),
+            train: accuracy_of(&rows, |r| r.correct_turned[k], |r| r.role == Role::Train),
+            unseen: accuracy_of(&rows, |r| r.correct_turned[k], |r| r.role == Role::Unseen),
+        })
+        .collect();
+    let start_rules = start_rules(&starts);
     let per_class = per_class(&rows);
     Ok(RetrievalReport {
         objects: rows,
         variants,
+        turned: turned_figures,
+        turns,
+        start_rules,
         per_class,
         trials: opts.trials,
         demos: demos.len(),
@@ -398,6 +489,9 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         noise: opts.condition.noise,
         distractors: opts.condition.distractors,
         demo_fallbacks,
+        starts,
+        demo_classes: demos.iter().map(|(c, _)| c.clone()).collect(),
+        demo_similarities,
         kind,
         embedding: kind.name(),
         input_size: pcfg.input_size,
@@ -522,122 +616,19 @@ fn judge(live: &[f32], v: usize, class: &str, demos: &[(String, Views)]) -> (boo
 }
 
 fn accuracy(rows: &[ObjectRow], v: usize, keep: impl Fn(&ObjectRow) -> bool) -> f64 {
+    accuracy_of(rows, |r| r.correct[v], keep)
+}
+
+fn accuracy_of(
+    rows: &[ObjectRow],
+    right: impl Fn(&ObjectRow) -> usize,
+    keep: impl Fn(&ObjectRow) -> bool,
+) -> f64 {
     let (right, n) = rows
         .iter()
         .filter(|r| keep(r))
-        .fold((0, 0), |(a, b), r| (a + r.correct[v], b + r.trials));
+        .fold((0, 0), |(a, b), r| (a + right(r), b + r.trials));
     if n == 0 { 0.0 } else { right as f64 / n as f64 }
-}
-
-/// The printed table: accuracy per object and variant, then per group, margins and the
-/// error ratios against the whole-frame CLS.
-pub fn table(r: &RetrievalReport) -> String {
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        "retrieval accuracy on the tabletop trials' start frames ({} trials per object, seed {}, {} px input, provider {}, sensor noise {}, {} distractors)",
-        r.trials,
-        r.seed,
-        r.input_size,
-        r.provider,
-        if r.noise { "on" } else { "off" },
-        r.distractors
-    );
-    let _ = write!(s, "{:<28} {:<10} {:<6}", "object", "class", "role");
-    for v in Variant::ALL {
-        let _ = write!(s, " {:>12}", v.name());
-    }
-    let _ = writeln!(s, "  fallback");
-    for o in &r.objects {
-        let role = match o.role {
-            Role::Train => "train",
-            Role::Unseen => "unseen",
-            Role::Distractor => "distractor",
-        };
-        let _ = write!(s, "{:<28} {:<10} {:<6}", o.object, o.class, role);
-        for c in &o.correct {
-            let _ = write!(s, " {:>12}", format!("{c}/{}", o.trials));
-        }
-        let _ = write!(s, "  {}", o.fallbacks);
-        if o.not_started > 0 {
-            let _ = write!(s, " ({} not located)", o.not_started);
-        }
-        if o.on_distractor > 0 {
-            let _ = write!(s, " ({} started over a distractor)", o.on_distractor);
-        }
-        let _ = writeln!(s);
-    }
-    let line = |s: &mut String, name: &str, f: &dyn Fn(&VariantFigures) -> String| {
-        let _ = write!(s, "{name:<46}");
-        for v in &r.variants {
-            let _ = write!(s, " {:>12}", f(v));
-        }
-        let _ = writeln!(s);
-    };
-    line(&mut s, "accuracy, all", &|v| format!("{:.3}", v.overall));
-    line(&mut s, "accuracy, train", &|v| format!("{:.3}", v.train));
-    line(&mut s, "accuracy, unseen", &|v| format!("{:.3}", v.unseen));
-    line(&mut s, "median margin (same - other class)", &|v| {
-        v.margin_median.map_or("-".into(), |m| format!("{m:+.3}"))
-    });
-    let whole_err = 1.0 - r.variants[0].overall;
-    line(&mut s, "errors vs whole (ratio)", &|v| {
-        let err = 1.0 - v.overall;
-        if err <= 0.0 {
-            "0 errors".into()
-        } else {
-            format!("{:.2}x", err / whole_err.max(f64::EPSILON))
-        }
-    });
-    let _ = writeln!(
-        s,
-        "retrieval by default (supervisor task, bench tabletop's DINOBot and VINN): `{}` = {}",
-        r.kind.name(),
-        Variant::ALL[Variant::of_kind(r.kind)].name()
-    );
-    let _ = writeln!(s, "per class of the live object, default embedding:");
-    for c in &r.per_class {
-        let confusions: Vec<String> = c
-            .confused_with
-            .iter()
-            .map(|(k, n)| format!("{k} x{n}"))
-            .collect();
-        let _ = writeln!(
-            s,
-            "  {:<12} {:.2} of {:>3}{}",
-            c.class,
-            c.accuracy,
-            c.trials,
-            if confusions.is_empty() {
-                String::new()
-            } else {
-                format!("; retrieved instead: {}", confusions.join(", "))
-            }
-        );
-    }
-    for d in &r.demo_fallbacks {
-        let _ = writeln!(s, "demo without an object crop (embedded whole): {d}");
-    }
-    let ms = |m: Option<f64>| m.map_or("-".into(), |m| format!("{m:.0} ms"));
-    let _ = writeln!(
-        s,
-        "one live view, median: default embedding {}, whole-frame CLS {}; ranking the {} \
-         demos by the default {}",
-        ms(r.default_ms_median),
-        ms(r.whole_ms_median),
-        r.demos,
-        r.rank_ms_median
-            .map_or("-".into(), |m| format!("{m:.1} ms"))
-    );
-    let _ = writeln!(
-        s,
-        "embedding every variant of one view: {} ms median; {:.0} s wall, load average {:.1} \
-         at the start",
-        r.embed_ms_median.map_or("-".into(), |m| format!("{m:.0}")),
-        r.wall_s,
-        r.load_average
-    );
-    s
 }
 
 #[cfg(test)]
@@ -671,8 +662,15 @@ mod tests {
         }
         let default = &r.variants[Variant::of_kind(r.kind)];
         assert_eq!(default.train, 1.0, "{}", table(&r));
+        // The demos turned, side by side, and each way of choosing the start's blob.
+        assert_eq!(r.turned.len(), START_VARIANTS.len());
+        assert_eq!(r.start_rules.len(), 2 * START_VARIANTS.len());
+        for rule in &r.start_rules {
+            assert!(rule.over_distractor <= rule.starts && rule.unseen_starts <= rule.starts);
+        }
         let json = serde_json::to_value(&r).unwrap();
         assert_eq!(json["distractors"], 2);
+        assert!(json["starts"].is_array());
         assert!(json["per_class"].is_array());
     }
 }

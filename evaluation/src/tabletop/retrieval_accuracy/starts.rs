@@ -1,0 +1,191 @@
+//! The trial start's blobs as `bench retrieval` records them, and the ways of choosing
+//! among them side by side; the demos' turned embeddings ([`perception_proc::turns`]) and
+//! what a live view scores against them.
+
+use super::{Variant, Views};
+use crate::tabletop::objects::{BenchObject, Role};
+use perception_proc::object_crop::TurnedEmbedding;
+use serde::Serialize;
+use shm_types::EmbeddingKind;
+
+/// The variants a trial start's blobs are recorded by, and that are also measured with the
+/// demos turned ([`perception_proc::turns`]): the patch mean (what perception publishes),
+/// the patch set with the crop CLS, and the crop CLS.
+pub const START_VARIANTS: [Variant; 3] = [
+    Variant::ForegroundMean,
+    Variant::PatchMatchPlusCrop,
+    Variant::Crop,
+];
+/// The embedding kind of a [`START_VARIANTS`] variant.
+pub(super) fn kind_of(v: Variant) -> EmbeddingKind {
+    START_VARIANTS
+        .iter()
+        .position(|&a| a == v)
+        .map_or(EmbeddingKind::Whole, |k| START_KINDS[k])
+}
+
+/// The embedding kinds of [`START_VARIANTS`].
+pub(super) const START_KINDS: [EmbeddingKind; 3] = [
+    EmbeddingKind::ObjectPatches,
+    EmbeddingKind::ObjectPatchSet,
+    EmbeddingKind::ObjectCrop,
+];
+
+/// A demo's [`START_KINDS`] embeddings at each turn of its crop (`[perception]
+/// retrieval_turns`).
+pub(super) type TurnedDemo = Vec<TurnedEmbedding>;
+
+/// The similarity of `live` (embedded every way) to a turned demo by [`START_KINDS`]' `k`:
+/// its best turn; a demo whose crop fell back compares as it does unturned.
+pub(super) fn turned_similarity(live: &Views, demo: &TurnedDemo, k: usize) -> f32 {
+    let v = Variant::of_kind(START_KINDS[k]);
+    match demo.get(k) {
+        Some(t) if t.fallback.is_none() => t.turned.similarity(START_KINDS[k], &live.values[v]),
+        // Every variant of a fallen-back view is its whole-frame CLS.
+        Some(t) => t.turned.similarity(EmbeddingKind::Whole, &live.values[v]),
+        None => 0.0,
+    }
+}
+
+/// One trial start among several blobs, as seen from each blob's start.
+#[derive(Debug, Clone, Serialize)]
+pub struct StartRecord {
+    /// The trial's object.
+    pub object: String,
+    /// Its class.
+    pub class: String,
+    /// Train or unseen.
+    pub role: Role,
+    /// Trial number.
+    pub trial: usize,
+    /// Per blob (largest first).
+    pub blobs: Vec<BlobRecord>,
+}
+
+/// A blob of a trial start.
+#[derive(Debug, Clone, Serialize)]
+pub struct BlobRecord {
+    /// Whether its start lies over a distractor rather than the object.
+    pub on_distractor: bool,
+    /// Per [`START_VARIANTS`] variant, the similarity to each demo.
+    pub similarities: Vec<Vec<f32>>,
+    /// Per [`START_VARIANTS`] variant, the similarity to each demo at its best turn.
+    pub turned: Vec<Vec<f32>>,
+}
+
+pub(super) fn start_record(
+    o: &BenchObject,
+    trial: usize,
+    seen: &[(nalgebra::Isometry3<f64>, Views)],
+    objects: &[sim::scene::SceneObject],
+    demos: &[(String, Views)],
+    turned: &[TurnedDemo],
+) -> StartRecord {
+    let blobs = (seen.iter())
+        .map(|(pose, views)| {
+            let at = pose.translation.vector;
+            BlobRecord {
+                turned: (0..START_KINDS.len())
+                    .map(|k| {
+                        (turned.iter())
+                            .map(|t| turned_similarity(views, t, k))
+                            .collect()
+                    })
+                    .collect(),
+                on_distractor: sim::clutter::on_distractor(objects, [at.x, at.y]),
+                similarities: START_VARIANTS
+                    .iter()
+                    .map(|&v| {
+                        let i = Variant::ALL.iter().position(|&a| a == v).unwrap_or(0);
+                        (demos.iter())
+                            .map(|(_, d)| v.similarity(&views.values[i], &d.values[i]))
+                            .collect()
+                    })
+                    .collect(),
+            }
+        })
+        .collect();
+    StartRecord {
+        object: o.name(),
+        class: o.class.clone(),
+        role: o.role,
+        trial,
+        blobs,
+    }
+}
+
+pub(super) fn demo_similarities(demos: &[(String, Views)]) -> Vec<Vec<Vec<f32>>> {
+    (START_VARIANTS.iter())
+        .map(|&v| {
+            let i = Variant::ALL.iter().position(|&a| a == v).unwrap_or(0);
+            (demos.iter())
+                .map(|(_, a)| {
+                    (demos.iter())
+                        .map(|(_, b)| v.similarity(&a.values[i], &b.values[i]))
+                        .collect()
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// How often one way of choosing the start's blob chose a distractor, over the trial
+/// starts among several blobs: the blob most like a demo by a variant, with the demos as
+/// they lay or turned.
+#[derive(Debug, Clone, Serialize)]
+pub struct StartRule {
+    /// The variant blobs are compared to the demos by.
+    pub variant: Variant,
+    /// Whether the demos are turned.
+    pub turned: bool,
+    /// Starts over a distractor, of every object.
+    pub over_distractor: usize,
+    /// Of those, on an unseen object.
+    pub unseen_over_distractor: usize,
+    /// Starts among several blobs (every object; the unseen ones' share follows).
+    pub starts: usize,
+    /// Starts among several blobs on an unseen object.
+    pub unseen_starts: usize,
+}
+
+/// Each start rule's starts over a distractor in `starts`.
+pub(super) fn start_rules(starts: &[StartRecord]) -> Vec<StartRule> {
+    let mut out = Vec::new();
+    for turned in [false, true] {
+        for (k, &variant) in START_VARIANTS.iter().enumerate() {
+            let score = |b: &BlobRecord| {
+                let s = if turned { &b.turned } else { &b.similarities };
+                s[k].iter().copied().fold(f32::MIN, f32::max)
+            };
+            let wrong = |r: &StartRecord| {
+                (r.blobs.iter())
+                    .max_by(|a, b| score(a).total_cmp(&score(b)))
+                    .is_some_and(|b| b.on_distractor)
+            };
+            let unseen = |r: &&StartRecord| r.role == Role::Unseen;
+            out.push(StartRule {
+                variant,
+                turned,
+                over_distractor: starts.iter().filter(|r| wrong(r)).count(),
+                unseen_over_distractor: starts.iter().filter(unseen).filter(|r| wrong(r)).count(),
+                starts: starts.len(),
+                unseen_starts: starts.iter().filter(unseen).count(),
+            });
+        }
+    }
+    out
+}
+
+/// The class of the demo nearest to `live` by [`START_KINDS`]' `k` at the demos' best
+/// turns.
+pub(super) fn top_turned<'a>(
+    live: &Views,
+    k: usize,
+    demos: &'a [(String, Views)],
+    turned: &[TurnedDemo],
+) -> Option<&'a str> {
+    (demos.iter().zip(turned))
+        .map(|((c, _), t)| (c.as_str(), turned_similarity(live, t, k)))
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(c, _)| c)
+}
