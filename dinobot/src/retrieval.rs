@@ -9,10 +9,10 @@
 
 use crate::memory::{Demo, MemoryError};
 use perception_proc::config::PerceptionConfig;
-use perception_proc::object_crop::{self, Embedded, TurnedEmbedding};
+use perception_proc::object_crop::{self, Embedded};
 use perception_proc::pick;
 use perception_proc::pipeline::{Perception, PerceptionError, view_of};
-use perception_proc::turns::{self, Turned};
+use perception_proc::turns::{self, Turned, TurnedEmbedding};
 use shm_types::EmbeddingKind;
 use shm_types::RgbdImage;
 use std::path::{Path, PathBuf};
@@ -141,7 +141,7 @@ pub fn embed_image(
 }
 
 /// A demo bottleneck `image`'s embedding of each of `kinds` at `turns` turns of its crop
-/// ([`object_crop::embed_turned`]: one crop pass a turn), of the object under the gripper
+/// ([`turns::embed_turned`]: one crop pass a turn), of the object under the gripper
 /// when it shows several.
 pub fn embed_turned(
     perception: &mut Perception,
@@ -153,7 +153,7 @@ pub fn embed_turned(
     let (features, _) = perception.features(&view)?;
     let wfc = image.world_from_camera;
     let aim = pick::grasp_px(image, perception.sight(&view).plane);
-    Ok(object_crop::embed_turned(
+    Ok(turns::embed_turned(
         perception,
         &features,
         &view,

@@ -27,7 +27,6 @@ use crate::patch_sets;
 use crate::pick;
 use crate::pipeline::{CROP_MARGIN, Perception, PerceptionError};
 use crate::preprocess::CropMap;
-use crate::turns::{self, Turned};
 use crate::view::{self, AlignConfig, AlignError, PreparedView};
 use nalgebra::Isometry3;
 use shm_types::EmbeddingKind;
@@ -279,7 +278,11 @@ pub fn object_rows(features: &Features, mask: &[bool]) -> Vec<f32> {
 
 /// The `kind` embedding of a crop whose object patches are `mask` (None: none found); None
 /// when the kind needs object patches and there are none.
-fn values_of(kind: EmbeddingKind, crop: &Features, mask: Option<&[bool]>) -> Option<Vec<f32>> {
+pub(crate) fn values_of(
+    kind: EmbeddingKind,
+    crop: &Features,
+    mask: Option<&[bool]>,
+) -> Option<Vec<f32>> {
     match kind {
         EmbeddingKind::ObjectPatches => mask.and_then(|m| mean_descriptor(crop, m)),
         EmbeddingKind::ObjectPatchSet => mask.and_then(|m| patch_set(crop, m)),
@@ -288,87 +291,6 @@ fn values_of(kind: EmbeddingKind, crop: &Features, mask: Option<&[bool]>) -> Opt
             .map(|mean| fused(&mean, &crop.cls)),
         _ => Some(crop.cls.clone()),
     }
-}
-
-/// A demo's embedding of one kind at each turn of its crop ([`crate::turns`]).
-#[derive(Debug, Clone, PartialEq)]
-pub struct TurnedEmbedding {
-    /// The kind it is: `Whole` after a fallback, as for [`Embedded`].
-    pub kind: EmbeddingKind,
-    /// One part per turn (one only after a fallback or for the whole-frame kind).
-    pub turned: Turned,
-    /// Why the crop fell back to the whole frame, if it did.
-    pub fallback: Option<Fallback>,
-}
-
-/// [`embed_near`] for a demo's bottleneck, of each of `kinds`, at each of `turns_deg` of its
-/// crop: the crop's pixels and its object patches turned about the crop's centre, one crop
-/// pass a turn shared by the kinds. A kind that falls back (no window, no object patches)
-/// is the whole frame's CLS, once.
-pub fn embed_turned(
-    perception: &mut Perception,
-    features: &Features,
-    rgbd: &RgbdView<'_>,
-    world_from_camera: Option<&Isometry3<f64>>,
-    (kinds, aim): (&[EmbeddingKind], (f64, f64)),
-    turns_deg: &[f64],
-) -> Result<Vec<TurnedEmbedding>, PerceptionError> {
-    let whole = |why: Option<Fallback>| TurnedEmbedding {
-        kind: EmbeddingKind::Whole,
-        turned: Turned::one(features.cls.clone()),
-        fallback: why,
-    };
-    let sight = perception.sight(rgbd);
-    let object = pick::demo_object(&sight, aim).map(|c| &c.cells);
-    let window = match find_window_of(perception, features, rgbd, world_from_camera, object)? {
-        Ok(w) => w,
-        Err(why) => return Ok(kinds.iter().map(|_| whole(Some(why))).collect()),
-    };
-    let crop = crop_features(perception, rgbd, &window)?;
-    let mask = foreground_mask(perception, &crop, rgbd, world_from_camera, &window);
-    let mut parts: Vec<Vec<Vec<f32>>> = vec![Vec::new(); kinds.len()];
-    let mut pixels = rgbd.rgb.to_vec();
-    for &deg in turns_deg {
-        let angle = deg.to_radians();
-        let turned_crop;
-        let (crop_t, mask_t) = if deg == 0.0 {
-            (&crop, mask.clone())
-        } else {
-            let size = (rgbd.width, rgbd.height);
-            crate::yaw_check::turn_window(rgbd.rgb, size, &window.map, angle, &mut pixels);
-            let (f, _) =
-                perception
-                    .dino()
-                    .features_in(&pixels, rgbd.width, rgbd.height, window.map)?;
-            let m = mask.as_ref().map(|m| turns::turn_mask(m, f.grid, angle));
-            turned_crop = f;
-            (&turned_crop, m)
-        };
-        for (k, &kind) in kinds.iter().enumerate() {
-            // A turn whose object patches all left the crop adds no part.
-            if kind != EmbeddingKind::Whole
-                && let Some(v) = values_of(kind, crop_t, mask_t.as_deref())
-            {
-                parts[k].push(v);
-            }
-        }
-    }
-    Ok(kinds
-        .iter()
-        .zip(parts)
-        .map(|(&kind, parts)| match kind {
-            EmbeddingKind::Whole => whole(None),
-            // No part at the crop as it is: it falls back as [`embed_window`] does.
-            _ if values_of(kind, &crop, mask.as_deref()).is_none() => {
-                whole(Some(Fallback::NoForeground))
-            }
-            _ => TurnedEmbedding {
-                kind,
-                turned: Turned { parts },
-                fallback: None,
-            },
-        })
-        .collect())
 }
 
 fn embed_window(

@@ -4,7 +4,7 @@
 
 use super::{Variant, Views};
 use crate::tabletop::objects::{BenchObject, Role};
-use perception_proc::object_crop::TurnedEmbedding;
+use perception_proc::turns::TurnedEmbedding;
 use serde::Serialize;
 use shm_types::EmbeddingKind;
 
