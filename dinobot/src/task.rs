@@ -464,7 +464,7 @@ fn retrieve(
 /// How far the arm rises to look again when the view holds no object crop to embed: from
 /// the demo's start height (camera 0.43 m above the table) to perception's default
 /// `search_height_m` (0.65 m), where the view on the table is half as wide again.
-const LOOK_WIDER_RISE_M: f64 = 0.22;
+pub const LOOK_WIDER_RISE_M: f64 = 0.22;
 
 /// The embedding of a wider view, the arm raised from `here` (at rest) by
 /// [`LOOK_WIDER_RISE_M`], for a `first` embedding that fell back from the object's crop

@@ -11,6 +11,7 @@
 use super::TabletopError;
 use super::rig::Rig;
 use super::setup::tool_down;
+use dinobot::task::LOOK_WIDER_RISE_M;
 use nalgebra::{Isometry3, Point3, Translation3};
 use shm_types::{JobState, RgbdImage};
 use sim::teacher::{self, TeacherParams};
@@ -99,8 +100,8 @@ pub fn coarse_start(
 }
 
 /// The trial start with distractors: over the overview's blob whose wrist view from the
-/// start height `likeness` scores highest (None: the view has no score), or the only blob
-/// when there is one (the old start exactly). The start pose reached; None when nothing is
+/// start height `likeness` scores highest (None: the view has no score; then from higher up,
+/// [`survey`]), or the only blob when there is one (the old start exactly). The start pose reached; None when nothing is
 /// located, no view has a score or the arm does not get there.
 pub fn start_most_like(
     world: &mut Rig,
@@ -115,9 +116,9 @@ pub fn start_most_like(
 }
 
 /// What `look` reads in the wrist view from the start height over each of the overview's
-/// blobs (largest first; blobs the arm does not reach, or whose view `look` has nothing
-/// for, are left out), with the start pose. With one blob it is not looked at: its start
-/// is the only one, and reads as `T::default()`.
+/// blobs (largest first), with the pose it was read from ([`look_from`]; blobs the arm
+/// reaches no view of, or whose views `look` has nothing for, are left out). With one blob
+/// it is not looked at: its start is the only one, and reads as `T::default()`.
 pub fn survey<T: Default>(
     world: &mut Rig,
     params: &TeacherParams,
@@ -133,14 +134,32 @@ pub fn survey<T: Default>(
     }
     let mut out = Vec::with_capacity(starts.len());
     for &pose in &starts {
-        if world.go_to(pose, None) != JobState::Done {
+        out.extend(look_from(world, pose, &mut look)?);
+    }
+    Ok(out)
+}
+
+/// What `look` reads from `pose`, or, when it reads nothing there (the object filling the
+/// view has no crop to embed), from [`LOOK_WIDER_RISE_M`] higher, as `supervisor task`
+/// looks wider: a view that fell back to the whole frame scores another embedding than the
+/// rest, and no likeness compares the two. With the pose read from; None when neither view
+/// reads or the arm reaches neither.
+fn look_from<T>(
+    world: &mut Rig,
+    pose: Isometry3<f64>,
+    look: &mut impl FnMut(&RgbdImage) -> Option<T>,
+) -> Result<Option<(Isometry3<f64>, T)>, TabletopError> {
+    let mut wider = pose;
+    wider.translation.vector.z += LOOK_WIDER_RISE_M;
+    for at in [pose, wider] {
+        if world.go_to(at, None) != JobState::Done {
             continue;
         }
         if let Some(seen) = look(&world.capture()?) {
-            out.push((pose, seen));
+            return Ok(Some((at, seen)));
         }
     }
-    Ok(out)
+    Ok(None)
 }
 
 /// Rig (x, y) of the largest blob's centroid; None when nothing is located.

@@ -125,9 +125,10 @@ impl Bench<'_> {
         // distractor (dev split: 11 starts over one in 72 trials against 4); turned demos
         // start over a distractor about as often as unturned ones (README).
         let kind = self.kind.published();
+        // A view that fell back to the whole frame has no score: it is looked at wider.
         let start = start::start_most_like(world, &params, |image| {
             let live = retrieval::embed_image(&mut self.perception, image, kind).ok()?;
-            Some(self.best_similarity(&live, demos))
+            (live.kind == kind).then(|| self.best_similarity(&live, demos))
         })?;
         Ok(start.is_some())
     }

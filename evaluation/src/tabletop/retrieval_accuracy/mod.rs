@@ -376,8 +376,9 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             // The tabletop's start: with distractors, over the blob most like a demo (at
             // its turns) by the embedding perception publishes. Every blob's view is
             // embedded every way, so the start rules compare on the same views (`starts`).
+            // A view that fell back to the whole frame has no score there (as the tabletop's).
             let seen = survey(world, &params, |image| {
-                embed_all(&mut perception, image).ok()
+                (embed_all(&mut perception, image).ok()).filter(|v| v.fallback.is_none())
             })?;
             let p = Variant::of_kind(published);
             let k = START_KINDS.iter().position(|&k| k == published);
