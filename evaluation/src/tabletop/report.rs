@@ -44,6 +44,9 @@ pub struct Trial {
     pub grasped_distractor: bool,
     /// DINOBot: the servo settled unverified (`control.servo.settle_estimates`) and the replay ran.
     pub settled: bool,
+    /// DINOBot: the servo claimed convergence (ended `Done`: a confident estimate within
+    /// the converge limits) and the replay ran.
+    pub claimed: bool,
     /// How the run ended, for the log ("servo Failed", "replay Done", ...).
     pub outcome: String,
 }
@@ -65,6 +68,7 @@ impl Trial {
             retrieved_class: None,
             grasped_distractor: false,
             settled: false,
+            claimed: false,
             outcome: String::new(),
         }
     }
@@ -99,6 +103,9 @@ pub struct Stats {
     /// Settled trials that failed: the unverified pose was outside the tolerance (the
     /// settle rule's false convergences).
     pub settled_failures: usize,
+    /// Trials whose servo claimed convergence and that failed the judge: false
+    /// convergences (the arm went on sure of a wrong pose; the targets want none).
+    pub false_convergences: usize,
 }
 
 /// Median of the finite values ([`node::stats::median`]).
@@ -126,6 +133,7 @@ impl Stats {
             distractor_grasps: all.iter().filter(|t| t.grasped_distractor).count(),
             settled: all.iter().filter(|t| t.settled).count(),
             settled_failures: all.iter().filter(|t| t.settled && !t.success).count(),
+            false_convergences: all.iter().filter(|t| t.claimed && !t.success).count(),
         }
     }
 }
@@ -465,6 +473,12 @@ pub fn table(r: &Report) -> String {
         opt(r.perception_ms_median, 0),
         r.wall_s
     );
+    let _ = writeln!(
+        out,
+        "false convergence (the servo claimed, the judge failed it): DINOBot train {}, unseen {} \
+         (target 0)",
+        r.dinobot.train.false_convergences, r.dinobot.unseen.false_convergences
+    );
     for (group, s) in [("train", &r.dinobot.train), ("unseen", &r.dinobot.unseen)] {
         if s.settled > 0 {
             let _ = writeln!(
@@ -603,6 +617,7 @@ mod tests {
                 .then(|| if object == 1 { "pear" } else { "apple" }.to_string()),
             grasped_distractor: object == 1 && !success,
             settled: method == Method::Dinobot && object == 1,
+            claimed: method == Method::Dinobot && object == 0,
             outcome: String::new(),
         }
     }
@@ -629,6 +644,11 @@ mod tests {
         // The unseen trial settled unverified and succeeded: settled, no settled failure.
         assert_eq!((d.unseen.settled, d.unseen.settled_failures), (1, 0));
         assert_eq!(d.train.settled, 0);
+        // Both training trials claimed; the one the judge failed is a false convergence.
+        assert_eq!(
+            (d.train.false_convergences, d.unseen.false_convergences),
+            (1, 0)
+        );
         assert_eq!(d.objects[1].stats.trials, 1);
         let v = method_report(&trials, Method::Vinn, &objects);
         assert_eq!(v.train.success_rate, 0.0);

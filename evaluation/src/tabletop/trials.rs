@@ -322,6 +322,7 @@ impl Bench<'_> {
             return Ok(trial);
         }
         trial.settled = servo_state == JobState::Settled;
+        trial.claimed = servo_state == JobState::Done;
         // Replay the retrieved demo's recorded motion.
         let mut motion = Motion::default();
         let replay = world.replay(&demo.demo.trajectory_path(), Some(&mut motion))?;
