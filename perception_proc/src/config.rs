@@ -29,10 +29,10 @@
 //! refine = true                 # coarse to fine: re-image a crop around the object (stage 1)
 //! lean_crop = true              # the crop's pass stops at the descriptor block (no CLS or
 //!                               # saliency; the crop's foreground is depth above the table)
-//! outline_cues = true           # refined estimates on another object of the class turned by
-//!                               # the depth outlines (handles, major axes, mirror axes: shapes
-//!                               # of mugs, pears, apples); false = no class-shaped rule turns
-//!                               # them (the outlines' centroids still fix the translation)
+//! outline_cues = false          # true: refined estimates on another object of the class turned
+//!                               # by the depth outlines (handles, major axes, mirror axes:
+//!                               # shapes of mugs, pears, apples), whose confidence may claim;
+//!                               # off by default: they claimed on wrong poses (README)
 //! pick_objects = true           # several objects above the table: align to the one DINO
 //!                               # agrees is the demo's (false = all of them as one object)
 //! yaw_check = false             # refined estimates that are not pixel-aligned checked against
@@ -185,6 +185,7 @@ pub struct PerceptionConfig {
     pub lean_crop: bool,
     /// Refined estimates that are not photometric are corrected by the objects' depth
     /// outlines (`cues`): rules shaped for handles, elongated and mirror-symmetric bodies.
+    /// Off by default: their confidence claimed on wrong poses after a wrong retrieval.
     pub outline_cues: bool,
     /// With several objects above the table, pick the demonstrated one (`pick`).
     pub pick_objects: bool,
@@ -262,7 +263,7 @@ impl Default for PerceptionConfig {
             log_binned: a.log_binned,
             refine: a.refine,
             lean_crop: d.lean_crop,
-            outline_cues: true,
+            outline_cues: false,
             pick_objects: true,
             yaw_check: false,
             search_height_m: a.search_height_m,
@@ -601,11 +602,11 @@ mod tests {
     }
 
     #[test]
-    fn outline_cues_are_on_by_default_and_can_be_switched_off() {
+    fn outline_cues_are_off_by_default_and_can_be_switched_on() {
         let p = Path::new("d.toml");
-        assert!(PerceptionConfig::from_toml("", p).unwrap().outline_cues);
-        let text = "[perception]\noutline_cues = false\n";
-        assert!(!PerceptionConfig::from_toml(text, p).unwrap().outline_cues);
+        assert!(!PerceptionConfig::from_toml("", p).unwrap().outline_cues);
+        let text = "[perception]\noutline_cues = true\n";
+        assert!(PerceptionConfig::from_toml(text, p).unwrap().outline_cues);
         assert!(!PerceptionConfig::from_toml("", p).unwrap().yaw_check);
         let text = "[perception]\nyaw_check = true\n";
         assert!(PerceptionConfig::from_toml(text, p).unwrap().yaw_check);
