@@ -189,6 +189,16 @@ pub struct ClassRetrieval {
     pub confused_with: Vec<(String, usize)>,
 }
 
+impl ClassRetrieval {
+    /// The confusions as the reports print them: "class xN, ..." (empty without any).
+    pub fn confusions(&self) -> String {
+        let each: Vec<String> = (self.confused_with.iter())
+            .map(|(k, n)| format!("{k} x{n}"))
+            .collect();
+        each.join(", ")
+    }
+}
+
 /// How the bench was run (printed and written with the figures).
 #[derive(Debug, Clone, Serialize)]
 pub struct Settings {
@@ -443,18 +453,13 @@ pub fn table(r: &Report) -> String {
         .iter()
         .filter(|c| !c.confused_with.is_empty())
     {
-        let confusions: Vec<String> = c
-            .confused_with
-            .iter()
-            .map(|(k, n)| format!("{k} x{n}"))
-            .collect();
         let _ = writeln!(
             out,
             "retrieval on {}: {:.2} of {}, retrieved instead: {}",
             c.class,
             c.accuracy,
             c.trials,
-            confusions.join(", ")
+            c.confusions()
         );
     }
     let _ = writeln!(

@@ -104,21 +104,16 @@ pub fn table(r: &RetrievalReport) -> String {
     );
     let _ = writeln!(s, "per class of the live object, default embedding:");
     for c in &r.per_class {
-        let confusions: Vec<String> = c
-            .confused_with
-            .iter()
-            .map(|(k, n)| format!("{k} x{n}"))
-            .collect();
         let _ = writeln!(
             s,
             "  {:<12} {:.2} of {:>3}{}",
             c.class,
             c.accuracy,
             c.trials,
-            if confusions.is_empty() {
+            if c.confused_with.is_empty() {
                 String::new()
             } else {
-                format!("; retrieved instead: {}", confusions.join(", "))
+                format!("; retrieved instead: {}", c.confusions())
             }
         );
     }
