@@ -8,7 +8,10 @@
 //! a live view scores by the best: the live object lies at another yaw than the demo's.
 
 use crate::memory::{Demo, MemoryError};
+use nalgebra::Isometry3;
 use perception_proc::config::PerceptionConfig;
+use perception_proc::geometry::RgbdView;
+use perception_proc::model::Features;
 use perception_proc::object_crop::{self, Embedded};
 use perception_proc::pick;
 use perception_proc::pipeline::{Perception, PerceptionError, view_of};
@@ -51,6 +54,8 @@ pub enum RetrievalError {
 pub struct Embedder {
     config: PathBuf,
     perception: Option<Perception>,
+    /// `[perception] retrieval_turns`, read once (every demo asks).
+    turns: Option<usize>,
 }
 
 impl Embedder {
@@ -59,6 +64,7 @@ impl Embedder {
         Self {
             config: config.to_path_buf(),
             perception: None,
+            turns: None,
         }
     }
 
@@ -67,6 +73,7 @@ impl Embedder {
         Self {
             config: PathBuf::new(),
             perception: Some(perception),
+            turns: None,
         }
     }
 
@@ -89,12 +96,18 @@ impl Embedder {
     }
 
     /// Turns of a demo's crop retrieval compares at: `[perception] retrieval_turns` of the
-    /// config (the default for an embedder on an open model).
-    pub fn turns(&self) -> Result<usize, RetrievalError> {
-        if self.config.as_os_str().is_empty() {
-            return Ok(PerceptionConfig::default().retrieval_turns);
+    /// config (the default for an embedder on an open model), read on first use.
+    pub fn turns(&mut self) -> Result<usize, RetrievalError> {
+        if let Some(turns) = self.turns {
+            return Ok(turns);
         }
-        Ok(PerceptionConfig::load(&self.config)?.retrieval_turns)
+        let turns = if self.config.as_os_str().is_empty() {
+            PerceptionConfig::default().retrieval_turns
+        } else {
+            PerceptionConfig::load(&self.config)?.retrieval_turns
+        };
+        self.turns = Some(turns);
+        Ok(turns)
     }
 
     /// A demo bottleneck `image`'s `kind` embedding at `turns` turns of its crop
@@ -126,18 +139,29 @@ pub fn embed_image(
     image: &RgbdImage,
     kind: EmbeddingKind,
 ) -> Result<Embedded, RetrievalError> {
+    at_grasp(perception, image, |p, features, view, wfc, aim| {
+        object_crop::embed_near(p, features, view, wfc, kind, aim)
+    })
+}
+
+/// `embed` run on `image`'s whole-frame features, view and camera pose, aimed at the
+/// object under the gripper ([`pick::grasp_px`]).
+fn at_grasp<T>(
+    perception: &mut Perception,
+    image: &RgbdImage,
+    embed: impl FnOnce(
+        &mut Perception,
+        &Features,
+        &RgbdView<'_>,
+        Option<&Isometry3<f64>>,
+        (f64, f64),
+    ) -> Result<T, PerceptionError>,
+) -> Result<T, RetrievalError> {
     let view = view_of(image);
     let (features, _) = perception.features(&view)?;
     let wfc = image.world_from_camera;
     let aim = pick::grasp_px(image, perception.sight(&view).plane);
-    Ok(object_crop::embed_near(
-        perception,
-        &features,
-        &view,
-        wfc.as_ref(),
-        kind,
-        aim,
-    )?)
+    Ok(embed(perception, &features, &view, wfc.as_ref(), aim)?)
 }
 
 /// A demo bottleneck `image`'s embedding of each of `kinds` at `turns` turns of its crop
@@ -149,18 +173,16 @@ pub fn embed_turned(
     kinds: &[EmbeddingKind],
     turns: usize,
 ) -> Result<Vec<TurnedEmbedding>, RetrievalError> {
-    let view = view_of(image);
-    let (features, _) = perception.features(&view)?;
-    let wfc = image.world_from_camera;
-    let aim = pick::grasp_px(image, perception.sight(&view).plane);
-    Ok(turns::embed_turned(
-        perception,
-        &features,
-        &view,
-        wfc.as_ref(),
-        (kinds, aim),
-        &turns::turns_deg(turns),
-    )?)
+    at_grasp(perception, image, |p, features, view, wfc, aim| {
+        turns::embed_turned(
+            p,
+            features,
+            view,
+            wfc,
+            (kinds, aim),
+            &turns::turns_deg(turns),
+        )
+    })
 }
 
 /// The `kind` embedding of each object `image` shows ([`object_crop::embed_each`]: one per

@@ -193,10 +193,22 @@ pub fn embed_near(
     if kind == EmbeddingKind::Whole {
         return Ok(Embedded::whole(features, None));
     }
+    let window = window_near(perception, features, rgbd, world_from_camera, aim)?;
+    embed_window(perception, features, rgbd, world_from_camera, kind, window)
+}
+
+/// The window of the object nearest frame pixel `aim` when the view shows several
+/// ([`pick::demo_object`]), else of the whole foreground ([`find_window_of`]).
+pub fn window_near(
+    perception: &Perception,
+    features: &Features,
+    rgbd: &RgbdView<'_>,
+    world_from_camera: Option<&Isometry3<f64>>,
+    aim: (f64, f64),
+) -> Result<Result<ObjectWindow, Fallback>, PerceptionError> {
     let sight = perception.sight(rgbd);
     let object = pick::demo_object(&sight, aim).map(|c| &c.cells);
-    let window = find_window_of(perception, features, rgbd, world_from_camera, object)?;
-    embed_window(perception, features, rgbd, world_from_camera, kind, window)
+    find_window_of(perception, features, rgbd, world_from_camera, object)
 }
 
 /// The `kind` embedding of each object in the view: one per component for the

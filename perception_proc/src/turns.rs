@@ -16,7 +16,6 @@
 use crate::geometry::RgbdView;
 use crate::model::Features;
 use crate::object_crop::{self, Fallback};
-use crate::pick;
 use crate::pipeline::{Perception, PerceptionError};
 use nalgebra::Isometry3;
 use shm_types::EmbeddingKind;
@@ -129,58 +128,47 @@ pub fn embed_turned(
         turned: Turned::one(features.cls.clone()),
         fallback: why,
     };
-    let sight = perception.sight(rgbd);
-    let object = pick::demo_object(&sight, aim).map(|c| &c.cells);
-    let window =
-        match object_crop::find_window_of(perception, features, rgbd, world_from_camera, object)? {
-            Ok(w) => w,
-            Err(why) => return Ok(kinds.iter().map(|_| whole(Some(why))).collect()),
-        };
+    let window = object_crop::window_near(perception, features, rgbd, world_from_camera, aim)?;
+    let window = match window {
+        Ok(w) => w,
+        Err(why) => return Ok(kinds.iter().map(|_| whole(Some(why))).collect()),
+    };
     let crop = object_crop::crop_features(perception, rgbd, &window)?;
     let mask = object_crop::foreground_mask(perception, &crop, rgbd, world_from_camera, &window);
-    let mut parts: Vec<Vec<Vec<f32>>> = vec![Vec::new(); kinds.len()];
+    // The crop as it is decides each kind: without its value there, the kind falls back as
+    // [`object_crop::embed`] does, and no turn is imaged for it.
+    let mut out: Vec<TurnedEmbedding> = (kinds.iter())
+        .map(
+            |&kind| match object_crop::values_of(kind, &crop, mask.as_deref()) {
+                _ if kind == EmbeddingKind::Whole => whole(None),
+                None => whole(Some(Fallback::NoForeground)),
+                Some(v) => TurnedEmbedding {
+                    kind,
+                    turned: Turned::one(v),
+                    fallback: None,
+                },
+            },
+        )
+        .collect();
+    if out.iter().all(|e| e.kind == EmbeddingKind::Whole) {
+        return Ok(out);
+    }
     let mut pixels = rgbd.rgb.to_vec();
-    for &deg in turns_deg {
+    for &deg in turns_deg.iter().filter(|&&d| d != 0.0) {
         let angle = deg.to_radians();
-        let turned_crop;
-        let (crop_t, mask_t) = if deg == 0.0 {
-            (&crop, mask.clone())
-        } else {
-            let size = (rgbd.width, rgbd.height);
-            crate::yaw_check::turn_window(rgbd.rgb, size, &window.map, angle, &mut pixels);
-            let (f, _) =
-                perception
-                    .dino()
-                    .features_in(&pixels, rgbd.width, rgbd.height, window.map)?;
-            let m = mask.as_ref().map(|m| turn_mask(m, f.grid, angle));
-            turned_crop = f;
-            (&turned_crop, m)
-        };
-        for (k, &kind) in kinds.iter().enumerate() {
+        let size = (rgbd.width, rgbd.height);
+        crate::yaw_check::turn_window(rgbd.rgb, size, &window.map, angle, &mut pixels);
+        let (f, _) =
+            (perception.dino()).features_in(&pixels, rgbd.width, rgbd.height, window.map)?;
+        let m = mask.as_ref().map(|m| turn_mask(m, f.grid, angle));
+        for e in out.iter_mut().filter(|e| e.kind != EmbeddingKind::Whole) {
             // A turn whose object patches all left the crop adds no part.
-            if kind != EmbeddingKind::Whole
-                && let Some(v) = object_crop::values_of(kind, crop_t, mask_t.as_deref())
-            {
-                parts[k].push(v);
+            if let Some(v) = object_crop::values_of(e.kind, &f, m.as_deref()) {
+                e.turned.parts.push(v);
             }
         }
     }
-    Ok(kinds
-        .iter()
-        .zip(parts)
-        .map(|(&kind, parts)| match kind {
-            EmbeddingKind::Whole => whole(None),
-            // No part at the crop as it is: it falls back as [`object_crop::embed`] does.
-            _ if object_crop::values_of(kind, &crop, mask.as_deref()).is_none() => {
-                whole(Some(Fallback::NoForeground))
-            }
-            _ => TurnedEmbedding {
-                kind,
-                turned: Turned { parts },
-                fallback: None,
-            },
-        })
-        .collect())
+    Ok(out)
 }
 
 /// `v` as a count, when it is one.
