@@ -3,6 +3,7 @@
 
 pub mod cache;
 pub mod config;
+pub mod cpu_time;
 pub mod heartbeat;
 pub mod logging;
 pub mod names;

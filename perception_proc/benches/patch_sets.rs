@@ -7,6 +7,7 @@
 //!
 //! `cargo bench -p perception_proc --bench patch_sets`
 
+use node::cpu_time::thread_cpu_ms;
 use perception_proc::patch_sets::{object_similarity, pack_object};
 use rand::{Rng, SeedableRng, rngs::StdRng};
 
@@ -15,20 +16,9 @@ const DIM: usize = 384;
 /// Demos and turns of a ranking: 16 demos (the dev split's) at 12 turns.
 const RANKING: usize = 16 * 12;
 
-fn thread_cpu_ms() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
-}
-
+/// The upper median ([`node::stats::upper_median`]; 0 for no values).
 fn median(xs: &[f64]) -> f64 {
-    let mut v = xs.to_vec();
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    node::stats::upper_median(&mut xs.to_vec()).unwrap_or(0.0)
 }
 
 fn env(name: &str, default: usize) -> usize {

@@ -13,6 +13,7 @@
 mod noise_reference;
 
 use nalgebra::{Isometry3, Vector3};
+use node::cpu_time::thread_cpu_ms;
 use sim::noise::SensorNoise;
 use sim::{RenderOptions, Scene, render_with};
 use std::collections::BTreeMap;
@@ -21,21 +22,9 @@ use std::path::Path;
 /// Distinct rendered views the noise is applied to, in turn.
 const VIEWS: usize = 12;
 
-/// CPU time of this thread, ms.
-fn thread_cpu_ms() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
-}
-
+/// The upper median ([`node::stats::upper_median`]; 0 for no values).
 fn median(xs: &[f64]) -> f64 {
-    let mut v = xs.to_vec();
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    node::stats::upper_median(&mut xs.to_vec()).unwrap_or(0.0)
 }
 
 /// Per-part CPU times of one implementation, in the order the parts first ran.

@@ -6,23 +6,15 @@
 //! scene than `scenes/tabletop.toml`.
 
 use nalgebra::{Isometry3, Vector3};
+use node::cpu_time::thread_cpu_ms;
 use shm_types::{RgbdImage, save_rgbd};
 use sim::noise::SensorNoise;
 use sim::{RenderOptions, Scene, render_with};
 use std::path::Path;
 use std::time::Instant;
 
-/// CPU time of this thread, ms: on a shared 2-core machine wall time also counts the time
-/// other processes held the core, so both are printed.
-fn thread_cpu_ms() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
-}
+// Thread CPU time as well as wall time: on a shared 2-core machine wall time also counts the
+// time other processes held the core, so both are printed.
 
 fn summary(times: &mut [f64]) -> String {
     times.sort_by(f64::total_cmp);
