@@ -233,6 +233,17 @@ impl Perception {
         }
     }
 
+    /// Forgets what the last steps leave for the next (the crop followed, the live object
+    /// picked, the yaw check's memo): the next step starts afresh, as towards a new goal
+    /// from a new view.
+    pub fn forget(&mut self) {
+        self.yaw_memo = None;
+        self.follow = None;
+        self.last = None;
+        self.pick_memo = None;
+        self.live_object = None;
+    }
+
     /// The live object the last step read, when its frame showed several (None: the whole
     /// foreground was the object).
     pub fn live_object(&self) -> Option<&CellMask> {

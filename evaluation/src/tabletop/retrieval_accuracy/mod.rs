@@ -14,7 +14,7 @@
 mod starts;
 mod table;
 
-pub use starts::{BlobRecord, START_VARIANTS, StartRecord, StartRule};
+pub use starts::{BlobRecord, START_VARIANTS, StartCheck, StartRecord, StartRule};
 use starts::{
     START_KINDS, TurnedDemo, demo_similarities, start_record, start_rules, top_turned,
     turned_similarity,
@@ -31,7 +31,7 @@ use super::{Options, TabletopError};
 use dinobot::retrieval::cosine;
 use perception_proc::object_crop::{self, Fallback};
 use perception_proc::pick;
-use perception_proc::pipeline::{Perception, view_of};
+use perception_proc::pipeline::{Bottleneck, Perception, view_of};
 use rand::{SeedableRng, rngs::StdRng};
 use serde::Serialize;
 use shm_types::RgbdImage;
@@ -314,6 +314,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
 
     let mut demos: Vec<(String, Views)> = Vec::new();
     let mut turned: Vec<TurnedDemo> = Vec::new();
+    let mut bottlenecks = Vec::new();
     let turns = pcfg.retrieval_turns;
     let mut demo_fallbacks = Vec::new();
     for (k, (o, world)) in objects.iter().zip(&mut worlds).enumerate() {
@@ -338,6 +339,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             demo_fallbacks.push(format!("{}: {why}", o.name()));
         }
         demos.push((o.class.clone(), views));
+        bottlenecks.push(perception.bottleneck_from_image(image.clone())?);
         let t = dinobot::retrieval::embed_turned(&mut perception, &image, &START_KINDS, turns);
         turned.push(t.map_err(|e| TabletopError::Invalid(e.to_string()))?);
         bar.inc(1);
@@ -377,12 +379,21 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             // its turns) by the embedding perception publishes. Every blob's view is
             // embedded every way, so the start rules compare on the same views (`starts`).
             // A view that fell back to the whole frame has no score there (as the tabletop's).
-            let seen = survey(world, &params, |image| {
-                (embed_all(&mut perception, image).ok()).filter(|v| v.fallback.is_none())
-            })?;
+            // Each blob's view is also aligned to the demo it is most like (`check`).
             let p = Variant::of_kind(published);
             let k = START_KINDS.iter().position(|&k| k == published);
-            let best = |views: &Views| {
+            let seen = survey(world, &params, |image| {
+                let views = embed_all(&mut perception, image).ok()?;
+                views.fallback.is_none().then_some(())?;
+                let check = k.and_then(|k| {
+                    let nearest = (turned.iter().enumerate())
+                        .map(|(d, t)| (d, turned_similarity(&views, t, k)))
+                        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+                    Some(start_check(&mut perception, image, &bottlenecks, nearest.0))
+                });
+                Some((views, check))
+            })?;
+            let best = |(views, _): &(Views, Option<StartCheck>)| {
                 let Some(live) = views.values.get(p) else {
                     return f32::MIN;
                 };
@@ -515,6 +526,49 @@ fn bottleneck_image(world: &mut Rig, params: &TeacherParams) -> Result<RgbdImage
     let pose = world.sim.scene.objects[0].world_pose();
     world.reset_arm(&teacher::bottleneck_pose(&pose, params))?;
     world.capture()
+}
+
+/// One alignment step from `image` to demo `demo`'s bottleneck, from a fresh start.
+fn start_check(
+    perception: &mut Perception,
+    image: &RgbdImage,
+    bottlenecks: &[Bottleneck],
+    demo: usize,
+) -> StartCheck {
+    perception.forget();
+    let out = perception.step(
+        Some(&bottlenecks[demo]),
+        &view_of(image),
+        image.world_from_camera.as_ref(),
+    );
+    perception.forget();
+    match out.alignment {
+        Ok(a) => {
+            let (m, rad) = a.motion_size();
+            StartCheck {
+                demo,
+                stage: Some(a.stage),
+                candidates: a.candidates,
+                pairs: a.pairs.len(),
+                inliers: a.inliers,
+                residual_mm: a.residual_m * 1e3,
+                confidence: a.confidence(),
+                motion: (m * 1e3, rad.to_degrees()),
+                error: None,
+            }
+        }
+        Err(e) => StartCheck {
+            demo,
+            stage: None,
+            candidates: 0,
+            pairs: 0,
+            inliers: 0,
+            residual_mm: 0.0,
+            confidence: 0.0,
+            motion: (0.0, 0.0),
+            error: Some(e.to_string()),
+        },
+    }
 }
 
 fn timed<T>(times: &mut Vec<f64>, f: impl FnOnce() -> T) -> T {
@@ -668,6 +722,13 @@ mod tests {
         assert_eq!(r.start_rules.len(), 2 * START_VARIANTS.len());
         for rule in &r.start_rules {
             assert!(rule.over_distractor <= rule.starts && rule.unseen_starts <= rule.starts);
+        }
+        // Every blob of a start was aligned to the demo it is most like.
+        for b in r.starts.iter().flat_map(|s| &s.blobs) {
+            let check = b.check.as_ref().expect("each blob's view is checked");
+            assert!(check.demo < r.demos);
+            assert!(check.inliers <= check.pairs && check.pairs <= check.candidates);
+            assert_eq!(check.stage.is_none(), check.error.is_some());
         }
         let json = serde_json::to_value(&r).unwrap();
         assert_eq!(json["distractors"], 2);

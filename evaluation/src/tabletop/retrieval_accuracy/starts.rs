@@ -71,20 +71,48 @@ pub struct BlobRecord {
     pub similarities: Vec<Vec<f32>>,
     /// Per [`START_VARIANTS`] variant, the similarity to each demo at its best turn.
     pub turned: Vec<Vec<f32>>,
+    /// One alignment step from this view to the demo it is most like ([`StartCheck`]).
+    pub check: Option<StartCheck>,
+}
+
+/// One alignment step of a blob's view against the demo it is most like (by the kind the
+/// start chooses by, at the demo's best turn): whether the demo's object and this one are
+/// geometrically the same thing, not only alike in DINO's embedding.
+#[derive(Debug, Clone, Serialize)]
+pub struct StartCheck {
+    /// The demo aligned to (the order of `demo_classes`).
+    pub demo: usize,
+    /// The estimate's stage (0 coarse, 1 crop, 2 dense, 3 photometric); None: no estimate.
+    pub stage: Option<u32>,
+    /// Best-buddy pairs before the diversity selection.
+    pub candidates: usize,
+    /// Pairs that entered the fit.
+    pub pairs: usize,
+    /// RANSAC inliers.
+    pub inliers: usize,
+    /// Mean inlier distance after the fit, mm.
+    pub residual_mm: f64,
+    /// The estimate's confidence.
+    pub confidence: f32,
+    /// The motion it asks for: mm and degrees.
+    pub motion: (f64, f64),
+    /// Why there is no estimate.
+    pub error: Option<String>,
 }
 
 pub(super) fn start_record(
     o: &BenchObject,
     trial: usize,
-    seen: &[(nalgebra::Isometry3<f64>, Views)],
+    seen: &[(nalgebra::Isometry3<f64>, (Views, Option<StartCheck>))],
     objects: &[sim::scene::SceneObject],
     demos: &[(String, Views)],
     turned: &[TurnedDemo],
 ) -> StartRecord {
     let blobs = (seen.iter())
-        .map(|(pose, views)| {
+        .map(|(pose, (views, check))| {
             let at = pose.translation.vector;
             BlobRecord {
+                check: check.clone(),
                 turned: (0..START_KINDS.len())
                     .map(|k| {
                         (turned.iter())
