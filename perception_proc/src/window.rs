@@ -86,10 +86,9 @@ pub fn sight(view: &RgbdView<'_>, min_height: f64, seed: u64) -> Sight {
         .filter(|&i| grid.points[i].is_some())
         .collect();
     let foreground = grid.foreground(&all, view);
-    let above: Vec<bool> = grid.points.iter().map(Option::is_some).collect();
     let components = match foreground {
         None => Vec::new(),
-        Some(_) => components::label(&above, grid.cols, grid.rows, components::GAP_CELLS)
+        Some(_) => components::label_on_table(&grid.points, &plane.normal, grid.cols, grid.rows)
             .into_iter()
             .filter_map(|(own, mask)| {
                 Some(Component {
