@@ -16,7 +16,7 @@ mod table;
 
 pub use starts::{BlobRecord, START_VARIANTS, StartCheck, StartRecord, StartRule};
 use starts::{
-    START_KINDS, TurnedDemo, demo_similarities, start_record, start_rules, top_turned,
+    START_KINDS, Seen, TurnedDemo, demo_similarities, start_record, start_rules, top_turned,
     turned_similarity,
 };
 pub use table::table;
@@ -393,7 +393,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
                 });
                 Some((views, check))
             })?;
-            let best = |(views, _): &(Views, Option<StartCheck>)| {
+            let best = |(views, _): &Seen| {
                 let Some(live) = views.values.get(p) else {
                     return f32::MIN;
                 };

@@ -47,6 +47,9 @@ pub(super) fn turned_similarity(live: &Views, demo: &TurnedDemo, k: usize) -> f3
     }
 }
 
+/// What a start reads from a blob's view: its embeddings and its alignment check.
+pub(super) type Seen = (Views, Option<StartCheck>);
+
 /// One trial start among several blobs, as seen from each blob's start.
 #[derive(Debug, Clone, Serialize)]
 pub struct StartRecord {
@@ -103,7 +106,7 @@ pub struct StartCheck {
 pub(super) fn start_record(
     o: &BenchObject,
     trial: usize,
-    seen: &[(nalgebra::Isometry3<f64>, (Views, Option<StartCheck>))],
+    seen: &[(nalgebra::Isometry3<f64>, Seen)],
     objects: &[sim::scene::SceneObject],
     demos: &[(String, Views)],
     turned: &[TurnedDemo],
