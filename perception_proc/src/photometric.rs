@@ -9,6 +9,7 @@
 //! motion stays within a patch of where the feature stages put it; otherwise the caller keeps
 //! the feature estimate.
 
+use crate::components::CellMask;
 use crate::dense::{Pair2, Warp, procrustes_2d};
 use crate::geometry::RgbdView;
 use crate::rigid::{self, FitError};
@@ -210,6 +211,7 @@ impl Level {
 pub fn refine(
     bottleneck: &RgbdView<'_>,
     fine: &PreparedView,
+    object: Option<&CellMask>,
     live: &RgbdView<'_>,
     axis: &Unit<Vector3<f64>>,
     init: &Isometry3<f64>,
@@ -224,7 +226,7 @@ pub fn refine(
     let grey_b = grey(bottleneck, region);
     let grey_l = grey(live, region);
     let sharp_b = Level::new(&grey_b, region, 0);
-    let samples = object_samples(bottleneck, fine, &sharp_b, min_height_m, params);
+    let samples = object_samples(bottleneck, fine, object, &sharp_b, min_height_m, params);
     if samples.len() < params.min_samples {
         return Err(PhotoError::TooFewSamples {
             found: samples.len(),
@@ -336,10 +338,15 @@ fn search_region(fine: &PreparedView, view: &RgbdView<'_>, params: &PhotoParams)
     }
 }
 
-/// Textured object pixels of the bottleneck inside the crop window, with their 3D points.
+/// Textured object pixels of the bottleneck inside the crop window, with their 3D points:
+/// of the demonstrated `object` only when the frame shows several (None: all that stands
+/// above the table). A distractor beside it in the demo is elsewhere or gone in the live
+/// frame, and its pixels would make the same object's aligned intensities disagree (the
+/// closed-loop bench's hats with two distractors: ZNCC 0.71-0.79, against 0.99 alone).
 fn object_samples(
     view: &RgbdView<'_>,
     fine: &PreparedView,
+    object: Option<&CellMask>,
     sharp: &Level,
     min_height_m: f64,
     params: &PhotoParams,
@@ -351,7 +358,9 @@ fn object_samples(
     for y in (y0..(y0 + side).min(view.height)).step_by(params.stride.max(1)) {
         for x in (x0..(x0 + side).min(view.width)).step_by(params.stride.max(1)) {
             let i = (y - sharp.y0) * sharp.width + (x - sharp.x0);
-            if f64::from(sharp.gx[i]).hypot(f64::from(sharp.gy[i])) < params.min_gradient {
+            if f64::from(sharp.gx[i]).hypot(f64::from(sharp.gy[i])) < params.min_gradient
+                || object.is_some_and(|o| !o.contains(x as f64, y as f64))
+            {
                 continue;
             }
             let Some(p) = view.point_near(x as f64, y as f64, 0) else {

@@ -507,6 +507,7 @@ impl Perception {
         match photometric::refine(
             &view_of(&bottleneck.image),
             fine,
+            bottleneck.object.as_ref().map(|o| &o.cells),
             live,
             &view.vertical,
             &a.camera_delta,

@@ -208,3 +208,27 @@ fn a_cluttered_demo_keeps_its_object_and_its_object_features_cached() {
         );
     }
 }
+
+/// The pear with the mug a centimetre or two beside it in the demo, inside the pear's crop;
+/// live, the pear moved a little and the mug went elsewhere. Only the pear's pixels are the
+/// photometric stage's, so the same pear's intensities agree and the estimate is pixel
+/// aligned (stage 3); with the mug's pixels in, they disagreed (ZNCC about 0.75).
+#[test]
+fn a_distractor_beside_the_demo_object_leaves_the_photometric_stage_to_it() {
+    let demo = scene(&[(PEAR, 0.0, 0.0, 0.0), (MUG, 0.1, 0.0, 0.0)]);
+    let live = scene(&[(PEAR, 0.004, -0.003, 2.0), (MUG, -0.14, 0.08, 60.0)]);
+    let mut p = perception();
+    let b = p.bottleneck_from_image(render(&demo)).unwrap();
+    assert!(b.object.is_some(), "two objects: one is picked");
+    let image = render(&live);
+    let out = p.step(Some(&b), &view_of(&image), image.world_from_camera.as_ref());
+    let a = out.alignment.expect("an estimate");
+    eprintln!(
+        "stage {}, confidence {:.3}, photometric {:?}",
+        a.stage,
+        a.confidence(),
+        a.photometric.as_ref().map(|f| f.zncc)
+    );
+    assert_eq!(a.stage, 3, "the same pear is aligned by its pixels");
+    assert!(a.confidence() >= 0.9, "{}", a.confidence());
+}
