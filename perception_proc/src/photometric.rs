@@ -205,19 +205,34 @@ impl Level {
     }
 }
 
-/// Refines `init` photometrically: bottleneck object pixels inside `fine`'s crop window
-/// (above its support plane by `cfg.min_height_m`), aligned to the live frame; the 4-DOF fit
-/// turns about `axis`.
+/// What the photometric stage aligns the live frame to.
+#[derive(Debug, Clone, Copy)]
+pub struct Goal<'a> {
+    /// The bottleneck frame.
+    pub bottleneck: &'a RgbdView<'a>,
+    /// Its crop around the object.
+    pub fine: &'a PreparedView,
+    /// The demonstrated object's cells when the frame shows several (None: the whole
+    /// foreground is the object).
+    pub object: Option<&'a CellMask>,
+}
+
+/// Refines `init` photometrically: the goal's object pixels inside its crop window (above
+/// its support plane by `cfg.min_height_m`), aligned to the live frame; the 4-DOF fit turns
+/// about `axis`.
 pub fn refine(
-    bottleneck: &RgbdView<'_>,
-    fine: &PreparedView,
-    object: Option<&CellMask>,
+    goal: Goal<'_>,
     live: &RgbdView<'_>,
     axis: &Unit<Vector3<f64>>,
     init: &Isometry3<f64>,
     cfg: &AlignConfig,
     params: &PhotoParams,
 ) -> Result<PhotoFit, PhotoError> {
+    let Goal {
+        bottleneck,
+        fine,
+        object,
+    } = goal;
     let (min_height_m, depth_window) = (cfg.min_height_m, cfg.depth_window);
     let region = search_region(fine, bottleneck, params);
     if live.width != bottleneck.width || live.height != bottleneck.height {

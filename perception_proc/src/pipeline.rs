@@ -504,10 +504,13 @@ impl Perception {
         if self.refine.max_stage < 3 {
             return Ok(a);
         }
-        match photometric::refine(
-            &view_of(&bottleneck.image),
+        let goal = photometric::Goal {
+            bottleneck: &view_of(&bottleneck.image),
             fine,
-            bottleneck.object.as_ref().map(|o| &o.cells),
+            object: bottleneck.object.as_ref().map(|o| &o.cells),
+        };
+        match photometric::refine(
+            goal,
             live,
             &view.vertical,
             &a.camera_delta,
