@@ -458,8 +458,11 @@ mod tests {
         assert_eq!(polls.get(), 3, "re-checks after each (spurious) wake-up");
         let mut spinning = Waiter::new(POLICY);
         let blocked = Cell::new(Duration::ZERO);
+        // 20 ms: room for the spin window and then blocking, even when the test thread is
+        // descheduled for a few milliseconds on a loaded machine (5 ms was not: blocked 2 ms
+        // or less under a parallel bench run).
         let got = spinning.wait(
-            Duration::from_millis(5),
+            Duration::from_millis(20),
             || Ok::<_, ()>(false),
             |d| {
                 blocked.set(blocked.get() + d);
@@ -473,6 +476,6 @@ mod tests {
             "one 2 ms spin window, then blocking: {}",
             spinning.spun_ns
         );
-        assert!(blocked.get() > Duration::from_millis(2));
+        assert!(blocked.get() > Duration::from_millis(10));
     }
 }
