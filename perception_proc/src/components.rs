@@ -148,21 +148,15 @@ pub fn label_on_table(
             id_of_cell[c] = id;
         }
     }
+    let owner: Vec<Option<usize>> = (on_table.iter())
+        .map(|c| c.map(|c| id_of_cell[table.cell(c)]))
+        .collect();
     let mut own: Vec<Vec<usize>> = vec![Vec::new(); labelled.len()];
-    for (i, c) in on_table.iter().enumerate() {
-        if let Some(c) = c {
-            own[id_of_cell[table.cell(*c)]].push(i);
+    for (i, id) in owner.iter().enumerate() {
+        if let Some(id) = id {
+            own[*id].push(i);
         }
     }
-    let owner: Vec<Option<usize>> = {
-        let mut o = vec![None; points.len()];
-        for (id, samples) in own.iter().enumerate() {
-            for &i in samples {
-                o[i] = Some(id);
-            }
-        }
-        o
-    };
     let mut out: Vec<(Vec<usize>, Vec<bool>)> = (own.into_iter().enumerate())
         .map(|(id, samples)| {
             let mask = grown_mask(&samples, cols, rows)

@@ -382,32 +382,32 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             // Each blob's view is also aligned to the demo it is most like (`check`).
             let p = Variant::of_kind(published);
             let k = START_KINDS.iter().position(|&k| k == published);
+            // The demo a view is most like, and how much: at the demos' turns when the kind
+            // is turned, as they lay otherwise.
+            let nearest = |views: &Views| {
+                let live = views.values.get(p)?;
+                let score = |d: usize| match k {
+                    Some(k) => turned_similarity(views, &turned[d], k),
+                    None => Variant::ALL[p].similarity(live, &demos[d].1.values[p]),
+                };
+                (0..demos.len())
+                    .map(|d| (d, score(d)))
+                    .max_by(|a, b| a.1.total_cmp(&b.1))
+            };
             let seen = survey(world, &params, |image| {
                 let views = embed_all(&mut perception, image).ok()?;
                 views.fallback.is_none().then_some(())?;
-                let check = k.and_then(|k| {
-                    let nearest = (turned.iter().enumerate())
-                        .map(|(d, t)| (d, turned_similarity(&views, t, k)))
-                        .max_by(|a, b| a.1.total_cmp(&b.1))?;
-                    Some(start_check(&mut perception, image, &bottlenecks, nearest.0))
-                });
-                Some((views, check))
+                let nearest = nearest(&views);
+                let check =
+                    nearest.map(|(d, _)| start_check(&mut perception, image, &bottlenecks, d));
+                Some(Seen {
+                    views,
+                    likeness: nearest.map_or(f32::MIN, |(_, s)| s),
+                    check,
+                })
             })?;
-            let best = |(views, _): &Seen| {
-                let Some(live) = views.values.get(p) else {
-                    return f32::MIN;
-                };
-                match k {
-                    Some(k) => (turned.iter())
-                        .map(|t| turned_similarity(views, t, k))
-                        .fold(f32::MIN, f32::max),
-                    None => (demos.iter())
-                        .map(|(_, d)| Variant::ALL[p].similarity(live, &d.values[p]))
-                        .fold(f32::MIN, f32::max),
-                }
-            };
             let chosen = (seen.iter())
-                .max_by(|a, b| best(&a.1).total_cmp(&best(&b.1)))
+                .max_by(|a, b| a.1.likeness.total_cmp(&b.1.likeness))
                 .map(|&(pose, _)| pose);
             if seen.len() > 1 {
                 starts.push(start_record(

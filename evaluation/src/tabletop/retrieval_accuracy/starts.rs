@@ -47,8 +47,16 @@ pub(super) fn turned_similarity(live: &Views, demo: &TurnedDemo, k: usize) -> f3
     }
 }
 
-/// What a start reads from a blob's view: its embeddings and its alignment check.
-pub(super) type Seen = (Views, Option<StartCheck>);
+/// What a start reads from a blob's view.
+#[derive(Default)]
+pub(super) struct Seen {
+    /// Its embeddings.
+    pub views: Views,
+    /// Its similarity to the demo it is most like (`f32::MIN`: none).
+    pub likeness: f32,
+    /// One alignment step to that demo.
+    pub check: Option<StartCheck>,
+}
 
 /// One trial start among several blobs, as seen from each blob's start.
 #[derive(Debug, Clone, Serialize)]
@@ -79,7 +87,7 @@ pub struct BlobRecord {
 }
 
 /// One alignment step of a blob's view against the demo it is most like (by the kind the
-/// start chooses by, at the demo's best turn): whether the demo's object and this one are
+/// start chooses by, at the demos' turns when it is turned): whether the demo's object and this one are
 /// geometrically the same thing, not only alike in DINO's embedding.
 #[derive(Debug, Clone, Serialize)]
 pub struct StartCheck {
@@ -112,7 +120,7 @@ pub(super) fn start_record(
     turned: &[TurnedDemo],
 ) -> StartRecord {
     let blobs = (seen.iter())
-        .map(|(pose, (views, check))| {
+        .map(|(pose, Seen { views, check, .. })| {
             let at = pose.translation.vector;
             BlobRecord {
                 check: check.clone(),
