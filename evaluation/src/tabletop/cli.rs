@@ -118,6 +118,11 @@ pub struct TabletopArgs {
     /// `[perception] threads`: 2 keeps both cores of a 2-core machine busy.
     #[arg(long, default_value_t = 2)]
     pub lanes: usize,
+    /// Simulated perception time of every DINOBot frame, ms, in place of the measured one:
+    /// the arm moves on the previous estimate this long, whatever the machine's load, so a
+    /// run repeats exactly and a slow robot PC can be modelled on a fast one.
+    #[arg(long)]
+    pub latency_ms: Option<u64>,
 }
 
 impl TabletopArgs {
@@ -132,6 +137,7 @@ impl TabletopArgs {
             lanes: self.lanes,
             condition: self.scene.scene.condition(),
             conditions: self.scene.conditions,
+            latency_s: self.latency_ms.map(|ms| ms as f64 / 1e3),
             ..self.trials.options()
         }
     }

@@ -76,6 +76,9 @@ pub struct Options {
     pub condition: conditions::Condition,
     /// Whether to run that condition only or all four.
     pub conditions: conditions::Conditions,
+    /// Simulated seconds each DINOBot frame's perception takes (None: the measured wall
+    /// time, which moves the figures with the machine's load).
+    pub latency_s: Option<f64>,
 }
 
 impl Default for Options {
@@ -100,6 +103,7 @@ impl Default for Options {
                 distractors: 0,
             },
             conditions: conditions::Conditions::Asked,
+            latency_s: None,
         }
     }
 }

@@ -230,19 +230,21 @@ impl Rig {
         false
     }
 
-    /// Tells `pacing` that `image` was perceived into `out`, the next step expected to run
-    /// `next_passes` forward passes (the clock already moved on by the step's time, so the
-    /// estimate is published now).
+    /// Tells `pacing` that `image` was perceived into `out` in `took_s` simulated seconds
+    /// (None: its measured time), the next step expected to run `next_passes` forward
+    /// passes (the clock already moved on by the step's time, so the estimate is published
+    /// now).
     pub fn paced(
         &self,
         pacing: &mut Pacing,
-        image: &RgbdImage,
-        out: &StepOutput,
+        (image, out): (&RgbdImage, &StepOutput),
+        took_s: Option<f64>,
         next_passes: u32,
     ) {
         if let Some(from) = image.world_from_camera.as_ref() {
             let asked = out.alignment.as_ref().ok().map(|a| &a.camera_delta);
-            let cost = StepCost::of(&out.timing, next_passes);
+            let mut cost = StepCost::of(&out.timing, next_passes);
+            cost.took_s = took_s.unwrap_or(cost.took_s);
             pacing.perceived(from, asked, self.sim.now_ns(), cost);
         }
     }

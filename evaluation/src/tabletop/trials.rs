@@ -300,9 +300,15 @@ impl Bench<'_> {
             );
             let took = t.elapsed().as_secs_f64();
             self.perception_ms.push(took * 1e3);
-            world.advance(took, None);
+            world.advance(self.opts.latency_s.unwrap_or(took), None);
             world.deliver_estimate(estimate(&out.alignment, goal, &image), captured_ns);
-            world.paced(&mut pacing, &image, &out, self.perception.next_passes());
+            let latency = self.opts.latency_s;
+            world.paced(
+                &mut pacing,
+                (&image, &out),
+                latency,
+                self.perception.next_passes(),
+            );
         }
         let servo_state = world.job().state;
         trial.iterations = world.job().steps;

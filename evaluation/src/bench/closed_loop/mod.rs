@@ -563,7 +563,7 @@ fn trial(
             rec.late_estimates += u32::from(gap_s * 1e3 >= servo.estimate_timeout_ms as f64);
         }
         world.deliver_estimate(est, captured_ns);
-        world.paced(&mut pacing, &image, &out, perception.next_passes());
+        world.paced(&mut pacing, (&image, &out), None, perception.next_passes());
         crate::bench::check_interrupt().map_err(|e| TabletopError::Invalid(e.to_string()))?;
     }
     let state = world.job().state;
