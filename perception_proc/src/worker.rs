@@ -98,6 +98,11 @@ pub fn spawn(
             let mut fallback = None;
             // Ends when the main thread drops its sender, or stops listening.
             while let Ok(job) = job_rx.recv() {
+                if matches!(job, Job::SetGoal { .. } | Job::ClearGoal) {
+                    // A new servo, even towards the same demo: the object has moved since,
+                    // and a choice remembered where it was may now be a distractor's.
+                    perception.forget();
+                }
                 let event = match job {
                     Job::SetGoal { id, dir } => match perception.load_bottleneck(&dir) {
                         Ok(b) => {

@@ -288,6 +288,8 @@ impl Bench<'_> {
         let servo_start = world.sim.now_ns();
         let goal = 1000 + demo.object as u64;
         world.start_servo(goal, self.opts.dof);
+        // As perception does on a new goal: nothing remembered from the last trial's servo.
+        self.perception.forget();
         let mut pacing = Pacing::new(self.pacing);
         while world.wait_for_view(&pacing) {
             let captured_ns = world.sim.now_ns();

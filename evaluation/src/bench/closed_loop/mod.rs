@@ -492,6 +492,8 @@ fn trial(
     let goal_id = GOAL_ID_BASE + goal_index as u64;
     let servo_start = world.sim.now_ns();
     world.start_servo(goal_id, 4);
+    // As perception does on a new goal: nothing remembered from the last trial's servo.
+    perception.forget();
     let mut rec = TrialRecord {
         object: subject.object.name(),
         class: subject.object.class.clone(),
