@@ -204,6 +204,19 @@ pub fn embed_image_each(
     )?)
 }
 
+/// The `kind` embeddings of the objects in a demo bottleneck `image` other than the one
+/// under the gripper ([`object_crop::embed_others`]): what the demo scene shows that is
+/// not the task's object.
+pub fn embed_others(
+    perception: &mut Perception,
+    image: &RgbdImage,
+    kind: EmbeddingKind,
+) -> Result<Vec<Embedded>, RetrievalError> {
+    at_grasp(perception, image, |p, features, view, wfc, aim| {
+        object_crop::embed_others(p, features, view, wfc, kind, aim)
+    })
+}
+
 /// The demos ranked best first by their best live object: a demo's score is the highest
 /// similarity of its embedding (at its best turn) to any of `live`'s objects of `kind` (the
 /// clutter around the object is no demo's). Demos of another task must already have been

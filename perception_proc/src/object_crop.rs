@@ -252,6 +252,43 @@ pub fn embed_each(
     Ok(out)
 }
 
+/// The `kind` embedding of each object in a demo frame other than the demonstrated one (the
+/// object nearest frame pixel `aim`, [`pick::demo_object`]): the clutter the demonstrator
+/// did not grasp, for at most [`pick::MAX_CANDIDATES`] of the largest objects. Empty when
+/// the view shows one object; an object whose crop falls back (no foreground or depth in
+/// its window) is left out, since a whole-frame embedding says nothing of it.
+pub fn embed_others(
+    perception: &mut Perception,
+    features: &Features,
+    rgbd: &RgbdView<'_>,
+    world_from_camera: Option<&Isometry3<f64>>,
+    kind: EmbeddingKind,
+    aim: (f64, f64),
+) -> Result<Vec<Embedded>, PerceptionError> {
+    let sight = perception.sight(rgbd);
+    let Some(demo) = pick::demo_object(&sight, aim) else {
+        return Ok(Vec::new());
+    };
+    let mut out = Vec::new();
+    for c in sight.components.iter().take(pick::MAX_CANDIDATES) {
+        if std::ptr::eq(c, demo) || kind == EmbeddingKind::Whole {
+            continue;
+        }
+        let window = find_window_of(
+            perception,
+            features,
+            rgbd,
+            world_from_camera,
+            Some(&c.cells),
+        )?;
+        let embedded = embed_window(perception, features, rgbd, world_from_camera, kind, window)?;
+        if embedded.fallback.is_none() {
+            out.push(embedded);
+        }
+    }
+    Ok(out)
+}
+
 /// The best similarity ([`similarity`]) of a demo's embedding `demo` to any of the live
 /// `objects`' of the same kind, and which object gave it; None when no live object is of
 /// `kind`.

@@ -232,3 +232,79 @@ fn a_distractor_beside_the_demo_object_leaves_the_photometric_stage_to_it() {
     assert_eq!(a.stage, 3, "the same pear is aligned by its pixels");
     assert!(a.confidence() >= 0.9, "{}", a.confidence());
 }
+
+/// A demo scene's other objects are embedded as what the task's object is not: the pear
+/// demo's mug and scissors, each of them more like the same thing live (moved and turned)
+/// than like the pear there.
+#[test]
+fn a_demo_scenes_other_objects_are_known_not_to_be_its_object() {
+    let (demo, live) = pear_among_distractors();
+    let mut p = perception();
+    let image = render(&demo);
+    let view = view_of(&image);
+    let (features, _) = p.features(&view).unwrap();
+    let wfc = image.world_from_camera;
+    let aim = perception_proc::pick::grasp_px(&image, p.sight(&view).plane);
+    let others =
+        object_crop::embed_others(&mut p, &features, &view, wfc.as_ref(), DEFAULT_KIND, aim)
+            .unwrap();
+    assert_eq!(others.len(), 2, "the mug and the scissors");
+    // Live, one object at a time: the pear, then each distractor.
+    let alone = |o: usize| scene(&[live_object(&live, o)]);
+    let pear = embed_each(&mut p, &render(&alone(0))).remove(0);
+    for o in 1..3 {
+        let thing = embed_each(&mut p, &render(&alone(o))).remove(0);
+        let best = |e: &Embedded| {
+            (others.iter())
+                .map(|n| object_crop::similarity(DEFAULT_KIND, &e.values, &n.values))
+                .fold(f32::MIN, f32::max)
+        };
+        eprintln!(
+            "distractor {o}: {:.3}, the pear {:.3}",
+            best(&thing),
+            best(&pear)
+        );
+        assert!(best(&thing) > best(&pear) + 0.02);
+    }
+}
+
+/// `scene`'s object `o` as it lies there.
+fn live_object(scene: &Scene, o: usize) -> Placed {
+    let images = [PEAR, MUG, SCISSORS];
+    let ob = &scene.objects[o];
+    (images[o], ob.x, ob.y, ob.yaw.to_degrees())
+}
+
+/// The live object is remembered where it was chosen, so that the next frames of a servo
+/// keep to it while the camera moves; a new servo forgets it (the worker on every new
+/// goal), else it would take whatever stands there now: here the mug, where the pear was.
+#[test]
+fn a_new_servo_chooses_the_live_object_afresh() {
+    let (demo, live) = pear_among_distractors();
+    let mut p = perception();
+    let b = p.bottleneck_from_image(render(&demo)).unwrap();
+    let first = render(&live);
+    p.step(Some(&b), &view_of(&first), first.world_from_camera.as_ref());
+    let pear = &live.objects[0];
+    let (x, y) = (pear.x, pear.y);
+    // The pear moved away; the mug stands where it was.
+    let after = scene(&[
+        (PEAR, -0.12, -0.08, 40.0),
+        (MUG, x, y, 70.0),
+        (SCISSORS, 0.14, -0.02, 10.0),
+    ]);
+    let image = render(&after);
+    let camera = after.start_camera_pose();
+    let chosen_is = |p: &Perception, o: usize| {
+        let (u, v) = seen_at(&image, &camera, &after.objects[o]);
+        p.live_object().is_some_and(|c| c.contains(u, v))
+    };
+    p.step(Some(&b), &view_of(&image), image.world_from_camera.as_ref());
+    assert!(
+        chosen_is(&p, 1),
+        "remembered: the object where the pear was"
+    );
+    p.forget();
+    p.step(Some(&b), &view_of(&image), image.world_from_camera.as_ref());
+    assert!(chosen_is(&p, 0), "afresh: the pear, by DINO agreement");
+}

@@ -248,6 +248,10 @@ pub struct RetrievalReport {
     pub starts: Vec<StartRecord>,
     /// The demos' classes, in the order of the similarities.
     pub demo_classes: Vec<String>,
+    /// For each known negative (an object of a demo's scene other than its demonstrated
+    /// one, by the kind the start chooses by), the demo whose scene showed it: the order
+    /// of each blob's `negatives`.
+    pub negative_demos: Vec<usize>,
     /// Each of [`START_VARIANTS`]' demo-by-demo similarities: how alike the demos are
     /// among themselves (what a hubness correction reads).
     pub demo_similarities: Vec<Vec<Vec<f32>>>,
@@ -317,6 +321,8 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
     let mut bottlenecks = Vec::new();
     let turns = pcfg.retrieval_turns;
     let mut demo_fallbacks = Vec::new();
+    // What each demo scene shows besides its object: (demo, embedding by `published`).
+    let mut negatives: Vec<(usize, Vec<f32>)> = Vec::new();
     for (k, (o, world)) in objects.iter().zip(&mut worlds).enumerate() {
         if o.role != Role::Train {
             continue;
@@ -340,6 +346,9 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         }
         demos.push((o.class.clone(), views));
         bottlenecks.push(perception.bottleneck_from_image(image.clone())?);
+        let others = dinobot::retrieval::embed_others(&mut perception, &image, published)
+            .map_err(|e| TabletopError::Invalid(e.to_string()))?;
+        negatives.extend(others.into_iter().map(|e| (demos.len() - 1, e.values)));
         let t = dinobot::retrieval::embed_turned(&mut perception, &image, &START_KINDS, turns);
         turned.push(t.map_err(|e| TabletopError::Invalid(e.to_string()))?);
         bar.inc(1);
@@ -400,10 +409,15 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
                 let nearest = nearest(&views);
                 let check =
                     nearest.map(|(d, _)| start_check(&mut perception, image, &bottlenecks, d));
+                let live = &views.values[p];
+                let negatives = (negatives.iter())
+                    .map(|(_, n)| perception_proc::object_crop::similarity(published, live, n))
+                    .collect();
                 Some(Seen {
                     views,
                     likeness: nearest.map_or(f32::MIN, |(_, s)| s),
                     check,
+                    negatives,
                 })
             })?;
             let chosen = (seen.iter())
@@ -486,7 +500,8 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
             unseen: accuracy_of(&rows, |r| r.correct_turned[k], |r| r.role == Role::Unseen),
         })
         .collect();
-    let start_rules = start_rules(&starts);
+    let published_k = START_KINDS.iter().position(|&k| k == published);
+    let start_rules = start_rules(&starts, published_k);
     let per_class = per_class(&rows);
     Ok(RetrievalReport {
         objects: rows,
@@ -503,6 +518,7 @@ pub fn run(config_path: &Path, opts: &Options) -> Result<RetrievalReport, Tablet
         demo_fallbacks,
         starts,
         demo_classes: demos.iter().map(|(c, _)| c.clone()).collect(),
+        negative_demos: negatives.iter().map(|(d, _)| *d).collect(),
         demo_similarities,
         kind,
         embedding: kind.name(),
@@ -719,12 +735,13 @@ mod tests {
         assert_eq!(default.train, 1.0, "{}", table(&r));
         // The demos turned, side by side, and each way of choosing the start's blob.
         assert_eq!(r.turned.len(), START_VARIANTS.len());
-        assert_eq!(r.start_rules.len(), 2 * START_VARIANTS.len());
+        assert_eq!(r.start_rules.len(), 2 * START_VARIANTS.len() + 1);
         for rule in &r.start_rules {
             assert!(rule.over_distractor <= rule.starts && rule.unseen_starts <= rule.starts);
         }
         // Every blob of a start was aligned to the demo it is most like.
         for b in r.starts.iter().flat_map(|s| &s.blobs) {
+            assert_eq!(b.negatives.len(), r.negative_demos.len());
             let check = b.check.as_ref().expect("each blob's view is checked");
             assert!(check.demo < r.demos);
             assert!(check.inliers <= check.pairs && check.pairs <= check.candidates);

@@ -56,6 +56,8 @@ pub(super) struct Seen {
     pub likeness: f32,
     /// One alignment step to that demo.
     pub check: Option<StartCheck>,
+    /// Its similarity to each known negative (the report's `negative_demos`).
+    pub negatives: Vec<f32>,
 }
 
 /// One trial start among several blobs, as seen from each blob's start.
@@ -84,6 +86,8 @@ pub struct BlobRecord {
     pub turned: Vec<Vec<f32>>,
     /// One alignment step from this view to the demo it is most like ([`StartCheck`]).
     pub check: Option<StartCheck>,
+    /// Its similarity to each known negative, by the kind the start chooses by.
+    pub negatives: Vec<f32>,
 }
 
 /// One alignment step of a blob's view against the demo it is most like (by the kind the
@@ -120,29 +124,40 @@ pub(super) fn start_record(
     turned: &[TurnedDemo],
 ) -> StartRecord {
     let blobs = (seen.iter())
-        .map(|(pose, Seen { views, check, .. })| {
-            let at = pose.translation.vector;
-            BlobRecord {
-                check: check.clone(),
-                turned: (0..START_KINDS.len())
-                    .map(|k| {
-                        (turned.iter())
-                            .map(|t| turned_similarity(views, t, k))
-                            .collect()
-                    })
-                    .collect(),
-                on_distractor: sim::clutter::on_distractor(objects, [at.x, at.y]),
-                similarities: START_VARIANTS
-                    .iter()
-                    .map(|&v| {
-                        let i = Variant::ALL.iter().position(|&a| a == v).unwrap_or(0);
-                        (demos.iter())
-                            .map(|(_, d)| v.similarity(&views.values[i], &d.values[i]))
-                            .collect()
-                    })
-                    .collect(),
-            }
-        })
+        .map(
+            |(
+                pose,
+                Seen {
+                    views,
+                    check,
+                    negatives,
+                    ..
+                },
+            )| {
+                let at = pose.translation.vector;
+                BlobRecord {
+                    check: check.clone(),
+                    negatives: negatives.clone(),
+                    turned: (0..START_KINDS.len())
+                        .map(|k| {
+                            (turned.iter())
+                                .map(|t| turned_similarity(views, t, k))
+                                .collect()
+                        })
+                        .collect(),
+                    on_distractor: sim::clutter::on_distractor(objects, [at.x, at.y]),
+                    similarities: START_VARIANTS
+                        .iter()
+                        .map(|&v| {
+                            let i = Variant::ALL.iter().position(|&a| a == v).unwrap_or(0);
+                            (demos.iter())
+                                .map(|(_, d)| v.similarity(&views.values[i], &d.values[i]))
+                                .collect()
+                        })
+                        .collect(),
+                }
+            },
+        )
         .collect();
     StartRecord {
         object: o.name(),
@@ -170,13 +185,18 @@ pub(super) fn demo_similarities(demos: &[(String, Views)]) -> Vec<Vec<Vec<f32>>>
 
 /// How often one way of choosing the start's blob chose a distractor, over the trial
 /// starts among several blobs: the blob most like a demo by a variant, with the demos as
-/// they lay or turned.
+/// they lay or turned, and (`negatives`) by how much more it is like a demo than like any
+/// known negative.
 #[derive(Debug, Clone, Serialize)]
 pub struct StartRule {
     /// The variant blobs are compared to the demos by.
     pub variant: Variant,
     /// Whether the demos are turned.
     pub turned: bool,
+    /// Whether a blob scores its likeness minus its highest similarity to the known
+    /// negatives (the objects the demo scenes showed besides their demonstrated ones, by
+    /// the kind the start chooses by), not its likeness alone.
+    pub negatives: bool,
     /// Starts over a distractor, of every object.
     pub over_distractor: usize,
     /// Of those, on an unseen object.
@@ -187,32 +207,44 @@ pub struct StartRule {
     pub unseen_starts: usize,
 }
 
-/// Each start rule's starts over a distractor in `starts`.
-pub(super) fn start_rules(starts: &[StartRecord]) -> Vec<StartRule> {
-    let mut out = Vec::new();
-    for turned in [false, true] {
-        for (k, &variant) in START_VARIANTS.iter().enumerate() {
+/// Each start rule's starts over a distractor in `starts`: every variant with the demos
+/// as they lay and turned, then the published kind's (`published`, an index of
+/// [`START_VARIANTS`]) turned likeness less its nearest known negative.
+pub(super) fn start_rules(starts: &[StartRecord], published: Option<usize>) -> Vec<StartRule> {
+    let mut rules: Vec<(usize, bool, bool)> = [false, true]
+        .iter()
+        .flat_map(|&turned| (0..START_VARIANTS.len()).map(move |k| (k, turned, false)))
+        .collect();
+    rules.extend(published.map(|k| (k, true, true)));
+    let unseen = |r: &&StartRecord| r.role == Role::Unseen;
+    (rules.into_iter())
+        .map(|(k, turned, negatives)| {
             let score = |b: &BlobRecord| {
                 let s = if turned { &b.turned } else { &b.similarities };
-                s[k].iter().copied().fold(f32::MIN, f32::max)
+                let like = s[k].iter().copied().fold(f32::MIN, f32::max);
+                let not = b.negatives.iter().copied().fold(f32::MIN, f32::max);
+                if negatives && not > f32::MIN {
+                    like - not
+                } else {
+                    like
+                }
             };
             let wrong = |r: &StartRecord| {
                 (r.blobs.iter())
                     .max_by(|a, b| score(a).total_cmp(&score(b)))
                     .is_some_and(|b| b.on_distractor)
             };
-            let unseen = |r: &&StartRecord| r.role == Role::Unseen;
-            out.push(StartRule {
-                variant,
+            StartRule {
+                variant: START_VARIANTS[k],
                 turned,
+                negatives,
                 over_distractor: starts.iter().filter(|r| wrong(r)).count(),
                 unseen_over_distractor: starts.iter().filter(unseen).filter(|r| wrong(r)).count(),
                 starts: starts.len(),
                 unseen_starts: starts.iter().filter(unseen).count(),
-            });
-        }
-    }
-    out
+            }
+        })
+        .collect()
 }
 
 /// The class of the demo nearest to `live` by [`START_KINDS`]' `k` at the demos' best
@@ -227,4 +259,57 @@ pub(super) fn top_turned<'a>(
         .map(|((c, _), t)| (c.as_str(), turned_similarity(live, t, k)))
         .max_by(|a, b| a.1.total_cmp(&b.1))
         .map(|(c, _)| c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn blob(on_distractor: bool, like: f32, negative: f32) -> BlobRecord {
+        let per_kind = vec![vec![like, like - 0.1]; START_KINDS.len()];
+        BlobRecord {
+            on_distractor,
+            similarities: per_kind.clone(),
+            turned: per_kind,
+            check: None,
+            negatives: vec![negative, negative - 0.2],
+        }
+    }
+
+    fn start(role: Role, blobs: Vec<BlobRecord>) -> StartRecord {
+        StartRecord {
+            object: "o".into(),
+            class: "c".into(),
+            role,
+            trial: 0,
+            blobs,
+        }
+    }
+
+    #[test]
+    fn a_blob_most_like_a_known_negative_loses_the_start_under_the_negatives_rule() {
+        // A distractor a little more like a demo than the object, and much more like
+        // what a demo scene showed besides its object.
+        let starts = [
+            start(
+                Role::Unseen,
+                vec![blob(true, 0.96, 0.99), blob(false, 0.95, 0.90)],
+            ),
+            start(
+                Role::Train,
+                vec![blob(false, 0.98, 0.92), blob(true, 0.94, 0.93)],
+            ),
+        ];
+        let rules = start_rules(&starts, Some(0));
+        assert_eq!(rules.len(), 2 * START_VARIANTS.len() + 1);
+        let plain = &rules[START_VARIANTS.len()];
+        let negatives = rules.last().unwrap();
+        assert!(plain.turned && !plain.negatives && negatives.negatives);
+        assert_eq!(
+            (plain.over_distractor, plain.unseen_over_distractor),
+            (1, 1)
+        );
+        assert_eq!((negatives.over_distractor, negatives.starts), (0, 2));
+        assert_eq!(negatives.unseen_starts, 1);
+    }
 }

@@ -82,9 +82,14 @@ pub fn table(r: &RetrievalReport) -> String {
     for rule in &r.start_rules {
         let _ = writeln!(
             s,
-            "start over the blob most like a demo by {}{}: over a distractor in {} of {} starts among several blobs ({} of the {} unseen)",
+            "start over the blob most like a demo by {}{}{}: over a distractor in {} of {} starts among several blobs ({} of the {} unseen)",
             rule.variant.name(),
             if rule.turned { ", demos turned" } else { "" },
+            if rule.negatives {
+                ", less its nearest known negative"
+            } else {
+                ""
+            },
             rule.over_distractor,
             rule.starts,
             rule.unseen_over_distractor,
