@@ -48,6 +48,10 @@ pub struct Alignment {
     pub shape: Option<ShapeCue>,
     /// The yaw check's verdict on a refined estimate ([`crate::yaw_check`]), when it ran.
     pub yaw: Option<YawVerdict>,
+    /// How far the photometric stage moved from this estimate, frame pixels, when it ran
+    /// and went past its limit: the object's own pixels agree best well away from the pose
+    /// the features give, so that pose is in doubt ([`CONTRADICTED_CONFIDENCE`]).
+    pub contradicted_px: Option<f64>,
 }
 
 impl From<CoarseFit> for Alignment {
@@ -65,6 +69,7 @@ impl From<CoarseFit> for Alignment {
             photometric: None,
             shape: None,
             yaw: None,
+            contradicted_px: None,
         }
     }
 }
@@ -146,6 +151,7 @@ fn seek_move() -> Alignment {
         photometric: None,
         shape: None,
         yaw: None,
+        contradicted_px: None,
     }
 }
 
@@ -175,6 +181,14 @@ pub fn search(plane: &Plane, height_m: f64) -> Option<Alignment> {
 /// Within this of the search height, metres, the camera counts as there.
 pub const SEARCH_REACHED_M: f64 = 0.02;
 
+/// The most confidence an estimate the photometric stage contradicted
+/// ([`Alignment::contradicted_px`]) keeps: under the servo's claim gate, so it still moves
+/// the arm but never ends a servo. Measured (`perception_proc/tests/turned_claims.rs`): an
+/// orange turned 23 degrees on the spot, read by the dense stage as 4 degrees at confidence
+/// 0.84; the photometric stage started there moved some 20 px, past its 15, towards the
+/// truth. The same object's right estimates move it under a pixel.
+pub const CONTRADICTED_CONFIDENCE: f32 = 0.5;
+
 /// Inliers at which a fit's support counts as full: fewer scale the confidence down, since
 /// a handful of consistent pairs can agree by chance on a coarse grid.
 pub const FULL_SUPPORT_INLIERS: usize = 12;
@@ -184,8 +198,17 @@ impl Alignment {
     /// than [`FULL_SUPPORT_INLIERS`] pairs support the fit; the dense stage caps it by the
     /// share of samples that agree at its solution; the photometric stage (accepted only
     /// when pixels agree) reports the aligned intensities' correlation; a dense estimate
-    /// whose yaw the outlines fixed, [`ShapeCue::yaw_confidence`].
+    /// whose yaw the outlines fixed, [`ShapeCue::yaw_confidence`]; at most
+    /// [`CONTRADICTED_CONFIDENCE`] when the photometric stage contradicted it.
     pub fn confidence(&self) -> f32 {
+        let c = self.unchecked_confidence();
+        match self.contradicted_px {
+            Some(_) => c.min(CONTRADICTED_CONFIDENCE),
+            None => c,
+        }
+    }
+
+    fn unchecked_confidence(&self) -> f32 {
         if self.pairs.is_empty() {
             return 0.0;
         }
@@ -419,15 +442,33 @@ mod tests {
             pairs,
             threshold_m: 0.02,
             stage: 2,
-            dense: Some(dense),
+            dense: Some(dense.clone()),
             photometric: None,
             shape: None,
             yaw: None,
+            contradicted_px: None,
         };
         assert!(
             (a.confidence() - 0.5).abs() < 1e-6,
             "inlier fraction, capped"
         );
+        // Every pair an inlier and the dense samples agreeing: sure, unless the pixels'
+        // own fit moved far off it.
+        let sure = Alignment {
+            pairs: vec![pair; 24],
+            inliers: 24,
+            dense: Some(crate::dense::DenseFit {
+                agreement: 0.95,
+                ..dense.clone()
+            }),
+            ..a.clone()
+        };
+        assert!((sure.confidence() - 0.95).abs() < 1e-6);
+        let doubted = Alignment {
+            contradicted_px: Some(20.0),
+            ..sure
+        };
+        assert_eq!(doubted.confidence(), CONTRADICTED_CONFIDENCE);
         let cue = |axis: Option<f64>, elongation| ShapeCue {
             shift_m: 0.004,
             turn: axis.map(|deg| YawTurn {

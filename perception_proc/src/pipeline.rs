@@ -523,6 +523,10 @@ impl Perception {
                 a.stage = 3;
                 a.photometric = Some(p);
             }
+            Err(photometric::PhotoError::Drifted(px)) => {
+                tracing::debug!("photometric refinement moved {px:.1} px: the pose is in doubt");
+                a.contradicted_px = Some(px);
+            }
             Err(e) => tracing::debug!("photometric refinement not used: {e}"),
         }
         Ok(a)

@@ -2,8 +2,9 @@
 //! objects (dev split) turned on the spot by 10-45 degrees, nothing else moving (real ONNX
 //! Runtime, rendered pairs). The feature stages read much of such a turn as none (the
 //! dense stage an orange turned 15 degrees as 3.5, confidence 0.88); the photometric stage
-//! started there drifts past its limit and gives way. So whatever the pipeline returns is
-//! either near the truth or too unsure to be converged on.
+//! started there drifts past its limit, and that contradiction holds the estimate's
+//! confidence under the claim gate (`align::CONTRADICTED_CONFIDENCE`). So whatever the
+//! pipeline returns is either near the truth or too unsure to be converged on.
 
 mod common;
 
@@ -25,7 +26,7 @@ const ROUND: [(&str, f64); 4] = [
 #[test]
 fn a_turned_round_object_is_never_claimed_at_the_wrong_yaw() {
     let mut p = perception();
-    let mut claimable = 0;
+    let (mut claimable, mut contradicted) = (0, 0);
     for (image, width) in ROUND {
         for yaw_deg in [10.0, 23.0, 45.0] {
             let motion = Motion {
@@ -43,12 +44,16 @@ fn a_turned_round_object_is_never_claimed_at_the_wrong_yaw() {
             let (te, re) = scenario::errors(&a.camera_delta, &t.truth, &t.object_in_bottleneck);
             let sure = a.stage >= CLAIMABLE.0 && a.confidence() >= CLAIMABLE.1;
             eprintln!(
-                "{image} turned {yaw_deg}: stage {}, confidence {:.3}, {:.1} mm / {re:.1} deg off",
+                "{image} turned {yaw_deg}: stage {}, confidence {:.3}, {:.1} mm / {re:.1} deg \
+                 off, photometric moved {:?} px",
                 a.stage,
                 a.confidence(),
-                te * 1e3
+                te * 1e3,
+                a.contradicted_px
             );
             claimable += usize::from(sure);
+            // The pixels' own fit moving far off a wrong pose is what keeps its confidence down.
+            contradicted += usize::from(re > 5.0 && a.contradicted_px.is_some());
             assert!(
                 !sure || re < 5.0,
                 "{image} turned {yaw_deg}: claimable {re:.1} deg off"
@@ -57,4 +62,8 @@ fn a_turned_round_object_is_never_claimed_at_the_wrong_yaw() {
     }
     // Most are read right: the test is not passed by the pipeline giving up.
     assert!(claimable >= 5, "{claimable} claimable estimates");
+    assert!(
+        contradicted >= 3,
+        "{contradicted} wrong estimates contradicted"
+    );
 }
