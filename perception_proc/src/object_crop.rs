@@ -231,25 +231,29 @@ pub fn embed_each(
             kind,
         )?]);
     }
-    let mut out = Vec::new();
-    for c in sight.components.iter().take(pick::MAX_CANDIDATES) {
-        let window = find_window_of(
-            perception,
-            features,
-            rgbd,
-            world_from_camera,
-            Some(&c.cells),
-        )?;
-        out.push(embed_window(
-            perception,
-            features,
-            rgbd,
-            world_from_camera,
-            kind,
-            window,
-        )?);
-    }
-    Ok(out)
+    (sight.components.iter().take(pick::MAX_CANDIDATES))
+        .map(|c| {
+            embed_object(
+                perception,
+                features,
+                (rgbd, world_from_camera),
+                kind,
+                &c.cells,
+            )
+        })
+        .collect()
+}
+
+/// The `kind` embedding of the object on `cells` (a crop pass).
+fn embed_object(
+    perception: &mut Perception,
+    features: &Features,
+    (rgbd, world_from_camera): (&RgbdView<'_>, Option<&Isometry3<f64>>),
+    kind: EmbeddingKind,
+    cells: &CellMask,
+) -> Result<Embedded, PerceptionError> {
+    let window = find_window_of(perception, features, rgbd, world_from_camera, Some(cells))?;
+    embed_window(perception, features, rgbd, world_from_camera, kind, window)
 }
 
 /// The `kind` embedding of each object in a demo frame other than the demonstrated one (the
@@ -266,22 +270,17 @@ pub fn embed_others(
     aim: (f64, f64),
 ) -> Result<Vec<Embedded>, PerceptionError> {
     let sight = perception.sight(rgbd);
-    let Some(demo) = pick::demo_object(&sight, aim) else {
+    let demo = pick::demo_object(&sight, aim);
+    let (Some(demo), false) = (demo, kind == EmbeddingKind::Whole) else {
         return Ok(Vec::new());
     };
     let mut out = Vec::new();
     for c in sight.components.iter().take(pick::MAX_CANDIDATES) {
-        if std::ptr::eq(c, demo) || kind == EmbeddingKind::Whole {
+        if std::ptr::eq(c, demo) {
             continue;
         }
-        let window = find_window_of(
-            perception,
-            features,
-            rgbd,
-            world_from_camera,
-            Some(&c.cells),
-        )?;
-        let embedded = embed_window(perception, features, rgbd, world_from_camera, kind, window)?;
+        let seen = (rgbd, world_from_camera);
+        let embedded = embed_object(perception, features, seen, kind, &c.cells)?;
         if embedded.fallback.is_none() {
             out.push(embedded);
         }
