@@ -185,8 +185,8 @@ pub const SEARCH_REACHED_M: f64 = 0.02;
 /// ([`Alignment::contradicted_px`]) keeps: under the servo's claim gate, so it still moves
 /// the arm but never ends a servo. Measured (`perception_proc/tests/turned_claims.rs`): an
 /// orange turned 23 degrees on the spot, read by the dense stage as 4 degrees at confidence
-/// 0.84; the photometric stage started there moved some 20 px, past its 15, towards the
-/// truth. The same object's right estimates move it under a pixel.
+/// 0.84; the photometric stage started there moved 25 px, past its 15, towards the truth.
+/// Started at the truth, it stays there.
 pub const CONTRADICTED_CONFIDENCE: f32 = 0.5;
 
 /// Inliers at which a fit's support counts as full: fewer scale the confidence down, since
@@ -198,17 +198,10 @@ impl Alignment {
     /// than [`FULL_SUPPORT_INLIERS`] pairs support the fit; the dense stage caps it by the
     /// share of samples that agree at its solution; the photometric stage (accepted only
     /// when pixels agree) reports the aligned intensities' correlation; a dense estimate
-    /// whose yaw the outlines fixed, [`ShapeCue::yaw_confidence`]; at most
-    /// [`CONTRADICTED_CONFIDENCE`] when the photometric stage contradicted it.
+    /// whose yaw the outlines fixed, [`ShapeCue::yaw_confidence`]. The matching figures
+    /// count for at most [`CONTRADICTED_CONFIDENCE`] when the photometric stage
+    /// contradicted them.
     pub fn confidence(&self) -> f32 {
-        let c = self.unchecked_confidence();
-        match self.contradicted_px {
-            Some(_) => c.min(CONTRADICTED_CONFIDENCE),
-            None => c,
-        }
-    }
-
-    fn unchecked_confidence(&self) -> f32 {
         if self.pairs.is_empty() {
             return 0.0;
         }
@@ -226,6 +219,12 @@ impl Alignment {
         let fitted = match &self.dense {
             Some(d) => matched.min(d.agreement as f32),
             None => matched,
+        };
+        // The features' own figure only: a yaw the outlines or the yaw check fixed is
+        // theirs to vouch for, and another object's pixels never agree anyway.
+        let fitted = match self.contradicted_px {
+            Some(_) => fitted.min(CONTRADICTED_CONFIDENCE),
+            None => fitted,
         };
         // Another object of the class: its patches match parts that look alike, so the
         // matching figures stay low however right the pose. The whole circle's DINO
